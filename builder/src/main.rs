@@ -1,0 +1,35 @@
+//! `faceage-build`: the model builder's command line.
+
+use clap::{Parser, Subcommand};
+use faceage_builder::{build, phantom};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "faceage-build", version, about = "Build faceage models from registered face scans")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate the phantom population: a scan folder with known ground-truth ageing.
+    Phantom(phantom::PhantomArgs),
+    /// Build a model (shape/texture PCA, age directions) from a scan folder.
+    Build(build::BuildArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Phantom(args) => phantom::run(args),
+        Command::Build(args) => build::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("faceage-build: error: {err}");
+            ExitCode::FAILURE
+        }
+    }
+}

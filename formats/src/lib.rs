@@ -1,0 +1,16 @@
+//! Formats of faceage: the model file, the scan folder and the landmark files.
+//!
+//! - [`model`]: the in-memory model the builder writes and the runtime reads.
+//! - [`container`]: the versioned, checksummed model file.
+//! - [`image`]: the linear-RGB image type and the sRGB transfer functions.
+//! - [`landmarks`]: readers of 68-point landmark files.
+//! - [`truth`]: ground truth of the phantom population.
+//! - [`scan`] (feature `scans`): readers of the scan folder.
+
+pub mod container;
+pub mod image;
+pub mod landmarks;
+pub mod model;
+#[cfg(feature = "scans")]
+pub mod scan;
+pub mod truth;

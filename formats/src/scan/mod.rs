@@ -1,0 +1,1 @@
+//! Scan folder readers (WIP)

@@ -1,0 +1,216 @@
+//! Z-buffer triangle rasterizer, parallel over horizontal bands of the image.
+
+use rayon::prelude::*;
+
+/// Marks a pixel that no triangle covers.
+pub const NO_TRIANGLE: u32 = u32::MAX;
+
+/// Per-pixel visibility: the nearest triangle and its perspective-correct barycentrics.
+#[derive(Clone, Debug)]
+pub struct Raster {
+    pub width: u32,
+    pub height: u32,
+    /// Camera depth of the nearest surface, `f32::INFINITY` where empty.
+    pub depth: Vec<f32>,
+    /// Index of the nearest triangle, [`NO_TRIANGLE`] where empty.
+    pub triangle: Vec<u32>,
+    /// Barycentric weights of the triangle's three corners (sum to 1).
+    pub bary: Vec<[f32; 3]>,
+}
+
+impl Raster {
+    #[inline]
+    pub fn index(&self, x: u32, y: u32) -> usize {
+        y as usize * self.width as usize + x as usize
+    }
+
+    /// True where a triangle covers the pixel.
+    #[inline]
+    pub fn covered(&self, i: usize) -> bool {
+        self.triangle[i] != NO_TRIANGLE
+    }
+
+    /// Interpolates per-corner values of the triangle at pixel `i` (None where empty).
+    #[inline]
+    pub fn interpolate<const N: usize>(
+        &self,
+        i: usize,
+        triangles: &[[u32; 3]],
+        values: &[[f32; N]],
+    ) -> Option<[f32; N]> {
+        let t = self.triangle[i];
+        if t == NO_TRIANGLE {
+            return None;
+        }
+        let corners = triangles[t as usize];
+        let w = self.bary[i];
+        let mut out = [0.0f32; N];
+        for (c, &wc) in corners.iter().zip(w.iter()) {
+            let v = &values[*c as usize];
+            for k in 0..N {
+                out[k] += wc * v[k];
+            }
+        }
+        Some(out)
+    }
+}
+
+const BAND_ROWS: u32 = 32;
+
+/// Rasterizes triangles given in screen space `[x, y, depth]` (pixel units, depth > 0
+/// in front of the camera). With `cull_back_faces`, triangles whose screen-space winding
+/// is clockwise (facing away under the camera convention of [`super::Camera`]) are skipped.
+pub fn rasterize(
+    screen: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    width: u32,
+    height: u32,
+    cull_back_faces: bool,
+) -> Raster {
+    let n = width as usize * height as usize;
+    let mut depth = vec![f32::INFINITY; n];
+    let mut triangle = vec![NO_TRIANGLE; n];
+    let mut bary = vec![[0.0f32; 3]; n];
+
+    // Screen-space bounding rows of each triangle, to skip it quickly in other bands.
+    let spans: Vec<(f32, f32)> = triangles
+        .iter()
+        .map(|t| {
+            let ys = t.map(|i| screen[i as usize][1]);
+            (ys[0].min(ys[1]).min(ys[2]), ys[0].max(ys[1]).max(ys[2]))
+        })
+        .collect();
+
+    let band_len = BAND_ROWS as usize * width as usize;
+    depth
+        .par_chunks_mut(band_len)
+        .zip(triangle.par_chunks_mut(band_len))
+        .zip(bary.par_chunks_mut(band_len))
+        .enumerate()
+        .for_each(|(band, ((depth, tri), bary))| {
+            let y_start = band as u32 * BAND_ROWS;
+            let y_end = (y_start + BAND_ROWS).min(height);
+            for (t_index, t) in triangles.iter().enumerate() {
+                let (lo, hi) = spans[t_index];
+                if hi < y_start as f32 || lo > y_end as f32 {
+                    continue;
+                }
+                let corners = t.map(|i| screen[i as usize]);
+                raster_triangle(
+                    corners,
+                    t_index as u32,
+                    width,
+                    y_start,
+                    y_end,
+                    cull_back_faces,
+                    depth,
+                    tri,
+                    bary,
+                );
+            }
+        });
+    Raster { width, height, depth, triangle, bary }
+}
+
+/// Rasterizes a mesh's UV layout into a `width × height` texture: which triangle covers
+/// each texel and where. `uvs` are in [0,1]² with v = 0 at the top row.
+pub fn rasterize_uv(uvs: &[[f32; 2]], uv_triangles: &[[u32; 3]], width: u32, height: u32) -> Raster {
+    let screen: Vec<[f32; 3]> =
+        uvs.iter().map(|uv| [uv[0] * width as f32, uv[1] * height as f32, 1.0]).collect();
+    rasterize(&screen, uv_triangles, width, height, false)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn raster_triangle(
+    c: [[f32; 3]; 3],
+    t_index: u32,
+    width: u32,
+    y_start: u32,
+    y_end: u32,
+    cull_back_faces: bool,
+    depth: &mut [f32],
+    tri: &mut [u32],
+    bary: &mut [[f32; 3]],
+) {
+    if c.iter().any(|p| !(p[2] > 0.0) || !p[0].is_finite() || !p[1].is_finite()) {
+        return; // behind the camera or degenerate projection
+    }
+    let area = edge(c[0], c[1], c[2]);
+    if area == 0.0 || (cull_back_faces && area < 0.0) {
+        return;
+    }
+    let min_x = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(0.0) as i64;
+    let max_x = (c[0][0].max(c[1][0]).max(c[2][0]).ceil() as i64).min(width as i64 - 1);
+    let min_y = (c[0][1].min(c[1][1]).min(c[2][1]).floor() as i64).max(y_start as i64);
+    let max_y = (c[0][1].max(c[1][1]).max(c[2][1]).ceil() as i64).min(y_end as i64 - 1);
+    if min_x > max_x || min_y > max_y {
+        return;
+    }
+    let inv_area = 1.0 / area;
+    let inv_z = [1.0 / c[0][2], 1.0 / c[1][2], 1.0 / c[2][2]];
+    for y in min_y..=max_y {
+        let py = y as f32 + 0.5;
+        let row = (y as u32 - y_start) as usize * width as usize;
+        for x in min_x..=max_x {
+            let p = [x as f32 + 0.5, py, 0.0];
+            // Screen-space barycentrics; the top-left rule is approximated by a small
+            // tolerance so that shared edges leave no cracks.
+            let w0 = edge(c[1], c[2], p) * inv_area;
+            let w1 = edge(c[2], c[0], p) * inv_area;
+            let w2 = 1.0 - w0 - w1;
+            const EPS: f32 = -1e-6;
+            if w0 < EPS || w1 < EPS || w2 < EPS {
+                continue;
+            }
+            // Perspective-correct: interpolate 1/z linearly in screen space.
+            let pz0 = w0 * inv_z[0];
+            let pz1 = w1 * inv_z[1];
+            let pz2 = w2 * inv_z[2];
+            let sum = pz0 + pz1 + pz2;
+            let z = 1.0 / sum;
+            let i = row + x as usize;
+            if z < depth[i] {
+                depth[i] = z;
+                tri[i] = t_index;
+                bary[i] = [pz0 / sum, pz1 / sum, pz2 / sum];
+            }
+        }
+    }
+}
+
+#[inline]
+fn edge(a: [f32; 3], b: [f32; 3], p: [f32; 3]) -> f32 {
+    (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearer_triangle_wins_and_barycentrics_sum_to_one() {
+        let screen = [
+            [0.0, 0.0, 2.0],
+            [16.0, 0.0, 2.0],
+            [0.0, 16.0, 2.0],
+            [0.0, 0.0, 1.0],
+            [16.0, 0.0, 1.0],
+            [0.0, 16.0, 1.0],
+        ];
+        let tris = [[0, 1, 2], [3, 4, 5]];
+        let r = rasterize(&screen, &tris, 16, 16, false);
+        let i = r.index(2, 2);
+        assert_eq!(r.triangle[i], 1);
+        assert!((r.depth[i] - 1.0).abs() < 1e-6);
+        let s: f32 = r.bary[i].iter().sum();
+        assert!((s - 1.0).abs() < 1e-5);
+        assert!(!r.covered(r.index(15, 15)));
+    }
+
+    #[test]
+    fn two_triangles_of_a_square_cover_it_without_cracks() {
+        let screen = [[0.0, 0.0, 1.0], [40.0, 0.0, 1.0], [40.0, 40.0, 1.0], [0.0, 40.0, 1.0]];
+        let r = rasterize(&screen, &[[0, 1, 2], [0, 2, 3]], 40, 40, false);
+        assert!(r.triangle.iter().all(|&t| t != NO_TRIANGLE));
+    }
+}
