@@ -1,1 +1,1 @@
-//! Scan folder readers (WIP)
+//! (in progress) Readers and writers of the scan folder.
