@@ -1,13 +1,461 @@
-//! (in progress) `faceage-build build`.
+//! `faceage-build build`: scan folder → model file (thesis §3.1–3.2).
+//!
+//! Stages: load and validate the meshes, align them rigidly to the reference frame,
+//! shape PCA, load the textures (resampled to the model's texture size, linear colour),
+//! texture PCA, then the age directions for shape and texture by ridge regression
+//! with λ chosen by leave-one-out mean absolute error (eq 3.3–3.6). When the folder
+//! carries phantom ground truth, the report compares the recovered age directions with
+//! the true ones.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use faceage::render::{rasterize_uv, NO_TRIANGLE};
+use faceage_formats::container::{save_model, write_atomically};
+use faceage_formats::image::LinearImage;
+use faceage_formats::model::{AgeDirection, AgeModel, LinearModel, Model, ModelMeta, TextureModel};
+use faceage_formats::scan::{load_mesh, load_texture, open_scan_folder, ScanFolder};
+use faceage_formats::truth::PhantomTruth;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::align::{align_to_reference, remove_rigid_component, AlignOptions, AlignReport};
+use crate::pca::{self, DataMatrix, PcaOptions};
+use crate::ridge::{self, RidgeOptions};
 use crate::BuildError;
 
 /// Options of `faceage-build build`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BuildArgs {
-    /// The scan folder.
-    pub scans: std::path::PathBuf,
+    /// The scan folder (see data-specs/scan-folder.md).
+    pub scans: PathBuf,
+    /// Where to write the model file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Where to write the JSON build report (per-stage seconds, LOO curves, truth check).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Side of the model's square UV texture; scan textures are resampled to it.
+    #[arg(long, default_value_t = 256)]
+    pub texture_size: u32,
+    /// Fraction of the variance the shape and texture PCA keep.
+    #[arg(long, default_value_t = 0.995)]
+    pub variance: f64,
+    /// Upper bound on the number of PCA components.
+    #[arg(long)]
+    pub max_components: Option<usize>,
+    /// Build the shape model only.
+    #[arg(long)]
+    pub no_texture: bool,
 }
 
-pub fn run(_args: &BuildArgs) -> Result<(), BuildError> {
-    Err(BuildError::Invalid("build not written yet".into()))
+/// What a build does, independent of the command line.
+#[derive(Debug, Clone)]
+pub struct BuildOptions {
+    /// `None`: shape only.
+    pub texture_size: Option<u32>,
+    pub pca: PcaOptions,
+    pub ridge: RidgeOptions,
+    pub align: AlignOptions,
+    /// Show progress bars on stderr.
+    pub progress: bool,
+}
+
+impl Default for BuildOptions {
+    fn default() -> Self {
+        Self {
+            texture_size: Some(256),
+            pca: PcaOptions { variance_fraction: 0.995, max_components: None },
+            ridge: RidgeOptions::default(),
+            align: AlignOptions::default(),
+            progress: false,
+        }
+    }
+}
+
+/// The JSON build report.
+#[derive(Debug, Clone, Serialize)]
+pub struct BuildReport {
+    pub source: String,
+    pub scan_count: usize,
+    pub vertex_count: usize,
+    pub stages: Vec<StageTime>,
+    pub alignment: AlignReport,
+    pub shape: PcaSummary,
+    pub texture: Option<PcaSummary>,
+    pub age: AgeReport,
+    /// Present when the scan folder holds phantom ground truth.
+    pub truth: Option<TruthCheck>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageTime {
+    pub stage: &'static str,
+    pub seconds: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PcaSummary {
+    pub components: usize,
+    pub explained_variance: f64,
+    pub dim: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AgeReport {
+    pub shape: RegressionSummary,
+    pub texture: Option<RegressionSummary>,
+}
+
+/// How the λ sweep of one age regression went.
+#[derive(Debug, Clone, Serialize)]
+pub struct RegressionSummary {
+    pub lambda: f64,
+    pub loo_mae_years: f64,
+    /// False when the best λ is an end of the swept grid (the optimum may lie outside it).
+    pub lambda_inside_range: bool,
+    pub lambda_min: f64,
+    pub lambda_max: f64,
+    /// (λ, leave-one-out MAE in years) for every swept λ.
+    pub loo_curve: Vec<(f64, f64)>,
+}
+
+/// Recovered versus true age directions, in vertex and texel space.
+#[derive(Debug, Clone, Serialize)]
+pub struct TruthCheck {
+    pub age_shape_cosine: f64,
+    pub age_texture_cosine: Option<f64>,
+    /// RMS over vertices of the recovered minus the true displacement of +1 year (cm).
+    pub shape_per_year_rms_error: f64,
+    pub shape_per_year_rms_true: f64,
+}
+
+/// `faceage-build build`: reads the folder, builds, writes the model and the report.
+pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
+    let started = Instant::now();
+    let folder = open_scan_folder(&args.scans)?;
+    let options = BuildOptions {
+        texture_size: (!args.no_texture).then_some(args.texture_size),
+        pca: PcaOptions { variance_fraction: args.variance, max_components: args.max_components },
+        progress: true,
+        ..BuildOptions::default()
+    };
+    if options.texture_size == Some(0) {
+        return Err(BuildError::Invalid("--texture-size must be at least 1".into()));
+    }
+    let (model, report) = build_model(&folder, &options)?;
+    save_model(&model, &args.out)?;
+    if let Some(path) = &args.report {
+        write_report(&report, path)?;
+    }
+    eprintln!(
+        "faceage-build: wrote {} ({} scans, {} shape / {} texture components, shape age LOO MAE {:.2} years) in {:.1} s",
+        args.out.display(),
+        report.scan_count,
+        report.shape.components,
+        report.texture.as_ref().map_or(0, |t| t.components),
+        report.age.shape.loo_mae_years,
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(truth) = &report.truth {
+        eprintln!(
+            "faceage-build: truth check: age shape cosine {:.4}, texture cosine {}",
+            truth.age_shape_cosine,
+            truth.age_texture_cosine.map_or("-".to_string(), |c| format!("{c:.4}"))
+        );
+    }
+    Ok(())
+}
+
+/// Writes the report as pretty JSON, atomically.
+pub fn write_report(report: &BuildReport, path: &Path) -> Result<(), BuildError> {
+    let json = serde_json::to_vec_pretty(report)
+        .map_err(|e| BuildError::Invalid(format!("cannot encode the build report: {e}")))?;
+    write_atomically(path, |w| w.write_all(&json))?;
+    Ok(())
+}
+
+/// Builds the model from an opened scan folder.
+pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model, BuildReport), BuildError> {
+    let mut stages = Vec::new();
+    let reference = &folder.reference;
+    let nv = reference.positions.len();
+    let n = folder.scans.len();
+    if n < 3 {
+        return Err(BuildError::Invalid(format!(
+            "{}: a model needs at least 3 scans, the manifest lists {n}",
+            folder.root.display()
+        )));
+    }
+    let ages: Vec<f64> = folder.scans.iter().map(|s| s.age as f64).collect();
+
+    let clock = Instant::now();
+    let bar = progress(options.progress, n, "loading meshes");
+    let mut meshes = folder
+        .scans
+        .par_iter()
+        .map(|scan| {
+            let mesh = load_mesh(&folder.path_of(&scan.mesh), nv);
+            bar.inc(1);
+            mesh
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    bar.finish_and_clear();
+    stages.push(StageTime { stage: "load meshes", seconds: clock.elapsed().as_secs_f64() });
+
+    let clock = Instant::now();
+    let skin = fit_region(folder);
+    let (_, alignment) = align_to_reference(&mut meshes, &reference.positions, skin.as_deref(), &options.align)?;
+    stages.push(StageTime { stage: "align", seconds: clock.elapsed().as_secs_f64() });
+
+    let clock = Instant::now();
+    let spinner = progress(options.progress, 0, "shape PCA");
+    let shape_rows: Vec<f32> = meshes.iter().flatten().flatten().copied().collect();
+    drop(meshes);
+    let shape_pca = pca::fit(&DataMatrix::new(n, 3 * nv, shape_rows)?, &options.pca, "shape PCA")?;
+    spinner.finish_and_clear();
+    stages.push(StageTime { stage: "shape PCA", seconds: clock.elapsed().as_secs_f64() });
+
+    let texture = match options.texture_size {
+        None => None,
+        Some(size) => {
+            let clock = Instant::now();
+            let bar = progress(options.progress, n, "loading textures");
+            let textures = folder
+                .scans
+                .par_iter()
+                .map(|scan| {
+                    let image = load_texture(&folder.path_of(&scan.texture))?;
+                    bar.inc(1);
+                    Ok::<_, BuildError>(image.resized(size, size))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            bar.finish_and_clear();
+            stages.push(StageTime { stage: "load textures", seconds: clock.elapsed().as_secs_f64() });
+
+            let clock = Instant::now();
+            let spinner = progress(options.progress, 0, "texture PCA");
+            let rows: Vec<f32> = textures.iter().flat_map(|t| t.pixels.iter().flatten().copied()).collect();
+            drop(textures);
+            let pca = pca::fit(&DataMatrix::new(n, (size * size * 3) as usize, rows)?, &options.pca, "texture PCA")?;
+            spinner.finish_and_clear();
+            stages.push(StageTime { stage: "texture PCA", seconds: clock.elapsed().as_secs_f64() });
+            Some((size, pca))
+        }
+    };
+
+    let clock = Instant::now();
+    let shape_fit = ridge::fit(&shape_pca.coefficients, &ages, &options.ridge)?;
+    let texture_fit = match &texture {
+        Some((_, pca)) => Some(ridge::fit(&pca.coefficients, &ages, &options.ridge)?),
+        None => None,
+    };
+    stages.push(StageTime { stage: "age regression", seconds: clock.elapsed().as_secs_f64() });
+
+    let truth = match &folder.truth {
+        Some(truth) => Some(check_truth(
+            truth,
+            &reference.positions,
+            skin.as_deref(),
+            &shape_pca.model,
+            &shape_fit.direction,
+            texture.as_ref().zip(texture_fit.as_ref()).map(|((size, pca), fit)| (*size, &pca.model, &fit.direction)),
+            &folder.reference.mesh,
+        )?),
+        None => None,
+    };
+
+    let mesh = folder.reference.mesh.clone();
+    let texture_model = texture.as_ref().map(|(size, pca)| TextureModel {
+        width: *size,
+        height: *size,
+        linear: pca.model.clone(),
+        coverage: uv_coverage(&mesh, *size),
+    });
+    let report = BuildReport {
+        source: folder.root.display().to_string(),
+        scan_count: n,
+        vertex_count: nv,
+        stages,
+        alignment,
+        shape: summary(&shape_pca),
+        texture: texture.as_ref().map(|(_, p)| summary(p)),
+        age: AgeReport {
+            shape: regression_summary(&shape_fit),
+            texture: texture_fit.as_ref().map(regression_summary),
+        },
+        truth,
+    };
+    let model = Model {
+        meta: ModelMeta {
+            producer: format!("faceage-build {}", env!("CARGO_PKG_VERSION")),
+            source: format!("{} ({n} scans)", folder.root.display()),
+            units: reference.units.clone(),
+            scan_count: n as u32,
+            seed: None,
+        },
+        mesh,
+        shape: shape_pca.model,
+        expression: None,
+        texture: texture_model,
+        age: Some(AgeModel {
+            shape: shape_fit.direction,
+            texture: texture_fit.map(|f| f.direction),
+        }),
+    };
+    Ok((model, report))
+}
+
+/// Alignment uses the skin vertices when the reference names them (hair, eyes and the
+/// mouth interior of a scan are the least reliable parts).
+fn fit_region(folder: &ScanFolder) -> Option<Vec<u32>> {
+    folder
+        .reference
+        .mesh
+        .regions
+        .iter()
+        .find(|r| r.name == "skin" && r.vertices.len() >= 3)
+        .map(|r| r.vertices.clone())
+}
+
+fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
+    if !enabled {
+        return ProgressBar::hidden();
+    }
+    let bar = if len == 0 { ProgressBar::new_spinner() } else { ProgressBar::new(len as u64) };
+    let style = if len == 0 {
+        ProgressStyle::with_template("{spinner} {msg} {elapsed}")
+    } else {
+        ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} {elapsed} (eta {eta})")
+    };
+    if let Ok(style) = style {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(message);
+    if len == 0 {
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    }
+    bar
+}
+
+fn summary(p: &pca::Pca) -> PcaSummary {
+    PcaSummary {
+        components: p.model.std_dev.len(),
+        explained_variance: p.explained_variance,
+        dim: p.model.dim as usize,
+    }
+}
+
+fn regression_summary(fit: &ridge::RidgeFit) -> RegressionSummary {
+    let curve = &fit.direction.loo_curve;
+    RegressionSummary {
+        lambda: fit.direction.lambda,
+        loo_mae_years: fit.direction.loo_mae,
+        lambda_inside_range: fit.lambda_inside_range,
+        lambda_min: curve.first().map_or(0.0, |c| c.0),
+        lambda_max: curve.last().map_or(0.0, |c| c.0),
+        loo_curve: curve.clone(),
+    }
+}
+
+/// The data-space change of one year along the age direction: the instance of the
+/// minimal-norm coefficient step `ω / ‖ω‖²` (thesis eq 3.6) minus the mean.
+pub fn age_direction_in_data_space(model: &LinearModel, direction: &AgeDirection) -> Vec<f64> {
+    let norm2: f64 = direction.omega.iter().map(|&w| (w as f64).powi(2)).sum();
+    let dim = model.dim as usize;
+    let mut out = vec![0.0f64; dim];
+    if norm2 <= 0.0 {
+        return out;
+    }
+    for (i, (&w, &s)) in direction.omega.iter().zip(&model.std_dev).enumerate() {
+        let weight = w as f64 / norm2 * s as f64;
+        for (o, &u) in out.iter_mut().zip(&model.components[i * dim..(i + 1) * dim]) {
+            *o += weight * u as f64;
+        }
+    }
+    out
+}
+
+/// Which texels of a `size × size` texture the UV layout covers.
+pub fn uv_coverage(mesh: &faceage_formats::model::ReferenceMesh, size: u32) -> Vec<u8> {
+    rasterize_uv(&mesh.uvs, &mesh.uv_triangles, size, size).triangle.iter().map(|&t| u8::from(t != NO_TRIANGLE)).collect()
+}
+
+fn cosine(a: &[f64], b: &[f64]) -> f64 {
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if na == 0.0 || nb == 0.0 {
+        0.0
+    } else {
+        dot / (na * nb)
+    }
+}
+
+/// Compares the recovered age directions with the generator's.
+fn check_truth(
+    truth: &PhantomTruth,
+    reference: &[[f32; 3]],
+    fit: Option<&[u32]>,
+    shape: &LinearModel,
+    shape_direction: &AgeDirection,
+    texture: Option<(u32, &LinearModel, &AgeDirection)>,
+    mesh: &faceage_formats::model::ReferenceMesh,
+) -> Result<TruthCheck, BuildError> {
+    if truth.age_shape_per_year.len() != shape.dim as usize {
+        return Err(BuildError::Invalid(format!(
+            "truth file: age_shape_per_year has {} values, the model's shape has {}",
+            truth.age_shape_per_year.len(),
+            shape.dim
+        )));
+    }
+    // Alignment absorbs the rigid part of any displacement; compare what is left.
+    let true_shape: Vec<f64> =
+        remove_rigid_component(&truth.age_shape_per_year, reference, fit, false)?.iter().map(|&v| v as f64).collect();
+    let recovered = age_direction_in_data_space(shape, shape_direction);
+    let nv = reference.len() as f64;
+    let rms = |v: &mut dyn Iterator<Item = f64>| (v.map(|x| x * x).sum::<f64>() / nv).sqrt();
+    let shape_per_year_rms_error = rms(&mut recovered.iter().zip(&true_shape).map(|(a, b)| a - b));
+    let shape_per_year_rms_true = rms(&mut true_shape.iter().copied());
+
+    let age_texture_cosine = match texture {
+        None => None,
+        Some((size, model, direction)) => {
+            let expected = (truth.texture_width * truth.texture_height * 3) as usize;
+            if truth.age_texture_per_year.len() != expected {
+                return Err(BuildError::Invalid(format!(
+                    "truth file: age_texture_per_year has {} values, expected {}×{}×3",
+                    truth.age_texture_per_year.len(),
+                    truth.texture_width,
+                    truth.texture_height
+                )));
+            }
+            let true_image = LinearImage {
+                width: truth.texture_width,
+                height: truth.texture_height,
+                pixels: truth.age_texture_per_year.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            }
+            .resized(size, size);
+            let coverage = uv_coverage(mesh, size);
+            let recovered = age_direction_in_data_space(model, direction);
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            for (t, &covered) in coverage.iter().enumerate() {
+                if covered == 1 {
+                    for k in 0..3 {
+                        a.push(recovered[3 * t + k]);
+                        b.push(true_image.pixels[t][k] as f64);
+                    }
+                }
+            }
+            Some(cosine(&a, &b))
+        }
+    };
+    Ok(TruthCheck {
+        age_shape_cosine: cosine(&recovered, &true_shape),
+        age_texture_cosine,
+        shape_per_year_rms_error,
+        shape_per_year_rms_true,
+    })
 }

@@ -48,6 +48,44 @@ impl LinearImage {
     }
 }
 
+impl LinearImage {
+    /// Resamples to `width × height`: an area average when shrinking (each output pixel
+    /// is the mean of the source pixels whose centres fall in its footprint, so no
+    /// detail aliases into the texture model), bilinear when enlarging.
+    pub fn resized(&self, width: u32, height: u32) -> LinearImage {
+        if width == self.width && height == self.height {
+            return self.clone();
+        }
+        let sx = self.width as f32 / width as f32;
+        let sy = self.height as f32 / height as f32;
+        let mut pixels = Vec::with_capacity(width as usize * height as usize);
+        for y in 0..height {
+            for x in 0..width {
+                if sx <= 1.0 || sy <= 1.0 {
+                    pixels.push(self.sample_bilinear((x as f32 + 0.5) * sx, (y as f32 + 0.5) * sy));
+                    continue;
+                }
+                let x0 = ((x as f32 * sx).round() as u32).min(self.width - 1);
+                let x1 = (((x + 1) as f32 * sx).round() as u32).clamp(x0 + 1, self.width);
+                let y0 = ((y as f32 * sy).round() as u32).min(self.height - 1);
+                let y1 = (((y + 1) as f32 * sy).round() as u32).clamp(y0 + 1, self.height);
+                let mut sum = [0.0f64; 3];
+                for yy in y0..y1 {
+                    for xx in x0..x1 {
+                        let p = self.get(xx, yy);
+                        for k in 0..3 {
+                            sum[k] += p[k] as f64;
+                        }
+                    }
+                }
+                let n = ((x1 - x0) * (y1 - y0)) as f64;
+                pixels.push(sum.map(|v| (v / n) as f32));
+            }
+        }
+        LinearImage { width, height, pixels }
+    }
+}
+
 /// sRGB transfer function, decoding: encoded value in [0, 1] → linear.
 #[inline]
 pub fn srgb_to_linear(v: f32) -> f32 {

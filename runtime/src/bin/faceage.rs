@@ -1,1 +1,145 @@
-fn main() {}
+//! `faceage`: age or rejuvenate the face in a portrait photo with a faceage model.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+use faceage::{contact_sheet, load_model, read_photo, write_png, AgeError, AgeOptions, Ager};
+use faceage_formats::container::{inspect, write_atomically};
+use faceage_formats::landmarks::{check_inside, read_pts};
+
+#[derive(Parser)]
+#[command(name = "faceage", version, about = "Age or rejuvenate the face in a portrait photo")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render the photo at one or more target ages.
+    Age(AgeArgs),
+    /// Print the header and sections of a model file.
+    Inspect {
+        /// The model file.
+        model: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
+struct AgeArgs {
+    /// The model file (from `faceage-build build`).
+    #[arg(long)]
+    model: PathBuf,
+    /// The portrait photo (PNG or JPEG, sRGB).
+    #[arg(long)]
+    image: PathBuf,
+    /// The photo's 68 iBUG landmarks (.pts, pixels).
+    #[arg(long)]
+    landmarks: PathBuf,
+    /// The person's age in the photo, years.
+    #[arg(long)]
+    age: f32,
+    /// Target ages, comma separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    to: Vec<f32>,
+    /// Output folder: one PNG per target age, contact_sheet.png, series.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Do not change the shading.
+    #[arg(long)]
+    no_shading: bool,
+    /// Do not change the skin colour.
+    #[arg(long)]
+    no_colour: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Age(args) => age(args),
+        Command::Inspect { model } => inspect(model).map(|s| println!("{s:#?}")).map_err(AgeError::from),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("faceage: error: {err}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn age(args: &AgeArgs) -> Result<(), AgeError> {
+    let started = Instant::now();
+    for &a in std::iter::once(&args.age).chain(&args.to) {
+        if !(a.is_finite() && faceage::AGE_RANGE.contains(&a)) {
+            return Err(AgeError::AgeOutOfRange { age: a });
+        }
+    }
+    let model = load_model(&args.model)?;
+    let photo = read_photo(&args.image)?;
+    let landmarks = read_pts(&args.landmarks)?;
+    check_inside(&landmarks, photo.width, photo.height, &args.landmarks)?;
+    let options = AgeOptions { shading: !args.no_shading, colour: !args.no_colour, ..AgeOptions::default() };
+    let original = photo.clone();
+    let ager = Ager::new(&model, photo, &landmarks, args.age, options)?;
+    eprintln!(
+        "faceage: fitted {} landmarks, rms {:.2} px, in {:.2} s",
+        landmarks.len(),
+        ager.fit().rms_px,
+        ager.fit_seconds
+    );
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
+    let mut series = Vec::new();
+    let mut report = Vec::new();
+    for &target in &args.to {
+        let aged = ager.age_to(target)?;
+        let path = args.out.join(format!("age_{:03}.png", target.round() as i32));
+        write_png(&path, &aged.image)?;
+        eprintln!(
+            "faceage: {} → {}: max warp {:.1} px, Laplace {} cycles {:.3} s, wrote {}",
+            args.age,
+            target,
+            aged.stats.max_displacement_px,
+            aged.stats.laplace.cycles,
+            aged.stats.laplace.seconds,
+            path.display()
+        );
+        report.push(serde_json::json!({
+            "target_age": target,
+            "file": path.file_name().map(|f| f.to_string_lossy().to_string()),
+            "max_displacement_px": aged.stats.max_displacement_px,
+            "laplace_cycles": aged.stats.laplace.cycles,
+            "laplace_seconds": aged.stats.laplace.seconds,
+            "laplace_relative_residual": aged.stats.laplace.relative_residual,
+            "render_seconds": aged.stats.render_seconds,
+            "warp_seconds": aged.stats.warp_seconds,
+            "shading_seconds": aged.stats.shading_seconds,
+        }));
+        series.push(aged);
+    }
+    let mut cells = vec![(args.age, &original)];
+    cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
+    write_png(&args.out.join("contact_sheet.png"), &contact_sheet(&cells, 384))?;
+    let summary = serde_json::json!({
+        "model": args.model,
+        "image": args.image,
+        "age": args.age,
+        "fit_rms_px": ager.fit().rms_px,
+        "fit_seconds": ager.fit_seconds,
+        "predicted_age": ager.predicted_age(),
+        "series": report,
+        "total_seconds": started.elapsed().as_secs_f64(),
+    });
+    write_json(&args.out.join("series.json"), &summary)?;
+    eprintln!("faceage: done in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), AgeError> {
+    let bytes = serde_json::to_vec_pretty(value).map_err(|e| AgeError::Invalid(e.to_string()))?;
+    write_atomically(path, |w| std::io::Write::write_all(w, &bytes))
+        .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
+}

@@ -1,0 +1,354 @@
+//! Ageing a photo (thesis §3.3): fit the model once, then for each target age move the
+//! fitted face along the age direction, turn the 3D deformation into a 2D warp field,
+//! extend it over the whole photo (Laplace, eq 3.7), warp the photo, and apply the
+//! change of shading and of skin colour on the face.
+//!
+//! Image formation is `photo = albedo · shading` in linear colour, so the aged pixel is
+//! `warped · shading_new / shading_old + Δalbedo · shading_new`: the photo keeps its own
+//! albedo and detail, only what the model predicts to change is changed.
+
+use std::time::Instant;
+
+use faceage_formats::image::LinearImage;
+use faceage_formats::model::{Model, TextureModel};
+use rayon::prelude::*;
+
+use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
+use crate::model_space::{age_step, instance, positions, predicted_age};
+use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
+use crate::shading::estimate_light;
+use crate::warp::{extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
+use crate::AgeError;
+
+/// Ages outside this range are refused.
+pub const AGE_RANGE: std::ops::RangeInclusive<f32> = 0.0..=120.0;
+
+/// How to age.
+#[derive(Clone, Debug)]
+pub struct AgeOptions {
+    pub fit: FitOptions,
+    pub laplace: LaplaceOptions,
+    /// Apply the change of shading caused by the change of shape.
+    pub shading: bool,
+    /// Apply the model's change of skin colour (needs a texture age direction).
+    pub colour: bool,
+    /// Width in pixels of the soft edge where the face's shading and colour change fade out.
+    pub feather_px: u32,
+}
+
+impl Default for AgeOptions {
+    fn default() -> Self {
+        Self { fit: FitOptions::default(), laplace: LaplaceOptions::default(), shading: true, colour: true, feather_px: 6 }
+    }
+}
+
+/// One photo of the series.
+#[derive(Clone, Debug)]
+pub struct AgedPhoto {
+    pub target_age: f32,
+    pub image: LinearImage,
+    pub stats: AgeStats,
+}
+
+/// What one age step did and how long it took.
+#[derive(Clone, Debug)]
+pub struct AgeStats {
+    /// Largest displacement of the rendered warp field, pixels.
+    pub max_displacement_px: f32,
+    pub laplace: SolveStats,
+    pub render_seconds: f64,
+    pub warp_seconds: f64,
+    pub shading_seconds: f64,
+}
+
+/// A photo with the model fitted to it, ready to be aged to any number of target ages.
+pub struct Ager<'m> {
+    model: &'m Model,
+    photo: LinearImage,
+    fit: LandmarkFit,
+    current_age: f32,
+    coefficients: Vec<f32>,
+    screen: Vec<[f32; 3]>,
+    normals: Vec<[f32; 3]>,
+    raster: Raster,
+    light: ShLight,
+    options: AgeOptions,
+    /// Seconds the fit took.
+    pub fit_seconds: f64,
+}
+
+impl<'m> Ager<'m> {
+    /// Fits `model` to `photo` from its 68 landmarks (pixels, iBUG order); `current_age`
+    /// is the person's age in the photo.
+    pub fn new(
+        model: &'m Model,
+        photo: LinearImage,
+        landmarks: &[[f32; 2]],
+        current_age: f32,
+        options: AgeOptions,
+    ) -> Result<Self, AgeError> {
+        check_age(current_age)?;
+        if model.age.is_none() {
+            return Err(AgeError::ModelLacks { what: "age direction" });
+        }
+        let clock = Instant::now();
+        let fit = fit_landmarks(model, landmarks, photo.width, photo.height, &options.fit)?;
+        let mut coefficients = fit.shape_coefficients.clone();
+        coefficients.resize(model.shape.std_dev.len(), 0.0);
+        let shape = positions(&instance(&model.shape, &coefficients));
+        let screen = fit.camera.project_all(&shape);
+        let normals = vertex_normals(&shape, &model.mesh.triangles);
+        let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
+        let light = if options.shading { fit_light(model, &photo, &raster, &normals)? } else { ShLight::ambient([1.0; 3]) };
+        let fit_seconds = clock.elapsed().as_secs_f64();
+        Ok(Self { model, photo, fit, current_age, coefficients, screen, normals, raster, light, options, fit_seconds })
+    }
+
+    /// The landmark fit (camera, shape coefficients, residual).
+    pub fn fit(&self) -> &LandmarkFit {
+        &self.fit
+    }
+
+    /// The age the shape model predicts for the fitted face (not used for ageing:
+    /// the given age is; this is a plausibility check).
+    pub fn predicted_age(&self) -> Option<f32> {
+        self.model.age.as_ref().map(|a| predicted_age(&a.shape, &self.coefficients))
+    }
+
+    /// The estimated light (linear RGB SH coefficients, model frame).
+    pub fn light(&self) -> &ShLight {
+        &self.light
+    }
+
+    /// Renders the photo at `target_age`.
+    pub fn age_to(&self, target_age: f32) -> Result<AgedPhoto, AgeError> {
+        check_age(target_age)?;
+        let years = target_age - self.current_age;
+        let age = self.model.age.as_ref().ok_or(AgeError::ModelLacks { what: "age direction" })?;
+        let (w, h) = (self.photo.width, self.photo.height);
+        let triangles = &self.model.mesh.triangles;
+
+        let clock = Instant::now();
+        let step = age_step(&age.shape, years);
+        let aged_coefficients: Vec<f32> = self.coefficients.iter().zip(&step).map(|(c, s)| c + s).collect();
+        let aged_shape = positions(&instance(&self.model.shape, &aged_coefficients));
+        let aged_screen = self.fit.camera.project_all(&aged_shape);
+        let aged_normals = vertex_normals(&aged_shape, triangles);
+        let (field, known) = rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen);
+        let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
+        let render_seconds = clock.elapsed().as_secs_f64();
+
+        let clock = Instant::now();
+        let (extended, laplace) = extend_warp_field(&field, &known, &self.options.laplace)?;
+        let mut image = warp_image(&self.photo, &extended)?;
+        let warp_seconds = clock.elapsed().as_secs_f64();
+
+        let clock = Instant::now();
+        let colour_change = match (&self.model.texture, &age.texture) {
+            (Some(texture), Some(direction)) if self.options.colour => {
+                let step = age_step(direction, years);
+                Some(albedo_change(texture, &step))
+            }
+            _ => None,
+        };
+        if self.options.shading || colour_change.is_some() {
+            let aged_raster = rasterize(&aged_screen, triangles, w, h, true);
+            let weight = feather(&aged_raster, self.options.feather_px);
+            let model = self.model;
+            let light = &self.light;
+            let normals = &self.normals;
+            let shading = self.options.shading;
+            image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
+                let t = aged_raster.triangle[i];
+                if t == NO_TRIANGLE || weight[i] <= 0.0 {
+                    return;
+                }
+                let n_new = unit_or_facing(aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]));
+                let s_new = light.shade(n_new);
+                let mut out = *pixel;
+                if shading {
+                    let n_old = unit_or_facing(aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]));
+                    let s_old = light.shade(n_old);
+                    for k in 0..3 {
+                        out[k] *= shading_ratio(s_new[k], s_old[k]);
+                    }
+                }
+                if let Some((image, texture)) = colour_change.as_ref().zip(model.texture.as_ref()) {
+                    if let Some(uv) = uv_at(model, &aged_raster, i) {
+                        let d = image.sample_bilinear(uv[0] * texture.width as f32, uv[1] * texture.height as f32);
+                        for k in 0..3 {
+                            out[k] += d[k] * s_new[k].max(0.0);
+                        }
+                    }
+                }
+                for k in 0..3 {
+                    pixel[k] = (pixel[k] + weight[i] * (out[k] - pixel[k])).max(0.0);
+                }
+            });
+        }
+        let shading_seconds = clock.elapsed().as_secs_f64();
+        Ok(AgedPhoto {
+            target_age,
+            image,
+            stats: AgeStats { max_displacement_px, laplace, render_seconds, warp_seconds, shading_seconds },
+        })
+    }
+}
+
+fn check_age(age: f32) -> Result<(), AgeError> {
+    if age.is_finite() && AGE_RANGE.contains(&age) {
+        Ok(())
+    } else {
+        Err(AgeError::AgeOutOfRange { age })
+    }
+}
+
+/// The rendered 2D displacement of every pixel the fitted face covers: where the
+/// surface point seen there lands after ageing (same camera), minus where it is now.
+fn rendered_displacement(
+    raster: &Raster,
+    triangles: &[[u32; 3]],
+    screen: &[[f32; 3]],
+    aged_screen: &[[f32; 3]],
+) -> (DisplacementField, Vec<bool>) {
+    let motion: Vec<[f32; 2]> =
+        screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
+    let mut field = DisplacementField::zeros(raster.width, raster.height);
+    let mut known = vec![false; field.len()];
+    for i in 0..field.len() {
+        if let Some([dx, dy]) = raster.interpolate(i, triangles, &motion) {
+            field.dx[i] = dx;
+            field.dy[i] = dy;
+            known[i] = true;
+        }
+    }
+    // The image border is the Laplace boundary (zero): a face touching it is clipped.
+    let (w, h) = (raster.width as usize, raster.height as usize);
+    for y in 0..h {
+        for x in 0..w {
+            if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+                let i = y * w + x;
+                known[i] = false;
+                field.dx[i] = 0.0;
+                field.dy[i] = 0.0;
+            }
+        }
+    }
+    (field, known)
+}
+
+/// The texture model's change of albedo for an age coefficient step, as a UV image.
+fn albedo_change(texture: &TextureModel, step: &[f32]) -> LinearImage {
+    let delta = instance(&texture.linear, step);
+    let pixels = delta.chunks_exact(3).zip(texture.linear.mean.chunks_exact(3)).map(|(d, m)| {
+        [d[0] - m[0], d[1] - m[1], d[2] - m[2]]
+    });
+    LinearImage { width: texture.width, height: texture.height, pixels: pixels.collect() }
+}
+
+/// Texture coordinates of the surface seen at pixel `i`.
+fn uv_at(model: &Model, raster: &Raster, i: usize) -> Option<[f32; 2]> {
+    let t = raster.triangle[i];
+    if t == NO_TRIANGLE {
+        return None;
+    }
+    let corners = model.mesh.uv_triangles.get(t as usize)?;
+    let w = raster.bary[i];
+    let mut uv = [0.0f32; 2];
+    for (c, wc) in corners.iter().zip(w) {
+        let p = model.mesh.uvs.get(*c as usize)?;
+        uv[0] += wc * p[0];
+        uv[1] += wc * p[1];
+    }
+    Some(uv)
+}
+
+/// Estimates the light from the face pixels, with the model's mean albedo when it has
+/// a texture model (otherwise albedo 1: the light then carries the skin colour, which
+/// is all the shading ratio needs).
+fn fit_light(model: &Model, photo: &LinearImage, raster: &Raster, normals: &[[f32; 3]]) -> Result<ShLight, AgeError> {
+    let triangles = &model.mesh.triangles;
+    let mean_texture = model.texture.as_ref().map(|t| LinearImage {
+        width: t.width,
+        height: t.height,
+        pixels: t.linear.mean.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+    });
+    let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
+    // About 20k samples are plenty for 27 unknowns.
+    let stride = (covered.len() / 20_000).max(1);
+    let mut samples = Vec::with_capacity(covered.len() / stride + 1);
+    for &i in covered.iter().step_by(stride) {
+        let Some(n) = raster.interpolate(i, triangles, normals) else { continue };
+        let albedo = match (&mean_texture, uv_at(model, raster, i)) {
+            (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
+            _ => [1.0; 3],
+        };
+        samples.push((unit_or_facing(n), albedo, photo.pixels[i]));
+    }
+    if samples.len() < 27 {
+        return Err(AgeError::Fit(format!(
+            "the fitted face covers only {} pixels of the photo; too few to estimate the light",
+            samples.len()
+        )));
+    }
+    estimate_light(&samples, 1e-3)
+}
+
+/// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
+fn shading_ratio(new: f32, old: f32) -> f32 {
+    if old <= 1e-4 {
+        1.0
+    } else {
+        (new.max(0.0) / old).clamp(0.5, 2.0)
+    }
+}
+
+/// Per pixel, 1 deep inside the rendered face, falling to 0 at its silhouette over
+/// `width` pixels (distance by repeated erosion, cheap and exact enough at this scale).
+fn feather(raster: &Raster, width: u32) -> Vec<f32> {
+    let (w, h) = (raster.width as usize, raster.height as usize);
+    let mut inside: Vec<bool> = (0..w * h).map(|i| raster.covered(i)).collect();
+    let mut weight: Vec<f32> = inside.iter().map(|&c| if c { 1.0 } else { 0.0 }).collect();
+    if width == 0 {
+        return weight;
+    }
+    let mut distance = vec![width; w * h];
+    for step in 0..width {
+        let eroded: Vec<bool> = (0..w * h)
+            .into_par_iter()
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                inside[i]
+                    && x > 0
+                    && y > 0
+                    && x + 1 < w
+                    && y + 1 < h
+                    && inside[i - 1]
+                    && inside[i + 1]
+                    && inside[i - w]
+                    && inside[i + w]
+            })
+            .collect();
+        for i in 0..w * h {
+            if inside[i] && !eroded[i] {
+                distance[i] = step;
+            }
+        }
+        inside = eroded;
+    }
+    for (wt, &d) in weight.iter_mut().zip(&distance) {
+        if *wt > 0.0 {
+            *wt = (d as f32 + 1.0) / (width as f32 + 1.0);
+        }
+    }
+    weight
+}
+
+fn unit_or_facing(v: [f32; 3]) -> [f32; 3] {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if n > 0.0 {
+        [v[0] / n, v[1] / n, v[2] / n]
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}

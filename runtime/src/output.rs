@@ -1,0 +1,162 @@
+//! The edges of the pipeline: photos in (sRGB → linear), PNGs out (linear → sRGB,
+//! written atomically) and the contact sheet of an age series.
+
+use std::path::Path;
+
+use faceage_formats::container::write_atomically;
+use faceage_formats::image::{linear_to_srgb, srgb_to_linear, LinearImage};
+
+use crate::AgeError;
+
+/// Reads a photo (PNG, JPEG or GIF; 8 or 16 bit) into linear RGB.
+pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
+    let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
+    let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
+    let decoded = image::load_from_memory(&bytes).map_err(|e| photo_error(e.to_string()))?;
+    let rgb = decoded.to_rgb32f();
+    if rgb.width() == 0 || rgb.height() == 0 {
+        return Err(photo_error("the image is empty".into()));
+    }
+    // to_rgb32f only rescales the stored (sRGB-encoded) values to [0, 1].
+    let pixels = rgb.pixels().map(|p| p.0.map(srgb_to_linear)).collect();
+    Ok(LinearImage { width: rgb.width(), height: rgb.height(), pixels })
+}
+
+/// Encodes a linear image as an 8-bit sRGB PNG in memory.
+pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
+    let mut bytes = Vec::with_capacity(image.pixels.len() * 3);
+    for p in &image.pixels {
+        for &v in p {
+            bytes.push((linear_to_srgb(v) * 255.0 + 0.5) as u8);
+        }
+    }
+    let buffer = image::RgbImage::from_raw(image.width, image.height, bytes)
+        .ok_or_else(|| AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height)))?;
+    let mut out = std::io::Cursor::new(Vec::new());
+    buffer
+        .write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| AgeError::Invalid(format!("cannot encode PNG: {e}")))?;
+    Ok(out.into_inner())
+}
+
+/// Writes `image` as an sRGB PNG; the file appears complete or not at all.
+pub fn write_png(path: &Path, image: &LinearImage) -> Result<(), AgeError> {
+    let png = encode_png(image)?;
+    write_atomically(path, |w| std::io::Write::write_all(w, &png))
+        .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// The series side by side, each scaled to `cell_height` pixels high, with its age
+/// printed underneath.
+pub fn contact_sheet(images: &[(f32, &LinearImage)], cell_height: u32) -> LinearImage {
+    const LABEL_HEIGHT: u32 = 28;
+    const GAP: u32 = 8;
+    let cells: Vec<(f32, LinearImage)> = images
+        .iter()
+        .map(|(age, img)| {
+            let width = ((img.width as f32 * cell_height as f32 / img.height.max(1) as f32).round() as u32).max(1);
+            (*age, img.resized(width, cell_height))
+        })
+        .collect();
+    let width = cells.iter().map(|(_, c)| c.width + GAP).sum::<u32>() + GAP;
+    let height = cell_height + LABEL_HEIGHT + 2 * GAP;
+    let mut sheet = LinearImage::filled(width.max(1), height, [1.0; 3]);
+    let mut x0 = GAP;
+    for (age, cell) in &cells {
+        for y in 0..cell.height {
+            for x in 0..cell.width {
+                sheet.set(x0 + x, GAP + y, cell.get(x, y));
+            }
+        }
+        let label = format!("{}", age.round() as i32);
+        let scale = 3;
+        let text_width = label.len() as u32 * 6 * scale;
+        let tx = x0 + cell.width.saturating_sub(text_width) / 2;
+        draw_text(&mut sheet, &label, tx, GAP + cell_height + 4, scale);
+        x0 += cell.width + GAP;
+    }
+    sheet
+}
+
+/// 5×7 bitmaps of the digits and '-', one row per byte, bit 4 = leftmost column.
+const DIGITS: [[u8; 7]; 11] = [
+    [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
+    [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
+    [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
+    [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
+    [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
+    [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
+    [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
+    [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
+    [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
+    [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
+    [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00],
+];
+
+fn draw_text(image: &mut LinearImage, text: &str, x0: u32, y0: u32, scale: u32) {
+    for (i, ch) in text.chars().enumerate() {
+        let glyph = match ch {
+            '0'..='9' => DIGITS[ch as usize - '0' as usize],
+            '-' => DIGITS[10],
+            _ => continue,
+        };
+        let gx = x0 + i as u32 * 6 * scale;
+        for (row, bits) in glyph.iter().enumerate() {
+            for col in 0..5u32 {
+                if bits & (0x10 >> col) == 0 {
+                    continue;
+                }
+                for dy in 0..scale {
+                    for dx in 0..scale {
+                        let (x, y) = (gx + col * scale + dx, y0 + row as u32 * scale + dy);
+                        if x < image.width && y < image.height {
+                            image.set(x, y, [0.0; 3]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_round_trip_keeps_linear_values_within_quantisation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.png");
+        let mut img = LinearImage::filled(4, 3, [0.0; 3]);
+        img.set(1, 2, [0.2, 0.5, 0.9]);
+        write_png(&path, &img).unwrap();
+        let back = read_photo(&path).unwrap();
+        assert_eq!((back.width, back.height), (4, 3));
+        for k in 0..3 {
+            let (a, b) = (back.get(1, 2)[k], img.get(1, 2)[k]);
+            assert!((a - b).abs() < 0.01, "{a} vs {b}");
+        }
+        // No temporary file is left next to the output.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn unreadable_photo_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("broken.png");
+        std::fs::write(&path, b"not an image").unwrap();
+        let err = read_photo(&path).unwrap_err().to_string();
+        assert!(err.contains("broken.png"), "{err}");
+    }
+
+    #[test]
+    fn contact_sheet_holds_every_cell_and_its_label() {
+        let a = LinearImage::filled(10, 20, [0.5; 3]);
+        let sheet = contact_sheet(&[(30.0, &a), (70.0, &a)], 40);
+        assert_eq!(sheet.height, 40 + 28 + 16);
+        assert_eq!(sheet.width, 8 + 2 * (20 + 8));
+        // Label pixels are black somewhere under the first cell.
+        let dark = (40 + 8..sheet.height).flat_map(|y| (0..28).map(move |x| (x, y))).any(|(x, y)| sheet.get(x, y)[0] == 0.0);
+        assert!(dark);
+    }
+}

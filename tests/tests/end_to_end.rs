@@ -1,0 +1,193 @@
+//! Phantom population → builder → runtime, checked against the generator's ground truth.
+//!
+//! One small population (100 scans, 64² textures) is generated once per test binary
+//! and shared; the full-size runs are in scripts/demo.sh and the benchmarks.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use faceage::model_space::{age_step, instance, positions, project};
+use faceage::{AgeOptions, Ager};
+use faceage_builder::build::{build_model, BuildOptions, BuildReport};
+use faceage_builder::phantom::population::{generate, Generator, PhantomArgs};
+use faceage_formats::container::{load_model, save_model};
+use faceage_formats::model::Model;
+use faceage_formats::scan::open_scan_folder;
+
+const SEED: u64 = 7;
+const COUNT: usize = 100;
+const TEXTURE: u32 = 64;
+const AO_RAYS: usize = 16;
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    model: Model,
+    report: BuildReport,
+}
+
+fn small_args(out: PathBuf, count: usize, seed: u64, portrait: u32) -> PhantomArgs {
+    PhantomArgs { texture_size: TEXTURE, ao_rays: AO_RAYS, portrait_size: portrait, ..PhantomArgs::new(out, count, seed) }
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("temporary folder");
+        let root = dir.path().join("phantom");
+        generate(&small_args(root.clone(), COUNT, SEED, 384)).expect("phantom generation");
+        let folder = open_scan_folder(&root).expect("the phantom folder opens");
+        let options = BuildOptions { texture_size: Some(TEXTURE), ..BuildOptions::default() };
+        let (model, report) = build_model(&folder, &options).expect("build");
+        Fixture { _dir: dir, root, model, report }
+    })
+}
+
+#[test]
+fn recovered_age_directions_match_the_truth() {
+    let f = fixture();
+    let truth = f.report.truth.as_ref().expect("the phantom folder has a truth file");
+    eprintln!(
+        "shape cosine {:.4}, texture cosine {:?}, shape LOO MAE {:.2} y, texture LOO MAE {:?}",
+        truth.age_shape_cosine,
+        truth.age_texture_cosine,
+        f.report.age.shape.loo_mae_years,
+        f.report.age.texture.as_ref().map(|t| t.loo_mae_years)
+    );
+    assert!(truth.age_shape_cosine >= 0.95, "shape age direction cosine {}", truth.age_shape_cosine);
+    let texture_cosine = truth.age_texture_cosine.expect("texture truth");
+    assert!(texture_cosine >= 0.95, "texture age direction cosine {texture_cosine}");
+    assert!(f.report.age.shape.lambda_inside_range, "shape λ {} at the end of the sweep", f.report.age.shape.lambda);
+    let texture = f.report.age.texture.as_ref().expect("texture regression");
+    assert!(texture.lambda_inside_range, "texture λ {} at the end of the sweep", texture.lambda);
+    // The recorded age differs from the biological one by N(0, 4 y): the LOO error
+    // cannot be far below that, and a working regression is not far above it.
+    assert!(f.report.age.shape.loo_mae_years > 1.0 && f.report.age.shape.loo_mae_years < 8.0);
+}
+
+#[test]
+fn model_file_round_trip_of_a_built_model() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.fam");
+    save_model(&f.model, &path).unwrap();
+    assert_eq!(load_model(&path).unwrap(), f.model);
+}
+
+/// Ageing a held-out subject by +30 years in model space reproduces the generator's
+/// own +30-year shape.
+#[test]
+fn thirty_years_in_model_space_match_the_generator() {
+    let f = fixture();
+    let generator = Generator::new(SEED, TEXTURE, 20, AO_RAYS).unwrap();
+    let age = f.model.age.as_ref().unwrap();
+    let mut worst: f64 = 0.0;
+    for (k, start) in [25.0f32, 40.0, 50.0].into_iter().enumerate() {
+        let index = 1_000_000 + k as u64;
+        let young = generator.subject(index, Some(start));
+        let old = generator.subject(index, Some(start + 30.0));
+        let flat: Vec<f32> = young.positions.iter().flatten().copied().collect();
+        let c = project(&f.model.shape, &flat);
+        let step = age_step(&age.shape, 30.0);
+        let aged: Vec<f32> = c.iter().zip(&step).map(|(a, b)| a + b).collect();
+        let predicted = positions(&instance(&f.model.shape, &aged));
+        let rms = |a: &[[f32; 3]], b: &[[f32; 3]]| {
+            let s: f64 = a.iter().zip(b).map(|(p, q)| (0..3).map(|i| ((p[i] - q[i]) as f64).powi(2)).sum::<f64>()).sum();
+            (s / a.len() as f64).sqrt()
+        };
+        let error = rms(&predicted, &old.positions);
+        let change = rms(&young.positions, &old.positions);
+        eprintln!("start {start}: +30 y RMS error {error:.4} cm, true change RMS {change:.4} cm");
+        worst = worst.max(error / change);
+    }
+    // Bound: 25% of the true 30-year change (the recorded ages are noisy by 4 years,
+    // which biases the step by about var(noise)/var(age) ≈ 5%, plus ridge shrinkage).
+    assert!(worst < 0.25, "+30-year model-space ageing is off by {:.1}% of the true change", 100.0 * worst);
+}
+
+fn demo_files(root: &Path) -> (PathBuf, PathBuf, f32) {
+    let demo = root.join("demo");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(demo.join("portrait.json")).unwrap()).unwrap();
+    (demo.join("portrait.png"), demo.join("portrait.pts"), meta["age"].as_f64().unwrap() as f32)
+}
+
+#[test]
+fn the_demo_portrait_ages_and_the_current_age_is_the_identity() {
+    let f = fixture();
+    let (image, pts, current) = demo_files(&f.root);
+    let photo = faceage::read_photo(&image).unwrap();
+    let landmarks = faceage::read_pts(&pts).unwrap();
+    let ager = Ager::new(&f.model, photo.clone(), &landmarks, current, AgeOptions::default()).unwrap();
+    assert!(ager.fit().rms_px < 0.01 * photo.width as f32, "landmark fit rms {} px", ager.fit().rms_px);
+
+    let same = ager.age_to(current).unwrap();
+    let max_same = same
+        .image
+        .pixels
+        .iter()
+        .zip(&photo.pixels)
+        .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
+    assert!(max_same < 1e-3, "ageing to the current age changed a pixel by {max_same}");
+
+    let older = ager.age_to(current + 40.0).unwrap();
+    assert!(older.stats.max_displacement_px > 0.5, "40 years moved the face only {} px", older.stats.max_displacement_px);
+    let changed = older
+        .image
+        .pixels
+        .iter()
+        .zip(&photo.pixels)
+        .filter(|(a, b)| (0..3).any(|k| (a[k] - b[k]).abs() > 0.01))
+        .count();
+    assert!(changed > 100, "only {changed} pixels changed");
+    // The image border is the Laplace boundary: it must not move.
+    let w = photo.width;
+    for x in 0..w {
+        assert_eq!(older.image.get(x, 0), photo.get(x, 0));
+    }
+}
+
+#[test]
+fn ages_outside_0_to_120_are_refused() {
+    let f = fixture();
+    let (image, pts, current) = demo_files(&f.root);
+    let photo = faceage::read_photo(&image).unwrap();
+    let landmarks = faceage::read_pts(&pts).unwrap();
+    let ager = Ager::new(&f.model, photo, &landmarks, current, AgeOptions::default()).unwrap();
+    for bad in [-1.0f32, 121.0, f32::NAN] {
+        let err = ager.age_to(bad).unwrap_err().to_string();
+        assert!(err.contains("outside 0–120"), "{err}");
+    }
+}
+
+fn files_under(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.push((path.strip_prefix(root).unwrap().to_path_buf(), std::fs::read(&path).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn the_same_seed_writes_the_same_bytes_and_another_seed_other_faces() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b, c) = (dir.path().join("a"), dir.path().join("b"), dir.path().join("c"));
+    generate(&small_args(a.clone(), 3, 11, 128)).unwrap();
+    generate(&small_args(b.clone(), 3, 11, 128)).unwrap();
+    generate(&small_args(c.clone(), 3, 12, 128)).unwrap();
+    let (fa, fb, fc) = (files_under(&a), files_under(&b), files_under(&c));
+    assert!(fa.len() > 10);
+    assert_eq!(fa, fb, "same seed, different files");
+    let mesh = |files: &[(PathBuf, Vec<u8>)]| files.iter().find(|(p, _)| p.ends_with("s0001.ply")).unwrap().1.clone();
+    assert_ne!(mesh(&fa), mesh(&fc), "another seed gave the same face");
+}
