@@ -9,7 +9,11 @@
 //! * [`warp_image`] resamples the photo ([`resample`]); see there for the sign
 //!   convention of a [`DisplacementField`].
 
-// (helper restores) mod laplace; mod resample; pub use ...
+mod laplace;
+mod resample;
+
+pub use laplace::{conjugate_gradient_baseline, extend_warp_field, relative_residual};
+pub use resample::warp_image;
 
 use thiserror::Error;
 
@@ -56,13 +60,7 @@ impl DisplacementField {
         let expected = self.len();
         for (what, found) in [("dx", self.dx.len()), ("dy", self.dy.len())] {
             if found != expected {
-                return Err(WarpError::SizeMismatch {
-                    what,
-                    expected,
-                    found,
-                    width: self.width,
-                    height: self.height,
-                });
+                return Err(WarpError::SizeMismatch { what, expected, found, width: self.width, height: self.height });
             }
         }
         Ok(())
@@ -101,9 +99,7 @@ pub struct SolveStats {
 /// Why a warp field could not be extended.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum WarpError {
-    #[error(
-        "{what} has {found} entries but the {width}×{height} pixel grid needs {expected}"
-    )]
+    #[error("{what} has {found} entries but the {width}×{height} pixel grid needs {expected}")]
     SizeMismatch { what: &'static str, expected: usize, found: usize, width: u32, height: u32 },
     #[error(
         "no pixel of the warp field is marked known: the rendered face does not cover \
@@ -117,4 +113,9 @@ pub enum WarpError {
          after {cycles} cycles, tolerance {tolerance:.3e}"
     )]
     NotConverged { cycles: u32, relative_residual: f32, tolerance: f32 },
+    #[error(
+        "the photo is {image_width}×{image_height} pixels but the warp field is \
+         {width}×{height}"
+    )]
+    ImageSizeMismatch { image_width: u32, image_height: u32, width: u32, height: u32 },
 }
