@@ -571,6 +571,21 @@ mod tests {
     }
 
     #[test]
+    fn fixed_focal_stays_at_the_guess() {
+        let model = synthetic(500, 5, 3);
+        // The true focal is the guess 1.5 · 800, so the fixed-focal fit is still exact.
+        let truth_cam = camera(25.0, 10.0, 50.0, 1200.0);
+        let truth_c = [0.4f32, -1.0, 0.8, 0.2, -0.5];
+        let observed = observe(&model, &truth_cam, &truth_c, 0.0, &mut Rng(1));
+        let options = FitOptions { fit_focal: false, regularisation: 1e-6, iterations: 30, ..FitOptions::default() };
+        let fit = fit_landmarks(&model, &observed, 800, 800, &options).unwrap();
+        assert_eq!(fit.camera.focal, 1200.0);
+        assert!(fit.rms_px < 0.01, "rms {}", fit.rms_px);
+        assert!(rotation_error_deg(&fit.camera.rotation, &truth_cam.rotation) < 0.05);
+        assert!((fit.camera.translation - truth_cam.translation).norm() < 0.05);
+    }
+
+    #[test]
     fn rejects_bad_input() {
         let mut model = synthetic(300, 2, 5);
         let observed = observe(&model, &camera(0.0, 0.0, 50.0, 1000.0), &[], 0.0, &mut Rng(2));
