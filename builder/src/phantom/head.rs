@@ -283,8 +283,8 @@ fn face_relief(x: f32, y: f32) -> f32 {
 
     // Eye sockets, eyeballs and lids.
     dz -= 1.15 * bump(xa, y, EYE_X, 0.15, 1.9, 1.3);
-    let rho2 = ((xa - EYE_X).powi(2) + (y - EYE_Y).powi(2)) / (1.45f32 * 1.45);
-    dz += 0.75 * (1.0 - rho2).max(0.0).powf(0.7);
+    let rho2 = ((xa - EYE_X).powi(2) + (y - EYE_Y).powi(2)) / (1.7f32 * 1.7);
+    dz += 0.6 * (1.0 - rho2).max(0.0).powf(1.2);
     let d = eye_opening_distance(x, y);
     let near_eye = bump(xa, y, EYE_X, EYE_Y, 2.2, 1.6);
     dz += 0.22 * smoothstep(-0.04, 0.12, d) * near_eye;

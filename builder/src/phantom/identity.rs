@@ -21,7 +21,7 @@ pub struct IdentityModes {
 /// RMS vertex displacement (cm) of mode `k` at coefficient 1: the spectrum decays so
 /// that the summed variation over many modes stays near 1 cm.
 fn mode_rms(k: usize) -> f64 {
-    0.45 / (1.0 + k as f64 / 3.0)
+    0.35 / (1.0 + k as f64 / 3.0)
 }
 
 /// `count` identity modes for `head`, deterministic per `seed`, orthogonal (in the
@@ -41,7 +41,7 @@ pub fn identity_modes(head: &ReferenceHead, count: usize, seed: u64, orthogonal_
             let mut rng = stream(seed, k as u64, purpose::IDENTITY_MODES);
             let mut mode = vec![0.0f64; 3 * n];
             // Smooth random field over the whole head: broad and finer wavelengths.
-            for (wavelength, amplitude) in [(12.0f32, 1.0f64), (5.0, 0.35)] {
+            for (wavelength, amplitude) in [(15.0f32, 0.8f64), (7.0, 0.15)] {
                 let fields: Vec<SmoothField> = (0..3).map(|_| SmoothField::random(&mut rng, wavelength, 24)).collect();
                 for (v, q) in p.iter().enumerate() {
                     for c in 0..3 {
@@ -51,7 +51,7 @@ pub fn identity_modes(head: &ReferenceHead, count: usize, seed: u64, orthogonal_
             }
             // Feature changes, each with its own normal weight.
             for f in &features {
-                let c = standard_normal(&mut rng) as f64;
+                let c = 1.5 * standard_normal(&mut rng) as f64;
                 for (m, &x) in mode.iter_mut().zip(f) {
                     *m += c * x as f64;
                 }
