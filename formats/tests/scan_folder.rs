@@ -420,3 +420,33 @@ fn writers_reject_bad_input() {
     mesh.landmarks.pop();
     assert!(scan_error(write_reference(dir.path(), &mesh, &positions, "cm").unwrap_err()).1.contains("67"));
 }
+
+/// Throughput of the binary PLY fast path (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn ply_load_speed() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = 20_000;
+    let positions: Vec<[f32; 3]> = (0..n).map(|i| [i as f32, (i * 3) as f32 * 0.5, -(i as f32)]).collect();
+    let paths: Vec<_> = (0..150).map(|s| dir.path().join(format!("meshes/s{s}.ply"))).collect();
+    for p in &paths {
+        write_ply_positions(p, &positions).unwrap();
+    }
+    let ascii = dir.path().join("a.ply");
+    let mut text = format!(
+        "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    );
+    for p in &positions {
+        text.push_str(&format!("{} {} {}\n", p[0], p[1], p[2]));
+    }
+    std::fs::write(&ascii, text).unwrap();
+    let t = std::time::Instant::now();
+    for p in &paths {
+        assert_eq!(load_mesh(p, n).unwrap().len(), n);
+    }
+    let binary = t.elapsed().as_secs_f64() / paths.len() as f64;
+    let t = std::time::Instant::now();
+    assert_eq!(load_mesh(&ascii, n).unwrap(), positions);
+    let ascii = t.elapsed().as_secs_f64();
+    println!("binary PLY, {n} vertices: {:.3} ms per file; ascii (ply-rs): {:.1} ms", binary * 1e3, ascii * 1e3);
+}
