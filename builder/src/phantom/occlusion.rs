@@ -176,7 +176,8 @@ mod tests {
         let k = 8;
         let s = |i: u32| -1.0 + 2.0 * i as f32 / k as f32;
         // `f(a, b)` maps the face's two coordinates to a point; winding chosen per face.
-        let faces: [(fn(f32, f32) -> [f32; 3], bool); 5] = [
+        type Face = fn(f32, f32) -> [f32; 3];
+        let faces: [(Face, bool); 5] = [
             (|a, b| [a, b, -1.0], false),
             (|a, b| [a, -1.0, b], true),
             (|a, b| [a, 1.0, b], false),

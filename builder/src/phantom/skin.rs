@@ -50,7 +50,7 @@ pub fn random_skin_tone(rng: &mut impl Rng, noise_key: u64) -> SkinTone {
 /// drops fastest).
 const SKIN_PER_YEAR: [f32; 3] = [-0.00030, -0.00040, -0.00055];
 /// Lips get paler: less red.
-const LIPS_PER_YEAR: [f32; 3] = [-0.0010, 0.0001, 0.0002];
+const LIPS_PER_YEAR: [f32; 3] = [-0.0007, 0.0001, 0.0002];
 /// Brows grey.
 const BROWS_PER_YEAR: [f32; 3] = [0.0006, 0.0006, 0.0006];
 /// The sclera yellows a little.
@@ -93,7 +93,7 @@ pub fn paint_albedo(
     let iris_light = hash_unit(k_iris, 1, 2, 3) * (lum * 2.0).min(1.0);
     let iris = lerp3([0.06, 0.030, 0.014], [0.10, 0.14, 0.16], iris_light);
     let sclera = [0.60, 0.56, 0.52];
-    let lip = [tone.base[0] * 0.85, tone.base[1] * 0.45, tone.base[2] * 0.55];
+    let lip = [tone.base[0] * 0.95, tone.base[1] * 0.45, tone.base[2] * 0.5];
 
     let mut out = vec![[0.0f32; 3]; map.len()];
     for &i in &map.covered {
@@ -102,7 +102,7 @@ pub fn paint_albedo(
         let mut c = tone.base;
 
         // Regional variation.
-        let red = 0.10 * anatomy.cheeks[i] + 0.08 * anatomy.nose[i] + 0.04 * anatomy.jowls[i];
+        let red = 0.07 * anatomy.cheeks[i] + 0.06 * anatomy.nose[i] + 0.03 * anatomy.jowls[i];
         c[0] *= 1.0 + red;
         c[1] *= 1.0 - 0.3 * red;
         c[2] *= 1.0 - 0.2 * red;
@@ -115,7 +115,8 @@ pub fn paint_albedo(
         c[0] *= 1.0 - 0.3 * b;
         c[1] *= 1.0 - b;
         c[2] *= 1.0 - 0.9 * b;
-        let pore = 1.0 + 0.035 * value_noise3(k_pores, p, 0.05);
+        // Cell ≥ 2 texels of a 1024² layout, so pores do not alias into streaks.
+        let pore = 1.0 + 0.03 * value_noise3(k_pores, p, 0.12);
         c = c.map(|v| v * pore);
 
         if anatomy.lips[i] > 0.0 {
@@ -389,9 +390,9 @@ mod tests {
     fn age_colour_is_zero_off_the_layout_and_smooth() {
         let (map, anatomy) = test_maps(128);
         let age = age_colour_per_year(&map, &anatomy);
-        for i in 0..map.len() {
+        for (i, a) in age.iter().enumerate() {
             if !map.is_covered(i) {
-                assert_eq!(age[i], [0.0; 3]);
+                assert_eq!(*a, [0.0; 3]);
             }
         }
         // Neighbouring texels differ by far less than the field's range.
@@ -400,8 +401,8 @@ mod tests {
         for &i in &map.covered {
             let i = i as usize;
             if i % w + 1 < w && map.is_covered(i + 1) {
-                for c in 0..3 {
-                    max_step = max_step.max((age[i][c] - age[i + 1][c]).abs());
+                for (a, b) in age[i].iter().zip(&age[i + 1]) {
+                    max_step = max_step.max((a - b).abs());
                 }
             }
         }

@@ -114,7 +114,7 @@ fn smoothstep(a: f32, b: f32, x: f32) -> f32 {
 
 /// Weight of position `t` along a line of `[0, length]` with soft ends.
 fn taper(t: f32, length: f32) -> f32 {
-    let fade = (0.3 * length).min(0.5).max(1e-3);
+    let fade = (0.3 * length).clamp(1e-3, 0.5);
     smoothstep(0.0, fade, t) * smoothstep(length, length - fade, t)
 }
 
