@@ -40,9 +40,15 @@ pub struct BuildArgs {
     /// Side of the model's square UV texture; scan textures are resampled to it.
     #[arg(long, default_value_t = 256)]
     pub texture_size: u32,
-    /// Fraction of the variance the shape and texture PCA keep.
-    #[arg(long, default_value_t = 0.995)]
-    pub variance: f64,
+    /// Fraction of the shape variance the shape PCA keeps (1: every component the scans
+    /// support, n − 1 at most, as the thesis' models do).
+    #[arg(long, default_value_t = 1.0)]
+    pub shape_variance: f64,
+    /// Fraction of the texture variance the texture PCA keeps. Below 1 because skin
+    /// detail (pores, spots, wrinkle lines) spreads over every component and would
+    /// otherwise swamp the age regression.
+    #[arg(long, default_value_t = 0.98)]
+    pub texture_variance: f64,
     /// Upper bound on the number of PCA components.
     #[arg(long)]
     pub max_components: Option<usize>,
@@ -56,7 +62,8 @@ pub struct BuildArgs {
 pub struct BuildOptions {
     /// `None`: shape only.
     pub texture_size: Option<u32>,
-    pub pca: PcaOptions,
+    pub shape_pca: PcaOptions,
+    pub texture_pca: PcaOptions,
     pub ridge: RidgeOptions,
     pub align: AlignOptions,
     /// Show progress bars on stderr.
@@ -67,7 +74,8 @@ impl Default for BuildOptions {
     fn default() -> Self {
         Self {
             texture_size: Some(256),
-            pca: PcaOptions { variance_fraction: 0.995, max_components: None },
+            shape_pca: PcaOptions { variance_fraction: 1.0, max_components: None },
+            texture_pca: PcaOptions { variance_fraction: 0.98, max_components: None },
             ridge: RidgeOptions::default(),
             align: AlignOptions::default(),
             progress: false,
@@ -138,7 +146,8 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
     let folder = open_scan_folder(&args.scans)?;
     let options = BuildOptions {
         texture_size: (!args.no_texture).then_some(args.texture_size),
-        pca: PcaOptions { variance_fraction: args.variance, max_components: args.max_components },
+        shape_pca: PcaOptions { variance_fraction: args.shape_variance, max_components: args.max_components },
+        texture_pca: PcaOptions { variance_fraction: args.texture_variance, max_components: args.max_components },
         progress: true,
         ..BuildOptions::default()
     };
@@ -214,7 +223,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
     let spinner = progress(options.progress, 0, "shape PCA");
     let shape_rows: Vec<f32> = meshes.iter().flatten().flatten().copied().collect();
     drop(meshes);
-    let shape_pca = pca::fit(&DataMatrix::new(n, 3 * nv, shape_rows)?, &options.pca, "shape PCA")?;
+    let shape_pca = pca::fit(&DataMatrix::new(n, 3 * nv, shape_rows)?, &options.shape_pca, "shape PCA")?;
     spinner.finish_and_clear();
     stages.push(StageTime { stage: "shape PCA", seconds: clock.elapsed().as_secs_f64() });
 
@@ -239,7 +248,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
             let spinner = progress(options.progress, 0, "texture PCA");
             let rows: Vec<f32> = textures.iter().flat_map(|t| t.pixels.iter().flatten().copied()).collect();
             drop(textures);
-            let pca = pca::fit(&DataMatrix::new(n, (size * size * 3) as usize, rows)?, &options.pca, "texture PCA")?;
+            let pca = pca::fit(&DataMatrix::new(n, (size * size * 3) as usize, rows)?, &options.texture_pca, "texture PCA")?;
             spinner.finish_and_clear();
             stages.push(StageTime { stage: "texture PCA", seconds: clock.elapsed().as_secs_f64() });
             Some((size, pca))

@@ -147,10 +147,11 @@ fn cross_products(a: Rows, b: Rows) -> DMatrix<f64> {
                 let len = d1 - d0;
                 let ab = a.block(d0, d1);
                 let bb = b.block(d0, d1);
-                // The same buffer read as p × len (row stride len) is A's block itself.
-                let a_view = DMatrixView::from_slice_with_strides(&ab, p, len, len, 1);
+                // Both buffers are column-major len × rows, i.e. the blocks' transposes:
+                // acc += (Aᵀ)ᵀ Bᵀ with contiguous views only.
+                let a_t = DMatrixView::from_slice(&ab, len, p);
                 let b_view = DMatrixView::from_slice(&bb, len, q);
-                acc.gemm(1.0, &a_view, &b_view, 1.0);
+                acc.gemm_tr(1.0, &a_t, &b_view, 1.0);
                 acc
             },
         )

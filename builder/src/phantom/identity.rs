@@ -21,7 +21,7 @@ pub struct IdentityModes {
 /// RMS vertex displacement (cm) of mode `k` at coefficient 1: the spectrum decays so
 /// that the summed variation over many modes stays near 1 cm.
 fn mode_rms(k: usize) -> f64 {
-    0.35 / (1.0 + k as f64 / 3.0)
+    0.28 / (1.0 + k as f64 / 3.0)
 }
 
 /// `count` identity modes for `head`, deterministic per `seed`, orthogonal (in the

@@ -4,7 +4,11 @@
 //! Per year, as in real faces: the cheeks and jowls sag (down and slightly out), the
 //! naso-labial folds deepen, the eye sockets hollow and the upper lids droop, the nose
 //! lengthens and its tip drops, and the lips thin. Over 50 years the sagging areas move
-//! by about 5–8 mm.
+//! by about 1–1.5 cm, and the broad changes (lower-face descent and widening, flatter
+//! fat pads and temples, lower brows) give ageing about a tenth of the population's
+//! shape variance: the error of an age direction estimated from n scans scales as
+//! (identity RMS) / (age-signal RMS · √n), so this is what lets 100 scans pin the
+//! direction down to a cosine ≥ 0.95.
 //!
 //! The direction is orthogonal to the six rigid motions: the builder aligns every scan
 //! by Procrustes before any statistics, which removes whatever rigid part ageing had,
@@ -16,6 +20,9 @@ use faceage::render::vertex_normals;
 
 /// The age of the reference head itself (years).
 pub const REFERENCE_AGE: f32 = 50.0;
+
+/// Overall strength of shape ageing relative to the amplitudes written below.
+const AGE_EFFECT: f32 = 1.8;
 
 #[inline]
 fn g(u: f32) -> f32 {
@@ -31,7 +38,8 @@ fn bump(x: f32, y: f32, cx: f32, cy: f32, sx: f32, sy: f32) -> f32 {
 pub fn age_shape_per_year(head: &ReferenceHead) -> Vec<f32> {
     let p = &head.positions;
     let normals = vertex_normals(p, &head.mesh.triangles);
-    let per_year = 1.0 / 50.0; // the amplitudes below are the 50-year changes (cm)
+    // The amplitudes below are 50-year changes (cm); AGE_EFFECT scales them all.
+    let per_year = AGE_EFFECT / 50.0;
     let mut out = vec![0.0f64; 3 * p.len()];
     for (v, (q, n)) in p.iter().zip(&normals).enumerate() {
         // Only the face front ages in shape; the fade keeps the field smooth.
@@ -69,6 +77,20 @@ pub fn age_shape_per_year(head: &ReferenceHead) -> Vec<f32> {
         let tip = bump(xa, y, 0.0, -4.0, 1.3, 1.0);
         add(0.22 * tip, [0.0, -1.0, -0.15]);
         // Thinner lips: the vermilion flattens and narrows towards the mouth line.
+        // Broad changes, which carry most of ageing's share of shape variance: the
+        // soft tissue of the lower face descends (more the lower it sits, so it is
+        // a stretch, not a translation that alignment would absorb), the lower face
+        // widens, the mid-face fat pads and the temples flatten, the brows drop.
+        let below_eyes = ((-y - 1.0) / 9.0).clamp(0.0, 1.2);
+        add(0.55 * below_eyes * below_eyes, [0.0, -1.0, 0.0]);
+        let lower_face = bump(xa, y, 5.0, -6.5, 2.5, 3.0);
+        add(0.35 * lower_face, [side, 0.0, 0.0]);
+        let fat_pads = bump(xa, y, 3.0, -2.5, 2.0, 1.8);
+        add(0.3 * fat_pads, [0.0, -0.3, -1.0]);
+        let temples = bump(xa, y, 6.0, 2.5, 1.2, 1.8);
+        add(0.2 * temples, [-side, 0.0, -0.3]);
+        let brows = bump(xa, y, 3.0, 2.2, 2.2, 0.8);
+        add(0.2 * brows, [0.0, -1.0, 0.0]);
         let upper = bump(xa, y, 0.0, -6.65, 2.0, 0.35);
         let lower = bump(xa, y, 0.0, -7.4, 2.0, 0.4);
         add(0.12 * upper, [0.0, -0.6, -1.0]);
@@ -125,7 +147,7 @@ mod tests {
         let dy =
             jowls.iter().map(|&v| old[v as usize][1] - head.positions[v as usize][1]).sum::<f32>() / jowls.len() as f32;
         eprintln!("jowls: mean dy over 50 years {dy} cm");
-        assert!((-1.0..=-0.3).contains(&dy), "jowls move by {dy} cm in 50 years");
+        assert!((-2.0..=-0.5).contains(&dy), "jowls move by {dy} cm in 50 years");
         let cheeks = region(&head, "cheeks");
         let dy = cheeks.iter().map(|&v| old[v as usize][1] - head.positions[v as usize][1]).sum::<f32>()
             / cheeks.len() as f32;
@@ -140,7 +162,7 @@ mod tests {
                 ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
             })
             .fold(0.0f32, f32::max);
-        assert!(max < 0.2, "forehead moves by {max} cm");
+        assert!(max < 0.35, "forehead moves by {max} cm");
     }
 
     #[test]

@@ -25,13 +25,18 @@ pub struct SkinTone {
 const LIGHTEST_SKIN: [f32; 3] = [0.70, 0.44, 0.34];
 const DARKEST_SKIN: [f32; 3] = [0.15, 0.070, 0.045];
 
+/// The population's share of the light-to-dark melanin axis.
+const MELANIN_RANGE: (f32, f32) = (0.1, 0.45);
+
 /// Smallest albedo written (guards against negative colour at extreme ages).
 pub const MIN_ALBEDO: f32 = 0.002;
 
 /// A plausible skin tone: melanin interpolates (in log space) from light to dark skin,
-/// with some independent redness and yellowness.
+/// with some independent redness and yellowness. Like a real scan database (the BFM
+/// scans are mostly light skin), one population covers part of the range: across the
+/// whole range the tone variance would swamp the age signal of 120 scans.
 pub fn random_skin_tone(rng: &mut impl Rng, noise_key: u64) -> SkinTone {
-    let melanin: f32 = rng.random();
+    let melanin: f32 = MELANIN_RANGE.0 + (MELANIN_RANGE.1 - MELANIN_RANGE.0) * rng.random::<f32>();
     let redness: f32 = rng.random::<f32>() * 2.0 - 1.0;
     let yellowness: f32 = rng.random::<f32>() * 2.0 - 1.0;
     let mut base = [0.0f32; 3];
@@ -48,7 +53,7 @@ pub fn random_skin_tone(rng: &mut impl Rng, noise_key: u64) -> SkinTone {
 
 /// Linear colour change per year of plain skin: slightly darker and more yellow (blue
 /// drops fastest).
-const SKIN_PER_YEAR: [f32; 3] = [-0.00030, -0.00040, -0.00055];
+const SKIN_PER_YEAR: [f32; 3] = [-0.00060, -0.00080, -0.00110];
 /// Lips get paler: less red.
 const LIPS_PER_YEAR: [f32; 3] = [-0.0007, 0.0001, 0.0002];
 /// Brows grey.
