@@ -412,9 +412,9 @@ mod tests {
                     .iter()
                     .map(|p| {
                         let e: [f32; 3] = [
-                            0.05 * StandardNormal.sample(&mut rng) as f32,
-                            0.05 * StandardNormal.sample(&mut rng) as f32,
-                            0.05 * StandardNormal.sample(&mut rng) as f32,
+                            0.05 * Distribution::<f64>::sample(&StandardNormal, &mut rng) as f32,
+                            0.05 * Distribution::<f64>::sample(&StandardNormal, &mut rng) as f32,
+                            0.05 * Distribution::<f64>::sample(&StandardNormal, &mut rng) as f32,
                         ];
                         [p[0] + e[0], p[1] + e[1], p[2] + e[2]]
                     })

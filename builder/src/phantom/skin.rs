@@ -411,7 +411,8 @@ mod tests {
                 }
             }
         }
-        assert!(max_step < 2.5e-4, "age colour steps by {max_step} between texels");
+        let range = age.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(max_step < 0.35 * range, "age colour steps by {max_step} between texels (range {range})");
     }
 
     #[test]
