@@ -313,6 +313,8 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
             shape: shape_fit.direction,
             texture: texture_fit.map(|f| f.direction),
         }),
+        prt: None,
+        details: None,
     };
     Ok((model, report))
 }

@@ -77,6 +77,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             },
             texture: None,
         }),
+        prt: None,
+        details: None,
     };
 
     let dir = match std::env::args().nth(1) {

@@ -518,7 +518,7 @@ fn read_file(path: &Path) -> Result<Vec<u8>, FormatError> {
 // ---------------------------------------------------------------------------
 
 /// Section names of a model file, in file order. The first three are required.
-pub const MODEL_SECTIONS: [&str; 6] = ["meta", "mesh", "shape", "expression", "texture", "age"];
+pub const MODEL_SECTIONS: [&str; 8] = ["meta", "mesh", "shape", "expression", "texture", "age", "prt", "details"];
 
 /// Encodes a model into the bytes of a model file (what [`save_model`] writes).
 pub fn model_to_bytes(model: &Model) -> Result<Vec<u8>, FormatError> {
@@ -545,6 +545,12 @@ fn model_sections(model: &Model) -> Result<Vec<(String, Vec<u8>)>, FormatError> 
     if let Some(a) = &model.age {
         sections.push(encode_section("age", a)?);
     }
+    if let Some(p) = &model.prt {
+        sections.push(encode_section("prt", p)?);
+    }
+    if let Some(d) = &model.details {
+        sections.push(encode_section("details", d)?);
+    }
     Ok(sections)
 }
 
@@ -570,6 +576,8 @@ pub fn load_model_from_bytes(bytes: &[u8], path_for_messages: &Path) -> Result<M
         expression: c.decode("expression")?,
         texture: c.decode("texture")?,
         age: c.decode("age")?,
+        prt: c.decode("prt")?,
+        details: c.decode("details")?,
     })
 }
 

@@ -4,13 +4,16 @@
 //! - [`container`]: the versioned, checksummed model file.
 //! - [`image`]: the linear-RGB image type and the sRGB transfer functions.
 //! - [`landmarks`]: readers of 68-point landmark files.
+//! - [`prt`], [`details`]: the self-shadowing and detail sections of a model.
 //! - [`truth`]: ground truth of the phantom population.
 //! - [`scan`] (feature `scans`): readers of the scan folder.
 
 pub mod container;
+pub mod details;
 pub mod image;
 pub mod landmarks;
 pub mod model;
+pub mod prt;
 #[cfg(feature = "scans")]
 pub mod scan;
 pub mod truth;

@@ -27,6 +27,10 @@ pub struct Model {
     pub texture: Option<TextureModel>,
     /// Age directions in coefficient space.
     pub age: Option<AgeModel>,
+    /// Self-shadowing (MoMo-PRT).
+    pub prt: Option<crate::prt::PrtModel>,
+    /// Wrinkle propagation, pigment spots, donors.
+    pub details: Option<crate::details::DetailModel>,
 }
 
 /// Who made the model, from what, and in which unit.

@@ -42,6 +42,8 @@ fn small_model() -> Model {
             },
             texture: None,
         }),
+        prt: None,
+        details: None,
     }
 }
 

@@ -489,6 +489,8 @@ mod tests {
             expression: None,
             texture: None,
             age: None,
+            prt: None,
+            details: None,
         }
     }
 
