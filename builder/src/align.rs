@@ -124,10 +124,7 @@ fn fit_rigid_f64(
     allow_scale: bool,
 ) -> Result<RigidTransform, BuildError> {
     if idx.len() < 3 {
-        return Err(BuildError::Invalid(format!(
-            "alignment needs at least 3 vertices, got {}",
-            idx.len()
-        )));
+        return Err(BuildError::Invalid(format!("alignment needs at least 3 vertices, got {}", idx.len())));
     }
     let m = idx.len() as f64;
     let cs = idx.iter().map(|&i| to_v(source[i])).sum::<Vector3<f64>>() / m;
@@ -139,7 +136,7 @@ fn fit_rigid_f64(
         h += s * (t - ct).transpose();
         source_var += s.norm_squared();
     }
-    if !(source_var > 0.0) || !h.iter().all(|v| v.is_finite()) {
+    if (source_var.is_nan() || source_var <= 0.0) || !h.iter().all(|v| v.is_finite()) {
         return Err(BuildError::Numerical {
             stage: "alignment",
             message: "the fit vertices are degenerate (all equal or not finite)".into(),
@@ -165,17 +162,8 @@ fn fit_rigid_f64(
 }
 
 /// RMS distance over `idx` between `points` transformed by `t` and `target`.
-fn rms_after(
-    points: &[[f32; 3]],
-    t: &RigidTransform,
-    idx: &[usize],
-    target: &[Vector3<f64>],
-) -> f64 {
-    let sum: f64 = idx
-        .iter()
-        .zip(target)
-        .map(|(&i, q)| (t.apply_f64(to_v(points[i])) - q).norm_squared())
-        .sum();
+fn rms_after(points: &[[f32; 3]], t: &RigidTransform, idx: &[usize], target: &[Vector3<f64>]) -> f64 {
+    let sum: f64 = idx.iter().zip(target).map(|(&i, q)| (t.apply_f64(to_v(points[i])) - q).norm_squared()).sum();
     (sum / idx.len().max(1) as f64).sqrt()
 }
 
@@ -203,10 +191,7 @@ pub fn align_to_reference(
     let mut iterations = 0;
     let mut last_change = f64::NAN;
     let fit_all = |target: &[Vector3<f64>]| -> Result<Vec<RigidTransform>, BuildError> {
-        meshes
-            .par_iter()
-            .map(|m| fit_rigid_f64(m, &idx, target, options.allow_scale))
-            .collect()
+        meshes.par_iter().map(|m| fit_rigid_f64(m, &idx, target, options.allow_scale)).collect()
     };
     if !meshes.is_empty() {
         for _ in 0..options.iterations {
@@ -229,8 +214,7 @@ pub fn align_to_reference(
             // Re-anchor the mean to the reference so the frame cannot drift.
             let all: Vec<usize> = (0..idx.len()).collect();
             let anchor = fit_rigid_f64(&mean_f32, &all, &reference_fit, options.allow_scale)?;
-            let new_target: Vec<Vector3<f64>> =
-                mean_f32.iter().map(|&p| anchor.apply_f64(to_v(p))).collect();
+            let new_target: Vec<Vector3<f64>> = mean_f32.iter().map(|&p| anchor.apply_f64(to_v(p))).collect();
             let change = (new_target.iter().zip(&target).map(|(a, b)| (a - b).norm_squared()).sum::<f64>()
                 / idx.len() as f64)
                 .sqrt();
@@ -243,8 +227,7 @@ pub fn align_to_reference(
         }
     }
     let transforms = fit_all(&target)?;
-    let rms: Vec<f64> =
-        meshes.iter().zip(&transforms).map(|(m, t)| rms_after(m, t, &idx, &target)).collect();
+    let rms: Vec<f64> = meshes.iter().zip(&transforms).map(|(m, t)| rms_after(m, t, &idx, &target)).collect();
     meshes.par_iter_mut().zip(transforms.par_iter()).for_each(|(m, t)| {
         for p in m.iter_mut() {
             *p = t.apply(*p);
@@ -279,10 +262,7 @@ pub fn remove_rigid_component(
 ) -> Result<Vec<f32>, BuildError> {
     let nv = at.len();
     if field.len() != 3 * nv {
-        return Err(BuildError::Invalid(format!(
-            "displacement field has {} values, expected 3 × {nv}",
-            field.len()
-        )));
+        return Err(BuildError::Invalid(format!("displacement field has {} values, expected 3 × {nv}", field.len())));
     }
     let idx = fit_indices(fit, nv)?;
     if idx.is_empty() {
@@ -335,11 +315,7 @@ mod tests {
     fn cloud(rng: &mut Pcg64, n: usize) -> Vec<[f32; 3]> {
         (0..n)
             .map(|_| {
-                let v: [f64; 3] = [
-                    StandardNormal.sample(rng),
-                    StandardNormal.sample(rng),
-                    StandardNormal.sample(rng),
-                ];
+                let v: [f64; 3] = [StandardNormal.sample(rng), StandardNormal.sample(rng), StandardNormal.sample(rng)];
                 // Face-sized (cm), anisotropic like a face.
                 [(v[0] * 6.0) as f32, (v[1] * 8.0) as f32, (v[2] * 3.0) as f32]
             })
@@ -347,11 +323,7 @@ mod tests {
     }
 
     fn random_transform(rng: &mut Pcg64) -> RigidTransform {
-        let axis = Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        );
+        let axis = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
         let angle = rng.random_range(-3.0..3.0);
         let rotation = *Rotation3::from_axis_angle(&Unit::new_normalize(axis), angle).matrix();
         let translation =
@@ -428,8 +400,7 @@ mod tests {
                 s.iter().map(|&p| t.apply(p)).collect()
             })
             .collect();
-        let (_, report) =
-            align_to_reference(&mut moved, &reference, Some(&fit), &AlignOptions::default()).unwrap();
+        let (_, report) = align_to_reference(&mut moved, &reference, Some(&fit), &AlignOptions::default()).unwrap();
         for (aligned, original) in moved.iter().zip(&shapes) {
             // Within noise level of the un-moved shape (residual poses are tiny).
             assert!(rms(aligned, original) < 0.02, "rms {}", rms(aligned, original));

@@ -248,7 +248,8 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
             let spinner = progress(options.progress, 0, "texture PCA");
             let rows: Vec<f32> = textures.iter().flat_map(|t| t.pixels.iter().flatten().copied()).collect();
             drop(textures);
-            let pca = pca::fit(&DataMatrix::new(n, (size * size * 3) as usize, rows)?, &options.texture_pca, "texture PCA")?;
+            let pca =
+                pca::fit(&DataMatrix::new(n, (size * size * 3) as usize, rows)?, &options.texture_pca, "texture PCA")?;
             spinner.finish_and_clear();
             stages.push(StageTime { stage: "texture PCA", seconds: clock.elapsed().as_secs_f64() });
             Some((size, pca))
@@ -291,10 +292,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         alignment,
         shape: summary(&shape_pca),
         texture: texture.as_ref().map(|(_, p)| summary(p)),
-        age: AgeReport {
-            shape: regression_summary(&shape_fit),
-            texture: texture_fit.as_ref().map(regression_summary),
-        },
+        age: AgeReport { shape: regression_summary(&shape_fit), texture: texture_fit.as_ref().map(regression_summary) },
         truth,
     };
     let model = Model {
@@ -309,10 +307,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         shape: shape_pca.model,
         expression: None,
         texture: texture_model,
-        age: Some(AgeModel {
-            shape: shape_fit.direction,
-            texture: texture_fit.map(|f| f.direction),
-        }),
+        age: Some(AgeModel { shape: shape_fit.direction, texture: texture_fit.map(|f| f.direction) }),
         prt: None,
         details: None,
     };
@@ -322,13 +317,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
 /// Alignment uses the skin vertices when the reference names them (hair, eyes and the
 /// mouth interior of a scan are the least reliable parts).
 fn fit_region(folder: &ScanFolder) -> Option<Vec<u32>> {
-    folder
-        .reference
-        .mesh
-        .regions
-        .iter()
-        .find(|r| r.name == "skin" && r.vertices.len() >= 3)
-        .map(|r| r.vertices.clone())
+    folder.reference.mesh.regions.iter().find(|r| r.name == "skin" && r.vertices.len() >= 3).map(|r| r.vertices.clone())
 }
 
 fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
@@ -391,7 +380,11 @@ pub fn age_direction_in_data_space(model: &LinearModel, direction: &AgeDirection
 
 /// Which texels of a `size × size` texture the UV layout covers.
 pub fn uv_coverage(mesh: &faceage_formats::model::ReferenceMesh, size: u32) -> Vec<u8> {
-    rasterize_uv(&mesh.uvs, &mesh.uv_triangles, size, size).triangle.iter().map(|&t| u8::from(t != NO_TRIANGLE)).collect()
+    rasterize_uv(&mesh.uvs, &mesh.uv_triangles, size, size)
+        .triangle
+        .iter()
+        .map(|&t| u8::from(t != NO_TRIANGLE))
+        .collect()
 }
 
 fn cosine(a: &[f64], b: &[f64]) -> f64 {

@@ -299,7 +299,7 @@ fn orthonormality(components: &[f32], k: usize, dim: usize) -> f64 {
 fn lowdin(components: &[f32], k: usize, dim: usize, stage: &'static str) -> Result<Vec<f32>, BuildError> {
     let u = Rows { data: components, rows: k, dim, mean: None };
     let (values, vectors) = sorted_eigen(cross_products(u, u), stage)?;
-    if values.iter().any(|&e| !(e > 1e-12)) {
+    if values.iter().any(|&e| e.is_nan() || e <= 1e-12) {
         return Err(BuildError::Numerical { stage, message: "PCA components are linearly dependent".into() });
     }
     let inv_sqrt = DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(k, values.iter().map(|e| 1.0 / e.sqrt())));
@@ -316,7 +316,8 @@ pub fn project(model: &LinearModel, sample: &[f32]) -> Vec<f64> {
         .enumerate()
         .map(|(i, &s)| {
             let row = &model.components[i * dim..(i + 1) * dim];
-            let dot: f64 = row.iter().zip(sample).zip(&model.mean).map(|((&u, &x), &m)| u as f64 * (x as f64 - m as f64)).sum();
+            let dot: f64 =
+                row.iter().zip(sample).zip(&model.mean).map(|((&u, &x), &m)| u as f64 * (x as f64 - m as f64)).sum();
             dot / s as f64
         })
         .collect()

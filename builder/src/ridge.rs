@@ -121,8 +121,10 @@ impl Decomposition {
 
     /// (ω, intercept) at λ.
     fn solve(&self, lambda: f64) -> (DVector<f64>, f64) {
-        let gains =
-            DVector::from_iterator(self.s.len(), self.s.iter().zip(self.u_t_age.iter()).map(|(s, a)| s / (s * s + lambda) * a));
+        let gains = DVector::from_iterator(
+            self.s.len(),
+            self.s.iter().zip(self.u_t_age.iter()).map(|(s, a)| s / (s * s + lambda) * a),
+        );
         let omega = &self.v * gains;
         let intercept = self.age_mean - self.coefficient_mean.dot(&omega);
         (omega, intercept)
@@ -145,9 +147,7 @@ pub fn loo_mae(w: &DMatrix<f64>, ages: &[f64], lambdas: &[f64]) -> Result<Vec<f6
 /// The λ grid for `w` (see the module notes).
 pub fn lambda_grid(scale: f64, options: &RidgeOptions) -> Vec<f64> {
     let g = options.grid_len.max(2);
-    (0..g)
-        .map(|i| scale * 10f64.powf(-options.decades + 2.0 * options.decades * i as f64 / (g - 1) as f64))
-        .collect()
+    (0..g).map(|i| scale * 10f64.powf(-options.decades + 2.0 * options.decades * i as f64 / (g - 1) as f64)).collect()
 }
 
 /// Regresses `ages` on the rows of `w` (n × k), sweeping λ and keeping the one with the
@@ -155,7 +155,7 @@ pub fn lambda_grid(scale: f64, options: &RidgeOptions) -> Vec<f64> {
 pub fn fit(w: &DMatrix<f64>, ages: &[f64], options: &RidgeOptions) -> Result<RidgeFit, BuildError> {
     let d = decompose(w, ages)?;
     let scale = d.scale();
-    if !(scale > 0.0) {
+    if scale.is_nan() || scale <= 0.0 {
         return Err(BuildError::Invalid("ridge regression: the coefficients do not vary".into()));
     }
     let grid = lambda_grid(scale, options);
@@ -196,9 +196,8 @@ mod tests {
         let mut g = || -> f64 { StandardNormal.sample(&mut rng) };
         let w = DMatrix::from_fn(n, k, |_, j| (1.0 + j as f64 * 0.5) * g() + 0.3);
         let omega: Vec<f64> = (0..k).map(|_| g()).collect();
-        let ages: Vec<f64> = (0..n)
-            .map(|i| 40.0 + (0..k).map(|j| w[(i, j)] * omega[j]).sum::<f64>() + noise * g())
-            .collect();
+        let ages: Vec<f64> =
+            (0..n).map(|i| 40.0 + (0..k).map(|j| w[(i, j)] * omega[j]).sum::<f64>() + noise * g()).collect();
         (w, ages, omega)
     }
 

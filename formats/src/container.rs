@@ -194,11 +194,7 @@ pub fn write_atomically(
     };
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(file_name);
-    tmp_name.push(format!(
-        ".tmp-{}-{}",
-        std::process::id(),
-        TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
+    tmp_name.push(format!(".tmp-{}-{}", std::process::id(), TMP_COUNTER.fetch_add(1, Ordering::Relaxed)));
     let tmp = dir.join(tmp_name);
 
     let result = (|| -> io::Result<()> {
@@ -235,9 +231,8 @@ fn bincode_config() -> bincode::config::Configuration {
 
 /// Encodes one value as a section payload.
 fn encode_section<T: Serialize>(name: &str, value: &T) -> Result<(String, Vec<u8>), FormatError> {
-    let bytes = bincode::serde::encode_to_vec(value, bincode_config()).map_err(|e| {
-        FormatError::Encode { section: name.to_string(), message: e.to_string() }
-    })?;
+    let bytes = bincode::serde::encode_to_vec(value, bincode_config())
+        .map_err(|e| FormatError::Encode { section: name.to_string(), message: e.to_string() })?;
     Ok((name.to_string(), bytes))
 }
 
@@ -258,11 +253,8 @@ impl<'a> Container<'a> {
 
     fn decode<T: DeserializeOwned>(&self, name: &str) -> Result<Option<T>, FormatError> {
         let Some(bytes) = self.section_bytes(name) else { return Ok(None) };
-        let decode_err = |message: String| FormatError::Decode {
-            path: self.path.to_path_buf(),
-            section: name.to_string(),
-            message,
-        };
+        let decode_err =
+            |message: String| FormatError::Decode { path: self.path.to_path_buf(), section: name.to_string(), message };
         let (value, used) = bincode::serde::decode_from_slice::<T, _>(bytes, bincode_config())
             .map_err(|e| decode_err(e.to_string()))?;
         if used != bytes.len() {
@@ -276,19 +268,13 @@ impl<'a> Container<'a> {
     }
 
     fn require<T: DeserializeOwned>(&self, name: &str) -> Result<T, FormatError> {
-        self.decode(name)?.ok_or_else(|| FormatError::MissingSection {
-            path: self.path.to_path_buf(),
-            section: name.to_string(),
-        })
+        self.decode(name)?
+            .ok_or_else(|| FormatError::MissingSection { path: self.path.to_path_buf(), section: name.to_string() })
     }
 }
 
 /// Serialises a container of `kind` with the given sections into `out`.
-fn write_container(
-    out: &mut impl Write,
-    kind: FileKind,
-    sections: &[(String, Vec<u8>)],
-) -> io::Result<()> {
+fn write_container(out: &mut impl Write, kind: FileKind, sections: &[(String, Vec<u8>)]) -> io::Result<()> {
     let mut header = Vec::with_capacity(256);
     header.extend_from_slice(kind.magic());
     header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -341,12 +327,11 @@ struct HeaderReader<'a> {
 
 impl<'a> HeaderReader<'a> {
     fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], FormatError> {
-        let end = self.pos.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| {
-            FormatError::CorruptHeader {
+        let end =
+            self.pos.checked_add(n).filter(|&e| e <= self.bytes.len()).ok_or_else(|| FormatError::CorruptHeader {
                 path: self.path.to_path_buf(),
                 problem: format!("{what} runs past the end of the header"),
-            }
-        })?;
+            })?;
         let s = &self.bytes[self.pos..end];
         self.pos = end;
         Ok(s)
@@ -386,29 +371,22 @@ fn le_u64(b: &[u8]) -> u64 {
 }
 
 /// Parses and verifies a container; `expected` is the kind the caller wants (None: any).
-fn parse<'a>(
-    bytes: &'a [u8],
-    path: &'a Path,
-    expected: Option<FileKind>,
-) -> Result<Container<'a>, FormatError> {
+fn parse<'a>(bytes: &'a [u8], path: &'a Path, expected: Option<FileKind>) -> Result<Container<'a>, FormatError> {
     let actual = bytes.len() as u64;
-    let truncated = |expected_bytes: u64| FormatError::Truncated {
-        path: path.to_path_buf(),
-        expected_bytes,
-        actual_bytes: actual,
-    };
+    let truncated =
+        |expected_bytes: u64| FormatError::Truncated { path: path.to_path_buf(), expected_bytes, actual_bytes: actual };
     // Magic. A file shorter than the magic that starts like one is a truncated file.
     if bytes.len() < 8 {
-        let is_prefix = !bytes.is_empty()
-            && [FileKind::Model, FileKind::Truth].iter().any(|k| k.magic().starts_with(bytes));
+        let is_prefix =
+            !bytes.is_empty() && [FileKind::Model, FileKind::Truth].iter().any(|k| k.magic().starts_with(bytes));
         return Err(if is_prefix {
             truncated(FIXED_HEADER as u64)
         } else {
             FormatError::NotAModelFile { path: path.to_path_buf() }
         });
     }
-    let kind = FileKind::from_magic(&bytes[..8])
-        .ok_or_else(|| FormatError::NotAModelFile { path: path.to_path_buf() })?;
+    let kind =
+        FileKind::from_magic(&bytes[..8]).ok_or_else(|| FormatError::NotAModelFile { path: path.to_path_buf() })?;
     if let Some(expected) = expected {
         if kind != expected {
             return Err(FormatError::WrongKind { path: path.to_path_buf(), expected, found: kind });
@@ -457,9 +435,7 @@ fn parse<'a>(
     if header_crc != computed_header_crc {
         return Err(FormatError::CorruptHeader {
             path: path.to_path_buf(),
-            problem: format!(
-                "header checksum {computed_header_crc:08x} does not match the stored {header_crc:08x}"
-            ),
+            problem: format!("header checksum {computed_header_crc:08x} does not match the stored {header_crc:08x}"),
         });
     }
 
@@ -487,11 +463,7 @@ fn parse<'a>(
     let payload = &bytes[header_len..];
     let computed = crc32fast::hash(payload);
     if computed != stored_crc {
-        return Err(FormatError::ChecksumMismatch {
-            path: path.to_path_buf(),
-            stored: stored_crc,
-            computed,
-        });
+        return Err(FormatError::ChecksumMismatch { path: path.to_path_buf(), stored: stored_crc, computed });
     }
     Ok(Container {
         path,

@@ -73,9 +73,9 @@ pub fn parse_pts(text: &str, path: &Path) -> Result<Vec<[f32; 2]>, FormatError> 
                 }
                 let mut fields = line.split_whitespace();
                 let mut coord = |name: &str| -> Result<f32, FormatError> {
-                    let field = fields.next().ok_or_else(|| {
-                        err(path, format!("line {line_no}: missing {name} coordinate in \"{line}\""))
-                    })?;
+                    let field = fields
+                        .next()
+                        .ok_or_else(|| err(path, format!("line {line_no}: missing {name} coordinate in \"{line}\"")))?;
                     field.parse::<f32>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
                         err(path, format!("line {line_no}: {name} coordinate \"{field}\" is not a number"))
                     })
@@ -83,16 +83,11 @@ pub fn parse_pts(text: &str, path: &Path) -> Result<Vec<[f32; 2]>, FormatError> 
                 let x = coord("x")?;
                 let y = coord("y")?;
                 if fields.next().is_some() {
-                    return Err(err(
-                        path,
-                        format!("line {line_no}: expected two numbers \"x y\", found \"{line}\""),
-                    ));
+                    return Err(err(path, format!("line {line_no}: expected two numbers \"x y\", found \"{line}\"")));
                 }
                 points.push([x, y]);
             }
-            _ => {
-                return Err(err(path, format!("line {line_no}: unexpected text after \"}}\": \"{line}\"")))
-            }
+            _ => return Err(err(path, format!("line {line_no}: unexpected text after \"}}\": \"{line}\""))),
         }
     }
     let Some(n) = n_points else {
@@ -101,10 +96,9 @@ pub fn parse_pts(text: &str, path: &Path) -> Result<Vec<[f32; 2]>, FormatError> 
     match state {
         0 => Err(err(path, "missing \"{\" before the points")),
         1 => Err(err(path, "missing \"}\" after the points")),
-        _ if points.len() != n => Err(err(
-            path,
-            format!("n_points says {n} but the file lists {} points", points.len()),
-        )),
+        _ if points.len() != n => {
+            Err(err(path, format!("n_points says {n} but the file lists {} points", points.len())))
+        }
         _ => Ok(points),
     }
 }

@@ -38,7 +38,13 @@ pub struct AgeOptions {
 
 impl Default for AgeOptions {
     fn default() -> Self {
-        Self { fit: FitOptions::default(), laplace: LaplaceOptions::default(), shading: true, colour: true, feather_px: 6 }
+        Self {
+            fit: FitOptions::default(),
+            laplace: LaplaceOptions::default(),
+            shading: true,
+            colour: true,
+            feather_px: 6,
+        }
     }
 }
 
@@ -99,7 +105,8 @@ impl<'m> Ager<'m> {
         let screen = fit.camera.project_all(&shape);
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
-        let light = if options.shading { fit_light(model, &photo, &raster, &normals)? } else { ShLight::ambient([1.0; 3]) };
+        let light =
+            if options.shading { fit_light(model, &photo, &raster, &normals)? } else { ShLight::ambient([1.0; 3]) };
         let fit_seconds = clock.elapsed().as_secs_f64();
         Ok(Self { model, photo, fit, current_age, coefficients, screen, normals, raster, light, options, fit_seconds })
     }
@@ -163,11 +170,13 @@ impl<'m> Ager<'m> {
                 if t == NO_TRIANGLE || weight[i] <= 0.0 {
                     return;
                 }
-                let n_new = unit_or_facing(aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]));
+                let n_new =
+                    unit_or_facing(aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]));
                 let s_new = light.shade(n_new);
                 let mut out = *pixel;
                 if shading {
-                    let n_old = unit_or_facing(aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]));
+                    let n_old =
+                        unit_or_facing(aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]));
                     let s_old = light.shade(n_old);
                     for k in 0..3 {
                         out[k] *= shading_ratio(s_new[k], s_old[k]);
@@ -211,15 +220,14 @@ fn rendered_displacement(
     screen: &[[f32; 3]],
     aged_screen: &[[f32; 3]],
 ) -> (DisplacementField, Vec<bool>) {
-    let motion: Vec<[f32; 2]> =
-        screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
+    let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
     let mut field = DisplacementField::zeros(raster.width, raster.height);
     let mut known = vec![false; field.len()];
-    for i in 0..field.len() {
+    for (i, known) in known.iter_mut().enumerate() {
         if let Some([dx, dy]) = raster.interpolate(i, triangles, &motion) {
             field.dx[i] = dx;
             field.dy[i] = dy;
-            known[i] = true;
+            *known = true;
         }
     }
     // The image border is the Laplace boundary (zero): a face touching it is clipped.
@@ -240,9 +248,10 @@ fn rendered_displacement(
 /// The texture model's change of albedo for an age coefficient step, as a UV image.
 fn albedo_change(texture: &TextureModel, step: &[f32]) -> LinearImage {
     let delta = instance(&texture.linear, step);
-    let pixels = delta.chunks_exact(3).zip(texture.linear.mean.chunks_exact(3)).map(|(d, m)| {
-        [d[0] - m[0], d[1] - m[1], d[2] - m[2]]
-    });
+    let pixels = delta
+        .chunks_exact(3)
+        .zip(texture.linear.mean.chunks_exact(3))
+        .map(|(d, m)| [d[0] - m[0], d[1] - m[1], d[2] - m[2]]);
     LinearImage { width: texture.width, height: texture.height, pixels: pixels.collect() }
 }
 

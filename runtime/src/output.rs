@@ -30,8 +30,9 @@ pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
             bytes.push((linear_to_srgb(v) * 255.0 + 0.5) as u8);
         }
     }
-    let buffer = image::RgbImage::from_raw(image.width, image.height, bytes)
-        .ok_or_else(|| AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height)))?;
+    let buffer = image::RgbImage::from_raw(image.width, image.height, bytes).ok_or_else(|| {
+        AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height))
+    })?;
     let mut out = std::io::Cursor::new(Vec::new());
     buffer
         .write_to(&mut out, image::ImageFormat::Png)
@@ -156,7 +157,8 @@ mod tests {
         assert_eq!(sheet.height, 40 + 28 + 16);
         assert_eq!(sheet.width, 8 + 2 * (20 + 8));
         // Label pixels are black somewhere under the first cell.
-        let dark = (40 + 8..sheet.height).flat_map(|y| (0..28).map(move |x| (x, y))).any(|(x, y)| sheet.get(x, y)[0] == 0.0);
+        let dark =
+            (40 + 8..sheet.height).flat_map(|y| (0..28).map(move |x| (x, y))).any(|(x, y)| sheet.get(x, y)[0] == 0.0);
         assert!(dark);
     }
 }

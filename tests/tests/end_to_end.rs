@@ -27,7 +27,12 @@ struct Fixture {
 }
 
 fn small_args(out: PathBuf, count: usize, seed: u64, portrait: u32) -> PhantomArgs {
-    PhantomArgs { texture_size: TEXTURE, ao_rays: AO_RAYS, portrait_size: portrait, ..PhantomArgs::new(out, count, seed) }
+    PhantomArgs {
+        texture_size: TEXTURE,
+        ao_rays: AO_RAYS,
+        portrait_size: portrait,
+        ..PhantomArgs::new(out, count, seed)
+    }
 }
 
 fn fixture() -> &'static Fixture {
@@ -120,8 +125,7 @@ fn thirty_years_in_model_space_match_the_generator() {
 
 fn demo_files(root: &Path) -> (PathBuf, PathBuf, f32) {
     let demo = root.join("demo");
-    let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(demo.join("portrait.json")).unwrap()).unwrap();
+    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(demo.join("portrait.json")).unwrap()).unwrap();
     (demo.join("portrait.png"), demo.join("portrait.pts"), meta["age"].as_f64().unwrap() as f32)
 }
 
@@ -145,7 +149,11 @@ fn the_demo_portrait_ages_and_the_current_age_is_the_identity() {
     assert!(max_same < 1e-3, "ageing to the current age changed a pixel by {max_same}");
 
     let older = ager.age_to(current + 40.0).unwrap();
-    assert!(older.stats.max_displacement_px > 0.5, "40 years moved the face only {} px", older.stats.max_displacement_px);
+    assert!(
+        older.stats.max_displacement_px > 0.5,
+        "40 years moved the face only {} px",
+        older.stats.max_displacement_px
+    );
     let changed = older
         .image
         .pixels

@@ -5,8 +5,8 @@
 //! purpose)`, so that a subject's appearance depends only on the seed and its index,
 //! never on which thread generated it or in which order.
 
-use rand::SeedableRng;
 use rand::Rng;
+use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
 /// Purposes of the random streams (the third part of a stream's name).
@@ -114,11 +114,7 @@ impl SmoothField {
 
     #[inline]
     pub fn eval(&self, p: [f32; 3]) -> f32 {
-        let s: f32 = self
-            .waves
-            .iter()
-            .map(|(k, phase)| (k[0] * p[0] + k[1] * p[1] + k[2] * p[2] + phase).cos())
-            .sum();
+        let s: f32 = self.waves.iter().map(|(k, phase)| (k[0] * p[0] + k[1] * p[1] + k[2] * p[2] + phase).cos()).sum();
         s * self.amplitude
     }
 }

@@ -21,7 +21,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rand::Rng;
 use rayon::prelude::*;
 
-use super::fields::{purpose, stream, standard_normal};
+use super::fields::{purpose, standard_normal, stream};
 use super::head::{reference_head, ReferenceHead};
 use super::identity::{identity_modes, IdentityModes};
 use super::occlusion::ambient_occlusion;

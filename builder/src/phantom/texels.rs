@@ -36,12 +36,7 @@ pub struct TexelMap {
 impl TexelMap {
     /// Rasterizes the UV layout of `mesh` at `width × height`; `positions` are the
     /// reference head's vertices.
-    pub fn new(
-        mesh: &ReferenceMesh,
-        positions: &[[f32; 3]],
-        width: u32,
-        height: u32,
-    ) -> Result<Self, BuildError> {
+    pub fn new(mesh: &ReferenceMesh, positions: &[[f32; 3]], width: u32, height: u32) -> Result<Self, BuildError> {
         check_mesh(mesh, positions)?;
         if width == 0 || height == 0 {
             return Err(BuildError::Invalid(format!("texture size {width}×{height} is empty")));
@@ -58,9 +53,7 @@ impl TexelMap {
                 let area3 = 0.5 * norm(cross(sub(b, a), sub(c, a))) as f64;
                 let [p, q, r] = ut.map(|i| mesh.uvs[i as usize]);
                 let area_uv = 0.5
-                    * ((q[0] - p[0]) as f64 * (r[1] - p[1]) as f64
-                        - (q[1] - p[1]) as f64 * (r[0] - p[0]) as f64)
-                        .abs();
+                    * ((q[0] - p[0]) as f64 * (r[1] - p[1]) as f64 - (q[1] - p[1]) as f64 * (r[0] - p[0]) as f64).abs();
                 if area_uv > 0.0 {
                     (area3 / (area_uv / texel_area)).sqrt() as f32
                 } else {
@@ -77,20 +70,16 @@ impl TexelMap {
         for i in 0..n {
             if let Some(p) = raster.interpolate(i, &mesh.triangles, positions) {
                 position[i] = p;
-                normal[i] =
-                    normalize(raster.interpolate(i, &mesh.triangles, &normals).unwrap_or([0.0; 3]));
+                normal[i] = normalize(raster.interpolate(i, &mesh.triangles, &normals).unwrap_or([0.0; 3]));
                 cm_per_texel[i] = triangle_scale[raster.triangle[i] as usize];
                 covered.push(i as u32);
             }
         }
         if covered.is_empty() {
-            return Err(BuildError::Invalid(format!(
-                "the UV layout covers no texel of a {width}×{height} texture"
-            )));
+            return Err(BuildError::Invalid(format!("the UV layout covers no texel of a {width}×{height} texture")));
         }
         // Degenerate UV triangles have no scale of their own: use the median.
-        let mut scales: Vec<f32> =
-            covered.iter().map(|&i| cm_per_texel[i as usize]).filter(|&s| s > 0.0).collect();
+        let mut scales: Vec<f32> = covered.iter().map(|&i| cm_per_texel[i as usize]).filter(|&s| s > 0.0).collect();
         scales.sort_by(f32::total_cmp);
         let median = scales.get(scales.len() / 2).copied().unwrap_or(0.1);
         for &i in &covered {
@@ -214,10 +203,7 @@ fn nearest_covered_texels(triangle: &[u32], width: u32, height: u32) -> Vec<u32>
 fn check_mesh(mesh: &ReferenceMesh, positions: &[[f32; 3]]) -> Result<(), BuildError> {
     let nv = mesh.vertex_count as usize;
     if positions.len() != nv {
-        return Err(BuildError::Invalid(format!(
-            "reference head has {} positions for {nv} vertices",
-            positions.len()
-        )));
+        return Err(BuildError::Invalid(format!("reference head has {} positions for {nv} vertices", positions.len())));
     }
     if mesh.triangles.len() != mesh.uv_triangles.len() {
         return Err(BuildError::Invalid(format!(
@@ -329,8 +315,7 @@ impl Anatomy {
             let w = neighbours.smooth(&region_indicator(mesh, name), rings);
             map.interpolate_scalar(&w)
         };
-        let landmarks: Vec<[f32; 3]> =
-            mesh.landmarks.iter().map(|&i| positions[i as usize]).collect();
+        let landmarks: Vec<[f32; 3]> = mesh.landmarks.iter().map(|&i| positions[i as usize]).collect();
         let centre = |range: std::ops::Range<usize>| {
             let n = range.len() as f32;
             let mut c = [0.0f32; 3];

@@ -44,11 +44,7 @@ impl Camera {
     pub fn project(&self, p: [f32; 3]) -> [f32; 3] {
         let c = self.to_camera(p);
         let inv_z = 1.0 / c.z;
-        [
-            self.focal * c.x * inv_z + self.principal[0],
-            self.focal * c.y * inv_z + self.principal[1],
-            c.z,
-        ]
+        [self.focal * c.x * inv_z + self.principal[0], self.focal * c.y * inv_z + self.principal[1], c.z]
     }
 
     /// Projects every point (see [`Camera::project`]).

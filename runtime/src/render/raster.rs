@@ -96,17 +96,7 @@ pub fn rasterize(
                     continue;
                 }
                 let corners = t.map(|i| screen[i as usize]);
-                raster_triangle(
-                    corners,
-                    t_index as u32,
-                    width,
-                    y_start,
-                    y_end,
-                    cull_back_faces,
-                    depth,
-                    tri,
-                    bary,
-                );
+                raster_triangle(corners, t_index as u32, width, y_start, y_end, cull_back_faces, depth, tri, bary);
             }
         });
     Raster { width, height, depth, triangle, bary }
@@ -115,8 +105,7 @@ pub fn rasterize(
 /// Rasterizes a mesh's UV layout into a `width × height` texture: which triangle covers
 /// each texel and where. `uvs` are in [0,1]² with v = 0 at the top row.
 pub fn rasterize_uv(uvs: &[[f32; 2]], uv_triangles: &[[u32; 3]], width: u32, height: u32) -> Raster {
-    let screen: Vec<[f32; 3]> =
-        uvs.iter().map(|uv| [uv[0] * width as f32, uv[1] * height as f32, 1.0]).collect();
+    let screen: Vec<[f32; 3]> = uvs.iter().map(|uv| [uv[0] * width as f32, uv[1] * height as f32, 1.0]).collect();
     rasterize(&screen, uv_triangles, width, height, false)
 }
 
@@ -132,7 +121,7 @@ fn raster_triangle(
     tri: &mut [u32],
     bary: &mut [[f32; 3]],
 ) {
-    if c.iter().any(|p| !(p[2] > 0.0) || !p[0].is_finite() || !p[1].is_finite()) {
+    if c.iter().any(|p| p[2].is_nan() || p[2] <= 0.0 || !p[0].is_finite() || !p[1].is_finite()) {
         return; // behind the camera or degenerate projection
     }
     let area = edge(c[0], c[1], c[2]);
@@ -189,14 +178,8 @@ mod tests {
 
     #[test]
     fn nearer_triangle_wins_and_barycentrics_sum_to_one() {
-        let screen = [
-            [0.0, 0.0, 2.0],
-            [16.0, 0.0, 2.0],
-            [0.0, 16.0, 2.0],
-            [0.0, 0.0, 1.0],
-            [16.0, 0.0, 1.0],
-            [0.0, 16.0, 1.0],
-        ];
+        let screen =
+            [[0.0, 0.0, 2.0], [16.0, 0.0, 2.0], [0.0, 16.0, 2.0], [0.0, 0.0, 1.0], [16.0, 0.0, 1.0], [0.0, 16.0, 1.0]];
         let tris = [[0, 1, 2], [3, 4, 5]];
         let r = rasterize(&screen, &tris, 16, 16, false);
         let i = r.index(2, 2);

@@ -11,8 +11,7 @@ use serde::{Deserialize, Serialize};
 pub const SH_COEFFICIENTS: usize = 9;
 
 /// `A_l / π` for each of the nine coefficients (bands 0, 1, 2: 1, 2/3, 1/4).
-pub const LAMBERT_BAND_FACTORS: [f32; 9] =
-    [1.0, 2.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0, 0.25, 0.25, 0.25, 0.25, 0.25];
+pub const LAMBERT_BAND_FACTORS: [f32; 9] = [1.0, 2.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0, 0.25, 0.25, 0.25, 0.25, 0.25];
 
 /// The nine real SH basis functions at unit direction `n`, ordered
 /// Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22.
@@ -75,8 +74,8 @@ impl ShLight {
         let mut out = [0.0f32; 3];
         for j in 0..9 {
             let w = LAMBERT_BAND_FACTORS[j] * y[j];
-            for k in 0..3 {
-                out[k] += w * self.coefficients[j][k];
+            for (o, c) in out.iter_mut().zip(self.coefficients[j]) {
+                *o += w * c;
             }
         }
         out
