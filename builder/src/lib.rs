@@ -4,8 +4,11 @@
 pub mod align;
 pub mod build;
 pub mod error;
+pub mod ict;
 pub mod pca;
 pub mod phantom;
+pub mod prt;
 pub mod ridge;
+pub mod spots;
 
 pub use error::BuildError;

@@ -1,0 +1,417 @@
+//! Full PRT bake (eq 4.1–4.2): per vertex, the Lambertian SH transfer vector including
+//! visibility against the whole mesh, by ray casting against a CWBVH (obvhs).
+//!
+//! Representation: with the light rotated into the model frame, the shadowed diffuse
+//! radiance is `L = Σ_j l_j t_j` with `t_j = ∫ V(ω) max(n·ω, 0) Y_j(ω) dω / π`. The
+//! 9 × 9 matrix form `(Y(n) * b)ᵗ T` of eq 4.2 collapses to exactly this 9-vector, so
+//! nothing is lost and the maps shrink ninefold. An unoccluded vertex gives
+//! `LAMBERT_BAND_FACTORS · Y(n)` (Funk–Hecke), i.e. exactly `ShLight::shade`.
+//!
+//! Estimator: cosine-weighted directions (pdf cos/π, so the weight of a ray is just
+//! `Y_j(ω)` and no ray is wasted below the horizon, where the integrand is zero; a
+//! uniform-sphere estimator spends half its rays there and carries the cosine as extra
+//! variance). The open integral is known analytically, so the bake uses it as a control
+//! variate: `t = t_open − (1/N) Σ_blocked Y(ω_k)`. It is unbiased, exact for open
+//! vertices, and its variance scales with the occluded fraction only. Directions are
+//! stratified: equal-measure cells of the unit disc (rings × sectors, jittered), walked
+//! in serpentine order so consecutive rays of a vertex are neighbours in direction
+//! (coherent traversal), and rotated by a seeded random angle around the normal.
+
+use crate::error::BuildError;
+use crate::phantom::fields::{hash_unit, key};
+use faceage::render::{sh_basis, vertex_normals, LAMBERT_BAND_FACTORS};
+use indicatif::ProgressBar;
+use obvhs::cwbvh::builder::build_cwbvh_from_tris;
+use obvhs::cwbvh::CwBvh;
+use obvhs::ray::Ray;
+use obvhs::triangle::Triangle;
+use obvhs::BvhBuildParams;
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+/// Default rays per vertex.
+pub const DEFAULT_RAYS: usize = 256;
+/// Ray origins are lifted off the surface by this fraction of the bounding-box diagonal.
+const ORIGIN_OFFSET: f32 = 1e-4;
+/// Purpose tag of the bake's random stream (distinct from the phantom's purposes).
+const PURPOSE_PRT: u64 = 0x5052_5400;
+/// Vertices per parallel work item (and per progress update).
+const CHUNK: usize = 64;
+
+/// One vertex's transfer vector (light in the model frame).
+pub type Transfer = [f32; 9];
+
+/// Options of a full bake.
+#[derive(Clone, Debug)]
+pub struct BakeOptions {
+    pub rays_per_vertex: usize,
+    pub seed: u64,
+}
+
+impl Default for BakeOptions {
+    fn default() -> Self {
+        Self { rays_per_vertex: DEFAULT_RAYS, seed: 1 }
+    }
+}
+
+/// The unoccluded Lambertian transfer of a vertex with unit normal `n`.
+pub fn open_transfer(n: [f32; 3]) -> Transfer {
+    let y = sh_basis(n);
+    std::array::from_fn(|j| LAMBERT_BAND_FACTORS[j] * y[j])
+}
+
+/// A triangle prepared for Möller–Trumbore: corner and the two edges.
+#[derive(Clone, Copy)]
+struct PreTri {
+    v0: [f32; 3],
+    e1: [f32; 3],
+    e2: [f32; 3],
+}
+
+impl PreTri {
+    /// True if the ray hits the triangle (either side) within (tmin, tmax).
+    #[inline(always)]
+    fn occludes(&self, o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32) -> bool {
+        let p = cross(d, self.e2);
+        let det = dot(self.e1, p);
+        if det.abs() < 1e-12 {
+            return false;
+        }
+        let inv = 1.0 / det;
+        let s = [o[0] - self.v0[0], o[1] - self.v0[1], o[2] - self.v0[2]];
+        let u = dot(s, p) * inv;
+        if !(0.0..=1.0).contains(&u) {
+            return false;
+        }
+        let q = cross(s, self.e1);
+        let v = dot(d, q) * inv;
+        if v < 0.0 || u + v > 1.0 {
+            return false;
+        }
+        let t = dot(self.e2, q) * inv;
+        t > tmin && t < tmax
+    }
+}
+
+/// A mesh ready for occlusion queries.
+pub struct Tracer {
+    bvh: CwBvh,
+    /// Triangles in the BVH's primitive order, so that leaves read neighbouring memory.
+    tris: Vec<PreTri>,
+    offset: f32,
+}
+
+impl Tracer {
+    /// Builds the BVH (a high-quality build: it is traced by millions of rays).
+    pub fn new(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Self, BuildError> {
+        check_mesh(positions, triangles)?;
+        let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+        for p in positions {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let diag = if positions.is_empty() { 1.0 } else { norm(sub(hi, lo)).max(1e-6) };
+        let tris_in: Vec<Triangle> = triangles
+            .iter()
+            .map(|t| Triangle {
+                v0: positions[t[0] as usize].into(),
+                v1: positions[t[1] as usize].into(),
+                v2: positions[t[2] as usize].into(),
+            })
+            .collect();
+        let bvh = build_cwbvh_from_tris(&tris_in, BvhBuildParams::slow_build(), &mut Duration::default());
+        let tris = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| {
+                let t = triangles[i as usize].map(|v| positions[v as usize]);
+                PreTri { v0: t[0], e1: sub(t[1], t[0]), e2: sub(t[2], t[0]) }
+            })
+            .collect();
+        Ok(Self { bvh, tris, offset: ORIGIN_OFFSET * diag })
+    }
+
+    /// True if the ray from `origin` along unit `dir` hits nothing.
+    #[inline]
+    fn escapes(&self, origin: [f32; 3], dir: [f32; 3]) -> bool {
+        let ray = Ray::new_inf(origin.into(), dir.into());
+        let tmin = 0.0;
+        self.bvh.ray_traverse_miss(ray, |_, id| {
+            if self.tris[id].occludes(origin, dir, tmin, f32::INFINITY) {
+                0.0
+            } else {
+                f32::INFINITY
+            }
+        })
+    }
+}
+
+fn check_mesh(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<(), BuildError> {
+    let nv = positions.len();
+    if let Some(t) = triangles.iter().find(|t| t.iter().any(|&i| i as usize >= nv)) {
+        return Err(BuildError::Invalid(format!("PRT bake: triangle {t:?} names a vertex beyond the {nv} positions")));
+    }
+    if positions.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(BuildError::Invalid("PRT bake: a vertex position is not finite".into()));
+    }
+    Ok(())
+}
+
+/// The stratified cosine-weighted directions of one vertex in its local frame
+/// (z = normal), before the per-vertex rotation: `(x, y, z)` and the azimuth.
+fn local_direction(cell_u1: f32, cell_u2: f32, rot: f32) -> [f32; 3] {
+    let r = cell_u1.sqrt();
+    let phi = std::f32::consts::TAU * (cell_u2 + rot);
+    let (s, c) = phi.sin_cos();
+    [r * c, r * s, (1.0 - cell_u1).max(0.0).sqrt()]
+}
+
+/// Ring/sector layout of `n` strata: `rings` rings, ring `i` has `sectors[i]` cells.
+fn strata(n: usize) -> Vec<usize> {
+    let rings = ((n as f64).sqrt().round() as usize).clamp(1, n);
+    (0..rings).map(|i| n * (i + 1) / rings - n * i / rings).collect()
+}
+
+/// Full bake of one shape: per vertex, the Lambertian SH transfer with visibility.
+/// Vertices without a normal get zero transfer. `progress` (if given) is advanced by
+/// the number of rays traced.
+pub fn bake_transfer(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    options: &BakeOptions,
+    progress: Option<&ProgressBar>,
+) -> Result<Vec<Transfer>, BuildError> {
+    let n = options.rays_per_vertex;
+    if n == 0 {
+        return Err(BuildError::Invalid("PRT bake needs at least one ray per vertex".into()));
+    }
+    let tracer = Tracer::new(positions, triangles)?;
+    let normals = vertex_normals(positions, triangles);
+    let sectors = strata(n);
+    let bake_key = key(options.seed, 0, PURPOSE_PRT);
+    let inv_n = 1.0 / n as f32;
+    let rays = AtomicU64::new(0);
+
+    let mut out = vec![[0.0f32; 9]; positions.len()];
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, chunk)| {
+        let mut traced = 0u64;
+        for (k, t_out) in chunk.iter_mut().enumerate() {
+            let v = c * CHUNK + k;
+            let nrm = normals[v];
+            if norm(nrm) < 0.5 {
+                continue;
+            }
+            let mut t = open_transfer(nrm);
+            if triangles.is_empty() {
+                *t_out = t;
+                continue;
+            }
+            let (ta, tb) = tangent_frame(nrm);
+            let p = positions[v];
+            let off = tracer.offset;
+            let origin = [p[0] + nrm[0] * off, p[1] + nrm[1] * off, p[2] + nrm[2] * off];
+            let rot = hash_unit(bake_key, v as i64, -1, 0);
+            let mut i = 0usize;
+            for (ring, &cells) in sectors.iter().enumerate() {
+                for cell in 0..cells {
+                    // Serpentine: odd rings walk the sectors backwards.
+                    let s = if ring % 2 == 0 { cell } else { cells - 1 - cell };
+                    let j1 = hash_unit(bake_key, v as i64, i as i64, 1);
+                    let j2 = hash_unit(bake_key, v as i64, i as i64, 2);
+                    let u1 = (ring as f32 + j1) / sectors.len() as f32;
+                    let u2 = (s as f32 + j2) / cells as f32;
+                    let l = local_direction(u1, u2, rot);
+                    let dir = [
+                        l[0] * ta[0] + l[1] * tb[0] + l[2] * nrm[0],
+                        l[0] * ta[1] + l[1] * tb[1] + l[2] * nrm[1],
+                        l[0] * ta[2] + l[1] * tb[2] + l[2] * nrm[2],
+                    ];
+                    if !tracer.escapes(origin, dir) {
+                        let y = sh_basis(dir);
+                        for j in 0..9 {
+                            t[j] -= y[j] * inv_n;
+                        }
+                    }
+                    i += 1;
+                }
+            }
+            traced += n as u64;
+            *t_out = t;
+        }
+        rays.fetch_add(traced, Ordering::Relaxed);
+        if let Some(pb) = progress {
+            pb.inc(traced);
+        }
+    });
+    Ok(out)
+}
+
+/// Two unit tangents completing `n` to a right-handed orthonormal frame.
+fn tangent_frame(n: [f32; 3]) -> ([f32; 3], [f32; 3]) {
+    let helper = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let t = normalize(cross(helper, n));
+    (t, cross(n, t))
+}
+
+#[inline(always)]
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline(always)]
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+#[inline(always)]
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline(always)]
+fn norm(a: [f32; 3]) -> f32 {
+    dot(a, a).sqrt()
+}
+fn normalize(a: [f32; 3]) -> [f32; 3] {
+    let l = norm(a);
+    if l > 0.0 {
+        a.map(|v| v / l)
+    } else {
+        a
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use faceage::render::ShLight;
+
+    /// A `k × k` grid over [-1, 1]² at height `z(x, y)`, triangles facing +z.
+    pub fn grid(k: u32, z: impl Fn(f32, f32) -> f32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut p = Vec::new();
+        for j in 0..=k {
+            for i in 0..=k {
+                let (x, y) = (-1.0 + 2.0 * i as f32 / k as f32, -1.0 + 2.0 * j as f32 / k as f32);
+                p.push([x, y, z(x, y)]);
+            }
+        }
+        let w = k + 1;
+        let mut t = Vec::new();
+        for j in 0..k {
+            for i in 0..k {
+                let a = j * w + i;
+                t.push([a, a + 1, a + w + 1]);
+                t.push([a, a + w + 1, a + w]);
+            }
+        }
+        (p, t)
+    }
+
+    fn nearest(p: &[[f32; 3]], q: [f32; 2]) -> usize {
+        (0..p.len())
+            .min_by(|&a, &b| {
+                let d = |i: usize| (p[i][0] - q[0]).powi(2) + (p[i][1] - q[1]).powi(2);
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap()
+    }
+
+    fn shade(t: &Transfer, light: &ShLight) -> [f32; 3] {
+        let mut s = [0.0; 3];
+        for j in 0..9 {
+            for k in 0..3 {
+                s[k] += t[j] * light.coefficients[j][k];
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn unoccluded_vertex_equals_analytic_lambert_convolution() {
+        // A bumpy but convex-upwards-free surface: a tilted plane, all open.
+        let (p, t) = grid(12, |x, y| 0.3 * x - 0.2 * y);
+        let tr = bake_transfer(&p, &t, &BakeOptions { rays_per_vertex: 64, seed: 3 }, None).unwrap();
+        let normals = vertex_normals(&p, &t);
+        let light = ShLight::directional([0.3, -0.4, 0.8], [1.0, 0.5, 0.2]).add(&ShLight::ambient([0.2; 3]));
+        for v in 0..p.len() {
+            let expected = light.shade(normals[v]);
+            let got = shade(&tr[v], &light);
+            for k in 0..3 {
+                assert!((got[k] - expected[k]).abs() < 1e-6, "vertex {v}: {got:?} vs {expected:?}");
+            }
+        }
+        // And the analytic formula itself is the Funk–Hecke integral: check by quadrature.
+        let n = normalize([0.3, -0.2, 0.9]);
+        let m = 400;
+        let mut q = [0.0f64; 9];
+        for a in 0..m {
+            for b in 0..2 * m {
+                let theta = (a as f64 + 0.5) / m as f64 * std::f64::consts::PI;
+                let phi = (b as f64 + 0.5) / (2 * m) as f64 * std::f64::consts::TAU;
+                let w = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+                let c = (w[0] * n[0] as f64 + w[1] * n[1] as f64 + w[2] * n[2] as f64).max(0.0);
+                let y = sh_basis(w.map(|v| v as f32));
+                let dw = theta.sin() * (std::f64::consts::PI / m as f64) * (std::f64::consts::TAU / (2 * m) as f64);
+                for j in 0..9 {
+                    q[j] += c * y[j] as f64 * dw / std::f64::consts::PI;
+                }
+            }
+        }
+        let a = open_transfer(n);
+        for j in 0..9 {
+            assert!((q[j] as f32 - a[j]).abs() < 2e-4, "coefficient {j}: quadrature {} vs {}", q[j], a[j]);
+        }
+    }
+
+    #[test]
+    fn groove_bottom_is_darker_than_plane_under_ambient() {
+        // A deep V-groove along y (depth 0.8, half-width 0.3) in a flat plane.
+        let (p, t) = grid(60, |x, _| if x.abs() < 0.3 { -0.8 * (1.0 - x.abs() / 0.3) } else { 0.0 });
+        let tr = bake_transfer(&p, &t, &BakeOptions { rays_per_vertex: 256, seed: 1 }, None).unwrap();
+        let light = ShLight::ambient([1.0; 3]);
+        let bottom = shade(&tr[nearest(&p, [0.0, 0.0])], &light)[0];
+        let plane = shade(&tr[nearest(&p, [0.7, 0.0])], &light)[0];
+        // An infinitely long V of half-angle atan(0.3/0.8) ≈ 20.6° would let through a
+        // cosine-weighted fraction sin(20.6°) ≈ 0.35; the open ends of this one add some.
+        assert!((plane - 1.0).abs() < 1e-4, "plane {plane}");
+        assert!(bottom > 0.3 && bottom < 0.6, "groove bottom {bottom}");
+        // The DC term is the cosine-weighted open fraction: the phantom's independent AO agrees.
+        let ao = crate::phantom::occlusion::ambient_occlusion(&p, &t, 1024, 4).unwrap();
+        let v = nearest(&p, [0.0, 0.0]);
+        assert!((bottom - ao[v]).abs() < 0.04, "groove bottom {bottom} vs AO {}", ao[v]);
+    }
+
+    #[test]
+    fn rotating_mesh_and_light_together_leaves_shading_unchanged() {
+        let (p, t) = grid(40, |x, y| 3.0 * (x * x + y * y).min(0.36));
+        let opts = BakeOptions { rays_per_vertex: 128, seed: 9 };
+        let tr = bake_transfer(&p, &t, &opts, None).unwrap();
+        // Rotate the mesh by 90° about z (x → y, y → −x) and the light with it.
+        let rot = |v: [f32; 3]| [-v[1], v[0], v[2]];
+        let pr: Vec<[f32; 3]> = p.iter().map(|&v| rot(v)).collect();
+        let trr = bake_transfer(&pr, &t, &opts, None).unwrap();
+        let dir = normalize([0.8, 0.1, 0.6]);
+        let l = ShLight::directional(dir, [1.0; 3]);
+        let lr = ShLight::directional(rot(dir), [1.0; 3]);
+        let (mut diff, mut diff_wrong, mut count) = (0.0f32, 0.0f32, 0);
+        for v in 0..p.len() {
+            let a = shade(&tr[v], &l)[0];
+            diff += (a - shade(&trr[v], &lr)[0]).abs();
+            diff_wrong += (a - shade(&trr[v], &l)[0]).abs();
+            count += 1;
+        }
+        let (diff, diff_wrong) = (diff / count as f32, diff_wrong / count as f32);
+        // Same geometry seen from the rotated light: only Monte Carlo noise differs.
+        assert!(diff < 0.01, "mean shading change {diff}");
+        assert!(diff_wrong > 5.0 * diff, "unrotated light should differ: {diff_wrong} vs {diff}");
+    }
+
+    #[test]
+    fn deterministic_and_checked() {
+        let (p, t) = grid(10, |x, y| 0.5 * (x * x - y * y));
+        let o = BakeOptions { rays_per_vertex: 16, seed: 5 };
+        assert_eq!(bake_transfer(&p, &t, &o, None).unwrap(), bake_transfer(&p, &t, &o, None).unwrap());
+        assert!(bake_transfer(&p, &[[0, 1, 9999]], &o, None).is_err());
+        assert!(bake_transfer(&p, &t, &BakeOptions { rays_per_vertex: 0, seed: 1 }, None).is_err());
+    }
+}

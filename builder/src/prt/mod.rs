@@ -1,0 +1,6 @@
+//! Self-shadowing (thesis ch. 4): the full PRT bake, the MoMo-PRT regression with
+//! checkpoints, and the delighting of scan textures.
+
+pub mod bake;
+
+pub use bake::{bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
