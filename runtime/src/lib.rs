@@ -5,18 +5,46 @@
 //! [`Ager::age_to`] any number of ages), [`write_png`] and [`contact_sheet`]. The
 //! modules below are public for programs that want a single stage (the renderer, the
 //! warp-field solver, the landmark fit).
+//!
+//! Colour is linear RGB inside; [`read_photo`] decodes sRGB and [`write_png`] encodes it.
+//!
+//! # Example
+//!
+//! Age a photo by 30 years and write the result. Here the model is the built-in
+//! [`example_model`] and the photo a flat grey image; a real program calls
+//! `load_model("model.faceage")`, `read_photo("photo.png")` and `read_pts("photo.pts")`.
+//!
+//! ```
+//! use faceage::{example_model, example_landmarks, Ager, AgeOptions, LinearImage};
+//!
+//! let model = example_model();
+//! let photo = LinearImage::filled(256, 256, [0.3, 0.2, 0.15]);
+//! let landmarks = example_landmarks(&model, 256);
+//! let ager = Ager::new(&model, photo, &landmarks, 40.0, AgeOptions::default())?;
+//! let older = ager.age_to(70.0)?;
+//! assert_eq!((older.image.width, older.image.height), (256, 256));
+//! assert!(older.stats.max_displacement_px > 0.5);
+//!
+//! let dir = std::env::temp_dir().join("faceage-doc-example");
+//! std::fs::create_dir_all(&dir).unwrap();
+//! faceage::write_png(&dir.join("age_70.png"), &older.image)?;
+//! # Ok::<(), faceage::AgeError>(())
+//! ```
 
 pub mod ageing;
 pub mod error;
+pub mod example_model;
 pub mod fit;
 pub mod model_space;
 pub mod output;
+pub mod prt;
 pub mod render;
 pub mod shading;
 pub mod warp;
 
 pub use ageing::{AgeOptions, AgeStats, AgedPhoto, Ager, AGE_RANGE};
 pub use error::AgeError;
+pub use example_model::{example_landmarks, example_model};
 pub use faceage_formats::container::load_model;
 pub use faceage_formats::image::LinearImage;
 pub use faceage_formats::landmarks::read_pts;

@@ -58,8 +58,9 @@ impl Raster {
 const BAND_ROWS: u32 = 32;
 
 /// Rasterizes triangles given in screen space `[x, y, depth]` (pixel units, depth > 0
-/// in front of the camera). With `cull_back_faces`, triangles whose screen-space winding
-/// is clockwise (facing away under the camera convention of [`super::Camera`]) are skipped.
+/// in front of the camera). With `cull_back_faces`, triangles that appear clockwise on
+/// screen are skipped: meshes are wound counter-clockwise seen from outside, so those
+/// face away from the camera.
 pub fn rasterize(
     screen: &[[f32; 3]],
     triangles: &[[u32; 3]],
@@ -125,7 +126,9 @@ fn raster_triangle(
         return; // behind the camera or degenerate projection
     }
     let area = edge(c[0], c[1], c[2]);
-    if area == 0.0 || (cull_back_faces && area < 0.0) {
+    // Triangles counter-clockwise seen from outside appear counter-clockwise on screen,
+    // which with y pointing down gives a negative edge area: those face the camera.
+    if area == 0.0 || (cull_back_faces && area > 0.0) {
         return;
     }
     let min_x = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(0.0) as i64;
@@ -175,6 +178,17 @@ fn edge(a: [f32; 3], b: [f32; 3], p: [f32; 3]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn culling_keeps_triangles_wound_counter_clockwise_towards_the_camera() {
+        // A model-space triangle counter-clockwise seen from +z (from the viewer).
+        let camera = crate::render::Camera::frontal(10.0, 100.0, 64, 64);
+        let front = camera.project_all(&[[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]]);
+        let kept = rasterize(&front, &[[0, 1, 2]], 64, 64, true);
+        assert!(kept.triangle.iter().any(|&t| t == 0), "a front-facing triangle was culled");
+        let culled = rasterize(&front, &[[0, 2, 1]], 64, 64, true);
+        assert!(culled.triangle.iter().all(|&t| t == NO_TRIANGLE), "a back-facing triangle was drawn");
+    }
 
     #[test]
     fn nearer_triangle_wins_and_barycentrics_sum_to_one() {
