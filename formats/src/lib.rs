@@ -14,6 +14,7 @@ pub mod image;
 pub mod landmarks;
 pub mod model;
 pub mod prt;
+pub mod raw;
 #[cfg(feature = "scans")]
 pub mod scan;
 pub mod truth;

@@ -76,8 +76,10 @@ pub struct Region {
 pub struct LinearModel {
     /// Length of one instance vector.
     pub dim: u32,
+    #[serde(with = "crate::raw::f32s")]
     pub mean: Vec<f32>,
     /// `std_dev.len()` rows of length `dim`, row-major; rows are orthonormal.
+    #[serde(with = "crate::raw::f32s")]
     pub components: Vec<f32>,
     /// Standard deviation of the data along each component.
     pub std_dev: Vec<f32>,
