@@ -35,6 +35,8 @@ pub mod ageing;
 pub mod error;
 pub mod example_model;
 pub mod fit;
+#[cfg(feature = "auto-landmarks")]
+pub mod landmarking;
 pub mod model_space;
 pub mod output;
 pub mod prt;

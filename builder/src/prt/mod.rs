@@ -4,3 +4,7 @@
 pub mod bake;
 
 pub use bake::{bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
+pub mod checkpoint;
+pub mod momo;
+
+pub use momo::{bake_momo_prt, shape_instance, training_coefficients, MomoOptions, MomoOutcome, MomoStats};

@@ -1,0 +1,325 @@
+//! MoMo-PRT (eq 4.3–4.6): full bakes of training shapes on the corners of a ±2σ
+//! hypercube of the first shape components, then per vertex a least-squares map from
+//! `[1, θ]` to the transfer vector.
+//!
+//! All training shapes share the bake seed (common random numbers): the Monte Carlo
+//! error is then nearly the same in every shape, lands in the constant column of the
+//! maps and does not masquerade as shape dependence.
+
+use super::bake::{bake_transfer, BakeOptions, Transfer};
+use super::checkpoint;
+use crate::error::BuildError;
+use crate::phantom::fields::{purpose, stream};
+use faceage_formats::model::LinearModel;
+use faceage_formats::prt::{PrtModel, TRANSFER_LEN};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::DMatrix;
+use rand::Rng;
+use rayon::prelude::*;
+use std::collections::HashSet;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Options of the MoMo-PRT bake.
+#[derive(Clone, Debug)]
+pub struct MomoOptions {
+    /// Leading shape components the maps take (k).
+    pub components: usize,
+    /// Requested training shapes; at most 2^k corners exist.
+    pub training_shapes: usize,
+    /// Half edge of the hypercube in standard deviations.
+    pub extent_sigma: f32,
+    pub bake: BakeOptions,
+    /// Folder of per-shape checkpoints (created if missing).
+    pub checkpoint: Option<PathBuf>,
+    /// Stop after baking this many new shapes (an interruption, for tests and for
+    /// baking in installments).
+    pub stop_after: Option<usize>,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for MomoOptions {
+    fn default() -> Self {
+        Self {
+            components: 10,
+            training_shapes: 600,
+            extent_sigma: 2.0,
+            bake: BakeOptions::default(),
+            checkpoint: None,
+            stop_after: None,
+            progress: true,
+        }
+    }
+}
+
+/// Result of a bake: the model, or how far an interrupted bake got.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MomoOutcome {
+    Done(PrtModel),
+    Interrupted { finished: usize, total: usize },
+}
+
+/// Statistics of a finished or interrupted bake.
+#[derive(Clone, Debug, Default)]
+pub struct MomoStats {
+    pub baked: usize,
+    pub resumed: usize,
+    pub rays: u64,
+    pub seconds: f64,
+}
+
+/// The training coefficients: all `2^k` corners of the ±extent hypercube if there are
+/// no more than `count`, otherwise `count` distinct corners drawn with the seed.
+pub fn training_coefficients(
+    components: usize,
+    count: usize,
+    extent: f32,
+    seed: u64,
+) -> Result<Vec<Vec<f32>>, BuildError> {
+    if components == 0 || components > 63 {
+        return Err(BuildError::Invalid(format!("MoMo-PRT: {components} components (need 1..=63)")));
+    }
+    if count < components + 1 {
+        return Err(BuildError::Invalid(format!(
+            "MoMo-PRT: {count} training shapes cannot determine maps of {} columns",
+            components + 1
+        )));
+    }
+    let corners = 1u64 << components;
+    let masks: Vec<u64> = if corners <= count as u64 {
+        (0..corners).collect()
+    } else {
+        let mut rng = stream(seed, 0, purpose::SHAPE_NOISE ^ 0x5052_5400);
+        let mut seen = HashSet::new();
+        let mut m = Vec::with_capacity(count);
+        while m.len() < count {
+            let c = rng.random::<u64>() & (corners - 1);
+            if seen.insert(c) {
+                m.push(c);
+            }
+        }
+        m
+    };
+    Ok(masks
+        .into_iter()
+        .map(|m| (0..components).map(|i| if m >> i & 1 == 1 { extent } else { -extent }).collect())
+        .collect())
+}
+
+/// `mean + Σ c_i σ_i U_i` as positions.
+pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[f32; 3]>, BuildError> {
+    let dim = shape.dim as usize;
+    if coefficients.len() > shape.std_dev.len() || shape.mean.len() != dim || dim % 3 != 0 {
+        return Err(BuildError::Invalid(format!(
+            "MoMo-PRT: {} coefficients for a shape model of {} components and dimension {dim}",
+            coefficients.len(),
+            shape.std_dev.len()
+        )));
+    }
+    let mut x = shape.mean.clone();
+    for (i, &c) in coefficients.iter().enumerate() {
+        let w = c * shape.std_dev[i];
+        let row = shape
+            .components
+            .get(i * dim..(i + 1) * dim)
+            .ok_or_else(|| BuildError::Invalid(format!("MoMo-PRT: shape component {i} is missing")))?;
+        for (a, &u) in x.iter_mut().zip(row) {
+            *a += w * u;
+        }
+    }
+    Ok(x.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
+
+/// Bakes the training shapes (resuming from checkpoints) and fits the per-vertex maps.
+pub fn bake_momo_prt(
+    shape: &LinearModel,
+    triangles: &[[u32; 3]],
+    options: &MomoOptions,
+) -> Result<(MomoOutcome, MomoStats), BuildError> {
+    let k = options.components;
+    if k > shape.std_dev.len() {
+        return Err(BuildError::Invalid(format!(
+            "MoMo-PRT: {k} components requested, the shape model has {}",
+            shape.std_dev.len()
+        )));
+    }
+    let thetas = training_coefficients(k, options.training_shapes, options.extent_sigma, options.bake.seed)?;
+    let n = thetas.len();
+    let nv = shape.dim as usize / 3;
+    let cols = k + 1;
+
+    // Shared design matrix: W_i = T_i · pinv(X)ᵀ, accumulated shape by shape.
+    let x = DMatrix::<f64>::from_fn(n, cols, |s, c| if c == 0 { 1.0 } else { thetas[s][c - 1] as f64 });
+    let pinv = x
+        .clone()
+        .pseudo_inverse(1e-12)
+        .map_err(|e| BuildError::Numerical { stage: "MoMo-PRT regression", message: e.to_string() })?;
+
+    if let Some(dir) = &options.checkpoint {
+        std::fs::create_dir_all(dir).map_err(|e| BuildError::io(dir, e))?;
+    }
+    let rays = options.bake.rays_per_vertex as u64;
+    let bar = if options.progress { ProgressBar::new(n as u64 * nv as u64 * rays) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("MoMo-PRT bake {bar:30} {msg} {per_sec} rays, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let start = Instant::now();
+    let mut stats = MomoStats::default();
+    let mut acc = vec![0.0f64; nv * TRANSFER_LEN * cols];
+    for (s, theta) in thetas.iter().enumerate() {
+        bar.set_message(format!("shape {}/{n}", s + 1));
+        let positions = shape_instance(shape, theta)?;
+        let fp = checkpoint::fingerprint(&positions, triangles, options.bake.rays_per_vertex, options.bake.seed);
+        let path = options.checkpoint.as_ref().map(|d| checkpoint::shape_path(d, s));
+        let cached = match &path {
+            Some(p) => checkpoint::read(p, fp, nv)?,
+            None => None,
+        };
+        let transfer: Vec<Transfer> = match cached {
+            Some(t) => {
+                stats.resumed += 1;
+                bar.inc(nv as u64 * rays);
+                t
+            }
+            None => {
+                if options.stop_after.is_some_and(|m| stats.baked >= m) {
+                    bar.abandon();
+                    stats.seconds = start.elapsed().as_secs_f64();
+                    return Ok((MomoOutcome::Interrupted { finished: s, total: n }, stats));
+                }
+                let t = bake_transfer(&positions, triangles, &options.bake, Some(&bar))?;
+                stats.baked += 1;
+                stats.rays += nv as u64 * rays;
+                if let Some(p) = &path {
+                    checkpoint::write(p, fp, &t)?;
+                }
+                t
+            }
+        };
+        let w: Vec<f64> = (0..cols).map(|c| pinv[(c, s)]).collect();
+        acc.par_chunks_mut(TRANSFER_LEN * cols).zip(transfer.par_iter()).for_each(|(a, t)| {
+            for j in 0..TRANSFER_LEN {
+                for c in 0..cols {
+                    a[j * cols + c] += t[j] as f64 * w[c];
+                }
+            }
+        });
+    }
+    bar.finish_and_clear();
+    stats.seconds = start.elapsed().as_secs_f64();
+    let model = PrtModel {
+        bands: 3,
+        vertex_count: nv as u32,
+        shape_components: k as u32,
+        rays_per_vertex: options.bake.rays_per_vertex as u32,
+        training_shapes: n as u32,
+        extent_sigma: options.extent_sigma,
+        seed: options.bake.seed,
+        maps: acc.into_iter().map(|v| v as f32).collect(),
+    };
+    Ok((MomoOutcome::Done(model), stats))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prt::bake::tests::grid;
+
+    /// A plane with a groove whose depth and a bump whose height are shape modes.
+    fn groove_model() -> (LinearModel, Vec<[u32; 3]>) {
+        let (p, t) = grid(30, |_, _| 0.0);
+        let groove = |x: f32, _y: f32| if x.abs() < 0.3 { -(1.0 - x.abs() / 0.3) } else { 0.0 };
+        let bump = |x: f32, y: f32| (-((x - 0.5).powi(2) + (y - 0.4).powi(2)) / 0.05).exp();
+        let tilt = |x: f32, y: f32| 0.3 * y * (1.0 - x * x);
+        let modes: Vec<Vec<f32>> = [&groove as &dyn Fn(f32, f32) -> f32, &bump, &tilt]
+            .iter()
+            .map(|f| {
+                let mut m: Vec<f32> = p.iter().flat_map(|q| [0.0, 0.0, f(q[0], q[1])]).collect();
+                let l = m.iter().map(|v| v * v).sum::<f32>().sqrt();
+                m.iter_mut().for_each(|v| *v /= l);
+                m
+            })
+            .collect();
+        // σ such that 2σ deepens the groove by ~0.3 and raises the bump by ~0.3.
+        let std_dev: Vec<f32> =
+            modes.iter().map(|m| 0.15 / m.iter().cloned().fold(0.0, |a: f32, v| a.max(v.abs()))).collect();
+        let mean: Vec<f32> =
+            p.iter().flat_map(|q| [q[0], q[1], 0.5 * groove(q[0], q[1]) + 0.3 * bump(q[0], q[1])]).collect();
+        let dim = mean.len() as u32;
+        (LinearModel { dim, mean, components: modes.concat(), std_dev }, t)
+    }
+
+    fn options(dir: Option<PathBuf>) -> MomoOptions {
+        MomoOptions {
+            components: 3,
+            training_shapes: 8,
+            bake: BakeOptions { rays_per_vertex: 64, seed: 4 },
+            checkpoint: dir,
+            progress: false,
+            ..MomoOptions::default()
+        }
+    }
+
+    #[test]
+    fn corners_are_distinct_and_seeded() {
+        let all = training_coefficients(3, 600, 2.0, 1).unwrap();
+        assert_eq!(all.len(), 8);
+        let some = training_coefficients(12, 100, 2.0, 1).unwrap();
+        assert_eq!(some.len(), 100);
+        let set: HashSet<Vec<u32>> = some.iter().map(|c| c.iter().map(|v| v.to_bits()).collect()).collect();
+        assert_eq!(set.len(), 100);
+        assert!(some.iter().flatten().all(|&v| v == 2.0 || v == -2.0));
+        assert_eq!(some, training_coefficients(12, 100, 2.0, 1).unwrap());
+        assert_ne!(some, training_coefficients(12, 100, 2.0, 2).unwrap());
+        assert!(training_coefficients(5, 4, 2.0, 1).is_err());
+    }
+
+    #[test]
+    fn interrupted_and_resumed_bake_equals_uninterrupted() {
+        let (model, t) = groove_model();
+        let a = tempfile::tempdir().unwrap();
+        let b = tempfile::tempdir().unwrap();
+        let mut o = options(Some(a.path().to_path_buf()));
+        o.stop_after = Some(3);
+        let (first, stats) = bake_momo_prt(&model, &t, &o).unwrap();
+        assert_eq!(first, MomoOutcome::Interrupted { finished: 3, total: 8 });
+        assert_eq!(stats.baked, 3);
+        o.stop_after = None;
+        let (resumed, stats) = bake_momo_prt(&model, &t, &o).unwrap();
+        assert_eq!((stats.resumed, stats.baked), (3, 5));
+        let (fresh, _) = bake_momo_prt(&model, &t, &options(Some(b.path().to_path_buf()))).unwrap();
+        let (MomoOutcome::Done(r), MomoOutcome::Done(f)) = (resumed, fresh) else { panic!("bake did not finish") };
+        assert_eq!(
+            r.maps.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            f.maps.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        assert_eq!(r, f);
+        assert!(r.is_consistent());
+        // Without checkpoints the result is the same too.
+        let (plain, _) = bake_momo_prt(&model, &t, &options(None)).unwrap();
+        assert_eq!(plain, MomoOutcome::Done(f));
+    }
+
+    #[test]
+    fn momo_predicts_a_new_shape_better_than_the_local_model() {
+        let (model, t) = groove_model();
+        let (out, _) = bake_momo_prt(&model, &t, &options(None)).unwrap();
+        let MomoOutcome::Done(prt) = out else { panic!("bake did not finish") };
+        let theta = [1.3f32, -0.7, 0.9];
+        let positions = shape_instance(&model, &theta).unwrap();
+        let full = bake_transfer(&positions, &t, &BakeOptions { rays_per_vertex: 256, seed: 99 }, None).unwrap();
+        let momo = faceage::prt::transfer(&prt, &theta).unwrap();
+        let normals = faceage::render::vertex_normals(&positions, &t);
+        let light = faceage::render::ShLight::directional([0.9, 0.0, 0.45], [1.0; 3]);
+        let local: Vec<Transfer> = normals.iter().map(|&n| super::super::open_transfer(n)).collect();
+        let s_full = faceage::prt::shade(&full, &light);
+        let rms = |s: &[[f32; 3]]| {
+            (s.iter().zip(&s_full).map(|(a, b)| (a[0] - b[0]).powi(2)).sum::<f32>() / s.len() as f32).sqrt()
+        };
+        let (e_momo, e_local) = (rms(&faceage::prt::shade(&momo, &light)), rms(&faceage::prt::shade(&local, &light)));
+        eprintln!("groove model: RMS shading error MoMo-PRT {e_momo:.4}, local {e_local:.4}");
+        assert!(e_momo < 0.5 * e_local, "MoMo {e_momo} vs local {e_local}");
+    }
+}
