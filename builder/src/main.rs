@@ -1,7 +1,7 @@
 //! `faceage-build`: the model builder's command line.
 
 use clap::{Parser, Subcommand};
-use faceage_builder::{build, phantom};
+use faceage_builder::{build, ict, phantom};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -17,6 +17,8 @@ enum Command {
     Phantom(phantom::PhantomArgs),
     /// Build a model (shape/texture PCA, age directions) from a scan folder.
     Build(build::BuildArgs),
+    /// Import an ICT-FaceKit folder as a shape model (neutral, identity and expression modes).
+    ImportIct(ict::ImportIctArgs),
 }
 
 fn main() -> ExitCode {
@@ -24,6 +26,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Phantom(args) => phantom::run(args),
         Command::Build(args) => build::run(args),
+        Command::ImportIct(args) => ict::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
