@@ -2,9 +2,10 @@
 //! checkpoints, and the delighting of scan textures.
 
 pub mod bake;
-
-pub use bake::{bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
 pub mod checkpoint;
+pub mod delight;
 pub mod momo;
 
+pub use bake::{bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
+pub use delight::{ambient_shading, ambient_shading_texels, delight};
 pub use momo::{bake_momo_prt, shape_instance, training_coefficients, MomoOptions, MomoOutcome, MomoStats};
