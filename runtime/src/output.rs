@@ -47,6 +47,38 @@ pub fn write_png(path: &Path, image: &LinearImage) -> Result<(), AgeError> {
         .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
 }
 
+/// Encodes the series as a looping animated GIF, each frame shown `frame_ms`
+/// milliseconds (GIF's 256-colour palette per frame is enough for a preview).
+pub fn encode_gif(frames: &[&LinearImage], frame_ms: u32) -> Result<Vec<u8>, AgeError> {
+    use image::codecs::gif::{GifEncoder, Repeat};
+    let mut out = Vec::new();
+    {
+        let mut encoder = GifEncoder::new_with_speed(&mut out, 10);
+        encoder.set_repeat(Repeat::Infinite).map_err(|e| AgeError::Invalid(format!("cannot encode GIF: {e}")))?;
+        for frame in frames {
+            let mut rgba = Vec::with_capacity(frame.pixels.len() * 4);
+            for p in &frame.pixels {
+                rgba.extend(p.map(|v| (linear_to_srgb(v) * 255.0 + 0.5) as u8));
+                rgba.push(255);
+            }
+            let buffer = image::RgbaImage::from_raw(frame.width, frame.height, rgba)
+                .ok_or_else(|| AgeError::Invalid("GIF frame buffer has the wrong size".into()))?;
+            let delay = image::Delay::from_numer_denom_ms(frame_ms, 1);
+            encoder
+                .encode_frame(image::Frame::from_parts(buffer, 0, 0, delay))
+                .map_err(|e| AgeError::Invalid(format!("cannot encode GIF: {e}")))?;
+        }
+    }
+    Ok(out)
+}
+
+/// Writes the series as an animated GIF, atomically.
+pub fn write_gif(path: &Path, frames: &[&LinearImage], frame_ms: u32) -> Result<(), AgeError> {
+    let gif = encode_gif(frames, frame_ms)?;
+    write_atomically(path, |w| std::io::Write::write_all(w, &gif))
+        .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
+}
+
 /// The series side by side, each scaled to `cell_height` pixels high, with its age
 /// printed underneath.
 pub fn contact_sheet(images: &[(f32, &LinearImage)], cell_height: u32) -> LinearImage {
@@ -148,6 +180,18 @@ mod tests {
         std::fs::write(&path, b"not an image").unwrap();
         let err = read_photo(&path).unwrap_err().to_string();
         assert!(err.contains("broken.png"), "{err}");
+    }
+
+    #[test]
+    fn gif_has_one_frame_per_image_and_is_deterministic() {
+        let a = LinearImage::filled(8, 6, [0.2; 3]);
+        let b = LinearImage::filled(8, 6, [0.8; 3]);
+        let gif = encode_gif(&[&a, &b, &a], 300).unwrap();
+        assert_eq!(gif, encode_gif(&[&a, &b, &a], 300).unwrap());
+        let decoder = image::codecs::gif::GifDecoder::new(std::io::Cursor::new(&gif)).unwrap();
+        let frames = image::AnimationDecoder::into_frames(decoder).collect_frames().unwrap();
+        assert_eq!(frames.len(), 3);
+        assert_eq!(frames[1].buffer().dimensions(), (8, 6));
     }
 
     #[test]

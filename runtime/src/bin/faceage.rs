@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
+use faceage::output::write_gif;
 use faceage::{contact_sheet, load_model, read_photo, write_png, AgeError, AgeOptions, Ager};
 use faceage_formats::container::{inspect, write_atomically};
 use faceage_formats::landmarks::{check_inside, read_pts};
@@ -44,7 +45,7 @@ struct AgeArgs {
     /// Target ages, comma separated.
     #[arg(long, value_delimiter = ',', required = true)]
     to: Vec<f32>,
-    /// Output folder: one PNG per target age, contact_sheet.png, series.json.
+    /// Output folder: one PNG per target age, contact_sheet.png, series.gif, series.json.
     #[arg(long)]
     out: PathBuf,
     /// Do not change the shading.
@@ -123,6 +124,8 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     let mut cells = vec![(args.age, &original)];
     cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
     write_png(&args.out.join("contact_sheet.png"), &contact_sheet(&cells, 384))?;
+    let frames: Vec<&faceage::LinearImage> = series.iter().map(|a| &a.image).collect();
+    write_gif(&args.out.join("series.gif"), &frames, 700)?;
     let summary = serde_json::json!({
         "model": args.model,
         "image": args.image,
