@@ -3,9 +3,7 @@
 //! "identity" component (width) and an "age" component (the lower half sags), and
 //! the landmark pixels of a frontal photo of it.
 
-use faceage_formats::model::{
-    AgeDirection, AgeModel, LinearModel, Model, ModelMeta, ReferenceMesh, Region,
-};
+use faceage_formats::model::{AgeDirection, AgeModel, LinearModel, Model, ModelMeta, ReferenceMesh, Region};
 
 use crate::render::Camera;
 
@@ -22,7 +20,8 @@ pub fn example_model() -> Model {
         for col in 0..GRID {
             let x = (col as f32 / (GRID - 1) as f32 - 0.5) * 16.0;
             let y = (0.5 - row as f32 / (GRID - 1) as f32) * 20.0;
-            let z = 6.0 * (-(x * x) / 60.0 - (y * y) / 110.0).exp() + 2.0 * (-(x * x) / 2.0 - (y + 1.0).powi(2) / 6.0).exp();
+            let z = 6.0 * (-(x * x) / 60.0 - (y * y) / 110.0).exp()
+                + 2.0 * (-(x * x) / 2.0 - (y + 1.0).powi(2) / 6.0).exp();
             mean.extend([x, y, z]);
             width.extend([x, 0.0, 0.0]);
             let lower = (-y / 10.0).clamp(0.0, 1.0);
@@ -46,7 +45,9 @@ pub fn example_model() -> Model {
             triangles.push([i + 1, i + g, i + g + 1]);
         }
     }
-    let uvs = (0..GRID * GRID).map(|i| [(i % GRID) as f32 / (GRID - 1) as f32, (i / GRID) as f32 / (GRID - 1) as f32]).collect();
+    let uvs = (0..GRID * GRID)
+        .map(|i| [(i % GRID) as f32 / (GRID - 1) as f32, (i / GRID) as f32 / (GRID - 1) as f32])
+        .collect();
     // 68 landmarks spread over the inner face (not anatomical: the example has no anatomy).
     let landmarks = (0..68).map(|l| ((8 + (l / 9) * 3) * GRID + 8 + (l % 9) * 3) as u32).collect();
     let vertex_count = (GRID * GRID) as u32;
