@@ -2,7 +2,9 @@
 //! `cargo run --release -p faceage-builder --example prt_bench [rays] [repeats]`.
 
 use faceage_builder::phantom::head::reference_head;
-use faceage_builder::prt::{bake_transfer, BakeOptions};
+use faceage_builder::phantom::identity::identity_modes;
+use faceage_builder::prt::{bake_momo_prt, bake_transfer, BakeOptions, MomoOptions, MomoOutcome};
+use faceage_formats::model::LinearModel;
 use std::time::Instant;
 
 fn main() {
@@ -32,4 +34,39 @@ fn main() {
         );
     }
     println!("best: {:.2} M rays/s", (p.len() * rays) as f64 / best / 1e6);
+
+    // MoMo-PRT on the phantom's identity modes: all 2^k corners of the first k.
+    let k: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let modes = identity_modes(&head, k.max(1), 1, &[]);
+    let norms: Vec<f32> = modes.modes.iter().map(|m| m.iter().map(|v| v * v).sum::<f32>().sqrt()).collect();
+    let shape = LinearModel {
+        dim: 3 * p.len() as u32,
+        mean: p.iter().flatten().copied().collect(),
+        components: modes.modes.iter().zip(&norms).flat_map(|(m, n)| m.iter().map(move |v| v / n)).collect(),
+        std_dev: norms,
+    };
+    let options = MomoOptions {
+        components: k,
+        training_shapes: 1 << k,
+        bake: BakeOptions { rays_per_vertex: rays, seed: 1 },
+        ..MomoOptions::default()
+    };
+    let (out, stats) = bake_momo_prt(&shape, t, &options).expect("MoMo-PRT bake");
+    let MomoOutcome::Done(prt) = out else { unreachable!("no interruption requested") };
+    println!(
+        "MoMo-PRT: {} shapes in {:.1} s ({:.2} s/shape, {:.2} M rays/s); 600 shapes ≈ {:.0} s",
+        stats.baked,
+        stats.seconds,
+        stats.seconds / stats.baked as f64,
+        stats.rays as f64 / stats.seconds / 1e6,
+        600.0 * stats.seconds / stats.baked as f64
+    );
+    let bytes = prt.maps.len() * 4;
+    println!(
+        "PRT maps: {} bytes for k = {k} ({} floats/vertex); a 9×9-matrix model would be {} bytes; k = 10 would be {} bytes",
+        bytes,
+        prt.map_len(),
+        bytes * 9,
+        p.len() * 9 * 11 * 4
+    );
 }
