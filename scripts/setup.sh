@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Installs the system packages faceage needs (LAPACK/BLAS for nalgebra-lapack) and the
+# Installs the system packages faceage needs (LAPACK/BLAS for nalgebra-lapack, dlib's landmark model) and the
 # rustfmt/clippy components, when they are missing. Safe to run again.
 set -euo pipefail
-packages=(libopenblas-dev liblapack-dev pkg-config)
+# libdlib-data: dlib's 68-point shape predictor for automatic landmarks (~63 MB download, ~97 MB installed).
+packages=(libopenblas-dev liblapack-dev pkg-config libdlib-data)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

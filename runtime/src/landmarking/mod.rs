@@ -108,7 +108,8 @@ impl FaceBox {
 
 /// SeetaFace box → dlib box (centre shift x, y and scale, in box sizes); measured on
 /// FG-NET by scripts/check_landmarks_vs_dlib.py (dlib's detector vs rustface's).
-pub const DLIB_FROM_SEETA: [f32; 3] = [0.0, 0.0, 1.0];
+/// Medians over 790 FG-NET faces: x shift −0.005 (taken as 0), y +0.062, scale 0.918.
+pub const DLIB_FROM_SEETA: [f32; 3] = [0.0, 0.062, 0.918];
 
 /// Detects the faces in a photo, most confident first.
 pub fn detect_faces(image: &LinearImage) -> Vec<FaceBox> {
@@ -132,4 +133,62 @@ pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Resu
         )));
     };
     Ok(predictor.predict_parts(gray, &face.dlib_like()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blank_photo_has_no_face() {
+        let blank = LinearImage::filled(320, 240, [0.2, 0.2, 0.2]);
+        assert!(detect_faces(&blank).is_empty());
+        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
+        if !model.exists() {
+            eprintln!("skipping the no-face error check: {DEFAULT_MODEL_PATH} missing");
+            return;
+        }
+        let predictor = ShapePredictor::load(model).unwrap();
+        match auto_landmarks(&blank, &predictor) {
+            Err(AgeError::Invalid(m)) => assert!(m.contains("no face found") && m.contains("320×240"), "{m}"),
+            other => panic!("expected a no-face error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn grey_is_dlibs_integer_mean() {
+        let srgb = |v: f32| faceage_formats::image::srgb_to_linear(v / 255.0);
+        let img =
+            LinearImage { width: 2, height: 1, pixels: vec![[srgb(10.0), srgb(20.0), srgb(31.0)], [srgb(255.0); 3]] };
+        assert_eq!(GrayImage::from_linear(&img).pixels, vec![20.0, 255.0]);
+        let box_ = FaceBox { left: 10.0, top: 20.0, width: 100.0, height: 100.0, score: 1.0 };
+        assert_eq!((box_.right(), box_.bottom()), (109.0, 119.0));
+        let framed = box_.dlib_like();
+        assert!((framed.width - 92.0).abs() <= 1.0 && framed.top > box_.top, "{framed:?}");
+    }
+
+    /// On real photos the automatic landmarks land near the manual FG-NET ones.
+    #[test]
+    fn fgnet_auto_landmarks_are_close_to_the_manual_ones() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
+        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
+        if !data.is_dir() || !model.exists() {
+            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
+            return;
+        }
+        let predictor = ShapePredictor::load(model).unwrap();
+        let mut errors = Vec::new();
+        for name in ["001A02", "008A35", "016A16", "025A03", "033A30", "041A04", "049A06", "058A17", "068A00"] {
+            let Ok(image) = crate::read_photo(&data.join(format!("images/{name}.JPG"))) else { continue };
+            let pts = data.join(format!("points/{}.pts", name.replacen('A', "a", 1)));
+            let truth = faceage_formats::landmarks::read_fgnet_pts(&pts, None).unwrap();
+            let auto = auto_landmarks(&image, &predictor).unwrap();
+            let d = |a: [f32; 2], b: [f32; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            let iod = d(truth[36], truth[45]);
+            errors.push((17..68).map(|i| d(auto[i], truth[i])).sum::<f32>() / 51.0 / iod);
+        }
+        assert!(errors.len() >= 8, "only {} FG-NET photos read", errors.len());
+        let mean = errors.iter().sum::<f32>() / errors.len() as f32;
+        assert!(mean < 0.08, "NME {mean} (per photo {errors:?})");
+    }
 }
