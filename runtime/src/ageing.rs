@@ -34,6 +34,11 @@ pub struct AgeOptions {
     pub colour: bool,
     /// Width in pixels of the soft edge where the face's shading and colour change fade out.
     pub feather_px: u32,
+    /// σ (pixels) of the smoothing of the rendered warp field before it is extended.
+    /// Where the surface turns steeply away from the camera (a crease, the nose wing) the
+    /// projected motion changes faster than one pixel per pixel, the warp folds over
+    /// itself and cannot be inverted; smoothing keeps it invertible.
+    pub field_smoothing_px: f32,
 }
 
 impl Default for AgeOptions {
@@ -44,6 +49,7 @@ impl Default for AgeOptions {
             shading: true,
             colour: true,
             feather_px: 6,
+            field_smoothing_px: 3.0,
         }
     }
 }
@@ -141,7 +147,8 @@ impl<'m> Ager<'m> {
         let aged_shape = positions(&instance(&self.model.shape, &aged_coefficients));
         let aged_screen = self.fit.camera.project_all(&aged_shape);
         let aged_normals = vertex_normals(&aged_shape, triangles);
-        let (field, known) = rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen);
+        let (mut field, known) = rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen);
+        smooth_known(&mut field, &known, self.options.field_smoothing_px);
         let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
         let render_seconds = clock.elapsed().as_secs_f64();
 
@@ -245,6 +252,45 @@ fn rendered_displacement(
     (field, known)
 }
 
+/// Normalised Gaussian smoothing of the field over the known pixels only (unknown
+/// pixels neither contribute nor change), separable.
+fn smooth_known(field: &mut DisplacementField, known: &[bool], sigma: f32) {
+    if sigma <= 0.0 {
+        return;
+    }
+    let radius = (3.0 * sigma).ceil() as i64;
+    let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let (w, h) = (field.width as usize, field.height as usize);
+    let weight: Vec<f32> = known.iter().map(|&k| if k { 1.0 } else { 0.0 }).collect();
+    let blur = |values: &[f32], horizontal: bool| -> Vec<f32> {
+        let mut out = vec![0.0f32; values.len()];
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            for (x, o) in row.iter_mut().enumerate() {
+                let mut acc = 0.0;
+                for (k, &g) in kernel.iter().enumerate() {
+                    let off = k as i64 - radius;
+                    let (xx, yy) = if horizontal { (x as i64 + off, y as i64) } else { (x as i64, y as i64 + off) };
+                    if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                        acc += g * values[yy as usize * w + xx as usize];
+                    }
+                }
+                *o = acc;
+            }
+        });
+        out
+    };
+    let norm = blur(&blur(&weight, true), false);
+    for channel in [&mut field.dx, &mut field.dy] {
+        let masked: Vec<f32> = channel.iter().zip(&weight).map(|(v, m)| v * m).collect();
+        let smoothed = blur(&blur(&masked, true), false);
+        for (i, v) in channel.iter_mut().enumerate() {
+            if known[i] && norm[i] > 0.0 {
+                *v = smoothed[i] / norm[i];
+            }
+        }
+    }
+}
+
 /// The texture model's change of albedo for an age coefficient step, as a UV image.
 fn albedo_change(texture: &TextureModel, step: &[f32]) -> LinearImage {
     let delta = instance(&texture.linear, step);
@@ -308,7 +354,7 @@ fn shading_ratio(new: f32, old: f32) -> f32 {
     if old <= 1e-4 {
         1.0
     } else {
-        (new.max(0.0) / old).clamp(0.5, 2.0)
+        (new.max(0.0) / old).clamp(0.6, 1.6)
     }
 }
 

@@ -66,7 +66,9 @@ pub fn age_shape_per_year(head: &ReferenceHead) -> Vec<f32> {
         let len2 = seg[0] * seg[0] + seg[1] * seg[1];
         let s = (((xa - p0[0]) * seg[0] + (y - p0[1]) * seg[1]) / len2).clamp(0.0, 1.0);
         let dist = ((xa - p0[0] - s * seg[0]).powi(2) + (y - p0[1] - s * seg[1]).powi(2)).sqrt();
-        let fold = g(dist / 0.35) * (1.0 - 0.5 * (2.0 * s - 1.0).powi(2));
+        // Wide enough (7 mm) that the photo warp stays invertible: a narrower, deeper
+        // crease folds the image over itself.
+        let fold = g(dist / 0.7) * (1.0 - 0.5 * (2.0 * s - 1.0).powi(2));
         add(0.3 * fold, n.map(|c| -c));
         // Deeper eye sockets (the rim of the orbit) and drooping upper lids.
         let socket = bump(xa, y, 3.15, 0.0, 1.8, 1.4) * (1.0 - bump(xa, y, 3.15, 0.0, 1.0, 0.5));
