@@ -185,7 +185,7 @@ mod tests {
         let camera = crate::render::Camera::frontal(10.0, 100.0, 64, 64);
         let front = camera.project_all(&[[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]]);
         let kept = rasterize(&front, &[[0, 1, 2]], 64, 64, true);
-        assert!(kept.triangle.iter().any(|&t| t == 0), "a front-facing triangle was culled");
+        assert!(kept.triangle.contains(&0), "a front-facing triangle was culled");
         let culled = rasterize(&front, &[[0, 2, 1]], 64, 64, true);
         assert!(culled.triangle.iter().all(|&t| t == NO_TRIANGLE), "a back-facing triangle was drawn");
     }
