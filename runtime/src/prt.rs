@@ -64,9 +64,9 @@ pub fn shade(transfer: &[Transfer], light: &ShLight) -> Vec<[f32; 3]> {
         .par_iter()
         .map(|t| {
             let mut s = [0.0f32; 3];
-            for j in 0..TRANSFER_LEN {
-                for k in 0..3 {
-                    s[k] += t[j] * light.coefficients[j][k];
+            for (tj, lj) in t.iter().zip(&light.coefficients).take(TRANSFER_LEN) {
+                for (sk, lk) in s.iter_mut().zip(lj) {
+                    *sk += tj * lk;
                 }
             }
             s
@@ -97,12 +97,9 @@ pub fn light_to_model_frame(light: &ShLight, rotation: &Matrix3<f32>) -> ShLight
     }
     // B Mᵀ = C  ⇒  Mᵀ = (BᵀB)⁻¹ BᵀC.
     let mt = btb.cholesky().map(|ch| ch.solve(&btc)).unwrap_or_else(Mat9::identity);
-    let mut coefficients = [[0.0f32; 3]; SH_COEFFICIENTS];
-    for j in 0..9 {
-        for k in 0..3 {
-            coefficients[j][k] = (0..9).map(|i| mt[(i, j)] * light.coefficients[i][k] as f64).sum::<f64>() as f32;
-        }
-    }
+    let coefficients: [[f32; 3]; SH_COEFFICIENTS] = std::array::from_fn(|j| {
+        std::array::from_fn(|k| (0..9).map(|i| mt[(i, j)] * light.coefficients[i][k] as f64).sum::<f64>() as f32)
+    });
     ShLight { coefficients }
 }
 

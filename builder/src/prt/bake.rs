@@ -317,13 +317,7 @@ pub(crate) mod tests {
     }
 
     fn shade(t: &Transfer, light: &ShLight) -> [f32; 3] {
-        let mut s = [0.0; 3];
-        for j in 0..9 {
-            for k in 0..3 {
-                s[k] += t[j] * light.coefficients[j][k];
-            }
-        }
-        s
+        std::array::from_fn(|k| (0..9).map(|j| t[j] * light.coefficients[j][k]).sum())
     }
 
     #[test]

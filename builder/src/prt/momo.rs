@@ -110,7 +110,7 @@ pub fn training_coefficients(
 /// `mean + Σ c_i σ_i U_i` as positions.
 pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[f32; 3]>, BuildError> {
     let dim = shape.dim as usize;
-    if coefficients.len() > shape.std_dev.len() || shape.mean.len() != dim || dim % 3 != 0 {
+    if coefficients.len() > shape.std_dev.len() || shape.mean.len() != dim || !dim.is_multiple_of(3) {
         return Err(BuildError::Invalid(format!(
             "MoMo-PRT: {} coefficients for a shape model of {} components and dimension {dim}",
             coefficients.len(),
