@@ -39,6 +39,8 @@ pub struct AgeOptions {
     /// projected motion changes faster than one pixel per pixel, the warp folds over
     /// itself and cannot be inverted; smoothing keeps it invertible.
     pub field_smoothing_px: f32,
+    /// σ (pixels) of the smoothing of the shading and colour change.
+    pub change_smoothing_px: f32,
 }
 
 impl Default for AgeOptions {
@@ -50,6 +52,7 @@ impl Default for AgeOptions {
             colour: true,
             feather_px: 6,
             field_smoothing_px: 3.0,
+            change_smoothing_px: 2.0,
         }
     }
 }
@@ -167,38 +170,48 @@ impl<'m> Ager<'m> {
         };
         if self.options.shading || colour_change.is_some() {
             let aged_raster = rasterize(&aged_screen, triangles, w, h, true);
-            let weight = feather(&aged_raster, self.options.feather_px);
-            let model = self.model;
-            let light = &self.light;
-            let normals = &self.normals;
-            let shading = self.options.shading;
-            image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
-                let t = aged_raster.triangle[i];
-                if t == NO_TRIANGLE || weight[i] <= 0.0 {
-                    return;
+            let weight = self.change_weight(&aged_raster);
+            let n = image.pixels.len();
+            // Per pixel: photo ← photo · ratio + offset (shading ratio, albedo change ·
+            // new shading), computed on the face and then low-passed: the model predicts
+            // smooth changes, and a mesh that fits a real face only approximately would
+            // otherwise print its own creases and edges into the photo.
+            let mut ratio = vec![vec![1.0f32; n]; 3];
+            let mut offset = vec![vec![0.0f32; n]; 3];
+            for i in 0..n {
+                if weight[i] <= 0.0 {
+                    continue;
                 }
                 let n_new =
                     unit_or_facing(aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]));
-                let s_new = light.shade(n_new);
-                let mut out = *pixel;
-                if shading {
+                let s_new = self.light.shade(n_new);
+                if self.options.shading {
                     let n_old =
-                        unit_or_facing(aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]));
-                    let s_old = light.shade(n_old);
+                        unit_or_facing(aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]));
+                    let s_old = self.light.shade(n_old);
                     for k in 0..3 {
-                        out[k] *= shading_ratio(s_new[k], s_old[k]);
+                        ratio[k][i] = shading_ratio(s_new[k], s_old[k]);
                     }
                 }
-                if let Some((image, texture)) = colour_change.as_ref().zip(model.texture.as_ref()) {
-                    if let Some(uv) = uv_at(model, &aged_raster, i) {
-                        let d = image.sample_bilinear(uv[0] * texture.width as f32, uv[1] * texture.height as f32);
+                if let Some((change, texture)) = colour_change.as_ref().zip(self.model.texture.as_ref()) {
+                    if let Some(uv) = uv_at(self.model, &aged_raster, i) {
+                        let d = change.sample_bilinear(uv[0] * texture.width as f32, uv[1] * texture.height as f32);
                         for k in 0..3 {
-                            out[k] += d[k] * s_new[k].max(0.0);
+                            offset[k][i] = d[k] * s_new[k].max(0.0);
                         }
                     }
                 }
-                for k in 0..3 {
-                    pixel[k] = (pixel[k] + weight[i] * (out[k] - pixel[k])).max(0.0);
+            }
+            let blur = MaskedBlur::new(&weight, w as usize, h as usize, self.options.change_smoothing_px);
+            for channel in ratio.iter_mut().chain(offset.iter_mut()) {
+                blur.apply(channel);
+            }
+            image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
+                let wt = weight[i];
+                if wt > 0.0 {
+                    for k in 0..3 {
+                        pixel[k] = (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) + wt * offset[k][i]).max(0.0);
+                    }
                 }
             });
         }
@@ -208,6 +221,29 @@ impl<'m> Ager<'m> {
             image,
             stats: AgeStats { max_displacement_px, laplace, render_seconds, warp_seconds, shading_seconds },
         })
+    }
+}
+
+impl Ager<'_> {
+    /// Where shading and colour may change: the rendered face, fading out over
+    /// `feather_px` at its silhouette, and not on the eyes (the eyeballs of a photo do
+    /// not age like skin, and a fitted mesh rarely matches the eye openings exactly).
+    fn change_weight(&self, raster: &Raster) -> Vec<f32> {
+        let mut weight = feather(raster, self.options.feather_px);
+        if let Some(eyes) = self.model.mesh.regions.iter().find(|r| r.name == "eyes") {
+            let mut per_vertex = vec![[0.0f32]; self.model.mesh.vertex_count as usize];
+            for &v in &eyes.vertices {
+                if let Some(x) = per_vertex.get_mut(v as usize) {
+                    *x = [1.0];
+                }
+            }
+            for (i, wt) in weight.iter_mut().enumerate() {
+                if let Some([e]) = raster.interpolate(i, &self.model.mesh.triangles, &per_vertex) {
+                    *wt *= 1.0 - e;
+                }
+            }
+        }
+        weight
     }
 }
 
@@ -253,41 +289,69 @@ fn rendered_displacement(
 }
 
 /// Normalised Gaussian smoothing of the field over the known pixels only (unknown
-/// pixels neither contribute nor change), separable.
+/// pixels neither contribute nor change).
 fn smooth_known(field: &mut DisplacementField, known: &[bool], sigma: f32) {
-    if sigma <= 0.0 {
-        return;
-    }
-    let radius = (3.0 * sigma).ceil() as i64;
-    let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-    let (w, h) = (field.width as usize, field.height as usize);
     let weight: Vec<f32> = known.iter().map(|&k| if k { 1.0 } else { 0.0 }).collect();
-    let blur = |values: &[f32], horizontal: bool| -> Vec<f32> {
-        let mut out = vec![0.0f32; values.len()];
-        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            for (x, o) in row.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for (k, &g) in kernel.iter().enumerate() {
-                    let off = k as i64 - radius;
-                    let (xx, yy) = if horizontal { (x as i64 + off, y as i64) } else { (x as i64, y as i64 + off) };
-                    if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                        acc += g * values[yy as usize * w + xx as usize];
-                    }
-                }
-                *o = acc;
-            }
-        });
-        out
-    };
-    let norm = blur(&blur(&weight, true), false);
-    for channel in [&mut field.dx, &mut field.dy] {
-        let masked: Vec<f32> = channel.iter().zip(&weight).map(|(v, m)| v * m).collect();
-        let smoothed = blur(&blur(&masked, true), false);
-        for (i, v) in channel.iter_mut().enumerate() {
-            if known[i] && norm[i] > 0.0 {
-                *v = smoothed[i] / norm[i];
+    let blur = MaskedBlur::new(&weight, field.width as usize, field.height as usize, sigma);
+    blur.apply(&mut field.dx);
+    blur.apply(&mut field.dy);
+}
+
+/// Separable Gaussian smoothing weighted by a mask: `G*(w·v) / G*w` where `w > 0`,
+/// values elsewhere untouched. The normaliser is computed once for all channels.
+struct MaskedBlur<'a> {
+    weight: &'a [f32],
+    norm: Vec<f32>,
+    kernel: Vec<f32>,
+    width: usize,
+    height: usize,
+}
+
+impl<'a> MaskedBlur<'a> {
+    fn new(weight: &'a [f32], width: usize, height: usize, sigma: f32) -> Self {
+        let radius = if sigma > 0.0 { (3.0 * sigma).ceil() as i64 } else { 0 };
+        let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+        let mut blur = Self { weight, norm: Vec::new(), kernel, width, height };
+        if sigma > 0.0 {
+            blur.norm = blur.convolve(weight);
+        }
+        blur
+    }
+
+    fn apply(&self, values: &mut [f32]) {
+        if self.norm.is_empty() {
+            return;
+        }
+        let masked: Vec<f32> = values.iter().zip(self.weight).map(|(v, m)| v * m).collect();
+        let smoothed = self.convolve(&masked);
+        for (i, v) in values.iter_mut().enumerate() {
+            if self.weight[i] > 0.0 && self.norm[i] > 0.0 {
+                *v = smoothed[i] / self.norm[i];
             }
         }
+    }
+
+    fn convolve(&self, values: &[f32]) -> Vec<f32> {
+        let pass = |values: &[f32], horizontal: bool| -> Vec<f32> {
+            let (w, h) = (self.width, self.height);
+            let radius = (self.kernel.len() / 2) as i64;
+            let mut out = vec![0.0f32; values.len()];
+            out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                for (x, o) in row.iter_mut().enumerate() {
+                    let mut acc = 0.0;
+                    for (k, &g) in self.kernel.iter().enumerate() {
+                        let off = k as i64 - radius;
+                        let (xx, yy) = if horizontal { (x as i64 + off, y as i64) } else { (x as i64, y as i64 + off) };
+                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                            acc += g * values[yy as usize * w + xx as usize];
+                        }
+                    }
+                    *o = acc;
+                }
+            });
+            out
+        };
+        pass(&pass(values, true), false)
     }
 }
 

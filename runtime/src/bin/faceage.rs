@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use faceage::output::write_gif;
 use faceage::{contact_sheet, load_model, read_photo, write_png, AgeError, AgeOptions, Ager};
 use faceage_formats::container::{inspect, write_atomically};
-use faceage_formats::landmarks::{check_inside, read_pts};
+use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts, write_pts};
 
 #[derive(Parser)]
 #[command(name = "faceage", version, about = "Age or rejuvenate the face in a portrait photo")]
@@ -36,9 +36,20 @@ struct AgeArgs {
     /// The portrait photo (PNG or JPEG, sRGB).
     #[arg(long)]
     image: PathBuf,
-    /// The photo's 68 iBUG landmarks (.pts, pixels).
+    /// The photo's landmarks (pixels): iBUG 68-point .pts, FG-NET .pts (with
+    /// `--landmark-format fgnet`) or Basel .tlms. Without it, the face is found and
+    /// landmarked automatically (dlib's 68-point model; see the README for its licence).
     #[arg(long)]
-    landmarks: PathBuf,
+    landmarks: Option<PathBuf>,
+    /// Point order of a .pts landmark file.
+    #[arg(long, value_enum, default_value_t = LandmarkFormat::Ibug)]
+    landmark_format: LandmarkFormat,
+    /// dlib's 68-point shape predictor, for automatic landmarks.
+    #[arg(long, default_value = "/usr/share/dlib/shape_predictor_68_face_landmarks.dat")]
+    predictor: PathBuf,
+    /// Also write the landmarks used (given or automatic) as iBUG .pts into the output folder.
+    #[arg(long)]
+    save_landmarks: bool,
     /// The person's age in the photo, years.
     #[arg(long)]
     age: f32,
@@ -54,6 +65,50 @@ struct AgeArgs {
     /// Do not change the skin colour.
     #[arg(long)]
     no_colour: bool,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum LandmarkFormat {
+    Ibug,
+    Fgnet,
+}
+
+/// The 68 iBUG landmarks of the photo: read from the file (any supported format) or
+/// found automatically.
+fn photo_landmarks(args: &AgeArgs, photo: &faceage::LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+    let size = Some((photo.width, photo.height));
+    let Some(path) = &args.landmarks else {
+        return automatic_landmarks(args, photo);
+    };
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tlms")) {
+        return Err(AgeError::Invalid(format!(
+            "{}: Basel .tlms files name only some of the 68 iBUG points; convert them to a 68-point .pts first",
+            path.display()
+        )));
+    }
+    let points = match args.landmark_format {
+        LandmarkFormat::Ibug => read_ibug_pts(path, size)?,
+        LandmarkFormat::Fgnet => read_fgnet_pts(path, size)?,
+    };
+    check_inside(&points, photo.width, photo.height, path)?;
+    Ok(points)
+}
+
+#[cfg(feature = "auto-landmarks")]
+fn automatic_landmarks(args: &AgeArgs, photo: &faceage::LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+    let clock = Instant::now();
+    let predictor = faceage::landmarking::ShapePredictor::load(&args.predictor)?;
+    let points = faceage::landmarking::auto_landmarks(photo, &predictor)?;
+    eprintln!("faceage: automatic landmarks in {:.2} s", clock.elapsed().as_secs_f64());
+    Ok(points)
+}
+
+#[cfg(not(feature = "auto-landmarks"))]
+fn automatic_landmarks(args: &AgeArgs, _photo: &faceage::LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+    Err(AgeError::Invalid(format!(
+        "{}: no --landmarks given and this faceage was built without the auto-landmarks feature",
+        args.image.display()
+    )))
 }
 
 fn main() -> ExitCode {
@@ -80,8 +135,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     }
     let model = load_model(&args.model)?;
     let photo = read_photo(&args.image)?;
-    let landmarks = read_pts(&args.landmarks)?;
-    check_inside(&landmarks, photo.width, photo.height, &args.landmarks)?;
+    let landmarks = photo_landmarks(args, &photo)?;
     let options = AgeOptions { shading: !args.no_shading, colour: !args.no_colour, ..AgeOptions::default() };
     let original = photo.clone();
     let ager = Ager::new(&model, photo, &landmarks, args.age, options)?;
@@ -93,6 +147,9 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     );
     std::fs::create_dir_all(&args.out)
         .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
+    if args.save_landmarks {
+        write_pts(&args.out.join("landmarks.pts"), &landmarks)?;
+    }
     let mut series = Vec::new();
     let mut report = Vec::new();
     for &target in &args.to {
