@@ -7,12 +7,12 @@
 //! carries phantom ground truth, the report compares the recovered age directions with
 //! the true ones.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
-use faceage_formats::container::{save_model, write_atomically};
+use faceage_formats::container::save_model;
+use faceage_formats::details::{DetailModel, SpotModel};
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::{AgeDirection, AgeModel, LinearModel, Model, ModelMeta, TextureModel};
 use faceage_formats::scan::{load_mesh, load_texture, open_scan_folder, ScanFolder};
@@ -24,6 +24,7 @@ use serde::Serialize;
 use crate::align::{align_to_reference, remove_rigid_component, AlignOptions, AlignReport};
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::ridge::{self, RidgeOptions};
+use crate::spots::{build_spot_model, SpotOptions};
 use crate::BuildError;
 
 /// Options of `faceage-build build`.
@@ -55,6 +56,9 @@ pub struct BuildArgs {
     /// Build the shape model only.
     #[arg(long)]
     pub no_texture: bool,
+    /// Skip the pigment-spot model (built when every scan has a spot mask).
+    #[arg(long)]
+    pub no_spots: bool,
 }
 
 /// What a build does, independent of the command line.
@@ -66,6 +70,8 @@ pub struct BuildOptions {
     pub texture_pca: PcaOptions,
     pub ridge: RidgeOptions,
     pub align: AlignOptions,
+    /// The pigment-spot model, when every scan has a spot mask; `None` skips it.
+    pub spots: Option<SpotOptions>,
     /// Show progress bars on stderr.
     pub progress: bool,
 }
@@ -78,6 +84,7 @@ impl Default for BuildOptions {
             texture_pca: PcaOptions { variance_fraction: 0.98, max_components: None },
             ridge: RidgeOptions::default(),
             align: AlignOptions::default(),
+            spots: Some(SpotOptions::default()),
             progress: false,
         }
     }
@@ -96,6 +103,15 @@ pub struct BuildReport {
     pub age: AgeReport,
     /// Present when the scan folder holds phantom ground truth.
     pub truth: Option<TruthCheck>,
+    /// The pigment-spot model's count against age, or why it was not built.
+    pub spots: SpotReport,
+}
+
+#[derive(Debug, Clone, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpotReport {
+    Built { count_slope: f32, count_intercept: f32, training_scans: u32, exemplars: usize },
+    Skipped { reason: String },
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -148,6 +164,7 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
         texture_size: (!args.no_texture).then_some(args.texture_size),
         shape_pca: PcaOptions { variance_fraction: args.shape_variance, max_components: args.max_components },
         texture_pca: PcaOptions { variance_fraction: args.texture_variance, max_components: args.max_components },
+        spots: (!args.no_spots).then(SpotOptions::default),
         progress: true,
         ..BuildOptions::default()
     };
@@ -180,10 +197,7 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
 
 /// Writes the report as pretty JSON, atomically.
 pub fn write_report(report: &BuildReport, path: &Path) -> Result<(), BuildError> {
-    let json = serde_json::to_vec_pretty(report)
-        .map_err(|e| BuildError::Invalid(format!("cannot encode the build report: {e}")))?;
-    write_atomically(path, |w| w.write_all(&json))?;
-    Ok(())
+    crate::commands::write_json(path, report)
 }
 
 /// Builds the model from an opened scan folder.
@@ -277,6 +291,12 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         None => None,
     };
 
+    let clock = Instant::now();
+    let (spot_model, spot_report) = spot_model(folder, options.spots.as_ref())?;
+    if spot_model.is_some() {
+        stages.push(StageTime { stage: "spot model", seconds: clock.elapsed().as_secs_f64() });
+    }
+
     let mesh = folder.reference.mesh.clone();
     let texture_model = texture.as_ref().map(|(size, pca)| TextureModel {
         width: *size,
@@ -294,6 +314,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         texture: texture.as_ref().map(|(_, p)| summary(p)),
         age: AgeReport { shape: regression_summary(&shape_fit), texture: texture_fit.as_ref().map(regression_summary) },
         truth,
+        spots: spot_report,
     };
     let model = Model {
         meta: ModelMeta {
@@ -309,9 +330,32 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         texture: texture_model,
         age: Some(AgeModel { shape: shape_fit.direction, texture: texture_fit.map(|f| f.direction) }),
         prt: None,
-        details: None,
+        details: spot_model.map(|spots| DetailModel { donors: vec![], spots: Some(spots), wrinkles: None }),
     };
     Ok((model, report))
+}
+
+/// Builds the spot model when asked and every scan has a spot mask.
+fn spot_model(
+    folder: &ScanFolder,
+    options: Option<&SpotOptions>,
+) -> Result<(Option<SpotModel>, SpotReport), BuildError> {
+    let Some(options) = options else {
+        return Ok((None, SpotReport::Skipped { reason: "--no-spots".into() }));
+    };
+    let unlabelled = folder.scans.iter().filter(|s| s.spot_mask.is_none()).count();
+    if unlabelled > 0 {
+        let reason = format!("{unlabelled} of {} scans have no spot mask", folder.scans.len());
+        return Ok((None, SpotReport::Skipped { reason }));
+    }
+    let model = build_spot_model(folder, options)?;
+    let report = SpotReport::Built {
+        count_slope: model.count.slope,
+        count_intercept: model.count.intercept,
+        training_scans: model.training_scans,
+        exemplars: model.exemplars.len(),
+    };
+    Ok((Some(model), report))
 }
 
 /// Alignment uses the skin vertices when the reference names them (hair, eyes and the

@@ -3,6 +3,7 @@
 
 pub mod align;
 pub mod build;
+pub mod commands;
 pub mod error;
 pub mod ict;
 pub mod pca;
@@ -10,5 +11,6 @@ pub mod phantom;
 pub mod prt;
 pub mod ridge;
 pub mod spots;
+pub mod wrinkles;
 
 pub use error::BuildError;

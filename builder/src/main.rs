@@ -1,7 +1,7 @@
 //! `faceage-build`: the model builder's command line.
 
 use clap::{Parser, Subcommand};
-use faceage_builder::{build, ict, phantom};
+use faceage_builder::{build, commands, ict, phantom};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -19,6 +19,10 @@ enum Command {
     Build(build::BuildArgs),
     /// Import an ICT-FaceKit folder as a shape model (neutral, identity and expression modes).
     ImportIct(ict::ImportIctArgs),
+    /// Bake self-shadowing (MoMo-PRT) into a model.
+    Prt(commands::PrtArgs),
+    /// Specificity and generalisation of a model's pigment-spot model on held-out scans.
+    EvalSpots(commands::EvalSpotsArgs),
 }
 
 fn main() -> ExitCode {
@@ -27,6 +31,8 @@ fn main() -> ExitCode {
         Command::Phantom(args) => phantom::run(args),
         Command::Build(args) => build::run(args),
         Command::ImportIct(args) => ict::run(args),
+        Command::Prt(args) => commands::run_prt(args),
+        Command::EvalSpots(args) => commands::run_eval_spots(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

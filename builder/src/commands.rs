@@ -1,0 +1,112 @@
+//! The builder's smaller subcommands: each loads a model or a scan folder, runs one
+//! library stage, and writes the result atomically.
+
+use std::path::{Path, PathBuf};
+
+use faceage_formats::container::{load_model, save_model, write_atomically};
+use faceage_formats::scan::open_scan_folder;
+
+use crate::prt::{bake_momo_prt, BakeOptions, MomoOptions, MomoOutcome};
+use crate::spots::eval_spots;
+use crate::BuildError;
+
+/// Options of `faceage-build prt`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PrtArgs {
+    /// The model to add self-shadowing to.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Where to write the model with its PRT section.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Leading shape components the MoMo-PRT maps take.
+    #[arg(long, default_value_t = 10)]
+    pub components: usize,
+    /// Ray-traced training shapes (corners of the ±2σ hypercube).
+    #[arg(long, default_value_t = 600)]
+    pub shapes: usize,
+    /// Rays per vertex.
+    #[arg(long, default_value_t = 256)]
+    pub rays: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Folder of per-shape checkpoints: an interrupted bake resumes from it.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// `faceage-build prt`: bakes MoMo-PRT for a model.
+pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
+    let mut model = load_model(&args.model)?;
+    let options = MomoOptions {
+        components: args.components,
+        training_shapes: args.shapes,
+        bake: BakeOptions { rays_per_vertex: args.rays, seed: args.seed },
+        checkpoint: args.checkpoint.clone(),
+        progress: true,
+        ..MomoOptions::default()
+    };
+    let (outcome, stats) = bake_momo_prt(&model.shape, &model.mesh.triangles, &options)?;
+    match outcome {
+        MomoOutcome::Done(prt) => {
+            model.prt = Some(prt);
+            save_model(&model, &args.out)?;
+            eprintln!(
+                "faceage-build: wrote {} ({} shapes baked, {} resumed, {:.1} M rays/s, {:.0} s)",
+                args.out.display(),
+                stats.baked,
+                stats.resumed,
+                stats.rays as f64 / stats.seconds.max(1e-9) / 1e6,
+                stats.seconds
+            );
+            Ok(())
+        }
+        MomoOutcome::Interrupted { finished, total } => Err(BuildError::Invalid(format!(
+            "the bake stopped after {finished} of {total} shapes; run the same command again to resume"
+        ))),
+    }
+}
+
+/// Options of `faceage-build eval-spots`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalSpotsArgs {
+    /// A model with a pigment-spot model (built from scans with spot masks).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Held-out scan folder with spot masks.
+    #[arg(long)]
+    pub test: PathBuf,
+    /// Where to write the JSON report.
+    #[arg(long)]
+    pub report: PathBuf,
+    /// Spot patterns sampled from each model.
+    #[arg(long, default_value_t = 1000)]
+    pub samples: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `faceage-build eval-spots`: specificity and generalisation of the spot model
+/// against the mean-density baseline (thesis Table 7.1).
+pub fn run_eval_spots(args: &EvalSpotsArgs) -> Result<(), BuildError> {
+    let model = load_model(&args.model)?;
+    let spots = model.details.and_then(|d| d.spots).ok_or_else(|| {
+        BuildError::Invalid(format!(
+            "{}: the model has no pigment-spot model (build it from scans with spot masks)",
+            args.model.display()
+        ))
+    })?;
+    let test = open_scan_folder(&args.test)?;
+    let report = eval_spots(&spots, &test, args.samples, args.seed)?;
+    write_json(&args.report, &report)?;
+    println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+    Ok(())
+}
+
+/// Writes pretty JSON atomically.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), BuildError> {
+    let bytes = serde_json::to_vec_pretty(value)
+        .map_err(|e| BuildError::Invalid(format!("cannot encode {}: {e}", path.display())))?;
+    write_atomically(path, |w| std::io::Write::write_all(w, &bytes))?;
+    Ok(())
+}
