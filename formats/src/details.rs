@@ -13,6 +13,8 @@ pub struct DetailModel {
     pub donors: Vec<Donor>,
     /// The parametric pigment-spot model (ch. 7).
     pub spots: Option<SpotModel>,
+    /// The wrinkle detector and propagation maps (ch. 6).
+    pub wrinkles: Option<WrinkleModel>,
 }
 
 /// A scan kept as a source of real skin detail.
@@ -92,4 +94,113 @@ pub struct SpotExemplar {
     pub patch_size: u32,
     /// `patch_size²` linear-RGB texels, row-major.
     pub patch: Vec<[f32; 3]>,
+}
+
+/// The wrinkle model (thesis §6.1–6.2): a per-texel random-forest detector and the
+/// propagation maps of eq 6.1–6.4 computed from the detections of all scans.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WrinkleModel {
+    pub detector: WrinkleDetector,
+    pub propagation: WrinklePropagation,
+    /// Number of scans the detector was trained on and the maps were averaged over.
+    pub training_scans: u32,
+}
+
+/// Random forest over a filter bank of the log-luminance of a UV texture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WrinkleDetector {
+    /// Texture size the detector was trained at (features are in texels).
+    pub width: u32,
+    pub height: u32,
+    /// Gaussian scales of the filter bank (texels).
+    pub scales: Vec<f32>,
+    /// Scale of the background the local-contrast features are taken against (texels).
+    pub background_scale: f32,
+    /// Feature names in the order the trees index them.
+    pub features: Vec<String>,
+    pub trees: Vec<WrinkleTree>,
+    /// Probability at or above which a texel is a wrinkle (best F1 on out-of-bag
+    /// training pixels).
+    pub threshold: f32,
+    /// Segments smaller than this (texels, 8-connected) are dropped.
+    pub min_segment: u32,
+    /// Width of the blending mask's smooth fall-off outside a segment (texels).
+    pub falloff: f32,
+    /// Out-of-bag pixel F1 at `threshold` on the training scans.
+    pub oob_f1: f32,
+}
+
+/// One decision tree, nodes in pre-order; node 0 is the root.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WrinkleTree {
+    pub nodes: Vec<WrinkleNode>,
+}
+
+/// A split (`x[feature] <= value` goes to `left`, else `right`) or, when `feature` is
+/// [`WrinkleNode::LEAF`], a leaf whose `value` is the wrinkle probability.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WrinkleNode {
+    pub feature: u16,
+    pub value: f32,
+    pub left: u32,
+    pub right: u32,
+}
+
+impl WrinkleNode {
+    pub const LEAF: u16 = u16::MAX;
+}
+
+/// Moving averages μ(α) (eq 6.1), cumulative sums c(α) (eq 6.2) and location maps
+/// l(α) (eq 6.3) of the wrinkle detections, on a `grid_size²` grid over UV space
+/// (row 0 at v = 0). The strength s(α, α_donor) of eq 6.4 is [`WrinklePropagation::strength`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WrinklePropagation {
+    pub grid_size: u32,
+    /// Half width k of the age window (years).
+    pub half_window: f32,
+    /// One entry per window age α, ascending, evenly spaced.
+    pub windows: Vec<WrinkleWindow>,
+}
+
+/// The maps at one window age α.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WrinkleWindow {
+    pub age: f32,
+    /// Scans with |age − α| ≤ k. Zero marks a gap: `mean` is empty and the window
+    /// adds nothing to the cumulative sum.
+    pub scan_count: u32,
+    /// μ(α): mean detection (fraction of wrinkle texels per cell); empty in a gap.
+    #[serde(with = "crate::raw::f32s")]
+    pub mean: Vec<f32>,
+    /// Σₓ μ(α, x), the numerator/denominator of eq 6.4 (0 in a gap).
+    pub total: f64,
+    /// c(α) = Σ_{a ≤ α} μ(a) over the window ages.
+    #[serde(with = "crate::raw::f32s")]
+    pub cumulative: Vec<f32>,
+    /// l(α) = c(α) / maxₓ c(α, x) (all zero while c(α) is zero everywhere).
+    #[serde(with = "crate::raw::f32s")]
+    pub location: Vec<f32>,
+}
+
+impl WrinklePropagation {
+    /// The window nearest to `age` (ages outside the range clamp to its ends).
+    pub fn window(&self, age: f32) -> Option<&WrinkleWindow> {
+        self.windows.iter().min_by(|a, b| (a.age - age).abs().total_cmp(&(b.age - age).abs()))
+    }
+
+    /// Eq 6.4: s(α, α_donor) = Σₓ μ(α, x) / Σₓ μ(α_donor, x) at the nearest windows;
+    /// `None` when either window is a gap or the donor's total is zero.
+    pub fn strength(&self, age: f32, donor_age: f32) -> Option<f32> {
+        let (a, d) = (self.window(age)?, self.window(donor_age)?);
+        if a.scan_count == 0 || d.scan_count == 0 || d.total <= 0.0 {
+            return None;
+        }
+        Some((a.total / d.total) as f32)
+    }
+
+    /// Eq 6.5: w(α, x) = l(α, x) · s(α, α_donor), on the grid.
+    pub fn weight(&self, age: f32, donor_age: f32) -> Option<Vec<f32>> {
+        let s = self.strength(age, donor_age)?;
+        Some(self.window(age)?.location.iter().map(|l| l * s).collect())
+    }
 }

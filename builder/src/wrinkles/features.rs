@@ -1,0 +1,162 @@
+//! The per-texel filter bank the wrinkle forest sees (the Ilastik set, thesis §6.1.1):
+//! at every scale σ, Gaussian smoothing, gradient magnitude, Laplacian of Gaussian,
+//! Hessian eigenvalues and structure-tensor eigenvalues, plus the smoothed value
+//! against a wide background (local contrast). All on the log-luminance, so that a
+//! wrinkle's multiplicative darkening reads the same on every skin tone and under any
+//! ambient occlusion.
+
+use faceage_formats::image::LinearImage;
+use rayon::prelude::*;
+
+/// Features computed per scale, in order.
+pub const PER_SCALE: [&str; 8] =
+    ["gauss", "gradient", "log", "hessian_max", "hessian_min", "structure_max", "structure_min", "contrast"];
+
+/// Feature-major planes: `planes[f][pixel]`.
+#[derive(Clone, Debug)]
+pub struct Features {
+    pub width: usize,
+    pub height: usize,
+    pub planes: Vec<Vec<f32>>,
+}
+
+impl Features {
+    /// The feature vector of one pixel.
+    pub fn row(&self, pixel: usize, out: &mut [f32]) {
+        for (o, p) in out.iter_mut().zip(&self.planes) {
+            *o = p[pixel];
+        }
+    }
+}
+
+/// Names of the features for `scales`, in plane order.
+pub fn feature_names(scales: &[f32]) -> Vec<String> {
+    scales.iter().flat_map(|s| PER_SCALE.iter().map(move |n| format!("{n}@{s}"))).collect()
+}
+
+/// Natural log of the Rec. 709 luminance of a linear texture (floored at 1e-4).
+pub fn log_luminance(texture: &LinearImage) -> Vec<f32> {
+    texture.pixels.par_iter().map(|p| (0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]).max(1e-4).ln()).collect()
+}
+
+fn kernel(sigma: f32) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil().max(1.0) as i64;
+    let mut k: Vec<f32> = (-r..=r).map(|x| (-(x * x) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let s: f32 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= s);
+    k
+}
+
+/// Separable Gaussian blur with clamped borders.
+pub fn gaussian(image: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    let k = kernel(sigma);
+    let r = (k.len() / 2) as i64;
+    let mut tmp = vec![0.0f32; w * h];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let src = &image[y * w..(y + 1) * w];
+        for (x, o) in row.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for (j, kv) in k.iter().enumerate() {
+                let xx = (x as i64 + j as i64 - r).clamp(0, w as i64 - 1) as usize;
+                acc += kv * src[xx];
+            }
+            *o = acc;
+        }
+    });
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (j, kv) in k.iter().enumerate() {
+            let yy = (y as i64 + j as i64 - r).clamp(0, h as i64 - 1) as usize;
+            let src = &tmp[yy * w..(yy + 1) * w];
+            for (o, s) in row.iter_mut().zip(src) {
+                *o += kv * s;
+            }
+        }
+    });
+    out
+}
+
+/// Eigenvalues (larger, smaller) of the symmetric 2×2 matrix [[a, b], [b, c]].
+fn eigen2(a: f32, b: f32, c: f32) -> (f32, f32) {
+    let m = 0.5 * (a + c);
+    let d = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    (m + d, m - d)
+}
+
+/// The filter bank of a log-luminance image at `scales` (texels).
+pub fn feature_bank(image: &[f32], w: usize, h: usize, scales: &[f32], background_scale: f32) -> Features {
+    let background = gaussian(image, w, h, background_scale);
+    let at = |x: i64, y: i64| (x.clamp(0, w as i64 - 1) as usize, y.clamp(0, h as i64 - 1) as usize);
+    let mut planes = Vec::with_capacity(scales.len() * PER_SCALE.len());
+    for &sigma in scales {
+        let g = gaussian(image, w, h, sigma);
+        // Derivatives by central differences of the smoothed image; scale-normalised
+        // (σ, σ²) so that the forest sees comparable ranges across scales.
+        let n = w * h;
+        let mut gx = vec![0.0f32; n];
+        let mut gy = vec![0.0f32; n];
+        let mut hessian = vec![(0.0f32, 0.0f32, 0.0f32); n];
+        gx.par_chunks_mut(w)
+            .zip(gy.par_chunks_mut(w))
+            .zip(hessian.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, ((rx, ry), rh))| {
+                for x in 0..w {
+                    let v = |dx: i64, dy: i64| {
+                        let (xx, yy) = at(x as i64 + dx, y as i64 + dy);
+                        g[yy * w + xx]
+                    };
+                    let c = v(0, 0);
+                    rx[x] = 0.5 * (v(1, 0) - v(-1, 0)) * sigma;
+                    ry[x] = 0.5 * (v(0, 1) - v(0, -1)) * sigma;
+                    let s2 = sigma * sigma;
+                    let hxx = (v(1, 0) - 2.0 * c + v(-1, 0)) * s2;
+                    let hyy = (v(0, 1) - 2.0 * c + v(0, -1)) * s2;
+                    let hxy = 0.25 * (v(1, 1) - v(1, -1) - v(-1, 1) + v(-1, -1)) * s2;
+                    rh[x] = (hxx, hxy, hyy);
+                }
+            });
+        let jxx = gaussian(&gx.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
+        let jxy = gaussian(&gx.iter().zip(&gy).map(|(a, b)| a * b).collect::<Vec<_>>(), w, h, sigma);
+        let jyy = gaussian(&gy.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
+        let gradient: Vec<f32> = gx.iter().zip(&gy).map(|(a, b)| (a * a + b * b).sqrt()).collect();
+        let log: Vec<f32> = hessian.iter().map(|h| h.0 + h.2).collect();
+        let (hmax, hmin): (Vec<f32>, Vec<f32>) = hessian.iter().map(|h| eigen2(h.0, h.1, h.2)).unzip();
+        let (smax, smin): (Vec<f32>, Vec<f32>) =
+            (0..n).map(|i| eigen2(jxx[i], jxy[i], jyy[i])).map(|(a, b)| (a.sqrt(), b.max(0.0).sqrt())).unzip();
+        let contrast: Vec<f32> = g.iter().zip(&background).map(|(a, b)| a - b).collect();
+        planes.extend([g, gradient, log, hmax, hmin, smax, smin, contrast]);
+    }
+    Features { width: w, height: h, planes }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaussian_keeps_constants_and_mass() {
+        let (w, h) = (40, 30);
+        let flat = vec![2.5f32; w * h];
+        assert!(gaussian(&flat, w, h, 1.6).iter().all(|v| (v - 2.5).abs() < 1e-5));
+        let mut dot = vec![0.0f32; w * h];
+        dot[15 * w + 20] = 1.0;
+        let g = gaussian(&dot, w, h, 1.0);
+        let sum: f32 = g.iter().sum();
+        assert!((sum - 1.0).abs() < 1e-4, "{sum}");
+        assert!(g[15 * w + 20] > g[15 * w + 21] && g[15 * w + 21] > g[15 * w + 22]);
+    }
+
+    #[test]
+    fn a_dark_line_has_one_large_hessian_eigenvalue() {
+        let (w, h) = (32, 32);
+        // A dark vertical line at x = 16.
+        let img: Vec<f32> = (0..w * h).map(|i| if i % w == 16 { -1.0 } else { 0.0 }).collect();
+        let f = feature_bank(&img, w, h, &[1.0], 4.0);
+        let p = 16 * w + 16;
+        let (hmax, hmin) = (f.planes[3][p], f.planes[4][p]);
+        assert!(hmax > 0.1 && hmin.abs() < 0.1 * hmax, "{hmax} {hmin}");
+        assert!(f.planes[7][p] < 0.0, "line darker than its background");
+        assert_eq!(f.planes.len(), feature_names(&[1.0]).len());
+    }
+}

@@ -1,0 +1,542 @@
+//! The wrinkle model (thesis §6.1–6.2): a per-texel random-forest wrinkle detector in
+//! UV texture space trained on the scans' wrinkle masks, its segmentation and soft
+//! blending mask, and the propagation maps of eq 6.1–6.4 from the detections of all
+//! scans.
+
+pub mod features;
+pub mod forest;
+pub mod propagation;
+
+use std::path::Path;
+use std::time::Instant;
+
+use faceage_formats::details::{WrinkleDetector, WrinkleModel};
+use faceage_formats::image::LinearImage;
+use faceage_formats::scan::{load_mask, load_texture, ScanFolder, ScanRecord};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::seq::index::sample;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use rayon::prelude::*;
+
+use crate::phantom::fields::mix64;
+use crate::phantom::texels::{Anatomy, TexelMap};
+use crate::BuildError;
+pub use forest::ForestOptions;
+pub use propagation::WindowOptions;
+
+/// Options of the wrinkle model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WrinkleOptions {
+    /// Filter-bank scales (texels).
+    pub scales: Vec<f32>,
+    /// Background scale of the local-contrast features (texels).
+    pub background_scale: f32,
+    pub forest: ForestOptions,
+    /// Per scan, at most this many wrinkle and this many non-wrinkle training texels.
+    pub samples_per_class: usize,
+    /// Per scan, uniformly drawn covered texels on which the out-of-bag trees choose
+    /// the threshold (the real class balance, unlike the training samples).
+    pub calibration_pixels: usize,
+    /// Segments smaller than this many texels are dropped.
+    pub min_segment: u32,
+    /// Fall-off width of the blending mask outside a segment (texels).
+    pub falloff: f32,
+    /// Side of the stored propagation grids.
+    pub grid_size: u32,
+    pub windows: WindowOptions,
+}
+
+impl Default for WrinkleOptions {
+    fn default() -> Self {
+        Self {
+            scales: vec![0.7, 1.0, 1.6, 3.5],
+            background_scale: 7.0,
+            forest: ForestOptions::default(),
+            samples_per_class: 1500,
+            calibration_pixels: 5000,
+            min_segment: 0,
+            falloff: 2.0,
+            grid_size: 128,
+            windows: WindowOptions::default(),
+        }
+    }
+}
+
+/// One scan's detection on the propagation grid.
+#[derive(Clone, Debug)]
+pub struct ScanDetection {
+    pub id: String,
+    pub age: f32,
+    /// Fraction of detected wrinkle texels per grid cell.
+    pub grid: Vec<f32>,
+}
+
+/// The model and what went into it.
+pub struct WrinkleBuild {
+    pub model: WrinkleModel,
+    pub detections: Vec<ScanDetection>,
+    /// Seconds spent on features and sampling, training, calibration, detection.
+    pub seconds: [f64; 4],
+}
+
+/// Pixel-level detection scores.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DetectorScore {
+    pub true_positives: u64,
+    pub false_positives: u64,
+    pub false_negatives: u64,
+}
+
+impl DetectorScore {
+    pub fn precision(&self) -> f64 {
+        self.true_positives as f64 / (self.true_positives + self.false_positives).max(1) as f64
+    }
+    pub fn recall(&self) -> f64 {
+        self.true_positives as f64 / (self.true_positives + self.false_negatives).max(1) as f64
+    }
+    pub fn f1(&self) -> f64 {
+        let d = 2 * self.true_positives + self.false_positives + self.false_negatives;
+        2.0 * self.true_positives as f64 / d.max(1) as f64
+    }
+    fn add(&mut self, o: &Self) {
+        self.true_positives += o.true_positives;
+        self.false_positives += o.false_positives;
+        self.false_negatives += o.false_negatives;
+    }
+}
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) = ProgressStyle::with_template(&format!("wrinkles: {what} [{{bar:40}}] {{pos}}/{{len}} {{elapsed}}")) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+/// The texel map of the folder's reference head at the first scan's texture size.
+pub fn texel_map(folder: &ScanFolder) -> Result<TexelMap, BuildError> {
+    let first = folder.scans.first().ok_or_else(|| BuildError::Invalid("wrinkle model: the scan folder is empty".into()))?;
+    let tex = load_texture(&folder.path_of(&first.texture))?;
+    TexelMap::new(&folder.reference.mesh, &folder.reference.positions, tex.width, tex.height)
+}
+
+/// A named region of the reference head (soft weights, see [`Anatomy`]) on a `grid²` grid.
+pub fn region_grid(folder: &ScanFolder, map: &TexelMap, region: &str, grid: u32) -> Result<Vec<f32>, BuildError> {
+    let anatomy = Anatomy::new(map, &folder.reference.mesh, &folder.reference.positions);
+    let weights = match region {
+        "crows_feet" => &anatomy.crows_feet,
+        "forehead" => &anatomy.forehead,
+        "nasolabial" => &anatomy.nasolabial,
+        "cheeks" => &anatomy.cheeks,
+        "jowls" => &anatomy.jowls,
+        "face" => &anatomy.face,
+        other => return Err(BuildError::Invalid(format!("wrinkle model: unknown region {other:?}"))),
+    };
+    Ok(propagation::downsample(weights, map.width as usize, map.height as usize, grid as usize))
+}
+
+/// A scan's texture and wrinkle mask, checked against the texel map's size.
+fn load_scan(folder: &ScanFolder, record: &ScanRecord, map: &TexelMap) -> Result<(LinearImage, Vec<u8>), BuildError> {
+    let texture_path = folder.path_of(&record.texture);
+    let texture = load_texture(&texture_path)?;
+    check_size(&texture_path, &texture, map.width, map.height)?;
+    let mask_path = record.wrinkle_mask.as_ref().ok_or_else(|| {
+        BuildError::Invalid(format!(
+            "wrinkle model: scan {} ({}) has no wrinkle mask; every scan needs one",
+            record.id,
+            folder.root.display()
+        ))
+    })?;
+    let mask = load_mask(&folder.path_of(mask_path), map.width, map.height)?;
+    Ok((texture, mask))
+}
+
+fn check_size(path: &Path, texture: &LinearImage, width: u32, height: u32) -> Result<(), BuildError> {
+    if (texture.width, texture.height) != (width, height) {
+        return Err(BuildError::Invalid(format!(
+            "{}: texture is {}×{}, expected {width}×{height}",
+            path.display(),
+            texture.width,
+            texture.height
+        )));
+    }
+    Ok(())
+}
+
+fn features_of(texture: &LinearImage, scales: &[f32], background: f32) -> features::Features {
+    let lum = features::log_luminance(texture);
+    features::feature_bank(&lum, texture.width as usize, texture.height as usize, scales, background)
+}
+
+struct ScanSamples {
+    rows: Vec<f32>,
+    labels: Vec<u8>,
+    calibration_rows: Vec<f32>,
+    calibration_labels: Vec<u8>,
+}
+
+fn sample_scan(
+    f: &features::Features,
+    mask: &[u8],
+    map: &TexelMap,
+    options: &WrinkleOptions,
+    index: usize,
+) -> ScanSamples {
+    let mut rng = Pcg64::seed_from_u64(mix64(options.forest.seed ^ mix64(0x5752_4B53 ^ index as u64)));
+    let (pos, neg): (Vec<u32>, Vec<u32>) = map.covered.iter().partition(|&&i| mask[i as usize] == 1);
+    let mut take = |from: &[u32], n: usize| -> Vec<u32> {
+        if from.len() <= n {
+            from.to_vec()
+        } else {
+            sample(&mut rng, from.len(), n).into_iter().map(|k| from[k]).collect()
+        }
+    };
+    let nf = f.planes.len();
+    let gather = |idx: &[u32], rows: &mut Vec<f32>, labels: &mut Vec<u8>| {
+        let mut x = vec![0.0f32; nf];
+        for &i in idx {
+            f.row(i as usize, &mut x);
+            rows.extend_from_slice(&x);
+            labels.push(mask[i as usize]);
+        }
+    };
+    let mut s = ScanSamples { rows: Vec::new(), labels: Vec::new(), calibration_rows: Vec::new(), calibration_labels: Vec::new() };
+    let chosen: Vec<u32> = take(&pos, options.samples_per_class).into_iter().chain(take(&neg, options.samples_per_class)).collect();
+    let calibration = take(&map.covered, options.calibration_pixels);
+    gather(&chosen, &mut s.rows, &mut s.labels);
+    gather(&calibration, &mut s.calibration_rows, &mut s.calibration_labels);
+    s
+}
+
+/// Threshold with the best F1 on `(probability, label)` pairs, and that F1.
+fn best_threshold(pairs: &[(f32, u8)]) -> (f32, f64) {
+    let mut best = (0.5f32, -1.0f64);
+    for k in 1..100 {
+        let t = k as f32 / 100.0;
+        let mut s = DetectorScore::default();
+        for &(p, l) in pairs {
+            match (p >= t, l == 1) {
+                (true, true) => s.true_positives += 1,
+                (true, false) => s.false_positives += 1,
+                (false, true) => s.false_negatives += 1,
+                _ => {}
+            }
+        }
+        if s.f1() > best.1 {
+            best = (t, s.f1());
+        }
+    }
+    best
+}
+
+/// Builds the detector and the propagation maps from every scan of `folder` (each needs
+/// a wrinkle mask of its texture's size).
+pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<WrinkleBuild, BuildError> {
+    if options.scales.is_empty() || options.scales.iter().any(|s| !(*s > 0.0)) {
+        return Err(BuildError::Invalid(format!("wrinkle model: bad filter scales {:?}", options.scales)));
+    }
+    let map = texel_map(folder)?;
+    let grid = options.grid_size.min(map.width).min(map.height).max(1);
+    let started = Instant::now();
+    let progress = bar(folder.scans.len(), "features");
+    let per_scan = folder
+        .scans
+        .par_iter()
+        .enumerate()
+        .map(|(k, record)| {
+            let (texture, mask) = load_scan(folder, record, &map)?;
+            let f = features_of(&texture, &options.scales, options.background_scale);
+            progress.inc(1);
+            Ok(sample_scan(&f, &mask, &map, options, k))
+        })
+        .collect::<Result<Vec<_>, BuildError>>()?;
+    progress.finish_and_clear();
+    let nf = options.scales.len() * features::PER_SCALE.len();
+    let mut samples = forest::Samples { features: nf, rows: Vec::new(), labels: Vec::new(), groups: Vec::new() };
+    for (g, s) in per_scan.iter().enumerate() {
+        samples.rows.extend_from_slice(&s.rows);
+        samples.labels.extend_from_slice(&s.labels);
+        samples.groups.extend(std::iter::repeat_n(g as u32, s.labels.len()));
+    }
+    if !samples.labels.contains(&1) {
+        return Err(BuildError::Invalid("wrinkle model: no scan's wrinkle mask marks any texel".into()));
+    }
+    let t_features = started.elapsed().as_secs_f64();
+
+    let started = Instant::now();
+    let trained = forest::train(&samples, folder.scans.len(), &options.forest);
+    let t_train = started.elapsed().as_secs_f64();
+
+    let started = Instant::now();
+    let (trees, out_of_bag) = (&trained.trees, &trained.out_of_bag);
+    let pairs: Vec<(f32, u8)> = per_scan
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(g, s)| {
+            let oob = |t: usize| out_of_bag[t][g];
+            s.calibration_rows
+                .chunks(nf)
+                .zip(&s.calibration_labels)
+                .filter_map(|(x, &l)| forest::predict(trees, x, Some(&oob)).map(|p| (p, l)))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    if pairs.is_empty() {
+        return Err(BuildError::Numerical {
+            stage: "wrinkle threshold",
+            message: "no training scan was out of bag for any tree (too few scans or trees)".into(),
+        });
+    }
+    let (threshold, oob_f1) = best_threshold(&pairs);
+    let t_calibrate = started.elapsed().as_secs_f64();
+    drop(per_scan);
+
+    let detector = WrinkleDetector {
+        width: map.width,
+        height: map.height,
+        scales: options.scales.clone(),
+        background_scale: options.background_scale,
+        features: features::feature_names(&options.scales),
+        trees: trained.trees,
+        threshold,
+        min_segment: options.min_segment,
+        falloff: options.falloff,
+        oob_f1: oob_f1 as f32,
+    };
+
+    let started = Instant::now();
+    let progress = bar(folder.scans.len(), "detecting");
+    let coverage = coverage(&map);
+    let detections = folder
+        .scans
+        .par_iter()
+        .map(|record| {
+            let path = folder.path_of(&record.texture);
+            let texture = load_texture(&path)?;
+            let seg = segment(&detector, &detect(&detector, &texture)?, Some(&coverage));
+            let d: Vec<f32> = seg.iter().map(|&s| s as f32).collect();
+            progress.inc(1);
+            let grid = propagation::downsample(&d, map.width as usize, map.height as usize, grid as usize);
+            Ok(ScanDetection { id: record.id.clone(), age: record.age, grid })
+        })
+        .collect::<Result<Vec<_>, BuildError>>()?;
+    progress.finish_and_clear();
+    let t_detect = started.elapsed().as_secs_f64();
+
+    let pairs: Vec<(f32, Vec<f32>)> = detections.iter().map(|d| (d.age, d.grid.clone())).collect();
+    let propagation = propagation::propagation(&pairs, grid as usize, &options.windows)?;
+    let gaps = propagation::gaps(&propagation);
+    if !gaps.is_empty() {
+        eprintln!("wrinkles: no scan within ±{} years of ages {gaps:?}: those windows are gaps", options.windows.half_window);
+    }
+    let model = WrinkleModel { detector, propagation, training_scans: folder.scans.len() as u32 };
+    Ok(WrinkleBuild { model, detections, seconds: [t_features, t_train, t_calibrate, t_detect] })
+}
+
+/// [`build_wrinkles`], keeping only the model.
+pub fn build_wrinkle_model(folder: &ScanFolder, options: &WrinkleOptions) -> Result<WrinkleModel, BuildError> {
+    Ok(build_wrinkles(folder, options)?.model)
+}
+
+fn coverage(map: &TexelMap) -> Vec<bool> {
+    let mut c = vec![false; map.len()];
+    for &i in &map.covered {
+        c[i as usize] = true;
+    }
+    c
+}
+
+/// The wrinkle probability of every texel of a linear texture (the detector's size).
+pub fn detect(detector: &WrinkleDetector, texture: &LinearImage) -> Result<Vec<f32>, BuildError> {
+    if (texture.width, texture.height) != (detector.width, detector.height) {
+        return Err(BuildError::Invalid(format!(
+            "wrinkle detector: texture is {}×{} but the detector was trained at {}×{}",
+            texture.width, texture.height, detector.width, detector.height
+        )));
+    }
+    let f = features_of(texture, &detector.scales, detector.background_scale);
+    if f.planes.len() != detector.features.len() {
+        return Err(BuildError::Invalid(format!(
+            "wrinkle detector: {} features computed, the detector has {}",
+            f.planes.len(),
+            detector.features.len()
+        )));
+    }
+    let n = f.width * f.height;
+    Ok((0..n)
+        .into_par_iter()
+        .map_init(
+            || vec![0.0f32; f.planes.len()],
+            |x, i| {
+                f.row(i, x);
+                forest::predict(&detector.trees, x, None).unwrap_or(0.0)
+            },
+        )
+        .collect())
+}
+
+/// Thresholded probabilities (texels outside `coverage` are 0), without the segments
+/// smaller than the detector's `min_segment`.
+pub fn segment(detector: &WrinkleDetector, probability: &[f32], coverage: Option<&[bool]>) -> Vec<u8> {
+    let mut seg: Vec<u8> = probability
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| u8::from(p >= detector.threshold && coverage.is_none_or(|c| c.get(i) == Some(&true))))
+        .collect();
+    if detector.min_segment > 1 {
+        remove_small(&mut seg, detector.width as usize, detector.height as usize, detector.min_segment as usize);
+    }
+    seg
+}
+
+fn remove_small(seg: &mut [u8], w: usize, h: usize, min: usize) {
+    let mut seen = vec![false; seg.len()];
+    let mut stack = Vec::new();
+    for start in 0..seg.len() {
+        if seg[start] == 0 || seen[start] {
+            continue;
+        }
+        let mut comp = Vec::new();
+        seen[start] = true;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            comp.push(i);
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+                        let j = ny as usize * w + nx as usize;
+                        if seg[j] == 1 && !seen[j] {
+                            seen[j] = true;
+                            stack.push(j);
+                        }
+                    }
+                }
+            }
+        }
+        if comp.len() < min {
+            comp.into_iter().for_each(|i| seg[i] = 0);
+        }
+    }
+}
+
+/// The soft blending mask of a segmentation (thesis Fig 6.2c): 1 on segments, falling
+/// smoothly to 0 at `falloff` texels from them (chamfer distance, smoothstep).
+pub fn blending_mask(seg: &[u8], width: u32, height: u32, falloff: f32) -> Vec<f32> {
+    let (w, h) = (width as usize, height as usize);
+    let mut d: Vec<f32> = seg.iter().map(|&s| if s != 0 { 0.0 } else { f32::INFINITY }).collect();
+    let diag = std::f32::consts::SQRT_2;
+    let relax = |d: &mut [f32], x: usize, y: usize, nx: i64, ny: i64, c: f32| {
+        if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+            let v = d[ny as usize * w + nx as usize] + c;
+            if v < d[y * w + x] {
+                d[y * w + x] = v;
+            }
+        }
+    };
+    for y in 0..h {
+        for x in 0..w {
+            let (xi, yi) = (x as i64, y as i64);
+            relax(&mut d, x, y, xi - 1, yi, 1.0);
+            relax(&mut d, x, y, xi, yi - 1, 1.0);
+            relax(&mut d, x, y, xi - 1, yi - 1, diag);
+            relax(&mut d, x, y, xi + 1, yi - 1, diag);
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let (xi, yi) = (x as i64, y as i64);
+            relax(&mut d, x, y, xi + 1, yi, 1.0);
+            relax(&mut d, x, y, xi, yi + 1, 1.0);
+            relax(&mut d, x, y, xi + 1, yi + 1, diag);
+            relax(&mut d, x, y, xi - 1, yi + 1, diag);
+        }
+    }
+    d.iter()
+        .map(|&d| {
+            if falloff <= 0.0 {
+                return if d == 0.0 { 1.0 } else { 0.0 };
+            }
+            let t = (d / falloff).clamp(0.0, 1.0);
+            1.0 - t * t * (3.0 - 2.0 * t)
+        })
+        .collect()
+}
+
+/// Probability, segmentation and blending mask of one texture.
+pub struct Detection {
+    pub probability: Vec<f32>,
+    pub segmentation: Vec<u8>,
+    pub blend: Vec<f32>,
+}
+
+/// [`detect`], [`segment`] and [`blending_mask`] in one.
+pub fn detect_wrinkles(
+    detector: &WrinkleDetector,
+    texture: &LinearImage,
+    coverage: Option<&[bool]>,
+) -> Result<Detection, BuildError> {
+    let probability = detect(detector, texture)?;
+    let segmentation = segment(detector, &probability, coverage);
+    let blend = blending_mask(&segmentation, detector.width, detector.height, detector.falloff);
+    Ok(Detection { probability, segmentation, blend })
+}
+
+/// Pixel scores of the detector against the wrinkle masks of `folder`'s scans, over the
+/// texels the reference head covers.
+pub fn evaluate_detector(detector: &WrinkleDetector, folder: &ScanFolder) -> Result<DetectorScore, BuildError> {
+    let map = TexelMap::new(&folder.reference.mesh, &folder.reference.positions, detector.width, detector.height)?;
+    let coverage = coverage(&map);
+    let scores = folder
+        .scans
+        .par_iter()
+        .map(|record| {
+            let (texture, mask) = load_scan(folder, record, &map)?;
+            let seg = segment(detector, &detect(detector, &texture)?, Some(&coverage));
+            let mut s = DetectorScore::default();
+            for &i in &map.covered {
+                match (seg[i as usize] == 1, mask[i as usize] == 1) {
+                    (true, true) => s.true_positives += 1,
+                    (true, false) => s.false_positives += 1,
+                    (false, true) => s.false_negatives += 1,
+                    _ => {}
+                }
+            }
+            Ok(s)
+        })
+        .collect::<Result<Vec<_>, BuildError>>()?;
+    let mut total = DetectorScore::default();
+    scores.iter().for_each(|s| total.add(s));
+    Ok(total)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blending_mask_falls_off_smoothly() {
+        let (w, h) = (21u32, 5u32);
+        let mut seg = vec![0u8; 105];
+        seg[2 * 21 + 10] = 1;
+        let b = blending_mask(&seg, w, h, 3.0);
+        let row: Vec<f32> = (0..21).map(|x| b[2 * 21 + x]).collect();
+        assert_eq!(row[10], 1.0);
+        assert!(row[11] < 1.0 && row[11] > row[12] && row[12] > row[13] && row[13] == 0.0, "{row:?}");
+        assert!((row[9] - row[11]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn small_segments_are_removed() {
+        let mut seg = vec![0u8; 100];
+        seg[11] = 1;
+        for x in 3..8 {
+            seg[50 + x] = 1;
+        }
+        remove_small(&mut seg, 10, 10, 3);
+        assert_eq!(seg[11], 0);
+        assert_eq!(seg.iter().filter(|&&s| s == 1).count(), 5);
+    }
+}
