@@ -14,6 +14,17 @@ pub const SPOT_COUNT_SLOPE: f32 = 1.59;
 /// count is zero at ~6 years.
 pub const SPOT_COUNT_INTERCEPT: f32 = -10.0;
 
+/// Per-subject variation of the spot pattern (people differ in where they have spots):
+/// a subject's position density is `base × exp(Σ_k z_k φ_k − ½ s² φ_k²)`, renormalised,
+/// with `z_k ~ N(0, s²)` drawn from the subject's spot stream, `s` = [`SPOT_MODE_SD`],
+/// and the smooth modes φ_k ∈ [−1, 1] of [`SPOT_MODES`] over the spot-bearing face.
+pub const SPOT_MODE_SD: f32 = 0.6;
+/// The modes, in this order: left/right balance (`tanh(x / s_x)`), upper/lower face
+/// (forehead vs cheeks, `tanh(y / s_y)`), centre vs sides (nose vs lateral cheeks,
+/// `1 − (x / s_x)²` clamped), with x, y relative to the spot-weighted centre of the face
+/// and s_x, s_y its spot-weighted spread.
+pub const SPOT_MODES: [&str; 3] = ["left_right", "upper_lower", "centre_sides"];
+
 /// The phantom's spot model: expected count `slope · age + intercept` (at least 0) and
 /// the spatial density of positions in UV space.
 #[derive(Clone, Debug, PartialEq)]
@@ -22,14 +33,45 @@ pub struct SpotModelTruth {
     pub intercept: f32,
     /// Side of the density grid over [0, 1]² (row-major, row 0 at v = 0).
     pub density_size: u32,
-    /// Probability of each grid cell; sums to 1.
+    /// Population mean of the subjects' position densities per grid cell (sums to 1):
+    /// the expectation over the mode amplitudes, by Gauss–Hermite quadrature.
     pub density: Vec<f32>,
+    /// The density before the per-subject modes (sums to 1).
+    pub base: Vec<f32>,
+    /// [`SPOT_MODES`] on the grid cells (zero outside the head).
+    pub modes: Vec<Vec<f32>>,
+    /// Standard deviation of each mode amplitude z_k.
+    pub mode_sd: f32,
 }
 
 impl SpotModelTruth {
     /// Expected spot count at `age`.
     pub fn expected_count(&self, age: f32) -> f32 {
         (self.slope * age + self.intercept).max(0.0)
+    }
+
+    /// The (unnormalised) position density of a subject with mode amplitudes `z`.
+    pub fn subject_density(&self, z: &[f32]) -> Vec<f64> {
+        let s2 = (self.mode_sd as f64).powi(2);
+        (0..self.base.len())
+            .map(|c| {
+                let e: f64 = self
+                    .modes
+                    .iter()
+                    .zip(z)
+                    .map(|(m, &zk)| {
+                        let phi = m[c] as f64;
+                        zk as f64 * phi - 0.5 * s2 * phi * phi
+                    })
+                    .sum();
+                self.base[c].max(0.0) as f64 * e.exp()
+            })
+            .collect()
+    }
+
+    /// Draws a subject's mode amplitudes.
+    pub fn sample_modes(&self, rng: &mut impl Rng) -> Vec<f32> {
+        self.modes.iter().map(|_| self.mode_sd * standard_normal(rng)).collect()
     }
 }
 
@@ -68,12 +110,88 @@ pub fn spot_truth(map: &TexelMap, anatomy: &Anatomy, density_size: u32) -> SpotM
         }
         total = density.iter().sum();
     }
-    SpotModelTruth {
+    let base: Vec<f32> = density.iter().map(|&d| (d / total) as f32).collect();
+    let modes = spot_modes(map, anatomy, size);
+    let mut truth = SpotModelTruth {
         slope: SPOT_COUNT_SLOPE,
         intercept: SPOT_COUNT_INTERCEPT,
         density_size: size,
-        density: density.iter().map(|&d| (d / total) as f32).collect(),
+        density: base.clone(),
+        base,
+        modes,
+        mode_sd: SPOT_MODE_SD,
+    };
+    truth.density = population_mean(&truth);
+    truth
+}
+
+/// [`SPOT_MODES`] per grid cell, from the spot-weighted mean head point of each cell.
+fn spot_modes(map: &TexelMap, anatomy: &Anatomy, size: u32) -> Vec<Vec<f32>> {
+    let s = size as usize;
+    let (w, h) = (map.width as usize, map.height as usize);
+    let mut sums = vec![[0.0f64; 3]; s * s];
+    let (mut tw, mut mx, mut my, mut mxx, mut myy) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+    for &i in &map.covered {
+        let i = i as usize;
+        let (x, y) = (i % w, i / w);
+        let cell = (y * s / h).min(s - 1) * s + (x * s / w).min(s - 1);
+        let p = map.position[i];
+        // A little weight everywhere so that cells without spots still get a position.
+        let wgt = (spot_weight(anatomy, i) as f64 + 1e-3) * (map.cm_per_texel[i] as f64).powi(2);
+        sums[cell][0] += wgt * p[0] as f64;
+        sums[cell][1] += wgt * p[1] as f64;
+        sums[cell][2] += wgt;
+        let sw = spot_weight(anatomy, i) as f64 * (map.cm_per_texel[i] as f64).powi(2);
+        tw += sw;
+        mx += sw * p[0] as f64;
+        my += sw * p[1] as f64;
+        mxx += sw * (p[0] as f64).powi(2);
+        myy += sw * (p[1] as f64).powi(2);
     }
+    if tw <= 0.0 {
+        return vec![vec![0.0; s * s]; SPOT_MODES.len()];
+    }
+    let (mx, my) = (mx / tw, my / tw);
+    let sx = (mxx / tw - mx * mx).max(1e-6).sqrt();
+    let sy = (myy / tw - my * my).max(1e-6).sqrt();
+    let mut modes = vec![vec![0.0f32; s * s]; SPOT_MODES.len()];
+    for (c, sum) in sums.iter().enumerate() {
+        if sum[2] <= 0.0 {
+            continue;
+        }
+        let (u, v) = ((sum[0] / sum[2] - mx) / sx, (sum[1] / sum[2] - my) / sy);
+        modes[0][c] = u.tanh() as f32;
+        modes[1][c] = v.tanh() as f32;
+        modes[2][c] = (1.0 - u * u).clamp(-1.0, 1.0) as f32;
+    }
+    modes
+}
+
+/// E_z[normalised subject density] by a 5-point Gauss–Hermite rule per mode.
+fn population_mean(truth: &SpotModelTruth) -> Vec<f32> {
+    const NODES: [f64; 5] = [-2.856970013872806, -1.355626179974266, 0.0, 1.355626179974266, 2.856970013872806];
+    const WEIGHTS: [f64; 5] =
+        [0.011257411327721, 0.222075922005613, 0.533333333333333, 0.222075922005613, 0.011257411327721];
+    let k = truth.modes.len();
+    let mut mean = vec![0.0f64; truth.base.len()];
+    for point in 0..NODES.len().pow(k as u32) {
+        let (mut rest, mut weight) = (point, 1.0f64);
+        let mut z = Vec::with_capacity(k);
+        for _ in 0..k {
+            z.push(truth.mode_sd * NODES[rest % 5] as f32);
+            weight *= WEIGHTS[rest % 5];
+            rest /= 5;
+        }
+        let d = truth.subject_density(&z);
+        let total: f64 = d.iter().sum();
+        if total > 0.0 {
+            for (m, v) in mean.iter_mut().zip(&d) {
+                *m += weight * v / total;
+            }
+        }
+    }
+    let total: f64 = mean.iter().sum();
+    mean.iter().map(|&m| (m / total.max(1e-300)) as f32).collect()
 }
 
 /// One pigment spot.
@@ -86,22 +204,24 @@ pub struct Spot {
     pub strength: f32,
 }
 
-/// A subject's spots at `age`: count ~ Poisson(expected count), centres drawn from the
-/// density (uniform within a cell), sizes around 1.5 mm radius.
+/// A subject's spots at `age`: mode amplitudes first (their density, see
+/// [`SPOT_MODE_SD`]), then count ~ Poisson(expected count), centres drawn from the
+/// subject's density (uniform within a cell), sizes around 1.5 mm radius.
 pub fn sample_spots(truth: &SpotModelTruth, age: f32, rng: &mut impl Rng) -> Vec<Spot> {
+    let z = truth.sample_modes(rng);
     let lambda = truth.expected_count(age) as f64;
     let count = match Poisson::new(lambda) {
         Ok(p) if lambda > 0.0 => p.sample(rng) as usize,
         _ => 0,
     };
     let size = truth.density_size as usize;
-    let mut cdf = Vec::with_capacity(truth.density.len());
+    let mut cdf = Vec::with_capacity(truth.base.len());
     let mut acc = 0.0f64;
-    for &d in &truth.density {
-        acc += d.max(0.0) as f64;
+    for d in truth.subject_density(&z) {
+        acc += d;
         cdf.push(acc);
     }
-    if count == 0 || acc <= 0.0 || size == 0 {
+    if count == 0 || acc <= 0.0 || size == 0 || cdf.len() != size * size {
         return Vec::new();
     }
     (0..count)
@@ -239,6 +359,40 @@ mod tests {
         let d: Vec<f64> = t.density.iter().map(|&v| v as f64).collect();
         let r = correlation(&hist, &d);
         assert!(r > 0.9, "histogram–density correlation {r}");
+    }
+
+    #[test]
+    fn subjects_differ_along_the_modes() {
+        let (map, anatomy) = test_maps(128);
+        let t = spot_truth(&map, &anatomy, 16);
+        assert_eq!(t.modes.len(), SPOT_MODES.len());
+        // Per subject: its amplitude z_k (redrawn from the same stream) against the mean
+        // φ_k over its spots' cells; a fixed-density control has no such spread.
+        let mut fixed = t.clone();
+        fixed.mode_sd = 0.0;
+        for k in 0..SPOT_MODES.len() {
+            let (mut zs, mut means, mut control) = (vec![], vec![], vec![]);
+            for subject in 0..200u64 {
+                let mean_phi = |truth: &SpotModelTruth| {
+                    let spots = sample_spots(truth, 70.0, &mut Pcg64::seed_from_u64(subject));
+                    let cell = |s: &Spot| {
+                        ((s.uv[1] * 16.0) as usize).min(15) * 16 + ((s.uv[0] * 16.0) as usize).min(15)
+                    };
+                    spots.iter().map(|s| t.modes[k][cell(s)] as f64).sum::<f64>() / spots.len().max(1) as f64
+                };
+                zs.push(t.sample_modes(&mut Pcg64::seed_from_u64(subject))[k] as f64);
+                means.push(mean_phi(&t));
+                control.push(mean_phi(&fixed));
+            }
+            let r = correlation(&zs, &means);
+            let sd = |v: &[f64]| {
+                let m = v.iter().sum::<f64>() / v.len() as f64;
+                (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+            };
+            let (sd_modes, sd_fixed) = (sd(&means), sd(&control));
+            assert!(r > 0.6, "mode {}: amplitude–pattern correlation {r}", SPOT_MODES[k]);
+            assert!(sd_modes > 1.5 * sd_fixed, "mode {}: spread {sd_modes} vs fixed {sd_fixed}", SPOT_MODES[k]);
+        }
     }
 
     fn correlation(a: &[f64], b: &[f64]) -> f64 {
