@@ -1,0 +1,415 @@
+//! Approximation quality and speed of MoMo-PRT (thesis §4.3.1–4.3.2, Fig 4.3, Table 4.1).
+//!
+//! Random faces at increasing Mahalanobis distance from the mean (a random direction in
+//! the maps' k components, scaled to the distance) are shaded three ways — local
+//! (unshadowed normals), MoMo-PRT (`W_i [1, θ]`) and full PRT (a fresh ray-traced bake
+//! of the instance) — under an ambient light and a strong side light with weak ambient.
+//!
+//! Error measure (§4.3.1: "pixel-wise RMS difference of RGB values, scaled relative to
+//! the maximally possible value (white)"): a white face is rendered frontally, per pixel
+//! the per-vertex shading is interpolated with the raster barycentrics, and the RMS over
+//! covered pixels and the three channels of (model − full PRT) is divided by the
+//! brightest shading an unoccluded white surface can have under that light (1 for the
+//! ambient light). The same measure over all mesh vertices is reported as `per_vertex`.
+
+use super::bake::{bake_transfer, BakeOptions};
+use super::momo::shape_instance;
+use crate::error::BuildError;
+use crate::phantom::fields::stream;
+use faceage::prt::{local_transfer, shade, transfer};
+use faceage::render::{rasterize, vertex_normals, Camera, ShLight};
+use faceage_formats::model::Model;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Vector3;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Purpose tag of the evaluation's random face directions.
+const PURPOSE_EVAL: u64 = 0x5052_5445;
+
+/// Options of the evaluation.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Rays per vertex of the full-PRT reference bakes.
+    pub rays_per_vertex: usize,
+    /// Seed of the reference bakes (the model's bake seed gives common random numbers).
+    pub seed: u64,
+    pub faces_per_distance: usize,
+    /// Mahalanobis distances from the mean (standard deviations).
+    pub distances: Vec<f32>,
+    /// Side of the square frontal render the pixel-wise error is measured on.
+    pub image_size: u32,
+    /// Timed repetitions of the local and MoMo-PRT shading per face.
+    pub timing_repeats: usize,
+    pub progress: bool,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            rays_per_vertex: 256,
+            seed: 1,
+            faces_per_distance: 10,
+            distances: (0..=6).map(|i| i as f32 * 0.5).collect(),
+            image_size: 256,
+            timing_repeats: 5,
+            progress: true,
+        }
+    }
+}
+
+/// Mean errors at one distance (fractions of white).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ErrorRow {
+    pub distance: f32,
+    pub faces: usize,
+    pub ambient_momo: f64,
+    pub shadow_momo: f64,
+    pub ambient_local: f64,
+    pub shadow_local: f64,
+}
+
+/// Mean errors of the faces within 2σ, one measure.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ErrorSummary {
+    pub rms_ambient_momo: f64,
+    pub rms_shadow_momo: f64,
+    pub rms_ambient_local: f64,
+    pub rms_shadow_local: f64,
+}
+
+/// The report of `faceage-build eval-prt`.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    pub error_measure: String,
+    pub lights: String,
+    pub vertices: usize,
+    pub triangles: usize,
+    pub shape_components: usize,
+    pub training_shapes: usize,
+    pub training_rays_per_vertex: usize,
+    pub rays_per_vertex: usize,
+    pub reference_seed: u64,
+    pub threads: usize,
+    /// Pixel-wise (frontal render) means over faces within 2σ.
+    pub rms_ambient_momo: f64,
+    pub rms_shadow_momo: f64,
+    pub rms_ambient_local: f64,
+    pub rms_shadow_local: f64,
+    /// Pixel-wise per-distance curves (Fig 4.3).
+    pub curves: Vec<ErrorRow>,
+    /// The same over all mesh vertices.
+    pub per_vertex: ErrorSummary,
+    pub per_vertex_curves: Vec<ErrorRow>,
+    /// Monte Carlo noise of the reference: full PRT of the mean face with another seed
+    /// against the reference seed, pixel-wise (ambient, shadow).
+    pub reference_noise_ambient: f64,
+    pub reference_noise_shadow: f64,
+    /// Median seconds to draw one new shape and shade it (Table 4.1).
+    pub seconds_local: f64,
+    pub seconds_momo: f64,
+    pub seconds_full: f64,
+    pub speedup_momo_vs_full: f64,
+    pub speedup_local_vs_full: f64,
+    /// Ray throughput of the reference bakes.
+    pub rays_per_second: f64,
+    pub total_seconds: f64,
+}
+
+/// Runs the evaluation on a model with a PRT section.
+pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, BuildError> {
+    let clock = Instant::now();
+    let prt = model
+        .prt
+        .as_ref()
+        .ok_or_else(|| BuildError::Invalid("eval-prt: the model has no PRT section (run `prt` first)".into()))?;
+    if !prt.is_consistent() || prt.vertex_count as usize * 3 != model.shape.dim as usize {
+        return Err(BuildError::Invalid(format!(
+            "eval-prt: the PRT section ({} vertices, {} map values) does not fit the shape model ({} vertices)",
+            prt.vertex_count,
+            prt.maps.len(),
+            model.shape.dim / 3
+        )));
+    }
+    if options.faces_per_distance == 0 || options.distances.is_empty() || options.rays_per_vertex == 0 {
+        return Err(BuildError::Invalid("eval-prt needs faces, distances and rays".into()));
+    }
+    let k = prt.shape_components as usize;
+    let triangles = &model.mesh.triangles;
+    let bake = BakeOptions { rays_per_vertex: options.rays_per_vertex, seed: options.seed };
+    let lights = [ShLight::ambient([1.0; 3]), side_light()];
+    let whites = lights.map(|l| white(&l));
+
+    let mean = shape_instance(&model.shape, &[])?;
+    let camera = frontal_camera(&mean, options.image_size);
+    let nv = mean.len();
+    let total_faces = options.faces_per_distance * options.distances.len();
+    let bar = if options.progress {
+        ProgressBar::new((total_faces + 1) as u64 * nv as u64 * options.rays_per_vertex as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("eval-prt {bar:30} {msg} {per_sec} rays, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+
+    // Reference noise: the mean face baked with the reference seed and with another one.
+    let (noise_ambient, noise_shadow) = {
+        bar.set_message("noise floor");
+        let a = bake_transfer(&mean, triangles, &bake, Some(&bar))?;
+        let b = bake_transfer(&mean, triangles, &BakeOptions { seed: options.seed ^ 0x9e37, ..bake.clone() }, None)?;
+        let e = |l: usize| pixel_rms(&camera, &mean, triangles, &shade(&a, &lights[l]), &shade(&b, &lights[l])) / whites[l];
+        (e(0), e(1))
+    };
+
+    let mut curves = Vec::new();
+    let mut vertex_curves = Vec::new();
+    let (mut t_local, mut t_momo, mut t_full) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut rays, mut bake_seconds) = (0u64, 0.0f64);
+    for (di, &distance) in options.distances.iter().enumerate() {
+        let mut row = ErrorRow { distance, ..ErrorRow::default() };
+        let mut vrow = row.clone();
+        for f in 0..options.faces_per_distance {
+            bar.set_message(format!("{distance}σ face {}/{}", f + 1, options.faces_per_distance));
+            let theta = random_direction(k, options.seed, (di * options.faces_per_distance + f) as u64, distance);
+
+            // Full PRT: draw the shape, ray trace it, shade it.
+            let start = Instant::now();
+            let positions = shape_instance(&model.shape, &theta)?;
+            let full = bake_transfer(&positions, triangles, &bake, Some(&bar))?;
+            let full_shading = shade(&full, &lights[1]);
+            let seconds = start.elapsed().as_secs_f64();
+            t_full.push(seconds);
+            bake_seconds += seconds;
+            rays += nv as u64 * options.rays_per_vertex as u64;
+
+            let mut momo = Vec::new();
+            let mut local = Vec::new();
+            for _ in 0..options.timing_repeats.max(1) {
+                let start = Instant::now();
+                let p = shape_instance(&model.shape, &theta)?;
+                momo = transfer(prt, &theta).map_err(|e| BuildError::Invalid(format!("eval-prt: {e}")))?;
+                let s = shade(&momo, &lights[1]);
+                t_momo.push(start.elapsed().as_secs_f64());
+                std::hint::black_box((p, s));
+
+                let start = Instant::now();
+                let p = shape_instance(&model.shape, &theta)?;
+                local = local_transfer(&vertex_normals(&p, triangles));
+                let s = shade(&local, &lights[1]);
+                t_local.push(start.elapsed().as_secs_f64());
+                std::hint::black_box(s);
+            }
+            std::hint::black_box(full_shading);
+
+            let errors = |measure: &dyn Fn(&[[f32; 3]], &[[f32; 3]]) -> f64| -> [f64; 4] {
+                let mut out = [0.0; 4];
+                for (l, light) in lights.iter().enumerate() {
+                    let reference = shade(&full, light);
+                    out[l * 2] = measure(&shade(&momo, light), &reference) / whites[l];
+                    out[l * 2 + 1] = measure(&shade(&local, light), &reference) / whites[l];
+                }
+                out
+            };
+            let e = errors(&|a, b| pixel_rms(&camera, &positions, triangles, a, b));
+            accumulate(&mut row, e);
+            let valid: Vec<bool> = vertex_normals(&positions, triangles)
+                .iter()
+                .map(|n| n[0] * n[0] + n[1] * n[1] + n[2] * n[2] > 0.25)
+                .collect();
+            let ev = errors(&|a, b| vertex_rms(&valid, a, b));
+            accumulate(&mut vrow, ev);
+        }
+        finish(&mut row);
+        finish(&mut vrow);
+        curves.push(row);
+        vertex_curves.push(vrow);
+    }
+    bar.finish_and_clear();
+
+    let summary = summarise(&curves);
+    let per_vertex = summarise(&vertex_curves);
+    let (s_local, s_momo, s_full) = (median(&mut t_local), median(&mut t_momo), median(&mut t_full));
+    Ok(EvalReport {
+        error_measure: "pixel-wise RMS of RGB shading differences against full PRT on a frontal render of a \
+                        white face, divided by the brightest unoccluded white shading of the light"
+            .into(),
+        lights: "ambient: uniform radiance 1; shadow: directional irradiance 1 towards (0.85, 0.2, 0.5) \
+                 (subject's left, slightly above) plus ambient 0.1"
+            .into(),
+        vertices: nv,
+        triangles: triangles.len(),
+        shape_components: k,
+        training_shapes: prt.training_shapes as usize,
+        training_rays_per_vertex: prt.rays_per_vertex as usize,
+        rays_per_vertex: options.rays_per_vertex,
+        reference_seed: options.seed,
+        threads: rayon::current_num_threads(),
+        rms_ambient_momo: summary.rms_ambient_momo,
+        rms_shadow_momo: summary.rms_shadow_momo,
+        rms_ambient_local: summary.rms_ambient_local,
+        rms_shadow_local: summary.rms_shadow_local,
+        curves,
+        per_vertex,
+        per_vertex_curves: vertex_curves,
+        reference_noise_ambient: noise_ambient,
+        reference_noise_shadow: noise_shadow,
+        seconds_local: s_local,
+        seconds_momo: s_momo,
+        seconds_full: s_full,
+        speedup_momo_vs_full: s_full / s_momo.max(1e-12),
+        speedup_local_vs_full: s_full / s_local.max(1e-12),
+        rays_per_second: rays as f64 / bake_seconds.max(1e-12),
+        total_seconds: clock.elapsed().as_secs_f64(),
+    })
+}
+
+/// The strong side light with weak ambient fill.
+pub fn side_light() -> ShLight {
+    ShLight::directional([0.85, 0.2, 0.5], [1.0; 3]).add(&ShLight::ambient([0.1; 3]))
+}
+
+/// The brightest shading an unoccluded white surface gets under `light` (its "white").
+fn white(light: &ShLight) -> f64 {
+    let count = 4096;
+    let mut best = 0.0f32;
+    for s in 0..count {
+        let z = 1.0 - (2.0 * s as f32 + 1.0) / count as f32;
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        let phi = s as f32 * 2.399_963;
+        let c = light.shade([r * phi.cos(), r * phi.sin(), z]);
+        best = best.max((c[0] + c[1] + c[2]) / 3.0);
+    }
+    best.max(1e-6) as f64
+}
+
+/// θ (standard deviations) with `|θ| = distance` along a seeded random direction.
+fn random_direction(k: usize, seed: u64, index: u64, distance: f32) -> Vec<f32> {
+    let mut rng = stream(seed, index, PURPOSE_EVAL);
+    let g: Vec<f64> = (0..k).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let n = g.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
+    g.iter().map(|v| (v / n * distance as f64) as f32).collect()
+}
+
+/// A camera in front of the face (+z), framing the mesh's x–y extent.
+fn frontal_camera(positions: &[[f32; 3]], size: u32) -> Camera {
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in positions {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-3);
+    let distance = 4.0 * extent;
+    // Near parts sit up to half the depth closer: leave a margin.
+    let focal = 0.8 * size as f32 * distance / extent;
+    let mut camera = Camera::frontal(distance, focal, size, size);
+    let c = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, hi[2]];
+    // p_cam = R p + t with R = diag(1, −1, −1): centre the box, front at `distance`.
+    camera.translation = Vector3::new(-c[0], c[1], c[2] + distance);
+    camera
+}
+
+/// Pixel-wise RMS over the frontal render of `positions` of the difference of two
+/// per-vertex shadings (interpolated with the raster barycentrics).
+fn pixel_rms(
+    camera: &Camera,
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    a: &[[f32; 3]],
+    b: &[[f32; 3]],
+) -> f64 {
+    let screen = camera.project_all(positions);
+    let raster = rasterize(&screen, triangles, camera.width, camera.height, true);
+    let diff: Vec<[f32; 3]> = a.iter().zip(b).map(|(x, y)| [x[0] - y[0], x[1] - y[1], x[2] - y[2]]).collect();
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    for i in 0..raster.triangle.len() {
+        if let Some(d) = raster.interpolate(i, triangles, &diff) {
+            sum += d.iter().map(|v| (*v as f64).powi(2)).sum::<f64>();
+            count += 3;
+        }
+    }
+    (sum / count.max(1) as f64).sqrt()
+}
+
+/// RMS over the vertices marked valid of the difference of two shadings.
+fn vertex_rms(valid: &[bool], a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    for ((x, y), &ok) in a.iter().zip(b).zip(valid) {
+        if ok {
+            sum += (0..3).map(|k| ((x[k] - y[k]) as f64).powi(2)).sum::<f64>();
+            count += 3;
+        }
+    }
+    (sum / count.max(1) as f64).sqrt()
+}
+
+fn accumulate(row: &mut ErrorRow, e: [f64; 4]) {
+    row.faces += 1;
+    row.ambient_momo += e[0];
+    row.ambient_local += e[1];
+    row.shadow_momo += e[2];
+    row.shadow_local += e[3];
+}
+
+fn finish(row: &mut ErrorRow) {
+    let n = row.faces.max(1) as f64;
+    row.ambient_momo /= n;
+    row.ambient_local /= n;
+    row.shadow_momo /= n;
+    row.shadow_local /= n;
+}
+
+/// Face-weighted means of the rows within 2σ.
+fn summarise(rows: &[ErrorRow]) -> ErrorSummary {
+    let mut s = ErrorSummary::default();
+    let mut faces = 0usize;
+    for r in rows.iter().filter(|r| r.distance <= 2.0 + 1e-6) {
+        let n = r.faces as f64;
+        s.rms_ambient_momo += r.ambient_momo * n;
+        s.rms_shadow_momo += r.shadow_momo * n;
+        s.rms_ambient_local += r.ambient_local * n;
+        s.rms_shadow_local += r.shadow_local * n;
+        faces += r.faces;
+    }
+    let n = faces.max(1) as f64;
+    s.rms_ambient_momo /= n;
+    s.rms_shadow_momo /= n;
+    s.rms_ambient_local /= n;
+    s.rms_shadow_local /= n;
+    s
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_directions_have_the_requested_norm_and_are_seeded() {
+        let a = random_direction(6, 1, 3, 1.5);
+        let n = a.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((n - 1.5).abs() < 1e-5);
+        assert_eq!(a, random_direction(6, 1, 3, 1.5));
+        assert_ne!(a, random_direction(6, 1, 4, 1.5));
+        assert!(random_direction(4, 1, 0, 0.0).iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn white_of_the_lights() {
+        assert!((white(&ShLight::ambient([1.0; 3])) - 1.0).abs() < 1e-4);
+        let w = white(&side_light());
+        // Band-limited directional (irradiance 1) plus 0.1 ambient: about 1.1.
+        assert!(w > 1.0 && w < 1.25, "{w}");
+    }
+}
