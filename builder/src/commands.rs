@@ -110,3 +110,38 @@ pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), Buil
     write_atomically(path, |w| std::io::Write::write_all(w, &bytes))?;
     Ok(())
 }
+
+/// Options of `faceage-build eval-prt`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalPrtArgs {
+    /// A model with a PRT section (from `faceage-build prt`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Where to write the JSON report.
+    #[arg(long)]
+    pub report: PathBuf,
+    /// Rays per vertex of the full-PRT reference bakes.
+    #[arg(long, default_value_t = 256)]
+    pub rays: usize,
+    /// Random faces per distance from the mean (0, 0.5, …, 3σ).
+    #[arg(long, default_value_t = 10)]
+    pub faces_per_distance: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `faceage-build eval-prt`: MoMo-PRT and local shading against full PRT (thesis Fig 4.3,
+/// Table 4.1).
+pub fn run_eval_prt(args: &EvalPrtArgs) -> Result<(), BuildError> {
+    let model = load_model(&args.model)?;
+    let options = crate::prt::EvalOptions {
+        rays_per_vertex: args.rays,
+        faces_per_distance: args.faces_per_distance,
+        seed: args.seed,
+        ..crate::prt::EvalOptions::default()
+    };
+    let report = crate::prt::eval_prt(&model, &options)?;
+    write_json(&args.report, &report)?;
+    println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+    Ok(())
+}

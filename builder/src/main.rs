@@ -23,6 +23,8 @@ enum Command {
     Prt(commands::PrtArgs),
     /// Specificity and generalisation of a model's pigment-spot model on held-out scans.
     EvalSpots(commands::EvalSpotsArgs),
+    /// MoMo-PRT and local shading against full PRT on random faces (Fig 4.3, Table 4.1).
+    EvalPrt(commands::EvalPrtArgs),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +35,7 @@ fn main() -> ExitCode {
         Command::ImportIct(args) => ict::run(args),
         Command::Prt(args) => commands::run_prt(args),
         Command::EvalSpots(args) => commands::run_eval_spots(args),
+        Command::EvalPrt(args) => commands::run_eval_prt(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
