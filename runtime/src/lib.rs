@@ -34,6 +34,7 @@
 pub mod ageing;
 pub mod error;
 pub mod example_model;
+pub mod extract;
 pub mod fit;
 #[cfg(feature = "auto-landmarks")]
 pub mod landmarking;

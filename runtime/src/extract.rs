@@ -1,0 +1,346 @@
+//! UV texture extraction from a fitted photo (thesis §3.3, "2D images as a source"): for
+//! every texel of the model's UV layout, the point of the fitted shape it maps to is
+//! projected into the photo and sampled there, with a weight that says how well the
+//! photo sees it (visibility, foreshortening, distance from the silhouette).
+
+use crate::model_space::{instance, positions};
+use crate::render::{rasterize, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
+use crate::shading::estimate_light;
+use crate::AgeError;
+use faceage_formats::image::LinearImage;
+use faceage_formats::model::Model;
+use rayon::prelude::*;
+
+/// A texture seen in one photo.
+#[derive(Clone, Debug)]
+pub struct ExtractedTexture {
+    /// `size × size` UV image in linear RGB (delit when a light was given); 0 where unseen.
+    pub image: LinearImage,
+    /// Per texel confidence in [0, 1]: 0 where hidden, off the layout or off the photo.
+    pub weight: Vec<f32>,
+}
+
+/// Depth tolerance of the visibility test, as a fraction of the shape's bounding-box
+/// diagonal: the z-buffer samples pixel centres, the texel point lies anywhere in the pixel.
+const DEPTH_TOLERANCE: f32 = 0.01;
+/// Width of the fade towards the silhouette and depth edges, as a fraction of the face's
+/// on-screen size: photo colours there mix face and background (or nose and cheek).
+const FADE_FRACTION: f32 = 0.03;
+/// A depth jump between neighbouring pixels larger than this fraction of the diagonal is
+/// an occlusion edge.
+const DEPTH_EDGE: f32 = 0.03;
+/// Shading below this is too dark to divide out reliably.
+const MIN_SHADING: f32 = 0.05;
+
+/// Extracts the `size × size` UV texture of the face fitted by `camera` and
+/// `shape_coefficients` (in σ, as [`crate::fit::LandmarkFit`] gives them) from `photo`.
+/// With `light` (model-frame SH, as the runtime estimates it), colours are divided by the
+/// fitted shading, so the texture is an albedo in the light's units.
+pub fn extract_texture(
+    model: &Model,
+    photo: &LinearImage,
+    camera: &Camera,
+    shape_coefficients: &[f32],
+    size: u32,
+    light: Option<&ShLight>,
+) -> ExtractedTexture {
+    let n_texels = size as usize * size as usize;
+    let mut image = LinearImage { width: size, height: size, pixels: vec![[0.0; 3]; n_texels] };
+    let mut weight = vec![0.0f32; n_texels];
+    let mesh = &model.mesh;
+    let shape = positions(&instance(&model.shape, shape_coefficients));
+    if size == 0 || photo.width == 0 || photo.height == 0 || shape.is_empty() {
+        return ExtractedTexture { image, weight };
+    }
+    let triangles = &mesh.triangles;
+    if triangles.iter().flatten().any(|&v| v as usize >= shape.len())
+        || mesh.uv_triangles.len() != triangles.len()
+        || mesh.uv_triangles.iter().flatten().any(|&v| v as usize >= mesh.uvs.len())
+    {
+        return ExtractedTexture { image, weight }; // inconsistent mesh: nothing is seen
+    }
+    let normals = vertex_normals(&shape, triangles);
+    let screen = camera.project_all(&shape);
+    let (w, h) = (photo.width, photo.height);
+    let raster = rasterize(&screen, triangles, w, h, true);
+    let diagonal = bounding_diagonal(&shape);
+    let tolerance = DEPTH_TOLERANCE * diagonal;
+    let fade = edge_fade(&raster, DEPTH_EDGE * diagonal);
+    let uv = rasterize_uv(&mesh.uvs, &mesh.uv_triangles, size, size);
+    // Camera centre in model space: p_cam = R p + t = 0  ⇒  p = −Rᵀ t.
+    let centre = -(camera.rotation.transpose() * camera.translation);
+    let centre = [centre.x, centre.y, centre.z];
+
+    image.pixels.par_chunks_mut(size as usize).zip(weight.par_chunks_mut(size as usize)).enumerate().for_each(
+        |(row, (colours, weights))| {
+            for (col, (colour, wt)) in colours.iter_mut().zip(weights.iter_mut()).enumerate() {
+                let i = row * size as usize + col;
+                let t = uv.triangle[i];
+                if t == NO_TRIANGLE {
+                    continue;
+                }
+                let corners = triangles[t as usize];
+                let b = uv.bary[i];
+                let mut p = [0.0f32; 3];
+                let mut n = [0.0f32; 3];
+                for (&c, &bc) in corners.iter().zip(&b) {
+                    for k in 0..3 {
+                        p[k] += bc * shape[c as usize][k];
+                        n[k] += bc * normals[c as usize][k];
+                    }
+                }
+                let n = normalize(n);
+                let view = normalize([centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]]);
+                let facing = n[0] * view[0] + n[1] * view[1] + n[2] * view[2];
+                if facing <= 0.0 {
+                    continue;
+                }
+                let [x, y, z] = camera.project(p);
+                if !(x.is_finite() && y.is_finite() && z > 0.0) || x < 0.0 || y < 0.0 || x >= w as f32 || y >= h as f32
+                {
+                    continue;
+                }
+                let pixel = y as usize * w as usize + x as usize;
+                let seen =
+                    raster.triangle[pixel] == t || (raster.covered(pixel) && raster.depth[pixel] + tolerance >= z);
+                if !seen {
+                    continue;
+                }
+                let mut c = photo.sample_bilinear(x, y);
+                if let Some(light) = light {
+                    let s = light.shade(n);
+                    if s.iter().any(|&v| !(v > MIN_SHADING)) {
+                        continue;
+                    }
+                    for k in 0..3 {
+                        c[k] /= s[k];
+                    }
+                }
+                *colour = c;
+                *wt = facing * fade[pixel];
+            }
+        },
+    );
+    ExtractedTexture { image, weight }
+}
+
+/// Estimates the model-frame SH light of a fitted photo assuming albedo 1 (the light then
+/// carries the mean skin colour and exposure, so delighting also white-balances), from the
+/// pixels of the "face" region (or "skin", or the whole mesh when neither exists).
+pub fn estimate_photo_light(
+    model: &Model,
+    photo: &LinearImage,
+    camera: &Camera,
+    shape_coefficients: &[f32],
+) -> Result<ShLight, AgeError> {
+    let shape = positions(&instance(&model.shape, shape_coefficients));
+    let triangles = &model.mesh.triangles;
+    if triangles.iter().flatten().any(|&v| v as usize >= shape.len()) {
+        return Err(AgeError::Invalid("the mesh's triangles refer to vertices the shape model lacks".into()));
+    }
+    let normals = vertex_normals(&shape, triangles);
+    let screen = camera.project_all(&shape);
+    let raster = rasterize(&screen, triangles, photo.width, photo.height, true);
+    let region = ["face", "skin"].iter().find_map(|name| model.mesh.regions.iter().find(|r| r.name == *name));
+    let mut inside = vec![[region.is_none() as u8 as f32]; shape.len()];
+    if let Some(region) = region {
+        for &v in &region.vertices {
+            if let Some(x) = inside.get_mut(v as usize) {
+                *x = [1.0];
+            }
+        }
+    }
+    let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
+    let stride = (covered.len() / 20_000).max(1);
+    let mut samples = Vec::new();
+    for &i in covered.iter().step_by(stride) {
+        let (Some([m]), Some(n)) =
+            (raster.interpolate(i, triangles, &inside), raster.interpolate(i, triangles, &normals))
+        else {
+            continue;
+        };
+        let n = normalize(n);
+        if m < 0.99 || n == [0.0; 3] {
+            continue;
+        }
+        samples.push((n, [1.0; 3], photo.pixels[i]));
+    }
+    if samples.len() < 27 {
+        return Err(AgeError::Fit(format!(
+            "the fitted face covers only {} pixels of the photo; too few to estimate the light",
+            samples.len()
+        )));
+    }
+    estimate_light(&samples, 1e-3)
+}
+
+/// Per pixel of the raster, 0 at the silhouette and at depth edges rising to 1 over
+/// [`FADE_FRACTION`] of the face's on-screen size (city-block distance, two passes).
+fn edge_fade(raster: &Raster, depth_edge: f32) -> Vec<f32> {
+    let (w, h) = (raster.width as usize, raster.height as usize);
+    let mut distance = vec![f32::INFINITY; w * h];
+    let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if !raster.covered(i) {
+                distance[i] = 0.0;
+                continue;
+            }
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            let d = raster.depth[i];
+            let edge = x == 0
+                || y == 0
+                || x + 1 == w
+                || y + 1 == h
+                || [i - 1, i + 1, i - w, i + w]
+                    .iter()
+                    .any(|&j| !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge);
+            if edge {
+                distance[i] = 0.0;
+            }
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x > 0 {
+                distance[i] = distance[i].min(distance[i - 1] + 1.0);
+            }
+            if y > 0 {
+                distance[i] = distance[i].min(distance[i - w] + 1.0);
+            }
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let i = y * w + x;
+            if x + 1 < w {
+                distance[i] = distance[i].min(distance[i + 1] + 1.0);
+            }
+            if y + 1 < h {
+                distance[i] = distance[i].min(distance[i + w] + 1.0);
+            }
+        }
+    }
+    let extent = if x1 >= x0 { (x1 - x0).max(y1 - y0) as f32 } else { 0.0 };
+    let width = (FADE_FRACTION * extent).max(1.0);
+    distance.iter().map(|&d| (d / width).min(1.0)).collect()
+}
+
+fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()
+}
+
+fn normalize(v: [f32; 3]) -> [f32; 3] {
+    let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if len > 0.0 && len.is_finite() {
+        [v[0] / len, v[1] / len, v[2] / len]
+    } else {
+        [0.0; 3]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example_model;
+
+    /// A smooth known texture of the UV square.
+    fn truth(u: f32, v: f32) -> [f32; 3] {
+        [0.3 + 0.4 * u, 0.2 + 0.5 * v, 0.5 + 0.3 * (6.0 * u).sin() * (4.0 * v).cos()]
+    }
+
+    /// Renders the example model with texture `truth` under `light` seen by `camera`.
+    fn render(model: &Model, camera: &Camera, light: &ShLight) -> LinearImage {
+        let (w, h) = (camera.width, camera.height);
+        let shape = positions(&instance(&model.shape, &[]));
+        let normals = vertex_normals(&shape, &model.mesh.triangles);
+        let raster = rasterize(&camera.project_all(&shape), &model.mesh.triangles, w, h, true);
+        let mut image = LinearImage::filled(w, h, [0.05, 0.9, 0.05]);
+        for i in 0..image.pixels.len() {
+            let (Some(uv), Some(n)) = (
+                raster.interpolate(i, &model.mesh.uv_triangles, &model.mesh.uvs),
+                raster.interpolate(i, &model.mesh.triangles, &normals),
+            ) else {
+                continue;
+            };
+            let t = truth(uv[0], uv[1]);
+            let s = light.shade(normalize(n));
+            image.pixels[i] = [t[0] * s[0], t[1] * s[1], t[2] * s[2]];
+        }
+        image
+    }
+
+    #[test]
+    fn extracting_a_rendered_face_returns_its_texture_where_seen() {
+        let model = example_model();
+        let camera = Camera::frontal(60.0, 500.0, 256, 256);
+        let light = ShLight::ambient([0.5, 0.45, 0.4]).add(&ShLight::directional([0.3, 0.4, 1.0], [0.3, 0.3, 0.3]));
+        let photo = render(&model, &camera, &light);
+        let size = 64;
+        let tex = extract_texture(&model, &photo, &camera, &[], size, Some(&light));
+        let mut seen = 0;
+        let mut worst = 0.0f32;
+        for (i, (&wt, c)) in tex.weight.iter().zip(&tex.image.pixels).enumerate() {
+            if wt < 0.5 {
+                continue;
+            }
+            seen += 1;
+            let (u, v) =
+                (((i as u32 % size) as f32 + 0.5) / size as f32, ((i as u32 / size) as f32 + 0.5) / size as f32);
+            let t = truth(u, v);
+            for k in 0..3 {
+                worst = worst.max((c[k] - t[k]).abs());
+            }
+        }
+        assert!(seen > (size * size / 2) as usize, "only {seen} texels seen well");
+        assert!(worst < 0.03, "extracted texture differs from the truth by up to {worst}");
+        // Without delighting the texture carries the shading instead.
+        let lit = extract_texture(&model, &photo, &camera, &[], size, None);
+        let i = (size * size / 2 + size / 2) as usize;
+        let (u, v) = ((size / 2) as f32 + 0.5, (size / 2) as f32 + 0.5);
+        let t = truth(u / size as f32, v / size as f32);
+        assert!((lit.image.pixels[i][0] - t[0]).abs() > 0.05, "the shading did not matter");
+    }
+
+    #[test]
+    fn texels_facing_away_or_hidden_get_no_weight() {
+        let model = example_model();
+        // Seen from 70° to the subject's left: the right half of the face is hidden
+        // behind the central bump or faces away.
+        let mut camera = Camera::frontal(60.0, 500.0, 256, 256);
+        let a = 70f32.to_radians();
+        let yaw = nalgebra::Matrix3::new(a.cos(), 0.0, -a.sin(), 0.0, 1.0, 0.0, a.sin(), 0.0, a.cos());
+        camera.rotation *= yaw;
+        let light = ShLight::ambient([1.0; 3]);
+        let photo = render(&model, &camera, &light);
+        let size = 64;
+        let tex = extract_texture(&model, &photo, &camera, &[], size, Some(&light));
+        let frontal = extract_texture(&model, &photo, &Camera::frontal(60.0, 500.0, 256, 256), &[], size, None);
+        let seen = |t: &ExtractedTexture, left: bool| -> f32 {
+            (0..size * size).filter(|i| ((i % size) < size / 2) == left).map(|i| t.weight[i as usize]).sum::<f32>()
+        };
+        // u grows with model x (the subject's left); the camera is on the +x side.
+        let (left, right) = (seen(&tex, false), seen(&tex, true));
+        assert!(left > 4.0 * right, "subject's left seen {left}, right {right}: occlusion not handled");
+        assert!(seen(&frontal, true) > 0.0);
+        // Every weighted texel also got the rendered texture, within tolerance.
+        for (i, (&wt, c)) in tex.weight.iter().zip(&tex.image.pixels).enumerate() {
+            if wt > 0.3 {
+                let (u, v) =
+                    (((i as u32 % size) as f32 + 0.5) / size as f32, ((i as u32 / size) as f32 + 0.5) / size as f32);
+                let t = truth(u, v);
+                assert!((c[1] - t[1]).abs() < 0.06, "texel {i}: {c:?} vs {t:?}");
+            }
+        }
+    }
+}
