@@ -8,6 +8,7 @@ pub mod error;
 pub mod ict;
 pub mod pca;
 pub mod phantom;
+pub mod photos;
 pub mod prt;
 pub mod ridge;
 pub mod spots;

@@ -1,0 +1,527 @@
+//! `faceage-build photos`: texture and age models from age-labelled photos (thesis §3.3,
+//! §4.2.4, future work "2D images as a source").
+//!
+//! Every photo is fitted with the base model's shape (landmark fit), its UV texture is
+//! extracted (weighted by visibility and foreshortening, delit by an albedo-1 SH light,
+//! which also removes exposure and colour cast), unseen texels are filled, then a texture
+//! PCA and ridge regressions of age on texture and on fitted shape coefficients are built.
+//!
+//! Filling: texel t of photo i becomes `a·c_i(t) + (1 − a)·m(t)` with confidence
+//! `a = min(1, w_i(t) / FULL_WEIGHT)` and `m` the weight-averaged texture of the training
+//! photos (texels no training photo sees take the mean colour of all seen texels). Unseen
+//! parts then equal the mean and add no variance, so the PCA models what photos show.
+//!
+//! Split by subject: subjects whose id satisfies the `--test-subjects` rule `K:R`
+//! (`id % K == R`, default `4:0`; `none` for no split) are left out of every fit and only
+//! used to measure the texture age prediction of unseen people.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use faceage::extract::{estimate_photo_light, extract_texture};
+use faceage::fit::{fit_landmarks, FitOptions};
+use faceage::read_photo;
+use faceage_formats::container::{load_model, save_model};
+use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
+use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::build::uv_coverage;
+use crate::pca::{self, DataMatrix, PcaOptions};
+use crate::ridge::{self, RidgeOptions};
+use crate::BuildError;
+
+/// Texel weight from which a photo's colour is trusted fully (cos 60° foreshortening).
+pub const FULL_WEIGHT: f32 = 0.5;
+
+/// Options of `faceage-build photos`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PhotosArgs {
+    /// The base model (shape; e.g. from `faceage-build import-ict`).
+    #[arg(long)]
+    pub base: PathBuf,
+    /// Folder of photos.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// Folder of landmark files (.pts).
+    #[arg(long)]
+    pub landmarks: PathBuf,
+    /// FG-NET layout: images NNNAyy[x].JPG, landmarks NNNayy[x].pts in FG-NET order,
+    /// subject NNN, age yy.
+    #[arg(long)]
+    pub fgnet: bool,
+    /// Otherwise a CSV `image,age,landmarks[,subject]` (paths relative to --images and
+    /// --landmarks; subject defaults to the image name), iBUG-order landmarks.
+    #[arg(long)]
+    pub manifest: Option<PathBuf>,
+    /// Photos younger than this are skipped.
+    #[arg(long, default_value_t = 18.0)]
+    pub min_age: f32,
+    /// Test subjects `K:R` (subject id % K == R) or `none`.
+    #[arg(long, default_value = "4:0")]
+    pub test_subjects: String,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub report: PathBuf,
+    #[arg(long, default_value_t = 256)]
+    pub texture_size: u32,
+    /// Fraction of the texture variance the texture PCA keeps.
+    #[arg(long, default_value_t = 0.98)]
+    pub texture_variance: f64,
+    /// Keep the photo's shading in the texture.
+    #[arg(long)]
+    pub no_delight: bool,
+}
+
+/// One photo to use.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PhotoEntry {
+    pub image: PathBuf,
+    pub landmarks: PathBuf,
+    pub subject: String,
+    /// Numeric subject id where the name is a number (FG-NET), for the split rule.
+    pub subject_id: Option<u64>,
+    pub age: f32,
+}
+
+/// Which subjects are held out.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct SplitRule {
+    pub modulus: u64,
+    pub remainder: u64,
+}
+
+impl SplitRule {
+    /// `K:R` or `none`.
+    pub fn parse(text: &str) -> Result<Option<Self>, BuildError> {
+        if text.eq_ignore_ascii_case("none") {
+            return Ok(None);
+        }
+        let bad = || BuildError::Invalid(format!("--test-subjects {text:?}: expected K:R (id % K == R) or none"));
+        let (k, r) = text.split_once(':').ok_or_else(bad)?;
+        let modulus: u64 = k.trim().parse().map_err(|_| bad())?;
+        let remainder: u64 = r.trim().parse().map_err(|_| bad())?;
+        if modulus == 0 || remainder >= modulus {
+            return Err(bad());
+        }
+        Ok(Some(Self { modulus, remainder }))
+    }
+
+    /// Subjects without a numeric id are split by a stable hash of their name.
+    pub fn is_test(&self, entry: &PhotoEntry) -> bool {
+        let id = entry.subject_id.unwrap_or_else(|| fnv1a(entry.subject.as_bytes()));
+        id % self.modulus == self.remainder
+    }
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// Splits entries into (training, test) by subject.
+pub fn split_by_subject(entries: &[PhotoEntry], rule: Option<SplitRule>) -> (Vec<usize>, Vec<usize>) {
+    (0..entries.len()).partition(|&i| !rule.is_some_and(|r| r.is_test(&entries[i])))
+}
+
+/// Subject id and age of an FG-NET file name `NNNAyy[x].ext` (`A` either case, trailing
+/// letters ignored).
+pub fn parse_fgnet_name(name: &str) -> Option<(u64, f32)> {
+    let stem = name.rsplit_once('.').map_or(name, |(s, _)| s);
+    let (subject, rest) = stem.split_once(['A', 'a'])?;
+    if subject.is_empty() || !subject.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let digits: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+    let tail = &rest[digits.len()..];
+    if digits.is_empty() || !tail.chars().all(|c| c.is_ascii_alphabetic()) {
+        return None;
+    }
+    Some((subject.parse().ok()?, digits.parse().ok()?))
+}
+
+/// Lists an FG-NET folder: entries, and (file, reason) for files not used.
+pub fn list_fgnet(images: &Path, landmarks: &Path) -> Result<(Vec<PhotoEntry>, Vec<(String, String)>), BuildError> {
+    let mut names: Vec<String> = std::fs::read_dir(images)
+        .map_err(|e| BuildError::io(images, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_file())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    let mut entries = Vec::new();
+    let mut skipped = Vec::new();
+    for name in names {
+        let Some((id, age)) = parse_fgnet_name(&name) else {
+            skipped.push((name, "not an FG-NET name NNNAyy".into()));
+            continue;
+        };
+        let stem = name.rsplit_once('.').map_or(name.as_str(), |(s, _)| s);
+        let pts = [format!("{}.pts", stem.to_lowercase()), format!("{stem}.pts")]
+            .into_iter()
+            .map(|n| landmarks.join(n))
+            .find(|p| p.is_file());
+        let Some(pts) = pts else {
+            skipped.push((name, "landmark file missing".into()));
+            continue;
+        };
+        let subject = stem.split_once(['A', 'a']).map_or(stem, |(s, _)| s).to_string();
+        entries.push(PhotoEntry { image: images.join(&name), landmarks: pts, subject, subject_id: Some(id), age });
+    }
+    Ok((entries, skipped))
+}
+
+/// Reads a manifest CSV `image,age,landmarks[,subject]` (a header line starting with
+/// `image` is skipped).
+pub fn read_manifest(path: &Path, images: &Path, landmarks: &Path) -> Result<Vec<PhotoEntry>, BuildError> {
+    let text = std::fs::read_to_string(path).map_err(|e| BuildError::io(path, e))?;
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || (n == 0 && line.starts_with("image")) {
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let bad = |what: &str| BuildError::Invalid(format!("{}: line {}: {what}", path.display(), n + 1));
+        if f.len() < 3 {
+            return Err(bad("expected image,age,landmarks[,subject]"));
+        }
+        let age: f32 = f[1].parse().map_err(|_| bad("age is not a number"))?;
+        let subject = f.get(3).map_or(f[0], |s| s).to_string();
+        out.push(PhotoEntry {
+            image: images.join(f[0]),
+            landmarks: landmarks.join(f[2]),
+            subject_id: subject.parse().ok(),
+            subject,
+            age,
+        });
+    }
+    Ok(out)
+}
+
+/// A fitted photo.
+struct Sample {
+    rms_px: f32,
+    shape: Vec<f32>,
+    /// Flattened texture, `size² × 3`.
+    texture: Vec<f32>,
+    weight: Vec<f32>,
+}
+
+/// Per photo in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct PhotoRecord {
+    pub image: String,
+    pub subject: String,
+    pub age: f32,
+    pub test: bool,
+    pub rms_px: f32,
+    /// Fraction of the UV layout's texels seen (weight > 0).
+    pub seen_fraction: f32,
+    /// Test photos: the age predicted from texture coefficients, and from shape coefficients.
+    pub predicted_age_texture: Option<f32>,
+    pub predicted_age_shape: Option<f32>,
+}
+
+/// The JSON report.
+#[derive(Debug, Clone, Serialize)]
+pub struct PhotosReport {
+    pub base: String,
+    pub texture_size: u32,
+    pub min_age: f32,
+    pub split_rule: Option<SplitRule>,
+    pub test_subjects: Vec<String>,
+    pub training_photos: usize,
+    pub test_photos: usize,
+    pub skipped: Vec<(String, String)>,
+    pub median_rms_px: f32,
+    pub delit: bool,
+    pub fill: String,
+    pub texture_components: usize,
+    pub texture_explained_variance: f64,
+    pub shape_components: usize,
+    pub shape_loo_mae_years: f64,
+    pub shape_lambda: f64,
+    pub texture_loo_mae_years: f64,
+    pub texture_lambda: f64,
+    /// MAE of always predicting the training mean age (LOO), for scale.
+    pub mean_age_loo_mae_years: f64,
+    pub test_mae_texture_years: Option<f64>,
+    pub test_mae_shape_years: Option<f64>,
+    /// MAE on test photos of predicting the training mean age.
+    pub test_mae_mean_age_years: Option<f64>,
+    pub photos: Vec<PhotoRecord>,
+}
+
+/// `faceage-build photos`.
+pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
+    let base = load_model(&args.base)?;
+    let (entries, skipped) = if let Some(manifest) = &args.manifest {
+        (read_manifest(manifest, &args.images, &args.landmarks)?, Vec::new())
+    } else if args.fgnet {
+        list_fgnet(&args.images, &args.landmarks)?
+    } else {
+        return Err(BuildError::Invalid("give --fgnet or --manifest CSV".into()));
+    };
+    let options = PhotosOptions {
+        min_age: args.min_age,
+        split: SplitRule::parse(&args.test_subjects)?,
+        texture_size: args.texture_size,
+        texture_variance: args.texture_variance,
+        delight: !args.no_delight,
+        fgnet_landmarks: args.fgnet && args.manifest.is_none(),
+        progress: true,
+    };
+    let (model, mut report) = build_from_photos(&base, &entries, &options)?;
+    report.base = args.base.display().to_string();
+    report.skipped.splice(0..0, skipped);
+    save_model(&model, &args.out)?;
+    crate::commands::write_json(&args.report, &report)?;
+    eprintln!(
+        "faceage-build: wrote {} ({} training / {} test photos, {} texture components; LOO MAE shape {:.2}, texture {:.2}, mean-age {:.2} years; test MAE texture {})",
+        args.out.display(),
+        report.training_photos,
+        report.test_photos,
+        report.texture_components,
+        report.shape_loo_mae_years,
+        report.texture_loo_mae_years,
+        report.mean_age_loo_mae_years,
+        report.test_mae_texture_years.map_or("-".into(), |m| format!("{m:.2}")),
+    );
+    Ok(())
+}
+
+/// What [`build_from_photos`] does.
+#[derive(Clone, Debug)]
+pub struct PhotosOptions {
+    pub min_age: f32,
+    pub split: Option<SplitRule>,
+    pub texture_size: u32,
+    pub texture_variance: f64,
+    pub delight: bool,
+    /// Landmark files are in FG-NET order (else iBUG .pts).
+    pub fgnet_landmarks: bool,
+    pub progress: bool,
+}
+
+/// Fits, extracts and builds; the returned model is `base` with a texture and age model.
+pub fn build_from_photos(
+    base: &Model,
+    entries: &[PhotoEntry],
+    options: &PhotosOptions,
+) -> Result<(Model, PhotosReport), BuildError> {
+    let size = options.texture_size;
+    if size == 0 {
+        return Err(BuildError::Invalid("--texture-size must be at least 1".into()));
+    }
+    let mut skipped = Vec::new();
+    let mut used: Vec<&PhotoEntry> = Vec::new();
+    for e in entries {
+        if e.age < options.min_age {
+            skipped.push((e.image.display().to_string(), format!("age {} below --min-age", e.age)));
+        } else {
+            used.push(e);
+        }
+    }
+    let fit_options = FitOptions { shape_components: base.shape.std_dev.len(), ..FitOptions::default() };
+    let bar = progress(options.progress, used.len(), "fit + extract");
+    let results: Vec<Result<Sample, String>> = used
+        .par_iter()
+        .map(|e| {
+            let r = process(base, e, &fit_options, size, options);
+            bar.inc(1);
+            r
+        })
+        .collect();
+    bar.finish_and_clear();
+    let mut kept: Vec<(PhotoEntry, Sample)> = Vec::new();
+    for (e, r) in used.into_iter().zip(results) {
+        match r {
+            Ok(s) => kept.push((e.clone(), s)),
+            Err(reason) => skipped.push((e.image.display().to_string(), reason)),
+        }
+    }
+    let kept_entries: Vec<PhotoEntry> = kept.iter().map(|(e, _)| e.clone()).collect();
+    let (train, test) = split_by_subject(&kept_entries, options.split);
+    if train.len() < 3 {
+        return Err(BuildError::Invalid(format!("only {} usable training photos; at least 3 needed", train.len())));
+    }
+
+    // Weighted mean texture of the training photos; the fill value of unseen texels.
+    let n_tex = size as usize * size as usize;
+    let (sum, norm) = train.iter().fold((vec![0.0f64; 3 * n_tex], vec![0.0f64; n_tex]), |(mut s, mut n), &i| {
+        let sample = &kept[i].1;
+        for t in 0..n_tex {
+            let w = sample.weight[t] as f64;
+            n[t] += w;
+            for k in 0..3 {
+                s[3 * t + k] += w * sample.texture[3 * t + k] as f64;
+            }
+        }
+        (s, n)
+    });
+    let total: f64 = norm.iter().sum();
+    let global: Vec<f64> = (0..3).map(|k| (0..n_tex).map(|t| sum[3 * t + k]).sum::<f64>() / total.max(1e-12)).collect();
+    let coverage = uv_coverage(&base.mesh, size);
+    let fill: Vec<f32> = (0..3 * n_tex)
+        .map(|j| {
+            let t = j / 3;
+            if coverage[t] == 0 {
+                0.0
+            } else if norm[t] > 0.0 {
+                (sum[j] / norm[t]) as f32
+            } else {
+                global[j % 3] as f32
+            }
+        })
+        .collect();
+    let filled = |s: &Sample| -> Vec<f32> {
+        (0..3 * n_tex)
+            .map(|j| {
+                let a = (s.weight[j / 3] / FULL_WEIGHT).min(1.0);
+                a * s.texture[j] + (1.0 - a) * fill[j]
+            })
+            .collect()
+    };
+
+    let ages: Vec<f64> = train.iter().map(|&i| kept[i].0.age as f64).collect();
+    let rows: Vec<f32> = train.iter().flat_map(|&i| filled(&kept[i].1)).collect();
+    let pca = pca::fit(
+        &DataMatrix::new(train.len(), 3 * n_tex, rows)?,
+        &PcaOptions { variance_fraction: options.texture_variance, max_components: None },
+        "texture PCA",
+    )?;
+    let ridge_options = RidgeOptions::default();
+    let texture_fit = ridge::fit(&pca.coefficients, &ages, &ridge_options)?;
+    let k_shape = kept[train[0]].1.shape.len();
+    let shape_w = DMatrix::from_fn(train.len(), k_shape, |r, c| kept[train[r]].1.shape[c] as f64);
+    let shape_fit = ridge::fit(&shape_w, &ages, &ridge_options)?;
+    let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
+    let n = ages.len() as f64;
+    // LOO of the mean: the left-out photo's residual grows by n / (n − 1).
+    let mean_loo = ages.iter().map(|a| (a - mean_age).abs() * n / (n - 1.0)).sum::<f64>() / n;
+
+    let predict = |d: &AgeDirection, c: &[f64]| -> f32 {
+        (d.omega.iter().zip(c).map(|(&w, &x)| w as f64 * x).sum::<f64>() + d.intercept as f64) as f32
+    };
+    let mut photos: Vec<PhotoRecord> = kept
+        .iter()
+        .map(|(e, s)| PhotoRecord {
+            image: e.image.display().to_string(),
+            subject: e.subject.clone(),
+            age: e.age,
+            test: false,
+            rms_px: s.rms_px,
+            seen_fraction: s.weight.iter().filter(|&&w| w > 0.0).count() as f32
+                / coverage.iter().filter(|&&c| c > 0).count().max(1) as f32,
+            predicted_age_texture: None,
+            predicted_age_shape: None,
+        })
+        .collect();
+    let mut err_tex = Vec::new();
+    let mut err_shape = Vec::new();
+    let mut err_mean = Vec::new();
+    for &i in &test {
+        let s = &kept[i].1;
+        let c = pca::project(&pca.model, &filled(s));
+        let pt = predict(&texture_fit.direction, &c);
+        let cs: Vec<f64> = s.shape.iter().map(|&v| v as f64).collect();
+        let ps = predict(&shape_fit.direction, &cs);
+        let age = kept[i].0.age;
+        err_tex.push((pt - age).abs() as f64);
+        err_shape.push((ps - age).abs() as f64);
+        err_mean.push((mean_age - age as f64).abs());
+        photos[i].test = true;
+        photos[i].predicted_age_texture = Some(pt);
+        photos[i].predicted_age_shape = Some(ps);
+    }
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let mut rms: Vec<f32> = kept.iter().map(|(_, s)| s.rms_px).collect();
+    rms.sort_by(f32::total_cmp);
+    let test_subjects: BTreeSet<String> = test.iter().map(|&i| kept[i].0.subject.clone()).collect();
+
+    let mut shape_direction = shape_fit.direction.clone();
+    shape_direction.omega.resize(base.shape.std_dev.len(), 0.0);
+    let mut model = base.clone();
+    model.meta.source = format!("{} + texture/age from {} photos", base.meta.source, train.len());
+    model.meta.scan_count = train.len() as u32;
+    model.texture = Some(TextureModel { width: size, height: size, linear: pca.model.clone(), coverage });
+    model.age = Some(AgeModel { shape: shape_direction, texture: Some(texture_fit.direction.clone()) });
+
+    let report = PhotosReport {
+        base: String::new(),
+        texture_size: size,
+        min_age: options.min_age,
+        split_rule: options.split,
+        test_subjects: test_subjects.into_iter().collect(),
+        training_photos: train.len(),
+        test_photos: test.len(),
+        skipped,
+        median_rms_px: rms.get(rms.len() / 2).copied().unwrap_or(f32::NAN),
+        delit: options.delight,
+        fill: format!(
+            "texel = a·photo + (1−a)·weighted training mean, a = min(1, weight/{FULL_WEIGHT}); never-seen texels: mean colour of all seen texels"
+        ),
+        texture_components: pca.model.std_dev.len(),
+        texture_explained_variance: pca.explained_variance,
+        shape_components: k_shape,
+        shape_loo_mae_years: shape_fit.direction.loo_mae,
+        shape_lambda: shape_fit.direction.lambda,
+        texture_loo_mae_years: texture_fit.direction.loo_mae,
+        texture_lambda: texture_fit.direction.lambda,
+        mean_age_loo_mae_years: mean_loo,
+        test_mae_texture_years: mean(&err_tex),
+        test_mae_shape_years: mean(&err_shape),
+        test_mae_mean_age_years: mean(&err_mean),
+        photos,
+    };
+    Ok((model, report))
+}
+
+/// Fit + extract of one photo; `Err` is the reason it is skipped.
+fn process(
+    base: &Model,
+    e: &PhotoEntry,
+    fit_options: &FitOptions,
+    size: u32,
+    options: &PhotosOptions,
+) -> Result<Sample, String> {
+    let photo = read_photo(&e.image).map_err(|err| format!("cannot read photo: {err}"))?;
+    let dims = Some((photo.width, photo.height));
+    let landmarks = if options.fgnet_landmarks { read_fgnet_pts(&e.landmarks, dims) } else { read_pts(&e.landmarks) }
+        .map_err(|err| format!("landmarks: {err}"))?;
+    let fit = fit_landmarks(base, &landmarks, photo.width, photo.height, fit_options)
+        .map_err(|err| format!("landmark fit: {err}"))?;
+    let light = if options.delight {
+        Some(
+            estimate_photo_light(base, &photo, &fit.camera, &fit.shape_coefficients)
+                .map_err(|err| format!("light: {err}"))?,
+        )
+    } else {
+        None
+    };
+    let tex = extract_texture(base, &photo, &fit.camera, &fit.shape_coefficients, size, light.as_ref());
+    if !tex.weight.iter().any(|&w| w > 0.0) {
+        return Err("no texel of the fitted face is visible".into());
+    }
+    let texture: Vec<f32> = tex.image.pixels.iter().flatten().copied().collect();
+    if texture.iter().any(|v| !v.is_finite()) {
+        return Err("extracted texture is not finite".into());
+    }
+    Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight: tex.weight })
+}
+
+fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
+    if !enabled {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) = ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} {elapsed} (eta {eta})") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(message);
+    bar
+}

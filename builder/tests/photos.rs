@@ -1,0 +1,133 @@
+//! `faceage-build photos`: FG-NET names, subject split, and a small end-to-end run on the
+//! real FG-NET + ICT data when present (skipped with a message otherwise).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use faceage_builder::photos::{
+    build_from_photos, list_fgnet, parse_fgnet_name, split_by_subject, PhotoEntry, PhotosOptions, SplitRule,
+};
+
+fn data() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
+}
+
+#[test]
+fn fgnet_names_give_subject_and_age() {
+    assert_eq!(parse_fgnet_name("001A02.JPG"), Some((1, 2.0)));
+    assert_eq!(parse_fgnet_name("001A43a.JPG"), Some((1, 43.0)));
+    assert_eq!(parse_fgnet_name("069A61.jpg"), Some((69, 61.0)));
+    assert_eq!(parse_fgnet_name("012a30b.pts"), Some((12, 30.0)));
+    assert_eq!(parse_fgnet_name("README.md"), None);
+    assert_eq!(parse_fgnet_name("A12.JPG"), None);
+    assert_eq!(parse_fgnet_name("001A.JPG"), None);
+    assert_eq!(parse_fgnet_name("001A4x5.JPG"), None);
+}
+
+#[test]
+fn split_rule_parses_and_rejects() {
+    assert_eq!(SplitRule::parse("4:0").unwrap(), Some(SplitRule { modulus: 4, remainder: 0 }));
+    assert_eq!(SplitRule::parse("none").unwrap(), None);
+    for bad in ["4", "0:0", "3:3", "x:1"] {
+        assert!(SplitRule::parse(bad).is_err(), "{bad} accepted");
+    }
+}
+
+fn entry(subject: &str, age: f32) -> PhotoEntry {
+    PhotoEntry {
+        image: format!("{subject}_{age}.png").into(),
+        landmarks: "x.pts".into(),
+        subject: subject.into(),
+        subject_id: subject.parse().ok(),
+        age,
+    }
+}
+
+#[test]
+fn subject_split_has_no_overlap() {
+    let mut entries = Vec::new();
+    for s in 1..=40u32 {
+        for a in 0..(s % 3 + 1) {
+            entries.push(entry(&format!("{s:03}"), 20.0 + a as f32));
+        }
+    }
+    entries.push(entry("anna", 30.0));
+    entries.push(entry("anna", 35.0));
+    let rule = SplitRule::parse("4:0").unwrap();
+    let (train, test) = split_by_subject(&entries, rule);
+    assert_eq!(train.len() + test.len(), entries.len());
+    let subjects = |ix: &[usize]| -> BTreeSet<String> { ix.iter().map(|&i| entries[i].subject.clone()).collect() };
+    let (a, b) = (subjects(&train), subjects(&test));
+    assert!(a.is_disjoint(&b), "subjects on both sides: {:?}", a.intersection(&b).collect::<Vec<_>>());
+    // Numeric ids: exactly the multiples of 4 are test subjects.
+    let expected: BTreeSet<String> = (1..=40u32).filter(|s| s % 4 == 0).map(|s| format!("{s:03}")).collect();
+    let numeric_test: BTreeSet<String> = b.iter().filter(|s| s.parse::<u32>().is_ok()).cloned().collect();
+    assert_eq!(numeric_test, expected);
+    assert_eq!(split_by_subject(&entries, None).1.len(), 0);
+}
+
+#[test]
+fn fgnet_listing_pairs_images_with_landmarks() {
+    let fgnet = data().join("fgnet");
+    if !fgnet.join("images").is_dir() {
+        eprintln!("skipped: {} not found", fgnet.display());
+        return;
+    }
+    let (entries, skipped) = list_fgnet(&fgnet.join("images"), &fgnet.join("points")).unwrap();
+    assert_eq!(entries.len() + skipped.len(), std::fs::read_dir(fgnet.join("images")).unwrap().count());
+    assert!(entries.len() >= 800, "only {} FG-NET photos paired", entries.len());
+    let adults = entries.iter().filter(|e| e.age >= 18.0).count();
+    assert_eq!(adults, 335, "the data README says 335 adult photos");
+    let e = entries.iter().find(|e| e.image.ends_with("001A43a.JPG")).expect("001A43a.JPG listed");
+    assert_eq!((e.subject_id, e.age), (Some(1), 43.0));
+    assert!(e.landmarks.ends_with("001a43a.pts"));
+}
+
+/// A small real run: ICT shape, adult FG-NET photos of a few subjects, 64² textures.
+#[test]
+fn fgnet_build_runs_and_holds_out_test_subjects() {
+    let fgnet = data().join("fgnet");
+    let ict = data().join("ict-facekit");
+    if !fgnet.join("images").is_dir() || !ict.is_dir() {
+        eprintln!("skipped: FG-NET or ICT data not found under {}", data().display());
+        return;
+    }
+    let base = faceage_builder::ict::import_ict(&ict, &Default::default()).unwrap();
+    let (entries, _) = list_fgnet(&fgnet.join("images"), &fgnet.join("points")).unwrap();
+    let few: Vec<PhotoEntry> = entries.into_iter().filter(|e| e.subject_id.is_some_and(|s| s <= 12)).collect();
+    let options = PhotosOptions {
+        min_age: 18.0,
+        split: SplitRule::parse("4:0").unwrap(),
+        texture_size: 64,
+        texture_variance: 0.98,
+        delight: true,
+        fgnet_landmarks: true,
+        progress: false,
+    };
+    let (model, report) = build_from_photos(&base, &few, &options).unwrap();
+    let test: BTreeSet<&str> = report.test_subjects.iter().map(String::as_str).collect();
+    assert!(test.iter().all(|s| ["004", "008", "012"].contains(s)), "test subjects {test:?}");
+    assert!(!test.is_empty());
+    for p in &report.photos {
+        assert_eq!(p.test, test.contains(p.subject.as_str()), "{}", p.image);
+        assert!(p.age >= 18.0);
+    }
+    assert_eq!(report.training_photos + report.test_photos, report.photos.len());
+    assert_eq!(model.meta.scan_count as usize, report.training_photos);
+    assert!(report.median_rms_px < 10.0, "median landmark rms {} px", report.median_rms_px);
+    let texture = model.texture.as_ref().unwrap();
+    assert_eq!((texture.width, texture.linear.dim), (64, 64 * 64 * 3));
+    let age = model.age.as_ref().unwrap();
+    assert_eq!(age.shape.omega.len(), model.shape.std_dev.len());
+    assert_eq!(age.texture.as_ref().unwrap().omega.len(), texture.linear.std_dev.len());
+    assert!(report.test_mae_texture_years.is_some_and(f64::is_finite));
+    // The mean texture is skin-like: delit by an albedo-1 light, its face texels sit near 1.
+    let face: Vec<f32> =
+        texture.linear.mean.chunks_exact(3).zip(&texture.coverage).filter(|(_, &c)| c > 0).map(|(m, _)| m[0]).collect();
+    let median = {
+        let mut f = face.clone();
+        f.sort_by(f32::total_cmp);
+        f[f.len() / 2]
+    };
+    assert!((0.5..2.0).contains(&median), "median delit red of the mean texture {median}");
+}
