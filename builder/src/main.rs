@@ -1,7 +1,7 @@
 //! `faceage-build`: the model builder's command line.
 
 use clap::{Parser, Subcommand};
-use faceage_builder::{build, commands, ict, phantom};
+use faceage_builder::{build, commands, ict, phantom, photos};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -25,6 +25,8 @@ enum Command {
     EvalSpots(commands::EvalSpotsArgs),
     /// MoMo-PRT and local shading against full PRT on random faces (Fig 4.3, Table 4.1).
     EvalPrt(commands::EvalPrtArgs),
+    /// Texture PCA and age directions from age-labelled photos fitted with a base shape model.
+    Photos(photos::PhotosArgs),
 }
 
 fn main() -> ExitCode {
@@ -36,6 +38,7 @@ fn main() -> ExitCode {
         Command::Prt(args) => commands::run_prt(args),
         Command::EvalSpots(args) => commands::run_eval_spots(args),
         Command::EvalPrt(args) => commands::run_eval_prt(args),
+        Command::Photos(args) => photos::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
