@@ -31,7 +31,40 @@ impl Features {
 
 /// Names of the features for `scales`, in plane order.
 pub fn feature_names(scales: &[f32]) -> Vec<String> {
-    scales.iter().flat_map(|s| PER_SCALE.iter().map(move |n| format!("{n}@{s}"))).collect()
+    let mut names: Vec<String> =
+        scales.iter().flat_map(|s| PER_SCALE.iter().map(move |n| format!("{n}@{s}"))).collect();
+    names.extend(POSITION.iter().chain(&COLOUR).map(|s| s.to_string()));
+    names
+}
+
+/// The texel's place in the UV layout, appended after the filters: scans share the
+/// layout, so where a texel lies tells the forest which lines are plausible there.
+pub const POSITION: [&str; 2] = ["u", "v"];
+
+/// Chromaticity features appended last: wrinkle shadows darken all channels alike
+/// (slightly bluish), pigment spots and stubble change the hue.
+pub const COLOUR: [&str; 4] = ["red_green", "red_green_contrast", "blue_green", "blue_green_contrast"];
+
+/// Number of features for `scales`.
+pub fn feature_count(scales: &[f32]) -> usize {
+    scales.len() * PER_SCALE.len() + POSITION.len() + COLOUR.len()
+}
+
+/// The [`COLOUR`] planes of a linear texture: ln(R/G) and ln(B/G) smoothed at σ = 1
+/// texel, and each against its background at `background_scale`.
+pub fn colour_planes(texture: &LinearImage, background_scale: f32) -> Vec<Vec<f32>> {
+    let (w, h) = (texture.width as usize, texture.height as usize);
+    let ratio =
+        |k: usize| -> Vec<f32> { texture.pixels.par_iter().map(|p| (p[k].max(1e-4) / p[1].max(1e-4)).ln()).collect() };
+    let mut out = Vec::with_capacity(4);
+    for k in [0, 2] {
+        let r = ratio(k);
+        let g = gaussian(&r, w, h, 1.0);
+        let b = gaussian(&r, w, h, background_scale);
+        let c = g.iter().zip(&b).map(|(a, b)| a - b).collect();
+        out.extend([g, c]);
+    }
+    out
 }
 
 /// Natural log of the Rec. 709 luminance of a linear texture (floored at 1e-4).
@@ -96,11 +129,8 @@ pub fn feature_bank(image: &[f32], w: usize, h: usize, scales: &[f32], backgroun
         let mut gx = vec![0.0f32; n];
         let mut gy = vec![0.0f32; n];
         let mut hessian = vec![(0.0f32, 0.0f32, 0.0f32); n];
-        gx.par_chunks_mut(w)
-            .zip(gy.par_chunks_mut(w))
-            .zip(hessian.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(y, ((rx, ry), rh))| {
+        gx.par_chunks_mut(w).zip(gy.par_chunks_mut(w)).zip(hessian.par_chunks_mut(w)).enumerate().for_each(
+            |(y, ((rx, ry), rh))| {
                 for x in 0..w {
                     let v = |dx: i64, dy: i64| {
                         let (xx, yy) = at(x as i64 + dx, y as i64 + dy);
@@ -115,7 +145,8 @@ pub fn feature_bank(image: &[f32], w: usize, h: usize, scales: &[f32], backgroun
                     let hxy = 0.25 * (v(1, 1) - v(1, -1) - v(-1, 1) + v(-1, -1)) * s2;
                     rh[x] = (hxx, hxy, hyy);
                 }
-            });
+            },
+        );
         let jxx = gaussian(&gx.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
         let jxy = gaussian(&gx.iter().zip(&gy).map(|(a, b)| a * b).collect::<Vec<_>>(), w, h, sigma);
         let jyy = gaussian(&gy.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
@@ -127,6 +158,8 @@ pub fn feature_bank(image: &[f32], w: usize, h: usize, scales: &[f32], backgroun
         let contrast: Vec<f32> = g.iter().zip(&background).map(|(a, b)| a - b).collect();
         planes.extend([g, gradient, log, hmax, hmin, smax, smin, contrast]);
     }
+    planes.push((0..w * h).map(|i| ((i % w) as f32 + 0.5) / w as f32).collect());
+    planes.push((0..w * h).map(|i| ((i / w) as f32 + 0.5) / h as f32).collect());
     Features { width: w, height: h, planes }
 }
 
@@ -157,6 +190,6 @@ mod tests {
         let (hmax, hmin) = (f.planes[3][p], f.planes[4][p]);
         assert!(hmax > 0.1 && hmin.abs() < 0.1 * hmax, "{hmax} {hmin}");
         assert!(f.planes[7][p] < 0.0, "line darker than its background");
-        assert_eq!(f.planes.len(), feature_names(&[1.0]).len());
+        assert_eq!(f.planes.len() + COLOUR.len(), feature_names(&[1.0]).len());
     }
 }

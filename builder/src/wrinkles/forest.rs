@@ -26,7 +26,7 @@ pub struct ForestOptions {
 
 impl Default for ForestOptions {
     fn default() -> Self {
-        Self { trees: 32, max_depth: 14, min_leaf: 4, features_per_split: 0, bins: 48, seed: 1 }
+        Self { trees: 32, max_depth: 16, min_leaf: 4, features_per_split: 0, bins: 48, seed: 1 }
     }
 }
 
@@ -185,7 +185,8 @@ impl Grower<'_> {
 pub fn train(samples: &Samples, groups: usize, options: &ForestOptions) -> Trained {
     let binned = quantise(samples, options.bins.clamp(2, 256));
     let f = samples.features;
-    let mtry = if options.features_per_split == 0 { (f as f64).sqrt().ceil() as usize } else { options.features_per_split };
+    let mtry =
+        if options.features_per_split == 0 { (f as f64).sqrt().ceil() as usize } else { options.features_per_split };
     let pos = samples.labels.iter().filter(|&&l| l == 1).count().max(1) as f64;
     let neg = (samples.labels.len() as f64 - pos).max(1.0);
     // Balanced classes overall: each class carries half the weight.
@@ -205,8 +206,15 @@ pub fn train(samples: &Samples, groups: usize, options: &ForestOptions) -> Train
                 seen[g] = true;
                 idx.extend_from_slice(&by_group[g]);
             }
-            let mut grower =
-                Grower { binned: &binned, labels: &samples.labels, features: f, weight, options, mtry, nodes: Vec::new() };
+            let mut grower = Grower {
+                binned: &binned,
+                labels: &samples.labels,
+                features: f,
+                weight,
+                options,
+                mtry,
+                nodes: Vec::new(),
+            };
             if idx.is_empty() {
                 grower.leaf(&[]);
             } else {

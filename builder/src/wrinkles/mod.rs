@@ -53,9 +53,9 @@ impl Default for WrinkleOptions {
             scales: vec![0.7, 1.0, 1.6, 3.5],
             background_scale: 7.0,
             forest: ForestOptions::default(),
-            samples_per_class: 1500,
+            samples_per_class: 2500,
             calibration_pixels: 5000,
-            min_segment: 0,
+            min_segment: 3,
             falloff: 2.0,
             grid_size: 128,
             windows: WindowOptions::default(),
@@ -108,7 +108,9 @@ impl DetectorScore {
 
 fn bar(len: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len as u64);
-    if let Ok(style) = ProgressStyle::with_template(&format!("wrinkles: {what} [{{bar:40}}] {{pos}}/{{len}} {{elapsed}}")) {
+    if let Ok(style) =
+        ProgressStyle::with_template(&format!("wrinkles: {what} [{{bar:40}}] {{pos}}/{{len}} {{elapsed}}"))
+    {
         bar.set_style(style.progress_chars("=> "));
     }
     bar
@@ -116,7 +118,8 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 
 /// The texel map of the folder's reference head at the first scan's texture size.
 pub fn texel_map(folder: &ScanFolder) -> Result<TexelMap, BuildError> {
-    let first = folder.scans.first().ok_or_else(|| BuildError::Invalid("wrinkle model: the scan folder is empty".into()))?;
+    let first =
+        folder.scans.first().ok_or_else(|| BuildError::Invalid("wrinkle model: the scan folder is empty".into()))?;
     let tex = load_texture(&folder.path_of(&first.texture))?;
     TexelMap::new(&folder.reference.mesh, &folder.reference.positions, tex.width, tex.height)
 }
@@ -166,7 +169,9 @@ fn check_size(path: &Path, texture: &LinearImage, width: u32, height: u32) -> Re
 
 fn features_of(texture: &LinearImage, scales: &[f32], background: f32) -> features::Features {
     let lum = features::log_luminance(texture);
-    features::feature_bank(&lum, texture.width as usize, texture.height as usize, scales, background)
+    let mut f = features::feature_bank(&lum, texture.width as usize, texture.height as usize, scales, background);
+    f.planes.extend(features::colour_planes(texture, background));
+    f
 }
 
 struct ScanSamples {
@@ -201,8 +206,24 @@ fn sample_scan(
             labels.push(mask[i as usize]);
         }
     };
-    let mut s = ScanSamples { rows: Vec::new(), labels: Vec::new(), calibration_rows: Vec::new(), calibration_labels: Vec::new() };
-    let chosen: Vec<u32> = take(&pos, options.samples_per_class).into_iter().chain(take(&neg, options.samples_per_class)).collect();
+    let mut s = ScanSamples {
+        rows: Vec::new(),
+        labels: Vec::new(),
+        calibration_rows: Vec::new(),
+        calibration_labels: Vec::new(),
+    };
+    // Half the negatives from the darkest tenth (local contrast at the finest scale):
+    // spots, pores and feature edges are what a wrinkle gets confused with.
+    let mut dark = neg.clone();
+    let contrast = &f.planes[features::PER_SCALE.len() - 1];
+    dark.sort_by(|&a, &b| contrast[a as usize].total_cmp(&contrast[b as usize]));
+    dark.truncate((neg.len() / 10).max(1).min(neg.len()));
+    let half = options.samples_per_class / 2;
+    let chosen: Vec<u32> = take(&pos, options.samples_per_class)
+        .into_iter()
+        .chain(take(&neg, options.samples_per_class - half))
+        .chain(take(&dark, half))
+        .collect();
     let calibration = take(&map.covered, options.calibration_pixels);
     gather(&chosen, &mut s.rows, &mut s.labels);
     gather(&calibration, &mut s.calibration_rows, &mut s.calibration_labels);
@@ -233,8 +254,23 @@ fn best_threshold(pairs: &[(f32, u8)]) -> (f32, f64) {
 /// Builds the detector and the propagation maps from every scan of `folder` (each needs
 /// a wrinkle mask of its texture's size).
 pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<WrinkleBuild, BuildError> {
-    if options.scales.is_empty() || options.scales.iter().any(|s| !(*s > 0.0)) {
+    if options.scales.is_empty() || options.scales.iter().any(|s| s.is_nan() || *s <= 0.0) {
         return Err(BuildError::Invalid(format!("wrinkle model: bad filter scales {:?}", options.scales)));
+    }
+    if let Some(r) = folder.scans.iter().find(|r| r.wrinkle_mask.is_none()) {
+        return Err(BuildError::Invalid(format!(
+            "wrinkle model: scan {} ({}) has no wrinkle mask; every scan needs one",
+            r.id,
+            folder.root.display()
+        )));
+    }
+    let ages: Vec<f32> = folder.scans.iter().map(|r| r.age).collect();
+    let gaps = propagation::window_gaps(&ages, &options.windows);
+    if !gaps.is_empty() && !options.windows.allow_gaps {
+        return Err(BuildError::Invalid(format!(
+            "wrinkle model: no scan within ±{} years of age(s) {gaps:?} (allow gaps to build anyway)",
+            options.windows.half_window
+        )));
     }
     let map = texel_map(folder)?;
     let grid = options.grid_size.min(map.width).min(map.height).max(1);
@@ -252,7 +288,7 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
         })
         .collect::<Result<Vec<_>, BuildError>>()?;
     progress.finish_and_clear();
-    let nf = options.scales.len() * features::PER_SCALE.len();
+    let nf = features::feature_count(&options.scales);
     let mut samples = forest::Samples { features: nf, rows: Vec::new(), labels: Vec::new(), groups: Vec::new() };
     for (g, s) in per_scan.iter().enumerate() {
         samples.rows.extend_from_slice(&s.rows);
@@ -314,7 +350,7 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
         .map(|record| {
             let path = folder.path_of(&record.texture);
             let texture = load_texture(&path)?;
-            let seg = segment(&detector, &detect(&detector, &texture)?, Some(&coverage));
+            let seg = segment(&detector, &detect_in(&detector, &texture, Some(&coverage))?, Some(&coverage));
             let d: Vec<f32> = seg.iter().map(|&s| s as f32).collect();
             progress.inc(1);
             let grid = propagation::downsample(&d, map.width as usize, map.height as usize, grid as usize);
@@ -328,7 +364,10 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
     let propagation = propagation::propagation(&pairs, grid as usize, &options.windows)?;
     let gaps = propagation::gaps(&propagation);
     if !gaps.is_empty() {
-        eprintln!("wrinkles: no scan within ±{} years of ages {gaps:?}: those windows are gaps", options.windows.half_window);
+        eprintln!(
+            "wrinkles: no scan within ±{} years of ages {gaps:?}: those windows are gaps",
+            options.windows.half_window
+        );
     }
     let model = WrinkleModel { detector, propagation, training_scans: folder.scans.len() as u32 };
     Ok(WrinkleBuild { model, detections, seconds: [t_features, t_train, t_calibrate, t_detect] })
@@ -349,6 +388,15 @@ fn coverage(map: &TexelMap) -> Vec<bool> {
 
 /// The wrinkle probability of every texel of a linear texture (the detector's size).
 pub fn detect(detector: &WrinkleDetector, texture: &LinearImage) -> Result<Vec<f32>, BuildError> {
+    detect_in(detector, texture, None)
+}
+
+/// [`detect`] on the texels of `coverage` only (0 elsewhere).
+pub fn detect_in(
+    detector: &WrinkleDetector,
+    texture: &LinearImage,
+    coverage: Option<&[bool]>,
+) -> Result<Vec<f32>, BuildError> {
     if (texture.width, texture.height) != (detector.width, detector.height) {
         return Err(BuildError::Invalid(format!(
             "wrinkle detector: texture is {}×{} but the detector was trained at {}×{}",
@@ -369,6 +417,9 @@ pub fn detect(detector: &WrinkleDetector, texture: &LinearImage) -> Result<Vec<f
         .map_init(
             || vec![0.0f32; f.planes.len()],
             |x, i| {
+                if coverage.is_some_and(|c| c.get(i) != Some(&true)) {
+                    return 0.0;
+                }
                 f.row(i, x);
                 forest::predict(&detector.trees, x, None).unwrap_or(0.0)
             },
@@ -478,7 +529,7 @@ pub fn detect_wrinkles(
     texture: &LinearImage,
     coverage: Option<&[bool]>,
 ) -> Result<Detection, BuildError> {
-    let probability = detect(detector, texture)?;
+    let probability = detect_in(detector, texture, coverage)?;
     let segmentation = segment(detector, &probability, coverage);
     let blend = blending_mask(&segmentation, detector.width, detector.height, detector.falloff);
     Ok(Detection { probability, segmentation, blend })
@@ -494,7 +545,7 @@ pub fn evaluate_detector(detector: &WrinkleDetector, folder: &ScanFolder) -> Res
         .par_iter()
         .map(|record| {
             let (texture, mask) = load_scan(folder, record, &map)?;
-            let seg = segment(detector, &detect(detector, &texture)?, Some(&coverage));
+            let seg = segment(detector, &detect_in(detector, &texture, Some(&coverage))?, Some(&coverage));
             let mut s = DetectorScore::default();
             for &i in &map.covered {
                 match (seg[i as usize] == 1, mask[i as usize] == 1) {

@@ -105,6 +105,15 @@ pub fn propagation(
     Ok(WrinklePropagation { grid_size: grid as u32, half_window: options.half_window, windows })
 }
 
+/// Window ages that no scan of `ages` falls into (checked before any work is done).
+pub fn window_gaps(ages: &[f32], options: &WindowOptions) -> Vec<f32> {
+    let count = ((options.last - options.first) / options.step).round().max(0.0) as usize + 1;
+    (0..count)
+        .map(|k| options.first + k as f32 * options.step)
+        .filter(|&a| !ages.iter().any(|s| (s - a).abs() <= options.half_window))
+        .collect()
+}
+
 /// Ages of the windows without scans.
 pub fn gaps(p: &WrinklePropagation) -> Vec<f32> {
     p.windows.iter().filter(|w| w.scan_count == 0).map(|w| w.age).collect()
@@ -113,7 +122,8 @@ pub fn gaps(p: &WrinklePropagation) -> Vec<f32> {
 /// The first window age at which the weighted cumulative sum Σₓ w(x)·c(α, x) reaches
 /// `fraction` of its final value (`None` when it stays zero).
 pub fn age_reaching(p: &WrinklePropagation, weights: &[f32], fraction: f64) -> Option<f32> {
-    let weighted = |w: &WrinkleWindow| w.cumulative.iter().zip(weights).map(|(&c, &x)| c as f64 * x as f64).sum::<f64>();
+    let weighted =
+        |w: &WrinkleWindow| w.cumulative.iter().zip(weights).map(|(&c, &x)| c as f64 * x as f64).sum::<f64>();
     let last = weighted(p.windows.last()?);
     if last <= 0.0 {
         return None;
@@ -152,6 +162,8 @@ mod tests {
         assert!(err.to_string().contains("52"), "{err}");
         let p = propagation(&sparse, 2, &WindowOptions { allow_gaps: true, ..Default::default() }).expect("gaps ok");
         assert_eq!(gaps(&p), vec![50.0, 51.0, 52.0, 53.0, 54.0, 55.0]);
+        let ages: Vec<f32> = sparse.iter().map(|s| s.0).collect();
+        assert_eq!(window_gaps(&ages, &WindowOptions::default()), gaps(&p));
         assert!(p.window(52.0).is_some_and(|w| w.mean.is_empty()));
         assert_eq!(p.strength(52.0, 70.0), None);
     }
