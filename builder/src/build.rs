@@ -25,6 +25,7 @@ use crate::align::{align_to_reference, remove_rigid_component, AlignOptions, Ali
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::ridge::{self, RidgeOptions};
 use crate::spots::{build_spot_model, SpotOptions};
+use crate::wrinkles::{build_wrinkle_model, WrinkleOptions};
 use crate::BuildError;
 
 /// Options of `faceage-build build`.
@@ -59,6 +60,11 @@ pub struct BuildArgs {
     /// Skip the pigment-spot model (built when every scan has a spot mask).
     #[arg(long)]
     pub no_spots: bool,
+    /// Also train the wrinkle detector and the wrinkle propagation maps (every scan
+    /// needs a wrinkle mask). Off by default: it runs at the scans' full texture
+    /// resolution, minutes for 150 scans of 1024².
+    #[arg(long)]
+    pub wrinkles: bool,
 }
 
 /// What a build does, independent of the command line.
@@ -72,6 +78,8 @@ pub struct BuildOptions {
     pub align: AlignOptions,
     /// The pigment-spot model, when every scan has a spot mask; `None` skips it.
     pub spots: Option<SpotOptions>,
+    /// The wrinkle model; `None` skips it. Every scan must have a wrinkle mask.
+    pub wrinkles: Option<WrinkleOptions>,
     /// Show progress bars on stderr.
     pub progress: bool,
 }
@@ -85,6 +93,7 @@ impl Default for BuildOptions {
             ridge: RidgeOptions::default(),
             align: AlignOptions::default(),
             spots: Some(SpotOptions::default()),
+            wrinkles: None,
             progress: false,
         }
     }
@@ -165,6 +174,7 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
         shape_pca: PcaOptions { variance_fraction: args.shape_variance, max_components: args.max_components },
         texture_pca: PcaOptions { variance_fraction: args.texture_variance, max_components: args.max_components },
         spots: (!args.no_spots).then(SpotOptions::default),
+        wrinkles: args.wrinkles.then(WrinkleOptions::default),
         progress: true,
         ..BuildOptions::default()
     };
@@ -296,6 +306,15 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
     if spot_model.is_some() {
         stages.push(StageTime { stage: "spot model", seconds: clock.elapsed().as_secs_f64() });
     }
+    let clock = Instant::now();
+    let wrinkle_model = match &options.wrinkles {
+        Some(wrinkle_options) => {
+            let model = build_wrinkle_model(folder, wrinkle_options)?;
+            stages.push(StageTime { stage: "wrinkle model", seconds: clock.elapsed().as_secs_f64() });
+            Some(model)
+        }
+        None => None,
+    };
 
     let mesh = folder.reference.mesh.clone();
     let texture_model = texture.as_ref().map(|(size, pca)| TextureModel {
@@ -330,7 +349,11 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         texture: texture_model,
         age: Some(AgeModel { shape: shape_fit.direction, texture: texture_fit.map(|f| f.direction) }),
         prt: None,
-        details: spot_model.map(|spots| DetailModel { donors: vec![], spots: Some(spots), wrinkles: None }),
+        details: (spot_model.is_some() || wrinkle_model.is_some()).then(|| DetailModel {
+            donors: vec![],
+            spots: spot_model,
+            wrinkles: wrinkle_model,
+        }),
     };
     Ok((model, report))
 }
