@@ -9,18 +9,19 @@ venv=${FACEAGE_EVAL_VENV:-/tmp/faceage-eval-venv}
 data=../shared/data/fgnet
 [ -d "$data/images" ] || { echo "eval smoke: FAILED: $data/images is missing" >&2; exit 1; }
 start=$(date +%s)
-echo "== eval smoke 1/4: venv $venv" >&2
+stage() { echo "== eval smoke $1 (at $(( $(date +%s) - start )) s)" >&2; }
+stage "1/4: venv $venv"
 bash scripts/eval/setup.sh
-echo "== eval smoke 2/4: build faceage, faceage-build, fgnet_to_pts" >&2
+stage "2/4: cargo build --release faceage, faceage-build, fgnet_to_pts"
 cargo build --release -q -p faceage-builder -p faceage --bin faceage --bin faceage-build --example fgnet_to_pts
 bin=target/release
-echo "== eval smoke 3/4: small phantom model -> $work/model.faceage" >&2
+stage "3/4: small phantom model -> $work/model.faceage"
 rm -rf "$work" && mkdir -p "$work"
 $bin/faceage-build phantom --count 40 --texture-size 256 --ao-rays 16 --portrait-size 0 --seed 1 \
   --out "$work/phantom" >"$work/phantom.log" 2>&1 || { cat "$work/phantom.log" >&2; echo "eval smoke: FAILED: phantom" >&2; exit 1; }
 $bin/faceage-build build "$work/phantom" --out "$work/model.faceage" >"$work/build.log" 2>&1 \
   || { cat "$work/build.log" >&2; echo "eval smoke: FAILED: build" >&2; exit 1; }
-echo "== eval smoke 4/4: run.py on 2 photos, 2 targets" >&2
+stage "4/4: run.py on 2 photos, 2 targets"
 "$venv/bin/python" scripts/eval/run.py --strict --limit 2 --targets=-10,20 --longitudinal 1 \
   --model "$work/model.faceage" --faceage $bin/faceage --converter $bin/examples/fgnet_to_pts --out "$work/eval"
 "$venv/bin/python" - "$work/eval/results.json" <<'PY'
