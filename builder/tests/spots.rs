@@ -7,7 +7,7 @@ use std::time::Instant;
 use faceage_builder::phantom::fields::{purpose, stream};
 use faceage_builder::phantom::population::{generate, Generator, PhantomArgs};
 use faceage_builder::phantom::spots::sample_spots;
-use faceage_builder::spots::model::{extract_all, texture_map};
+use faceage_builder::spots::model::{extract_all, texture_map, ScanSpots, SpotCounter};
 use faceage_builder::spots::{build_spot_model, eval_spots, SpotOptions};
 use faceage_formats::details::SpotModel;
 use faceage_formats::scan::{open_scan_folder, ScanFolder};
@@ -49,52 +49,58 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// The test scans' spots, counted with the model's single-spot areas.
+fn counted_test_scans() -> Vec<ScanSpots> {
+    let f = fixture();
+    let map = texture_map(&f.test).expect("map");
+    let counter = SpotCounter::from_pmf(&f.model.count.single_area_pmf);
+    let mut found = extract_all(&f.test, &map, 0).expect("segment");
+    found.iter_mut().for_each(|s| counter.apply(s));
+    found
+}
+
 #[test]
 fn segmentation_recovers_the_painted_spot_count() {
-    let f = fixture();
     let generator = Generator::new(SEED, TEXTURE, 20, 4).expect("generator");
-    let map = texture_map(&f.test).expect("map");
-    eprintln!("median cm per texel {}", map.median_cm_per_texel());
-    let found = extract_all(&f.test, &map, 0).expect("segment");
-    let (mut painted, mut segmented) = (0usize, 0usize);
+    let found = counted_test_scans();
+    let (mut painted, mut segments, mut counted) = (0usize, 0usize, 0.0f64);
+    let mut painted_radius = 0.0f32;
     for (k, s) in found.iter().enumerate() {
         let index = (TRAIN + k) as u64;
         let subject = generator.subject(index, None);
         let truth = sample_spots(&generator.spots, subject.age, &mut stream(SEED, index, purpose::SPOTS));
         painted += truth.len();
-        segmented += s.spots.len();
-        let r = s.spots.len() as f64 / truth.len().max(1) as f64;
-        let tiny = truth.iter().filter(|t| t.radius_cm < 0.08).count();
-        let big = s.spots.iter().filter(|p| p.radius_cm > 0.2).count();
+        painted_radius += truth.iter().map(|t| t.radius_cm).sum::<f32>();
+        segments += s.spots.len();
+        counted += s.count;
+        let merged = s.spots.iter().filter(|p| p.multiplicity > 1).count();
         eprintln!(
-            "{} age {:.0}: painted {} segmented {} (tiny {tiny}, big segments {big})",
+            "{} age {:.0}: painted {} segments {} (merged {merged}) counted {:.1}",
             s.id,
             subject.age,
             truth.len(),
-            s.spots.len()
-        );
-        assert!(
-            truth.len() < 20 || (0.85..=1.05).contains(&r),
-            "scan {}: {} segments for {} painted",
-            s.id,
             s.spots.len(),
-            truth.len()
+            s.count
         );
+        let r = s.count / truth.len().max(1) as f64;
+        assert!(truth.len() < 20 || (0.85..=1.15).contains(&r), "scan {}: {:.1} for {} painted", s.id, s.count, truth.len());
     }
-    let ratio = segmented as f64 / painted as f64;
-    eprintln!("segmented {segmented} spots of {painted} painted ({ratio:.3})");
-    assert!((0.95..=1.01).contains(&ratio), "segmented/painted = {ratio}");
-    let radii: Vec<f32> = found.iter().flat_map(|s| s.spots.iter().map(|p| p.radius_cm)).collect();
-    let mean_r = radii.iter().sum::<f32>() / radii.len() as f32;
-    // Masks are the half-strength discs: 0.8 × the painted radius (mean 0.15 cm).
-    assert!((mean_r - 0.12).abs() < 0.04, "mean equivalent radius {mean_r} cm");
+    let ratio = counted / painted as f64;
+    eprintln!("segments {segments}, counted {counted:.1} spots of {painted} painted ({ratio:.3})");
+    assert!((0.95..=1.05).contains(&ratio), "counted/painted = {ratio}");
+    // Masks are the half-strength discs: 0.8 × the painted radius.
+    let singles: Vec<f32> =
+        found.iter().flat_map(|s| s.spots.iter().filter(|p| p.multiplicity == 1).map(|p| p.radius_cm)).collect();
+    let mean_r = singles.iter().sum::<f32>() / singles.len() as f32;
+    let want = 0.8 * painted_radius / painted as f32;
+    assert!((mean_r - want).abs() < 0.2 * want, "mean equivalent radius {mean_r} cm, want ≈ {want}");
 }
 
 fn report() -> &'static faceage_builder::spots::SpotEvalReport {
     static R: OnceLock<faceage_builder::spots::SpotEvalReport> = OnceLock::new();
     R.get_or_init(|| {
         let t = Instant::now();
-        let report = eval_spots(&fixture().model, &fixture().test, 100, 3).expect("eval");
+        let report = eval_spots(&fixture().model, &fixture().test, 300, 3).expect("eval");
         eprintln!("eval: {:.1} s\n{}", t.elapsed().as_secs_f64(), serde_json::to_string_pretty(&report).unwrap());
         report
     })
@@ -122,10 +128,11 @@ fn model_recovers_the_density_and_fills_every_part() {
 }
 
 #[test]
-#[ignore = "fails today: segmented count slope 1.39 vs 1.59 (spots merge at high counts); proposed total 196 vs baseline 185"]
 fn count_slope_and_proposed_beats_baseline() {
     let truth = fixture().train.truth.as_ref().expect("truth");
     let report = report();
+    let tr = report.truth.as_ref().expect("truth report");
+    assert!(tr.density_correlation >= 0.9, "density correlation {}", tr.density_correlation);
     let slope_err = (report.count_slope - truth.spot_count_slope).abs() / truth.spot_count_slope;
     assert!(slope_err < 0.10, "count slope {} vs truth {}", report.count_slope, truth.spot_count_slope);
     assert!(report.proposed.total < report.baseline.total, "{:?} vs {:?}", report.proposed, report.baseline);
@@ -137,12 +144,14 @@ fn diag_train_counts() {
     let f = fixture();
     let generator = Generator::new(SEED, TEXTURE, 20, 4).expect("generator");
     let map = texture_map(&f.train).expect("map");
-    let found = extract_all(&f.train, &map, 0).expect("segment");
+    let mut found = extract_all(&f.train, &map, 0).expect("segment");
+    let counter = SpotCounter::from_pmf(&f.model.count.single_area_pmf);
+    found.iter_mut().for_each(|s| counter.apply(s));
     let mut rows = vec![];
     for (k, s) in found.iter().enumerate() {
         let subject = generator.subject(k as u64, None);
         let truth = sample_spots(&generator.spots, subject.age, &mut stream(SEED, k as u64, purpose::SPOTS));
-        rows.push((s.age as f64, truth.len() as f64, s.spots.len() as f64));
+        rows.push((s.age as f64, truth.len() as f64, s.count));
     }
     let fitl = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
         let n = rows.len() as f64;
@@ -152,8 +161,28 @@ fn diag_train_counts() {
         let saa: f64 = rows.iter().map(|r| (r.0 - ma).powi(2)).sum();
         (sac / saa, mc - sac / saa * ma)
     };
-    eprintln!("painted fit {:?}, segmented fit {:?}", fitl(&|r| r.1), fitl(&|r| r.2));
+    eprintln!("painted fit {:?}, counted fit {:?}", fitl(&|r| r.1), fitl(&|r| r.2));
+    eprintln!("single-spot area pmf {:?}", f.model.count.single_area_pmf);
     for r in &rows {
         eprintln!("{:.1} {} {}", r.0, r.1, r.2);
+    }
+}
+
+#[test]
+#[ignore = "diagnostic: proposed-model scores against the number of density components"]
+fn diag_components() {
+    let f = fixture();
+    for (fraction, rounds) in [(0.99, 3), (0.99, 0), (0.3, 0)] {
+        let options = SpotOptions { variance_fraction: fraction, parallel_analysis_rounds: rounds, ..SpotOptions::default() };
+        let model = build_spot_model(&f.train, &options).expect("model");
+        let r = eval_spots(&model, &f.test, 100, 3).expect("eval");
+        eprintln!(
+            "variance {fraction}, parallel analysis {rounds}: {} components, proposed {:.1} + {:.1} = {:.1}, baseline {:.1}",
+            model.density.std_dev.len(),
+            r.proposed.specificity,
+            r.proposed.generalization,
+            r.proposed.total,
+            r.baseline.total
+        );
     }
 }

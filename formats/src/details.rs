@@ -35,8 +35,8 @@ pub struct SpotModel {
     pub grid_size: u32,
     /// Surface area of each grid cell on the reference head (cm², `grid_size²`).
     pub cell_area_cm2: Vec<f32>,
-    /// PCA over per-scan densities. Each density is the expected number of spots
-    /// per grid cell (eq 7.1 integrated over the cell), so it sums to the scan's count.
+    /// PCA over per-scan densities: eq 7.1 integrated over each grid cell, scaled to
+    /// sum to the training mean count (the count itself is the count model's).
     pub density: LinearModel,
     pub size: SpotSizeModel,
     pub colour: SpotColourModel,
@@ -44,6 +44,19 @@ pub struct SpotModel {
     pub exemplars: Vec<SpotExemplar>,
     /// Number of training scans.
     pub training_scans: u32,
+    /// The texture-only spot detector (thresholds chosen on the training masks).
+    pub detector: SpotDetector,
+}
+
+/// A texel is a spot when its log brightness is `darkness` below the local median and
+/// the σ²-normalised Laplacian of Gaussian (σ = `sigma_texels`) exceeds `blob`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SpotDetector {
+    pub sigma_texels: f32,
+    pub darkness: f32,
+    pub blob: f32,
+    /// Pooled pixel F1 on the training scans the thresholds were chosen on.
+    pub training_f1: f32,
 }
 
 /// Spot radius distribution: one normalised histogram per face, and a Gaussian over them.
@@ -67,7 +80,8 @@ pub struct SpotColourModel {
     pub residual_covariance: [[f32; 3]; 3],
 }
 
-/// Expected spot count `slope · age + intercept` (at least 0).
+/// Expected spot count `slope · age + intercept` (at least 0), fitted to counts that
+/// split merged segments by their area.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SpotCountModel {
     pub slope: f32,
@@ -77,6 +91,9 @@ pub struct SpotCountModel {
     /// Age range of the training scans.
     pub age_min: f32,
     pub age_max: f32,
+    /// Distribution of the texel area of one spot's segment (index = texels), from the
+    /// isolated segments of the training scans; counts merged segments.
+    pub single_area_pmf: Vec<f32>,
 }
 
 /// One spot of a training scan, for synthesis by example.

@@ -194,6 +194,12 @@ fn population_mean(truth: &SpotModelTruth) -> Vec<f32> {
     mean.iter().map(|&m| (m / total.max(1e-300)) as f32).collect()
 }
 
+/// Smallest spot radius (cm). The mask is the half-strength disc (0.8 r ≥ 1.1 mm), so
+/// every spot covers at least one texel in each direction at the 256² phantom textures
+/// (≈ 1.07 mm per texel): smaller spots would be single texels whose merges cannot be
+/// told apart by area.
+pub const SPOT_MIN_RADIUS_CM: f32 = 0.14;
+
 /// One pigment spot.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Spot {
@@ -206,7 +212,7 @@ pub struct Spot {
 
 /// A subject's spots at `age`: mode amplitudes first (their density, see
 /// [`SPOT_MODE_SD`]), then count ~ Poisson(expected count), centres drawn from the
-/// subject's density (uniform within a cell), sizes around 1.5 mm radius.
+/// subject's density (uniform within a cell), radii 1.7 ± 0.4 mm (at least [`SPOT_MIN_RADIUS_CM`]).
 pub fn sample_spots(truth: &SpotModelTruth, age: f32, rng: &mut impl Rng) -> Vec<Spot> {
     let z = truth.sample_modes(rng);
     let lambda = truth.expected_count(age) as f64;
@@ -230,7 +236,7 @@ pub fn sample_spots(truth: &SpotModelTruth, age: f32, rng: &mut impl Rng) -> Vec
             let cell = cdf.partition_point(|&c| c <= u).min(cdf.len() - 1);
             let (cx, cy) = (cell % size, cell / size);
             let uv = [(cx as f32 + rng.random::<f32>()) / size as f32, (cy as f32 + rng.random::<f32>()) / size as f32];
-            let radius_cm = (0.15 + 0.05 * standard_normal(rng)).clamp(0.05, 0.35);
+            let radius_cm = (0.17 + 0.04 * standard_normal(rng)).clamp(SPOT_MIN_RADIUS_CM, 0.35);
             let strength = 0.15 + 0.3 * rng.random::<f32>();
             Spot { uv, radius_cm, strength }
         })

@@ -22,6 +22,9 @@ pub struct DetectedSpot {
     /// Texel count and the covered texel nearest to the barycentre.
     pub texels: u32,
     pub centre_texel: u32,
+    /// Estimated number of spots merged into this segment (1 until counted, see
+    /// [`super::model::SpotCounter`]).
+    pub multiplicity: u32,
 }
 
 /// Segments `mask` (1 = spot, `map`-sized) into 8-connected components over the
@@ -98,6 +101,7 @@ pub fn segment(map: &TexelMap, mask: &[u8], texture: Option<&LinearImage>) -> Ve
                 tone,
                 texels: texels.len() as u32,
                 centre_texel: centre,
+                multiplicity: 1,
             }
         })
         .collect()

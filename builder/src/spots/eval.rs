@@ -4,7 +4,9 @@
 
 use super::density::{correlation, DensityGrid};
 use super::distance::PatternMetric;
-use super::model::{extract_all, reference_cm, texture_map, RASTER_PER_CELL};
+use super::blobs;
+use super::model::{extract_all, load_labelled, reference_cm, texture_map, SpotCounter, RASTER_PER_CELL};
+use crate::phantom::texels::TexelMap;
 use crate::error::BuildError;
 use crate::pca::reconstruct;
 use crate::phantom::fields::{standard_normal, stream};
@@ -36,6 +38,8 @@ pub struct SpotTruthReport {
     /// Pearson correlation of the model's mean density with the true density over
     /// the grid cells the head covers.
     pub density_correlation: f64,
+    /// Pooled pixel F1 of the model's texture-only detector against the test masks.
+    pub spot_detector_f1: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -92,7 +96,13 @@ pub fn eval_spots_with(
         )));
     }
     let map = texture_map(test)?;
-    let tests: Vec<Vec<[f32; 3]>> = extract_all(test, &map, 0)?.iter().map(|s| s.positions()).collect();
+    if model.count.single_area_pmf.iter().sum::<f32>() <= 0.0 {
+        return Err(BuildError::Invalid("eval-spots: the model has no single-spot area distribution".into()));
+    }
+    let counter = SpotCounter::from_pmf(&model.count.single_area_pmf);
+    let mut scans = extract_all(test, &map, 0)?;
+    scans.par_iter_mut().for_each(|s| counter.apply(s));
+    let tests: Vec<Vec<[f32; 3]>> = scans.iter().map(|s| s.positions()).collect();
 
     let baseline_density: Vec<f32> = model.density.mean.iter().map(|&d| d.max(0.0)).collect();
     let baseline = score(&tests, metric, samples, |j| {
@@ -109,7 +119,8 @@ pub fn eval_spots_with(
         let count = poisson((c.slope * age + c.intercept).max(0.0) as f64, &mut rng);
         grid.sample(&density, count, &mut rng)
     });
-    let truth = test.truth.as_ref().map(|t| truth_report(model, &grid, t));
+    let detector_f1 = detector_f1(model, test, &map)?;
+    let truth = test.truth.as_ref().map(|t| truth_report(model, &grid, t, detector_f1));
     Ok(SpotEvalReport {
         baseline,
         proposed,
@@ -158,7 +169,21 @@ fn score(
 
 /// The true density resampled to the model grid: each true cell goes to the model
 /// cell holding its centre.
-fn truth_report(model: &SpotModel, grid: &DensityGrid, truth: &PhantomTruth) -> SpotTruthReport {
+/// The texture-only detector's pooled pixel F1 over the test scans' masks.
+fn detector_f1(model: &SpotModel, test: &ScanFolder, map: &TexelMap) -> Result<f64, BuildError> {
+    let counts = test
+        .scans
+        .par_iter()
+        .map(|r| {
+            let (texture, mask) = load_labelled(test, r, map)?;
+            Ok(blobs::confusion(map, &blobs::detect(map, &texture, &model.detector), &mask))
+        })
+        .collect::<Result<Vec<_>, BuildError>>()?;
+    let total = counts.iter().fold([0u64; 3], |a, c| [a[0] + c[0], a[1] + c[1], a[2] + c[2]]);
+    Ok(blobs::f1(total))
+}
+
+fn truth_report(model: &SpotModel, grid: &DensityGrid, truth: &PhantomTruth, detector_f1: f64) -> SpotTruthReport {
     let (s, ts) = (model.grid_size as usize, truth.spot_density_size as usize);
     let mut resampled = vec![0.0f32; s * s];
     if ts > 0 && truth.spot_density.len() == ts * ts {
@@ -175,5 +200,6 @@ fn truth_report(model: &SpotModel, grid: &DensityGrid, truth: &PhantomTruth) -> 
         count_slope: truth.spot_count_slope,
         count_intercept: truth.spot_count_intercept,
         density_correlation,
+        spot_detector_f1: detector_f1,
     }
 }

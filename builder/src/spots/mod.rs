@@ -2,6 +2,7 @@
 //! densities and their PCA, size/colour/count models, exemplars, and the evaluation by
 //! specificity and generalisation under the point-pattern distance of §7.3.2.
 
+pub mod blobs;
 pub mod density;
 pub mod detect;
 pub mod distance;
