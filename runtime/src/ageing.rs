@@ -6,6 +6,11 @@
 //! Image formation is `photo = albedo · shading` in linear colour, so the aged pixel is
 //! `warped · shading_new / shading_old + Δalbedo · shading_new`: the photo keeps its own
 //! albedo and detail, only what the model predicts to change is changed.
+//!
+//! With a PRT section (thesis §8.1, ch. 4) the shading is self-shadowed: the light is
+//! estimated shadow-aware from the MoMo-PRT transfer at the fitted coefficients, and the
+//! shading ratio compares MoMo-PRT shading at the old and the aged coefficients, so a
+//! concavity that deepens with age also darkens. Without one, local normals are used.
 
 use std::time::Instant;
 
@@ -15,6 +20,7 @@ use rayon::prelude::*;
 
 use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
 use crate::model_space::{age_step, instance, positions, predicted_age};
+use crate::prt::{estimate_light_prt, shade as shade_prt, transfer as prt_transfer, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::warp::{extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
@@ -87,6 +93,8 @@ pub struct Ager<'m> {
     normals: Vec<[f32; 3]>,
     raster: Raster,
     light: ShLight,
+    /// MoMo-PRT transfer at the fitted coefficients, when the model has PRT.
+    transfer: Option<Vec<Transfer>>,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -114,10 +122,27 @@ impl<'m> Ager<'m> {
         let screen = fit.camera.project_all(&shape);
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
-        let light =
-            if options.shading { fit_light(model, &photo, &raster, &normals)? } else { ShLight::ambient([1.0; 3]) };
+        let transfer = prt_transfer_at(model, &coefficients)?;
+        let light = if options.shading {
+            fit_light(model, &photo, &raster, &normals, transfer.as_deref())?
+        } else {
+            ShLight::ambient([1.0; 3])
+        };
         let fit_seconds = clock.elapsed().as_secs_f64();
-        Ok(Self { model, photo, fit, current_age, coefficients, screen, normals, raster, light, options, fit_seconds })
+        Ok(Self {
+            model,
+            photo,
+            fit,
+            current_age,
+            coefficients,
+            screen,
+            normals,
+            raster,
+            light,
+            transfer,
+            options,
+            fit_seconds,
+        })
     }
 
     /// The landmark fit (camera, shape coefficients, residual).
@@ -134,6 +159,11 @@ impl<'m> Ager<'m> {
     /// The estimated light (linear RGB SH coefficients, model frame).
     pub fn light(&self) -> &ShLight {
         &self.light
+    }
+
+    /// True if shading uses the model's self-shadowing (MoMo-PRT).
+    pub fn self_shadowing(&self) -> bool {
+        self.transfer.is_some()
     }
 
     /// Renders the photo at `target_age`.
@@ -171,6 +201,14 @@ impl<'m> Ager<'m> {
         if self.options.shading || colour_change.is_some() {
             let aged_raster = rasterize(&aged_screen, triangles, w, h, true);
             let weight = self.change_weight(&aged_raster);
+            // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
+            let prt_shading = match &self.transfer {
+                Some(old) => {
+                    let aged = prt_transfer_at(self.model, &aged_coefficients)?.unwrap_or_default();
+                    Some((shade_prt(old, &self.light), shade_prt(&aged, &self.light)))
+                }
+                None => None,
+            };
             let n = image.pixels.len();
             // Per pixel: photo ← photo · ratio + offset (shading ratio, albedo change ·
             // new shading), computed on the face and then low-passed: the model predicts
@@ -182,13 +220,22 @@ impl<'m> Ager<'m> {
                 if weight[i] <= 0.0 {
                     continue;
                 }
-                let n_new =
-                    unit_or_facing(aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]));
-                let s_new = self.light.shade(n_new);
+                let (s_new, s_old) = match &prt_shading {
+                    Some((old, aged)) => (
+                        aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
+                        aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
+                    ),
+                    None => {
+                        let n_new = unit_or_facing(
+                            aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]),
+                        );
+                        let n_old = unit_or_facing(
+                            aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
+                        );
+                        (self.light.shade(n_new), self.light.shade(n_old))
+                    }
+                };
                 if self.options.shading {
-                    let n_old =
-                        unit_or_facing(aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]));
-                    let s_old = self.light.shade(n_old);
                     for k in 0..3 {
                         ratio[k][i] = shading_ratio(s_new[k], s_old[k]);
                     }
@@ -385,7 +432,14 @@ fn uv_at(model: &Model, raster: &Raster, i: usize) -> Option<[f32; 2]> {
 /// Estimates the light from the face pixels, with the model's mean albedo when it has
 /// a texture model (otherwise albedo 1: the light then carries the skin colour, which
 /// is all the shading ratio needs).
-fn fit_light(model: &Model, photo: &LinearImage, raster: &Raster, normals: &[[f32; 3]]) -> Result<ShLight, AgeError> {
+/// With `transfer` (MoMo-PRT at the fitted shape) the estimate is shadow-aware (eq 4.8–4.9).
+fn fit_light(
+    model: &Model,
+    photo: &LinearImage,
+    raster: &Raster,
+    normals: &[[f32; 3]],
+    transfer: Option<&[Transfer]>,
+) -> Result<ShLight, AgeError> {
     let triangles = &model.mesh.triangles;
     let mean_texture = model.texture.as_ref().map(|t| LinearImage {
         width: t.width,
@@ -395,22 +449,46 @@ fn fit_light(model: &Model, photo: &LinearImage, raster: &Raster, normals: &[[f3
     let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
     // About 20k samples are plenty for 27 unknowns.
     let stride = (covered.len() / 20_000).max(1);
+    let albedo_at = |i: usize| match (&mean_texture, uv_at(model, raster, i)) {
+        (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
+        _ => [1.0; 3],
+    };
+    let too_few = |count: usize| {
+        AgeError::Fit(format!("the fitted face covers only {count} pixels of the photo; too few to estimate the light"))
+    };
+    if let Some(transfer) = transfer {
+        let samples: Vec<(Transfer, [f32; 3], [f32; 3])> = covered
+            .iter()
+            .step_by(stride)
+            .filter_map(|&i| Some((raster.interpolate(i, triangles, transfer)?, albedo_at(i), photo.pixels[i])))
+            .collect();
+        if samples.len() < 27 {
+            return Err(too_few(samples.len()));
+        }
+        return estimate_light_prt(&samples, 1e-3);
+    }
     let mut samples = Vec::with_capacity(covered.len() / stride + 1);
     for &i in covered.iter().step_by(stride) {
         let Some(n) = raster.interpolate(i, triangles, normals) else { continue };
-        let albedo = match (&mean_texture, uv_at(model, raster, i)) {
-            (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
-            _ => [1.0; 3],
-        };
-        samples.push((unit_or_facing(n), albedo, photo.pixels[i]));
+        samples.push((unit_or_facing(n), albedo_at(i), photo.pixels[i]));
     }
     if samples.len() < 27 {
-        return Err(AgeError::Fit(format!(
-            "the fitted face covers only {} pixels of the photo; too few to estimate the light",
-            samples.len()
-        )));
+        return Err(too_few(samples.len()));
     }
     estimate_light(&samples, 1e-3)
+}
+
+/// The MoMo-PRT transfer of the model's PRT section at shape coefficients θ (None
+/// without PRT); a section that does not match the mesh is an error.
+fn prt_transfer_at(model: &Model, coefficients: &[f32]) -> Result<Option<Vec<Transfer>>, AgeError> {
+    let Some(prt) = &model.prt else { return Ok(None) };
+    if prt.vertex_count != model.mesh.vertex_count {
+        return Err(AgeError::Invalid(format!(
+            "the PRT section has {} vertices, the mesh {}",
+            prt.vertex_count, model.mesh.vertex_count
+        )));
+    }
+    prt_transfer(prt, coefficients).map(Some)
 }
 
 /// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
@@ -469,5 +547,182 @@ fn unit_or_facing(v: [f32; 3]) -> [f32; 3] {
         [v[0] / n, v[1] / n, v[2] / n]
     } else {
         [0.0, 0.0, 1.0]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example_model::{example_landmarks, example_model};
+    use crate::prt::local_transfer;
+    use crate::render::{sh_basis, Camera};
+    use faceage_formats::prt::PrtModel;
+
+    /// Side of the example model's vertex grid and its extent (cm).
+    const GRID: usize = 41;
+    const WIDTH: f32 = 16.0;
+    const HEIGHT: f32 = 20.0;
+
+    /// A naso-labial-like groove along y at x = 3.6 cm: profile in [0, 1].
+    fn groove(x: f32, y: f32) -> f32 {
+        (-(x - 3.6).powi(2) / 2.0).exp() * (-((y + 2.0) / 3.5).powi(4)).exp()
+    }
+
+    /// The example model with a groove in the mean that deepens with age (component 1:
+    /// +1σ = +20 years = 0.8 cm deeper).
+    fn groove_model() -> Model {
+        let mut model = example_model();
+        let dim = model.shape.dim as usize;
+        let mut mode = vec![0.0f32; dim];
+        for v in 0..dim / 3 {
+            let (x, y) = (model.shape.mean[3 * v], model.shape.mean[3 * v + 1]);
+            model.shape.mean[3 * v + 2] -= 1.0 * groove(x, y);
+            mode[3 * v + 2] = -groove(x, y);
+        }
+        let norm = mode.iter().map(|a| a * a).sum::<f32>().sqrt();
+        model.shape.components[dim..2 * dim].iter_mut().zip(&mode).for_each(|(c, m)| *c = m / norm);
+        model.shape.std_dev[1] = 0.8 * norm;
+        model
+    }
+
+    /// Ray-marched visibility of a height field given as the model's vertex grid:
+    /// per vertex, the Lambertian SH transfer with self-shadowing (same estimator as the
+    /// builder's bake: open transfer minus the blocked cosine-weighted rays).
+    fn heightfield_transfer(p: &[[f32; 3]], normals: &[[f32; 3]]) -> Vec<Transfer> {
+        let height = |x: f32, y: f32| -> Option<f32> {
+            let c = (x / WIDTH + 0.5) * (GRID - 1) as f32;
+            let r = (0.5 - y / HEIGHT) * (GRID - 1) as f32;
+            if !(0.0..(GRID - 1) as f32).contains(&c) || !(0.0..(GRID - 1) as f32).contains(&r) {
+                return None;
+            }
+            let (c0, r0) = (c.floor() as usize, r.floor() as usize);
+            let (fc, fr) = (c - c0 as f32, r - r0 as f32);
+            let z = |rr: usize, cc: usize| p[rr * GRID + cc][2];
+            Some(
+                (1.0 - fr) * ((1.0 - fc) * z(r0, c0) + fc * z(r0, c0 + 1))
+                    + fr * ((1.0 - fc) * z(r0 + 1, c0) + fc * z(r0 + 1, c0 + 1)),
+            )
+        };
+        let z_max = p.iter().map(|q| q[2]).fold(f32::MIN, f32::max);
+        let side = 12;
+        let open = local_transfer(normals);
+        p.iter()
+            .zip(normals)
+            .zip(open)
+            .map(|((&o, &n), mut t)| {
+                let helper = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+                let ta = normalize3(cross3(helper, n));
+                let tb = cross3(n, ta);
+                for a in 0..side {
+                    for b in 0..side {
+                        let u1 = (a as f32 + 0.5) / side as f32;
+                        let phi = std::f32::consts::TAU * (b as f32 + 0.5) / side as f32;
+                        let (r, z) = (u1.sqrt(), (1.0 - u1).sqrt());
+                        let l = [r * phi.cos(), r * phi.sin(), z];
+                        let d: [f32; 3] = std::array::from_fn(|k| l[0] * ta[k] + l[1] * tb[k] + l[2] * n[k]);
+                        let mut s = 0.1f32;
+                        let blocked = loop {
+                            let q: [f32; 3] = std::array::from_fn(|k| o[k] + s * d[k]);
+                            if q[2] > z_max {
+                                break false;
+                            }
+                            match height(q[0], q[1]) {
+                                None => break false,
+                                Some(h) if q[2] < h - 1e-3 => break true,
+                                _ => {}
+                            }
+                            s += 0.1;
+                        };
+                        if blocked {
+                            let y = sh_basis(d);
+                            for j in 0..9 {
+                                t[j] -= y[j] / (side * side) as f32;
+                            }
+                        }
+                    }
+                }
+                t
+            })
+            .collect()
+    }
+
+    fn cross3(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    }
+    fn normalize3(a: [f32; 3]) -> [f32; 3] {
+        unit_or_facing(a)
+    }
+
+    /// MoMo-PRT maps from the four corners of the ±2σ square (an orthogonal design, so
+    /// the least-squares maps are means and first moments).
+    fn prt_section(model: &Model) -> PrtModel {
+        let nv = model.mesh.vertex_count as usize;
+        let mut maps = vec![0.0f32; nv * 27];
+        for theta in [[-2.0f32, -2.0], [-2.0, 2.0], [2.0, -2.0], [2.0, 2.0]] {
+            let p = positions(&instance(&model.shape, &theta));
+            let t = heightfield_transfer(&p, &vertex_normals(&p, &model.mesh.triangles));
+            for v in 0..nv {
+                for j in 0..9 {
+                    let w = &mut maps[v * 27 + j * 3..v * 27 + j * 3 + 3];
+                    w[0] += t[v][j] / 4.0;
+                    w[1] += t[v][j] * theta[0] / 16.0;
+                    w[2] += t[v][j] * theta[1] / 16.0;
+                }
+            }
+        }
+        PrtModel {
+            bands: 3,
+            vertex_count: nv as u32,
+            shape_components: 2,
+            rays_per_vertex: 144,
+            training_shapes: 4,
+            extent_sigma: 2.0,
+            seed: 0,
+            maps,
+        }
+    }
+
+    #[test]
+    fn with_prt_a_deepening_groove_darkens_more_than_with_local_shading() {
+        let local_model = groove_model();
+        let mut prt_model = local_model.clone();
+        prt_model.prt = Some(prt_section(&local_model));
+        let size = 256;
+        // The photo: albedo 0.5 under ambient light, self-shadowed (the PRT at the mean).
+        let camera = Camera::frontal(60.0, 2.0 * size as f32, size, size);
+        let mean = positions(&local_model.shape.mean);
+        let raster = rasterize(&camera.project_all(&mean), &local_model.mesh.triangles, size, size, true);
+        let t0 = prt_transfer_at(&prt_model, &[]).unwrap().unwrap();
+        let s0 = shade_prt(&t0, &ShLight::ambient([1.0; 3]));
+        let pixels = (0..raster.triangle.len())
+            .map(|i| raster.interpolate(i, &local_model.mesh.triangles, &s0).map_or([0.2; 3], |s| s.map(|v| 0.5 * v)))
+            .collect();
+        let photo = LinearImage { width: size, height: size, pixels };
+        let landmarks = example_landmarks(&local_model, size);
+        let options = AgeOptions { colour: false, ..AgeOptions::default() };
+
+        // Mean aged/original brightness along the groove bottom (x = 3.6, y in [−4, 0]).
+        let darkening = |model: &Model| -> f32 {
+            let ager = Ager::new(model, photo.clone(), &landmarks, 40.0, options.clone()).unwrap();
+            assert_eq!(ager.self_shadowing(), model.prt.is_some());
+            let aged = ager.age_to(80.0).unwrap();
+            let (mut sum, mut count) = (0.0, 0);
+            for &q in &mean {
+                if (q[0] - 3.6).abs() < 0.1 && (-4.0..=0.0).contains(&q[1]) {
+                    let s = camera.project(q);
+                    let i = raster.index(s[0] as u32, s[1] as u32);
+                    sum += aged.image.pixels[i][1] / photo.pixels[i][1];
+                    count += 1;
+                }
+            }
+            assert!(count >= 5, "{count} groove pixels");
+            sum / count as f32
+        };
+        let with_prt = darkening(&prt_model);
+        let local = darkening(&local_model);
+        eprintln!("groove bottom brightness ×{with_prt:.3} with PRT, ×{local:.3} local");
+        // Under ambient light the local model sees the bottom's normal unchanged.
+        assert!((local - 1.0).abs() < 0.03, "local {local}");
+        assert!(with_prt < local - 0.05, "PRT {with_prt} vs local {local}");
     }
 }

@@ -160,7 +160,8 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         bar.set_message("noise floor");
         let a = bake_transfer(&mean, triangles, &bake, Some(&bar))?;
         let b = bake_transfer(&mean, triangles, &BakeOptions { seed: options.seed ^ 0x9e37, ..bake.clone() }, None)?;
-        let e = |l: usize| pixel_rms(&camera, &mean, triangles, &shade(&a, &lights[l]), &shade(&b, &lights[l])) / whites[l];
+        let e =
+            |l: usize| pixel_rms(&camera, &mean, triangles, &shade(&a, &lights[l]), &shade(&b, &lights[l])) / whites[l];
         (e(0), e(1))
     };
 
@@ -315,13 +316,7 @@ fn frontal_camera(positions: &[[f32; 3]], size: u32) -> Camera {
 
 /// Pixel-wise RMS over the frontal render of `positions` of the difference of two
 /// per-vertex shadings (interpolated with the raster barycentrics).
-fn pixel_rms(
-    camera: &Camera,
-    positions: &[[f32; 3]],
-    triangles: &[[u32; 3]],
-    a: &[[f32; 3]],
-    b: &[[f32; 3]],
-) -> f64 {
+fn pixel_rms(camera: &Camera, positions: &[[f32; 3]], triangles: &[[u32; 3]], a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     let screen = camera.project_all(positions);
     let raster = rasterize(&screen, triangles, camera.width, camera.height, true);
     let diff: Vec<[f32; 3]> = a.iter().zip(b).map(|(x, y)| [x[0] - y[0], x[1] - y[1], x[2] - y[2]]).collect();
