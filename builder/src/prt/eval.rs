@@ -237,8 +237,9 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         error_measure: "pixel-wise RMS of RGB shading differences against full PRT on a frontal render of a \
                         white face, divided by the brightest unoccluded white shading of the light"
             .into(),
-        lights: "ambient: uniform radiance 1; shadow: directional irradiance 1 towards (0.85, 0.2, 0.5) \
-                 (subject's left, slightly above) plus ambient 0.1"
+        lights: "ambient: uniform radiance 1 (white 1); shadow: unit-power directional light from \
+                 (0.85, 0.2, 0.5) (subject's left, slightly above; 0.338 on the facing normal) plus \
+                 ambient 0.1 (white 0.438)"
             .into(),
         vertices: nv,
         triangles: triangles.len(),
@@ -404,7 +405,8 @@ mod tests {
     fn white_of_the_lights() {
         assert!((white(&ShLight::ambient([1.0; 3])) - 1.0).abs() < 1e-4);
         let w = white(&side_light());
-        // Band-limited directional (irradiance 1) plus 0.1 ambient: about 1.1.
-        assert!(w > 1.0 && w < 1.25, "{w}");
+        // A unit-power directional light shades the normal facing it by Σ_l A_l (2l + 1)
+        // / 4π = (1 + 2 + 1.25) / 4π ≈ 0.338 (3 bands), plus 0.1 ambient.
+        assert!((w - (4.25 / (4.0 * std::f64::consts::PI) + 0.1)).abs() < 1e-3, "{w}");
     }
 }
