@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use faceage::extract::{estimate_photo_light, extract_texture};
 use faceage::fit::{fit_landmarks, FitOptions};
 use faceage::read_photo;
+use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
@@ -36,6 +37,9 @@ use crate::BuildError;
 
 /// Texel weight from which a photo's colour is trusted fully (cos 60° foreshortening).
 pub const FULL_WEIGHT: f32 = 0.5;
+/// Delit colours are relative to the albedo-1 light (about 1 on skin); above this they are
+/// specular highlights or a light that fits the face badly, and would dominate the PCA.
+pub const MAX_DELIT: f32 = 3.0;
 
 /// Options of `faceage-build photos`.
 #[derive(Debug, Clone, clap::Args)]
@@ -75,6 +79,10 @@ pub struct PhotosArgs {
     /// Keep the photo's shading in the texture.
     #[arg(long)]
     pub no_delight: bool,
+    /// Mesh region whose texture may vary (elsewhere the model keeps the mean texture, so
+    /// hair, neck and clothing do not enter the PCA); falls back to "face", "skin", all.
+    #[arg(long, default_value = "narrow_face")]
+    pub region: String,
 }
 
 /// One photo to use.
@@ -143,8 +151,11 @@ pub fn parse_fgnet_name(name: &str) -> Option<(u64, f32)> {
     Some((subject.parse().ok()?, digits.parse().ok()?))
 }
 
+/// A file not used, and why.
+pub type Skipped = (String, String);
+
 /// Lists an FG-NET folder: entries, and (file, reason) for files not used.
-pub fn list_fgnet(images: &Path, landmarks: &Path) -> Result<(Vec<PhotoEntry>, Vec<(String, String)>), BuildError> {
+pub fn list_fgnet(images: &Path, landmarks: &Path) -> Result<(Vec<PhotoEntry>, Vec<Skipped>), BuildError> {
     let mut names: Vec<String> = std::fs::read_dir(images)
         .map_err(|e| BuildError::io(images, e))?
         .filter_map(|e| e.ok())
@@ -239,6 +250,8 @@ pub struct PhotosReport {
     pub skipped: Vec<(String, String)>,
     pub median_rms_px: f32,
     pub delit: bool,
+    /// The region whose texture varies in the model.
+    pub region: String,
     pub fill: String,
     pub texture_components: usize,
     pub texture_explained_variance: f64,
@@ -273,6 +286,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         texture_variance: args.texture_variance,
         delight: !args.no_delight,
         fgnet_landmarks: args.fgnet && args.manifest.is_none(),
+        region: Some(args.region.clone()),
         progress: true,
     };
     let (model, mut report) = build_from_photos(&base, &entries, &options)?;
@@ -304,6 +318,8 @@ pub struct PhotosOptions {
     pub delight: bool,
     /// Landmark files are in FG-NET order (else iBUG .pts).
     pub fgnet_landmarks: bool,
+    /// The region whose texture varies (see [`PhotosArgs::region`]); `None`: everywhere.
+    pub region: Option<String>,
     pub progress: bool,
 }
 
@@ -378,10 +394,11 @@ pub fn build_from_photos(
             }
         })
         .collect();
+    let (region_name, mask) = region_mask(base, size, options.region.as_deref());
     let filled = |s: &Sample| -> Vec<f32> {
         (0..3 * n_tex)
             .map(|j| {
-                let a = (s.weight[j / 3] / FULL_WEIGHT).min(1.0);
+                let a = (s.weight[j / 3] / FULL_WEIGHT).min(1.0) * mask[j / 3];
                 a * s.texture[j] + (1.0 - a) * fill[j]
             })
             .collect()
@@ -462,8 +479,9 @@ pub fn build_from_photos(
         skipped,
         median_rms_px: rms.get(rms.len() / 2).copied().unwrap_or(f32::NAN),
         delit: options.delight,
+        region: region_name,
         fill: format!(
-            "texel = a·photo + (1−a)·weighted training mean, a = min(1, weight/{FULL_WEIGHT}); never-seen texels: mean colour of all seen texels"
+            "texel = a·photo + (1−a)·weighted training mean, a = min(1, weight/{FULL_WEIGHT}) × region membership; never-seen texels: mean colour of all seen texels"
         ),
         texture_components: pca.model.std_dev.len(),
         texture_explained_variance: pca.explained_variance,
@@ -507,11 +525,39 @@ fn process(
     if !tex.weight.iter().any(|&w| w > 0.0) {
         return Err("no texel of the fitted face is visible".into());
     }
-    let texture: Vec<f32> = tex.image.pixels.iter().flatten().copied().collect();
+    let cap = if options.delight { MAX_DELIT } else { f32::INFINITY };
+    let texture: Vec<f32> = tex.image.pixels.iter().flatten().map(|v| v.clamp(0.0, cap)).collect();
     if texture.iter().any(|v| !v.is_finite()) {
         return Err("extracted texture is not finite".into());
     }
     Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight: tex.weight })
+}
+
+/// Per texel, how much it belongs to the region (interpolated vertex membership), and the
+/// region's name; all ones when no region of the wanted name (or a fallback) exists.
+fn region_mask(model: &Model, size: u32, wanted: Option<&str>) -> (String, Vec<f32>) {
+    let n = size as usize * size as usize;
+    let Some(wanted) = wanted else { return ("all".into(), vec![1.0; n]) };
+    let regions = &model.mesh.regions;
+    let Some(region) = [wanted, "face", "skin"].iter().find_map(|w| regions.iter().find(|r| r.name == *w)) else {
+        return ("all".into(), vec![1.0; n]);
+    };
+    let mut member = vec![[0.0f32]; model.mesh.vertex_count as usize];
+    for &v in &region.vertices {
+        if let Some(m) = member.get_mut(v as usize) {
+            *m = [1.0];
+        }
+    }
+    let raster = rasterize_uv(&model.mesh.uvs, &model.mesh.uv_triangles, size, size);
+    let mask = (0..n)
+        .map(|i| match raster.triangle[i] {
+            NO_TRIANGLE => 0.0,
+            t => model.mesh.triangles.get(t as usize).map_or(0.0, |tri| {
+                tri.iter().zip(raster.bary[i]).map(|(&v, b)| b * member.get(v as usize).map_or(0.0, |m| m[0])).sum()
+            }),
+        })
+        .collect();
+    (region.name.clone(), mask)
 }
 
 fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {

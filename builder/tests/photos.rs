@@ -102,6 +102,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         texture_variance: 0.98,
         delight: true,
         fgnet_landmarks: true,
+        region: Some("narrow_face".into()),
         progress: false,
     };
     let (model, report) = build_from_photos(&base, &few, &options).unwrap();
@@ -121,6 +122,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
     assert_eq!(age.shape.omega.len(), model.shape.std_dev.len());
     assert_eq!(age.texture.as_ref().unwrap().omega.len(), texture.linear.std_dev.len());
     assert!(report.test_mae_texture_years.is_some_and(f64::is_finite));
+    assert_eq!(report.region, "narrow_face");
     // The mean texture is skin-like: delit by an albedo-1 light, its face texels sit near 1.
     let face: Vec<f32> =
         texture.linear.mean.chunks_exact(3).zip(&texture.coverage).filter(|(_, &c)| c > 0).map(|(m, _)| m[0]).collect();
@@ -130,4 +132,41 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         f[f.len() / 2]
     };
     assert!((0.5..2.0).contains(&median), "median delit red of the mean texture {median}");
+}
+
+/// Diagnostic (run with `--ignored`, `PHOTO=004A30`): fit, light and extraction of one
+/// FG-NET photo; writes the weighted delit texture to /tmp/photos_tex_PHOTO.png.
+#[test]
+#[ignore]
+fn inspect_one_photo() {
+    use faceage::extract::{estimate_photo_light, extract_texture};
+    let name = std::env::var("PHOTO").unwrap_or("004A30".into());
+    let fgnet = data().join("fgnet");
+    let base = faceage_builder::ict::import_ict(&data().join("ict-facekit"), &Default::default()).unwrap();
+    let photo = faceage::read_photo(&fgnet.join(format!("images/{name}.JPG"))).unwrap();
+    let lm = faceage_formats::landmarks::read_fgnet_pts(
+        &fgnet.join(format!("points/{}.pts", name.to_lowercase())),
+        Some((photo.width, photo.height)),
+    )
+    .unwrap();
+    let fit = faceage::fit::fit_landmarks(
+        &base,
+        &lm,
+        photo.width,
+        photo.height,
+        &faceage::fit::FitOptions { shape_components: 30, ..Default::default() },
+    )
+    .unwrap();
+    eprintln!("rms {} camera {:?} det {}", fit.rms_px, fit.camera, fit.camera.rotation.determinant());
+    let light = estimate_photo_light(&base, &photo, &fit.camera, &fit.shape_coefficients).unwrap();
+    eprintln!("light {:?} shade front {:?}", light.coefficients, light.shade([0.0, 0.0, 1.0]));
+    let t = extract_texture(&base, &photo, &fit.camera, &fit.shape_coefficients, 256, None);
+    eprintln!("unlit seen {}", t.weight.iter().filter(|&&w| w > 0.0).count());
+    let t = extract_texture(&base, &photo, &fit.camera, &fit.shape_coefficients, 256, Some(&light));
+    eprintln!("lit seen {}", t.weight.iter().filter(|&&w| w > 0.0).count());
+    let mut img = t.image.clone();
+    for (p, w) in img.pixels.iter_mut().zip(&t.weight) {
+        *p = p.map(|v| (v * 0.5 * w.min(1.0)).min(1.0));
+    }
+    faceage::write_png(Path::new(&format!("/tmp/photos_tex_{name}.png")), &img).unwrap();
 }

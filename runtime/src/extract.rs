@@ -29,8 +29,9 @@ const FADE_FRACTION: f32 = 0.03;
 /// A depth jump between neighbouring pixels larger than this fraction of the diagonal is
 /// an occlusion edge.
 const DEPTH_EDGE: f32 = 0.03;
-/// Shading below this is too dark to divide out reliably.
-const MIN_SHADING: f32 = 0.05;
+/// Shading below this fraction of the light's mean (per channel: a sepia print has little
+/// blue everywhere) is too dark to divide out reliably.
+const MIN_SHADING: f32 = 0.25;
 
 /// Extracts the `size × size` UV texture of the face fitted by `camera` and
 /// `shape_coefficients` (in σ, as [`crate::fit::LandmarkFit`] gives them) from `photo`.
@@ -70,6 +71,8 @@ pub fn extract_texture(
     // Camera centre in model space: p_cam = R p + t = 0  ⇒  p = −Rᵀ t.
     let centre = -(camera.rotation.transpose() * camera.translation);
     let centre = [centre.x, centre.y, centre.z];
+    // Mean shading over all normals is the band-0 term.
+    let floor = light.map(|l| l.coefficients[0].map(|c| MIN_SHADING * 0.282_094_8 * c));
 
     image.pixels.par_chunks_mut(size as usize).zip(weight.par_chunks_mut(size as usize)).enumerate().for_each(
         |(row, (colours, weights))| {
@@ -107,9 +110,9 @@ pub fn extract_texture(
                     continue;
                 }
                 let mut c = photo.sample_bilinear(x, y);
-                if let Some(light) = light {
+                if let (Some(light), Some(floor)) = (light, floor) {
                     let s = light.shade(n);
-                    if s.iter().any(|&v| !(v > MIN_SHADING)) {
+                    if s.iter().zip(&floor).any(|(&v, &f)| !(v > f && v > 0.0)) {
                         continue;
                     }
                     for k in 0..3 {
