@@ -170,3 +170,17 @@ fn inspect_one_photo() {
     }
     faceage::write_png(Path::new(&format!("/tmp/photos_tex_{name}.png")), &img).unwrap();
 }
+
+#[test]
+fn manifest_rows_become_entries() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("photos.csv");
+    std::fs::write(&csv, "image,age,landmarks,subject\na.png,34.5,a.pts,17\nb.png,50,b.pts\n").unwrap();
+    let e = faceage_builder::photos::read_manifest(&csv, Path::new("/img"), Path::new("/lm")).unwrap();
+    assert_eq!(e.len(), 2);
+    assert_eq!((e[0].age, e[0].subject_id, e[0].image.clone()), (34.5, Some(17), PathBuf::from("/img/a.png")));
+    assert_eq!((e[1].subject.as_str(), e[1].landmarks.clone()), ("b.png", PathBuf::from("/lm/b.pts")));
+    std::fs::write(&csv, "a.png,old,a.pts\n").unwrap();
+    let err = faceage_builder::photos::read_manifest(&csv, Path::new("."), Path::new(".")).unwrap_err();
+    assert!(err.to_string().contains("line 1"), "{err}");
+}
