@@ -83,7 +83,13 @@ fn segmentation_recovers_the_painted_spot_count() {
             s.count
         );
         let r = s.count / truth.len().max(1) as f64;
-        assert!(truth.len() < 20 || (0.85..=1.15).contains(&r), "scan {}: {:.1} for {} painted", s.id, s.count, truth.len());
+        assert!(
+            truth.len() < 20 || (0.85..=1.15).contains(&r),
+            "scan {}: {:.1} for {} painted",
+            s.id,
+            s.count,
+            truth.len()
+        );
     }
     let ratio = counted / painted as f64;
     eprintln!("segments {segments}, counted {counted:.1} spots of {painted} painted ({ratio:.3})");
@@ -173,7 +179,8 @@ fn diag_train_counts() {
 fn diag_components() {
     let f = fixture();
     for (fraction, rounds) in [(0.99, 3), (0.99, 0), (0.3, 0)] {
-        let options = SpotOptions { variance_fraction: fraction, parallel_analysis_rounds: rounds, ..SpotOptions::default() };
+        let options =
+            SpotOptions { variance_fraction: fraction, parallel_analysis_rounds: rounds, ..SpotOptions::default() };
         let model = build_spot_model(&f.train, &options).expect("model");
         let r = eval_spots(&model, &f.test, 100, 3).expect("eval");
         eprintln!(
@@ -183,6 +190,35 @@ fn diag_components() {
             r.proposed.generalization,
             r.proposed.total,
             r.baseline.total
+        );
+    }
+}
+
+#[test]
+#[ignore = "diagnostic: texture-only detector"]
+fn diag_detector() {
+    use faceage_builder::spots::blobs;
+    use faceage_builder::spots::model::load_labelled;
+    let f = fixture();
+    eprintln!("{:?}", f.model.detector);
+    let map = texture_map(&f.test).expect("map");
+    for r in f.test.scans.iter().take(3) {
+        let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
+        let (dark, blob) = blobs::features(&map, &tex, f.model.detector.sigma_texels);
+        let stats = |sel: &dyn Fn(usize) -> bool, v: &[f32]| {
+            let mut x: Vec<f32> = map.covered.iter().map(|&i| i as usize).filter(|&i| sel(i)).map(|i| v[i]).collect();
+            x.sort_by(f32::total_cmp);
+            let q = |p: f64| x[((x.len() - 1) as f64 * p) as usize];
+            (x.len(), q(0.1), q(0.5), q(0.9), q(0.99))
+        };
+        eprintln!(
+            "{}: dark spot {:?} skin {:?}; blob spot {:?} skin {:?}; {:?}",
+            r.id,
+            stats(&|i| mask[i] != 0, &dark),
+            stats(&|i| mask[i] == 0, &dark),
+            stats(&|i| mask[i] != 0, &blob),
+            stats(&|i| mask[i] == 0, &blob),
+            blobs::confusion(&map, &blobs::detect(&map, &tex, &f.model.detector), &mask)
         );
     }
 }

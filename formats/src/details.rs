@@ -55,8 +55,13 @@ pub struct SpotDetector {
     pub sigma_texels: f32,
     pub darkness: f32,
     pub blob: f32,
+    /// ... and its darkness is at least this fraction of the darkest within 2 texels.
+    pub relative: f32,
     /// Pooled pixel F1 on the training scans the thresholds were chosen on.
     pub training_f1: f32,
+    /// Texels searched (texture-sized, 1 = within a few texels of some training scan's spot):
+    /// eyes, brows and lips are dark blobs too but never carry spots.
+    pub support: Vec<u8>,
 }
 
 /// Spot radius distribution: one normalised histogram per face, and a Gaussian over them.

@@ -2,14 +2,14 @@
 //! mean-density baseline and of the proposed model on held-out scans, under the
 //! point-pattern distance of §7.3.2.
 
+use super::blobs;
 use super::density::{correlation, DensityGrid};
 use super::distance::PatternMetric;
-use super::blobs;
 use super::model::{extract_all, load_labelled, reference_cm, texture_map, SpotCounter, RASTER_PER_CELL};
-use crate::phantom::texels::TexelMap;
 use crate::error::BuildError;
 use crate::pca::reconstruct;
 use crate::phantom::fields::{standard_normal, stream};
+use crate::phantom::texels::TexelMap;
 use faceage_formats::details::SpotModel;
 use faceage_formats::scan::ScanFolder;
 use faceage_formats::truth::PhantomTruth;

@@ -1,15 +1,13 @@
 //! Building the pigment-spot model (thesis §7.2) from a scan folder's spot masks.
 
+use super::blobs;
 use super::density::DensityGrid;
 use super::detect::{patch, segment, DetectedSpot};
 use crate::error::BuildError;
 use crate::pca::{fit, DataMatrix, PcaOptions};
 use crate::phantom::fields::stream;
 use crate::phantom::texels::TexelMap;
-use super::blobs;
-use faceage_formats::details::{
-    SpotColourModel, SpotCountModel, SpotDetector, SpotExemplar, SpotModel, SpotSizeModel,
-};
+use faceage_formats::details::{SpotColourModel, SpotCountModel, SpotDetector, SpotExemplar, SpotModel, SpotSizeModel};
 use faceage_formats::image::LinearImage;
 use faceage_formats::scan::{load_mask, load_texture, ScanFolder, ScanRecord};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -176,7 +174,7 @@ impl SpotCounter {
     /// Per segment area, P(k spots | area) for k = 1..=MAX_MERGED under the scan's own
     /// merge proportions (EM).
     fn responsibilities(&self, areas: &[usize]) -> Vec<Vec<f64>> {
-        let mut pi = vec![1.0 / MAX_MERGED as f64; MAX_MERGED];
+        let mut pi = [1.0 / MAX_MERGED as f64; MAX_MERGED];
         let mut resp = vec![vec![0.0f64; MAX_MERGED]; areas.len()];
         if areas.is_empty() {
             return resp;
@@ -290,16 +288,32 @@ pub fn build_spot_model(folder: &ScanFolder, options: &SpotOptions) -> Result<Sp
 
 /// Scale of the detector's blob filter (texels).
 pub const DETECTOR_SIGMA_TEXELS: f32 = 1.0;
+/// The detector searches texels within this many of a training spot.
+const SUPPORT_TEXELS: usize = 2;
 /// At most this many training scans choose the detector thresholds.
 const DETECTOR_SCANS: usize = 12;
 
 /// The texture-only detector's thresholds from up to [`DETECTOR_SCANS`] training scans.
 pub fn train_detector(folder: &ScanFolder, map: &TexelMap) -> Result<SpotDetector, BuildError> {
     let n = folder.scans.len();
-    let pick: Vec<&ScanRecord> =
-        (0..n.min(DETECTOR_SCANS)).map(|k| &folder.scans[k * n / n.min(DETECTOR_SCANS).max(1)]).collect();
+    let m = n.clamp(1, DETECTOR_SCANS);
+    let pick: Vec<&ScanRecord> = (0..m.min(n)).map(|k| &folder.scans[k * n / m]).collect();
     let training = pick.par_iter().map(|r| load_labelled(folder, r, map)).collect::<Result<Vec<_>, _>>()?;
-    Ok(blobs::train(map, &training, DETECTOR_SIGMA_TEXELS))
+    let masks = folder
+        .scans
+        .par_iter()
+        .map(|r| {
+            let path = r.spot_mask.as_ref().ok_or_else(|| {
+                BuildError::Invalid(format!(
+                    "scan {}: no spot mask in scans.csv; the spot model needs spot labels",
+                    r.id
+                ))
+            })?;
+            Ok(load_mask(&folder.path_of(path), map.width, map.height)?)
+        })
+        .collect::<Result<Vec<_>, BuildError>>()?;
+    let support = blobs::support(map.width as usize, map.height as usize, &masks, SUPPORT_TEXELS);
+    Ok(blobs::train(map, &training, DETECTOR_SIGMA_TEXELS, support))
 }
 
 /// A scan's texture and spot mask, checked against `map`.
@@ -410,7 +424,14 @@ pub fn fit_spot_model(grid: &DensityGrid, scans: &[ScanSpots], options: &SpotOpt
         exemplars: exemplars(scans, options),
         training_scans: scans.len() as u32,
         // Set by build_spot_model, which has the textures.
-        detector: SpotDetector { sigma_texels: DETECTOR_SIGMA_TEXELS, darkness: 0.0, blob: 0.0, training_f1: f32::NAN },
+        detector: SpotDetector {
+            sigma_texels: DETECTOR_SIGMA_TEXELS,
+            darkness: 0.0,
+            blob: 0.0,
+            relative: 0.0,
+            training_f1: f32::NAN,
+            support: vec![],
+        },
     })
 }
 
