@@ -118,26 +118,8 @@ fn tangent_frame(n: [f32; 3]) -> ([f32; 3], [f32; 3]) {
 mod tests {
     use super::*;
 
-    /// A `k × k` grid over [-1, 1]² at height `z(x, y)`, triangles facing +z.
-    fn grid(k: u32, z: impl Fn(f32, f32) -> f32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-        let mut p = Vec::new();
-        for j in 0..=k {
-            for i in 0..=k {
-                let (x, y) = (-1.0 + 2.0 * i as f32 / k as f32, -1.0 + 2.0 * j as f32 / k as f32);
-                p.push([x, y, z(x, y)]);
-            }
-        }
-        let w = k + 1;
-        let mut t = Vec::new();
-        for j in 0..k {
-            for i in 0..k {
-                let a = j * w + i;
-                t.push([a, a + 1, a + w + 1]);
-                t.push([a, a + w + 1, a + w]);
-            }
-        }
-        (p, t)
-    }
+    // The same test grid as the PRT bake's tests.
+    use crate::prt::bake::tests::grid;
 
     #[test]
     fn flat_plane_is_open() {
