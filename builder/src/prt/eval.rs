@@ -25,6 +25,9 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 use std::time::Instant;
 
+/// A distance between two per-vertex shadings.
+type ShadingDistance<'a> = dyn Fn(&[[f32; 3]], &[[f32; 3]]) -> f64 + 'a;
+
 /// Purpose tag of the evaluation's random face directions.
 const PURPOSE_EVAL: u64 = 0x5052_5445;
 
@@ -205,7 +208,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
             }
             std::hint::black_box(full_shading);
 
-            let errors = |measure: &dyn Fn(&[[f32; 3]], &[[f32; 3]]) -> f64| -> [f64; 4] {
+            let errors = |measure: &ShadingDistance| -> [f64; 4] {
                 let mut out = [0.0; 4];
                 for (l, light) in lights.iter().enumerate() {
                     let reference = shade(&full, light);
