@@ -13,7 +13,7 @@ use faceage_formats::landmarks::{read_fgnet_pts, write_pts};
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    if args.is_empty() || args.len() % 2 != 0 {
+    if args.is_empty() || !args.len().is_multiple_of(2) {
         eprintln!("usage: fgnet_to_pts IN.pts OUT.pts [IN2.pts OUT2.pts ...]");
         return ExitCode::from(2);
     }

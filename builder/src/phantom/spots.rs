@@ -376,14 +376,14 @@ mod tests {
         // φ_k over its spots' cells; a fixed-density control has no such spread.
         let mut fixed = t.clone();
         fixed.mode_sd = 0.0;
-        for k in 0..SPOT_MODES.len() {
+        for (k, mode) in t.modes.iter().enumerate() {
             let (mut zs, mut means, mut control) = (vec![], vec![], vec![]);
             for subject in 0..200u64 {
                 let mean_phi = |truth: &SpotModelTruth| {
                     let spots = sample_spots(truth, 70.0, &mut Pcg64::seed_from_u64(subject));
                     let cell =
                         |s: &Spot| ((s.uv[1] * 16.0) as usize).min(15) * 16 + ((s.uv[0] * 16.0) as usize).min(15);
-                    spots.iter().map(|s| t.modes[k][cell(s)] as f64).sum::<f64>() / spots.len().max(1) as f64
+                    spots.iter().map(|s| mode[cell(s)] as f64).sum::<f64>() / spots.len().max(1) as f64
                 };
                 zs.push(t.sample_modes(&mut Pcg64::seed_from_u64(subject))[k] as f64);
                 means.push(mean_phi(&t));
