@@ -1,16 +1,13 @@
 //! Lambertian spherical-harmonics light estimation (3 bands) and shading images.
 //!
 //! Uses the [`ShLight`] convention: shading = `Σ_j (A_l/π) · L_j · Y_j(n)`
-//! ([`LAMBERT_BAND_FACTORS`]), so an estimated light can be passed straight to
+//! ([`crate::render::LAMBERT_BAND_FACTORS`]), so an estimated light can be passed straight to
 //! [`ShLight::shade`].
 
 use crate::error::AgeError;
-use crate::render::{sh_basis, ShLight, LAMBERT_BAND_FACTORS, SH_COEFFICIENTS};
-use nalgebra::{SMatrix, SVector};
+use crate::prt::{estimate_light_prt, local_transfer};
+use crate::render::ShLight;
 use rayon::prelude::*;
-
-type Mat9 = SMatrix<f64, 9, 9>;
-type Vec9 = SVector<f64, 9>;
 
 /// Estimates the RGB light from `(normal, albedo, observed)` samples by per-channel least
 /// squares of `observed ≈ albedo · Σ_j L_j · A_j · Y_j(n)`.
@@ -37,59 +34,17 @@ pub fn estimate_light(samples: &[([f32; 3], [f32; 3], [f32; 3])], ridge: f32) ->
         }
     }
 
-    // Accumulate the three channels' normal equations in parallel (f64 for accuracy).
-    let zero = || ([Mat9::zeros(); 3], [Vec9::zeros(); 3]);
-    let (ata, atb) = samples
+    // An unshadowed vertex's transfer is A_j · Y_j(n): the same least squares as the
+    // shadow-aware estimate of eq 4.8–4.9.
+    let transfer_samples: Vec<_> = samples
         .par_iter()
-        .fold(zero, |(mut ata, mut atb), (n, albedo, observed)| {
+        .map(|(n, albedo, observed)| {
             let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            let y = sh_basis([n[0] / len, n[1] / len, n[2] / len]);
-            let basis = Vec9::from_fn(|j, _| (LAMBERT_BAND_FACTORS[j] * y[j]) as f64);
-            let outer = basis * basis.transpose();
-            for k in 0..3 {
-                let a = albedo[k] as f64;
-                ata[k] += outer * (a * a);
-                atb[k] += basis * (a * observed[k] as f64);
-            }
-            (ata, atb)
+            let unit = [n[0] / len, n[1] / len, n[2] / len];
+            (local_transfer(&[unit])[0], *albedo, *observed)
         })
-        .reduce(zero, |(mut a1, mut b1), (a2, b2)| {
-            for k in 0..3 {
-                a1[k] += a2[k];
-                b1[k] += b2[k];
-            }
-            (a1, b1)
-        });
-
-    let inv_n = 1.0 / samples.len() as f64;
-    let mut coefficients = [[0.0f32; 3]; SH_COEFFICIENTS];
-    for k in 0..3 {
-        let mut m = ata[k] * inv_n;
-        // Relative to the mean diagonal, so the ridge does not depend on the albedo scale.
-        let scale = m.trace() / 9.0;
-        for j in 0..9 {
-            m[(j, j)] += ridge as f64 * scale;
-        }
-        let rhs = atb[k] * inv_n;
-        // Cholesky alone can succeed on rounding noise; test the conditioning explicitly.
-        let eig = m.symmetric_eigenvalues();
-        let (lo, hi) = (eig.min(), eig.max());
-        let singular = || {
-            AgeError::Fit(format!(
-                "light estimation is singular in channel {k} (normals or albedos do not \
-                 excite every SH band); use a ridge > 0"
-            ))
-        };
-        if !(hi > 0.0 && lo > hi * 1e-10) {
-            return Err(singular());
-        }
-        let chol = m.cholesky().ok_or_else(singular)?;
-        let l = chol.solve(&rhs);
-        for j in 0..9 {
-            coefficients[j][k] = l[j] as f32;
-        }
-    }
-    Ok(ShLight { coefficients })
+        .collect();
+    estimate_light_prt(&transfer_samples, ridge)
 }
 
 /// The shading factor (multiply by albedo) of each normal under `light`.
