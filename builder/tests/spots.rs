@@ -5,12 +5,12 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use faceage_builder::phantom::fields::{purpose, stream};
-use faceage_builder::phantom::population::{generate, Generator, PhantomArgs};
+use faceage_builder::phantom::population::{train_test_phantom, Generator};
 use faceage_builder::phantom::spots::sample_spots;
 use faceage_builder::spots::model::{extract_all, texture_map, ScanSpots, SpotCounter};
 use faceage_builder::spots::{build_spot_model, eval_spots, SpotOptions};
 use faceage_formats::details::SpotModel;
-use faceage_formats::scan::{open_scan_folder, ScanFolder};
+use faceage_formats::scan::ScanFolder;
 
 const SEED: u64 = 17;
 const TRAIN: usize = 60;
@@ -29,19 +29,8 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let dir = tempfile::tempdir().expect("tempdir");
         let t = Instant::now();
-        let args = PhantomArgs {
-            texture_size: TEXTURE,
-            ao_rays: 4,
-            portrait_size: 0,
-            ..PhantomArgs::new(dir.path().to_path_buf(), TRAIN + TEST, SEED)
-        };
-        generate(&args).expect("phantom");
+        let (train, test) = train_test_phantom(dir.path(), TRAIN, TEST, SEED, TEXTURE, 4).expect("phantom");
         eprintln!("phantom: {:.1} s", t.elapsed().as_secs_f64());
-        let all = open_scan_folder(dir.path()).expect("open");
-        let mut train = all.clone();
-        train.scans.truncate(TRAIN);
-        let mut test = all;
-        test.scans.drain(..TRAIN);
         let t = Instant::now();
         let model = build_spot_model(&train, &SpotOptions::default()).expect("spot model");
         eprintln!("spot model: {:.1} s", t.elapsed().as_secs_f64());

@@ -5,12 +5,12 @@
 use std::sync::OnceLock;
 use std::time::Instant;
 
-use faceage_builder::phantom::population::{generate, PhantomArgs};
+use faceage_builder::phantom::population::train_test_phantom;
 use faceage_builder::phantom::wrinkles::wrinkle_schedule;
 use faceage_builder::wrinkles::{
     build_wrinkles, detect_wrinkles, evaluate_detector, region_grid, texel_map, WrinkleBuild, WrinkleOptions,
 };
-use faceage_formats::scan::{load_texture, open_scan_folder, write_mask_png, ScanFolder};
+use faceage_formats::scan::{load_texture, write_mask_png, ScanFolder};
 
 const SEED: u64 = 23;
 const TRAIN: usize = 60;
@@ -29,19 +29,8 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let dir = tempfile::tempdir().expect("tempdir");
         let t = Instant::now();
-        let args = PhantomArgs {
-            texture_size: TEXTURE,
-            ao_rays: 4,
-            portrait_size: 0,
-            ..PhantomArgs::new(dir.path().to_path_buf(), TRAIN + TEST, SEED)
-        };
-        generate(&args).expect("phantom");
+        let (train, test) = train_test_phantom(dir.path(), TRAIN, TEST, SEED, TEXTURE, 4).expect("phantom");
         eprintln!("phantom: {:.1} s", t.elapsed().as_secs_f64());
-        let all = open_scan_folder(dir.path()).expect("open");
-        let mut train = all.clone();
-        train.scans.truncate(TRAIN);
-        let mut test = all;
-        test.scans.drain(..TRAIN);
         let t = Instant::now();
         let build = build_wrinkles(&train, &WrinkleOptions::default()).expect("wrinkle model");
         eprintln!(

@@ -14,7 +14,8 @@ use std::time::Instant;
 use faceage_formats::container::save_truth;
 use faceage_formats::image::LinearImage;
 use faceage_formats::scan::{
-    write_manifest, write_mask_png, write_ply_positions, write_reference, write_texture_png, ScanRecord, Sex,
+    open_scan_folder, write_manifest, write_mask_png, write_ply_positions, write_reference, write_texture_png,
+    ScanFolder, ScanRecord, Sex,
 };
 use faceage_formats::truth::PhantomTruth;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -285,6 +286,32 @@ fn write_subject(generator: &Generator, out: &Path, index: u64) -> Result<ScanRe
         write_mask_png(&out.join(p), w, h, &spots)?;
     }
     Ok(record)
+}
+
+/// Writes a small phantom folder of `train + test` subjects (no portrait) into `dir` and
+/// opens it as two scan folders: the first `train` subjects and the held-out rest, the
+/// split the detail models are trained and evaluated on.
+pub fn train_test_phantom(
+    dir: &Path,
+    train: usize,
+    test: usize,
+    seed: u64,
+    texture_size: u32,
+    ao_rays: usize,
+) -> Result<(ScanFolder, ScanFolder), BuildError> {
+    let args = PhantomArgs {
+        texture_size,
+        ao_rays,
+        portrait_size: 0,
+        ..PhantomArgs::new(dir.to_path_buf(), train + test, seed)
+    };
+    generate(&args)?;
+    let all = open_scan_folder(dir)?;
+    let mut train_folder = all.clone();
+    train_folder.scans.truncate(train);
+    let mut test_folder = all;
+    test_folder.scans.drain(..train);
+    Ok((train_folder, test_folder))
 }
 
 fn create_dir(dir: &Path) -> Result<(), BuildError> {
