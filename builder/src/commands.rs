@@ -28,6 +28,11 @@ pub struct PrtArgs {
     /// Rays per vertex.
     #[arg(long, default_value_t = 256)]
     pub rays: usize,
+    /// Half edge of the training hypercube in standard deviations. The thesis used 2;
+    /// on the phantom 1 halves MoMo-PRT's error near the mean face (the ±2σ corners lie
+    /// at Mahalanobis distance 2√k, where occlusion is far from linear).
+    #[arg(long, default_value_t = 2.0)]
+    pub extent: f32,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Folder of per-shape checkpoints: an interrupted bake resumes from it.
@@ -41,6 +46,7 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
     let options = MomoOptions {
         components: args.components,
         training_shapes: args.shapes,
+        extent_sigma: args.extent,
         bake: BakeOptions { rays_per_vertex: args.rays, seed: args.seed },
         checkpoint: args.checkpoint.clone(),
         progress: true,
