@@ -156,14 +156,15 @@ fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// exp(−u²): the profile of every smooth bump of the phantom's shape.
 #[inline]
-fn g(u: f32) -> f32 {
+pub(crate) fn g(u: f32) -> f32 {
     (-u * u).exp()
 }
 
 /// A 2D Gaussian bump centred at (cx, cy) with radii (sx, sy).
 #[inline]
-fn bump(x: f32, y: f32, cx: f32, cy: f32, sx: f32, sy: f32) -> f32 {
+pub(crate) fn bump(x: f32, y: f32, cx: f32, cy: f32, sx: f32, sy: f32) -> f32 {
     g((x - cx) / sx) * g((y - cy) / sy)
 }
 

@@ -9,7 +9,7 @@
 //! scan: a rigid component in a mode would be silently moved into another mode.
 
 use super::fields::{purpose, standard_normal, stream, SmoothField};
-use super::head::ReferenceHead;
+use super::head::{bump, ReferenceHead};
 use faceage::render::vertex_normals;
 
 /// Identity deformation modes, each `3 × vertex_count` long (x0 y0 z0 x1 …).
@@ -126,11 +126,6 @@ pub(crate) fn project_out(v: &mut [f64], basis: &[Vec<f64>]) {
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-#[inline]
-fn bump(x: f32, y: f32, cx: f32, cy: f32, sx: f32, sy: f32) -> f32 {
-    (-((x - cx) / sx).powi(2) - ((y - cy) / sy).powi(2)).exp()
 }
 
 /// Feature-specific displacement fields (cm, for a typical one-sigma change).

@@ -14,7 +14,7 @@
 //! by Procrustes before any statistics, which removes whatever rigid part ageing had,
 //! so only the non-rigid remainder is recoverable (and is what the truth must state).
 
-use super::head::ReferenceHead;
+use super::head::{bump, g, ReferenceHead};
 use super::identity::{orthonormalise, project_out, rigid_motions, IdentityModes};
 use faceage::render::vertex_normals;
 
@@ -23,16 +23,6 @@ pub const REFERENCE_AGE: f32 = 50.0;
 
 /// Overall strength of shape ageing relative to the amplitudes written below.
 const AGE_EFFECT: f32 = 1.8;
-
-#[inline]
-fn g(u: f32) -> f32 {
-    (-u * u).exp()
-}
-
-#[inline]
-fn bump(x: f32, y: f32, cx: f32, cy: f32, sx: f32, sy: f32) -> f32 {
-    g((x - cx) / sx) * g((y - cy) / sy)
-}
 
 /// Shape change per year (cm), `3 × vertex_count`, x0 y0 z0 x1 …
 pub fn age_shape_per_year(head: &ReferenceHead) -> Vec<f32> {
