@@ -94,14 +94,7 @@ fn triangles() -> Vec<[u32; 3]> {
             let tr = grid_index(i + 1, j);
             let bl = grid_index(i, j + 1);
             let br = grid_index(i + 1, j + 1);
-            // Mirror the diagonals across the face's midline so that shading is symmetric.
-            if i < COLUMNS / 2 {
-                tris.push([tl, bl, tr]);
-                tris.push([tr, bl, br]);
-            } else {
-                tris.push([tl, bl, br]);
-                tris.push([tl, br, tr]);
-            }
+            split_quad(i, [tl, tr, bl, br], &mut tris);
         }
     }
     for i in 0..COLUMNS {
@@ -135,19 +128,26 @@ fn uv_layout() -> (Vec<[f32; 2]>, Vec<[u32; 3]>) {
     for j in 0..RINGS - 1 {
         for i in 0..COLUMNS {
             let (tl, tr, bl, br) = (g(i, j), g(i + 1, j), g(i, j + 1), g(i + 1, j + 1));
-            if i < COLUMNS / 2 {
-                tris.push([tl, bl, tr]);
-                tris.push([tr, bl, br]);
-            } else {
-                tris.push([tl, bl, br]);
-                tris.push([tl, br, tr]);
-            }
+            split_quad(i, [tl, tr, bl, br], &mut tris);
         }
     }
     for i in 0..COLUMNS {
         tris.push([g(i, RINGS - 1), bottom0 + i as u32, g(i + 1, RINGS - 1)]);
     }
     (uvs, tris)
+}
+
+/// Two triangles of grid cell `column` with corners top-left, top-right, bottom-left,
+/// bottom-right; the diagonals are mirrored across the face's midline so that shading
+/// is symmetric. Positions and UVs share it, so their triangles stay in step.
+fn split_quad(column: usize, [tl, tr, bl, br]: [u32; 4], tris: &mut Vec<[u32; 3]>) {
+    if column < COLUMNS / 2 {
+        tris.push([tl, bl, tr]);
+        tris.push([tr, bl, br]);
+    } else {
+        tris.push([tl, bl, br]);
+        tris.push([tl, br, tr]);
+    }
 }
 
 #[inline]
