@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::image::LinearImage;
 use crate::model::LinearModel;
 
 /// Wrinkle propagation maps, the pigment-spot model and the donors. Each part is
@@ -17,11 +18,26 @@ pub struct DetailModel {
     pub wrinkles: Option<WrinkleModel>,
 }
 
-/// A scan kept as a source of real skin detail.
+/// A scan kept as a source of real skin detail (thesis §5.1, §6.2.2): its texture's
+/// fine pyramid levels are blended into a receiver, and its wrinkle detection says
+/// where wrinkles may grow.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Donor {
     pub id: String,
     pub age: f32,
+    /// Shape PCA coefficients in σ units, for choosing the donor nearest in model space.
+    pub shape_coefficients: Vec<f32>,
+    /// Texture PCA coefficients in σ units; empty without a texture model.
+    pub texture_coefficients: Vec<f32>,
+    /// The scan's UV texture, linear RGB, at the model's texture size.
+    pub texture: LinearImage,
+    /// Wrinkle detection d(x) in [0, 1], one value per texel of `texture` (the detector's
+    /// soft blending mask, or the scan's label mask when the model has no detector);
+    /// empty when neither exists.
+    #[serde(with = "crate::raw::f32s")]
+    pub wrinkles: Vec<f32>,
+    /// Where `wrinkles` came from: "detector", "labels" or "none".
+    pub wrinkle_source: String,
 }
 
 /// The pigment-spot model (thesis §7.1–7.2): position density (PCA over per-scan

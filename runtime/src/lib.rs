@@ -32,6 +32,7 @@
 //! ```
 
 pub mod ageing;
+pub mod details;
 pub mod error;
 pub mod example_model;
 pub mod extract;
