@@ -5,6 +5,8 @@ pub mod align;
 pub mod build;
 pub mod commands;
 pub mod error;
+pub mod figures;
+pub mod fit_eval;
 pub mod ict;
 pub mod pca;
 pub mod phantom;

@@ -37,6 +37,7 @@ pub mod error;
 pub mod example_model;
 pub mod extract;
 pub mod fit;
+pub mod fit_photo;
 #[cfg(feature = "auto-landmarks")]
 pub mod landmarking;
 pub mod model_space;
