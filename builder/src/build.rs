@@ -22,6 +22,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::align::{align_to_reference, remove_rigid_component, AlignOptions, AlignReport};
+use crate::donors::{build_donors, spread_over_age, DonorOptions};
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::ridge::{self, RidgeOptions};
 use crate::spots::{build_spot_model, SpotOptions};
@@ -65,6 +66,12 @@ pub struct BuildArgs {
     /// resolution, minutes for 150 scans of 1024².
     #[arg(long)]
     pub wrinkles: bool,
+    /// Scans kept as detail donors, spread over the age range (0: none).
+    #[arg(long, default_value_t = 6)]
+    pub donors: usize,
+    /// Side of the donors' stored UV textures.
+    #[arg(long, default_value_t = 512)]
+    pub donor_size: u32,
 }
 
 /// What a build does, independent of the command line.
@@ -80,6 +87,8 @@ pub struct BuildOptions {
     pub spots: Option<SpotOptions>,
     /// The wrinkle model; `None` skips it. Every scan must have a wrinkle mask.
     pub wrinkles: Option<WrinkleOptions>,
+    /// Detail donors (need a texture model); `None` keeps none.
+    pub donors: Option<DonorOptions>,
     /// Show progress bars on stderr.
     pub progress: bool,
 }
@@ -94,6 +103,7 @@ impl Default for BuildOptions {
             align: AlignOptions::default(),
             spots: Some(SpotOptions::default()),
             wrinkles: None,
+            donors: Some(DonorOptions::default()),
             progress: false,
         }
     }
@@ -175,6 +185,11 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
         texture_pca: PcaOptions { variance_fraction: args.texture_variance, max_components: args.max_components },
         spots: (!args.no_spots).then(SpotOptions::default),
         wrinkles: args.wrinkles.then(WrinkleOptions::default),
+        donors: (args.donors > 0).then(|| DonorOptions {
+            count: args.donors,
+            size: args.donor_size,
+            ..Default::default()
+        }),
         progress: true,
         ..BuildOptions::default()
     };
@@ -316,6 +331,26 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         None => None,
     };
 
+    let clock = Instant::now();
+    let donors = match (&options.donors, &texture) {
+        (Some(donor_options), Some((_, texture_pca))) => {
+            let ages: Vec<f32> = folder.scans.iter().map(|s| s.age).collect();
+            let chosen = spread_over_age(&ages, donor_options.count);
+            let detector = wrinkle_model.as_ref().map(|m| &m.detector);
+            let donors = build_donors(
+                folder,
+                &chosen,
+                &shape_pca.coefficients,
+                Some(&texture_pca.coefficients),
+                detector,
+                donor_options,
+            )?;
+            stages.push(StageTime { stage: "donors", seconds: clock.elapsed().as_secs_f64() });
+            donors
+        }
+        _ => vec![],
+    };
+
     let mesh = folder.reference.mesh.clone();
     let texture_model = texture.as_ref().map(|(size, pca)| TextureModel {
         width: *size,
@@ -349,8 +384,8 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         texture: texture_model,
         age: Some(AgeModel { shape: shape_fit.direction, texture: texture_fit.map(|f| f.direction) }),
         prt: None,
-        details: (spot_model.is_some() || wrinkle_model.is_some()).then(|| DetailModel {
-            donors: vec![],
+        details: (spot_model.is_some() || wrinkle_model.is_some() || !donors.is_empty()).then(|| DetailModel {
+            donors,
             spots: spot_model,
             wrinkles: wrinkle_model,
         }),

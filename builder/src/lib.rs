@@ -4,6 +4,7 @@
 pub mod align;
 pub mod build;
 pub mod commands;
+pub mod donors;
 pub mod error;
 pub mod figures;
 pub mod fit_eval;

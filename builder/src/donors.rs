@@ -1,0 +1,127 @@
+//! Detail donors (thesis §5.1, §6.2.2, ch. 8): scans whose real skin detail the runtime
+//! blends into a photo. Each keeps its age, its coordinates in model space (so the
+//! runtime can pick the nearest face of suitable age), its linear UV texture and its
+//! wrinkle detection d(x).
+
+use faceage_formats::details::{Donor, WrinkleDetector};
+use faceage_formats::image::LinearImage;
+use faceage_formats::scan::{load_mask, load_texture, ScanFolder};
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+
+use crate::wrinkles::{blending_mask, detect_wrinkles};
+use crate::BuildError;
+
+/// Which scans become donors and at what resolution.
+#[derive(Clone, Debug)]
+pub struct DonorOptions {
+    /// Number of donors, spread evenly over the age range (youngest and oldest included).
+    pub count: usize,
+    /// Side of the stored donor textures. Detail lives in the fine pyramid levels, so this
+    /// is larger than the texture PCA's size; 512² keeps a model of six donors ≈ 40 MB.
+    pub size: u32,
+    /// Fall-off (texels at `size`) of the blending mask made from label masks when the
+    /// model has no wrinkle detector.
+    pub label_falloff: f32,
+}
+
+impl Default for DonorOptions {
+    fn default() -> Self {
+        Self { count: 6, size: 512, label_falloff: 1.5 }
+    }
+}
+
+/// Indices of `count` scans spread over the age range: for each of `count` target ages
+/// evenly spaced from the youngest to the oldest age, the not yet chosen scan nearest to it.
+pub fn spread_over_age(ages: &[f32], count: usize) -> Vec<usize> {
+    let count = count.min(ages.len());
+    if count == 0 {
+        return vec![];
+    }
+    let (lo, hi) = ages.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &a| (lo.min(a), hi.max(a)));
+    let mut chosen: Vec<usize> = Vec::with_capacity(count);
+    for k in 0..count {
+        let target = if count == 1 { hi } else { lo + (hi - lo) * k as f32 / (count - 1) as f32 };
+        let best = (0..ages.len())
+            .filter(|i| !chosen.contains(i))
+            .min_by(|&a, &b| (ages[a] - target).abs().total_cmp(&(ages[b] - target).abs()));
+        chosen.extend(best);
+    }
+    chosen
+}
+
+/// The donors of `folder`: scans at `indices`, with their rows of the shape and texture
+/// PCA coefficient matrices (n × k, σ units) and, when given, the wrinkle detector run on
+/// their textures.
+pub fn build_donors(
+    folder: &ScanFolder,
+    indices: &[usize],
+    shape_coefficients: &DMatrix<f64>,
+    texture_coefficients: Option<&DMatrix<f64>>,
+    detector: Option<&WrinkleDetector>,
+    options: &DonorOptions,
+) -> Result<Vec<Donor>, BuildError> {
+    if options.size == 0 {
+        return Err(BuildError::Invalid("donor texture size must be at least 1".into()));
+    }
+    let row = |m: &DMatrix<f64>, i: usize| m.row(i).iter().map(|&v| v as f32).collect::<Vec<f32>>();
+    indices
+        .par_iter()
+        .map(|&i| {
+            let record = folder.scans.get(i).ok_or_else(|| {
+                BuildError::Invalid(format!("donor index {i} outside the {} scans", folder.scans.len()))
+            })?;
+            let texture_path = folder.path_of(&record.texture);
+            let full = load_texture(&texture_path)?;
+            let (wrinkles, wrinkle_source) = match (detector, &record.wrinkle_mask) {
+                (Some(detector), _) => {
+                    let at_detector = full.resized(detector.width, detector.height);
+                    let detection = detect_wrinkles(detector, &at_detector, None)?;
+                    (resize_scalar(&detection.blend, detector.width, detector.height, options.size), "detector")
+                }
+                (None, Some(mask_path)) => {
+                    let mask = load_mask(&folder.path_of(mask_path), full.width, full.height)?;
+                    let scale = options.size as f32 / full.width.max(1) as f32;
+                    let blend = blending_mask(&mask, full.width, full.height, options.label_falloff / scale.min(1.0));
+                    (resize_scalar(&blend, full.width, full.height, options.size), "labels")
+                }
+                (None, None) => (vec![], "none"),
+            };
+            Ok(Donor {
+                id: record.id.clone(),
+                age: record.age,
+                shape_coefficients: row(shape_coefficients, i),
+                texture_coefficients: texture_coefficients.map(|m| row(m, i)).unwrap_or_default(),
+                texture: full.resized(options.size, options.size),
+                wrinkles,
+                wrinkle_source: wrinkle_source.into(),
+            })
+        })
+        .collect()
+}
+
+/// A per-texel scalar map resampled to `size²` (bilinear, as [`LinearImage::resized`]).
+fn resize_scalar(values: &[f32], width: u32, height: u32, size: u32) -> Vec<f32> {
+    let image = LinearImage { width, height, pixels: values.iter().map(|&v| [v; 3]).collect() };
+    image.resized(size, size).pixels.iter().map(|p| p[0].clamp(0.0, 1.0)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn donors_spread_from_youngest_to_oldest() {
+        let ages = [40.0, 20.0, 75.0, 33.0, 61.0, 50.0, 22.0];
+        let chosen = spread_over_age(&ages, 3);
+        assert_eq!(chosen.len(), 3);
+        assert_eq!(chosen[0], 1, "youngest first");
+        assert_eq!(chosen[2], 2, "oldest last");
+        assert!((ages[chosen[1]] - 47.5).abs() <= 3.0, "middle donor near the middle age: {}", ages[chosen[1]]);
+        let all = spread_over_age(&ages, 20);
+        let mut sorted = all.clone();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted.len(), ages.len(), "asking for more donors than scans takes each scan once");
+    }
+}
