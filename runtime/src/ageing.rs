@@ -7,6 +7,12 @@
 //! `warped · shading_new / shading_old + Δalbedo · shading_new`: the photo keeps its own
 //! albedo and detail, only what the model predicts to change is changed.
 //!
+//! With a details section (thesis ch. 5–8, the combined model) the photo's skin also
+//! changes in detail: its UV texture is extracted once, and per target age wrinkles grow
+//! from a donor along the model's propagation maps (ageing) or the donor's fine detail is
+//! transferred (rejuvenation), pigment spots are added or removed; the UV-space change
+//! is rendered into the photo through the fitted camera, unsmoothed.
+//!
 //! With a PRT section (thesis §8.1, ch. 4) the shading is self-shadowed: the light is
 //! estimated shadow-aware from the MoMo-PRT transfer at the fitted coefficients, and the
 //! shading ratio compares MoMo-PRT shading at the old and the aged coefficients, so a
@@ -18,6 +24,7 @@ use faceage_formats::image::LinearImage;
 use faceage_formats::model::{Model, TextureModel};
 use rayon::prelude::*;
 
+use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
 use crate::model_space::{age_step, instance, positions, predicted_age};
 use crate::prt::{estimate_light_prt, shade as shade_prt, transfer as prt_transfer, Transfer};
@@ -47,6 +54,38 @@ pub struct AgeOptions {
     pub field_smoothing_px: f32,
     /// σ (pixels) of the smoothing of the shading and colour change.
     pub change_smoothing_px: f32,
+    /// Use the model's self-shadowing (MoMo-PRT) for the shading when it has one.
+    pub self_shadowing: bool,
+    /// Skin detail: wrinkle growth / detail transfer from a donor (needs model donors).
+    pub details: DetailMode,
+    /// Add pigment spots when ageing, remove them when rejuvenating (needs a spot model).
+    pub spots: bool,
+    /// Detail texture size, seed, donor choice, wrinkle growth.
+    pub detail: DetailOptions,
+}
+
+/// The parts of the combined model one rendering uses (the `--stages` figure renders
+/// the same fit with several of these).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Components {
+    pub shading: bool,
+    pub self_shadowing: bool,
+    pub colour: bool,
+    pub details: DetailMode,
+    pub spots: bool,
+}
+
+impl AgeOptions {
+    /// The components these options switch on.
+    pub fn components(&self) -> Components {
+        Components {
+            shading: self.shading,
+            self_shadowing: self.self_shadowing,
+            colour: self.colour,
+            details: self.details,
+            spots: self.spots,
+        }
+    }
 }
 
 impl Default for AgeOptions {
@@ -59,6 +98,10 @@ impl Default for AgeOptions {
             feather_px: 6,
             field_smoothing_px: 3.0,
             change_smoothing_px: 2.0,
+            self_shadowing: true,
+            details: DetailMode::Auto,
+            spots: true,
+            detail: DetailOptions::default(),
         }
     }
 }
@@ -80,6 +123,9 @@ pub struct AgeStats {
     pub render_seconds: f64,
     pub warp_seconds: f64,
     pub shading_seconds: f64,
+    /// Seconds of the UV-space detail synthesis (wrinkles, transfer, spots).
+    pub detail_seconds: f64,
+    pub detail: DetailReport,
 }
 
 /// A photo with the model fitted to it, ready to be aged to any number of target ages.
@@ -92,9 +138,14 @@ pub struct Ager<'m> {
     screen: Vec<[f32; 3]>,
     normals: Vec<[f32; 3]>,
     raster: Raster,
+    /// The light, estimated shadow-aware when the model has PRT.
     light: ShLight,
+    /// The light estimated with local shading (the same as `light` without PRT).
+    local_light: ShLight,
     /// MoMo-PRT transfer at the fitted coefficients, when the model has PRT.
     transfer: Option<Vec<Transfer>>,
+    /// The photo's skin in UV space, when the model has detail (donors or spots).
+    receiver: Option<Receiver>,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -122,11 +173,31 @@ impl<'m> Ager<'m> {
         let screen = fit.camera.project_all(&shape);
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
-        let transfer = prt_transfer_at(model, &coefficients)?;
-        let light = if options.shading {
-            fit_light(model, &photo, &raster, &normals, transfer.as_deref())?
+        let transfer = if options.self_shadowing { prt_transfer_at(model, &coefficients)? } else { None };
+        let wants_detail = options.details != DetailMode::Off || options.spots;
+        let local_light = if options.shading || wants_detail {
+            fit_light(model, &photo, &raster, &normals, None)?
         } else {
             ShLight::ambient([1.0; 3])
+        };
+        let light = match &transfer {
+            Some(t) if options.shading || wants_detail => fit_light(model, &photo, &raster, &normals, Some(t))?,
+            _ => local_light.clone(),
+        };
+        let has_detail = model.details.as_ref().is_some_and(|d| !d.donors.is_empty() || d.spots.is_some());
+        let receiver = if wants_detail && has_detail {
+            let camera = &fit.camera;
+            Some(Receiver::new(
+                model,
+                &photo,
+                camera,
+                &coefficients,
+                &local_light,
+                current_age,
+                options.detail.clone(),
+            )?)
+        } else {
+            None
         };
         let fit_seconds = clock.elapsed().as_secs_f64();
         Ok(Self {
@@ -139,7 +210,9 @@ impl<'m> Ager<'m> {
             normals,
             raster,
             light,
+            local_light,
             transfer,
+            receiver,
             options,
             fit_seconds,
         })
@@ -166,8 +239,19 @@ impl<'m> Ager<'m> {
         self.transfer.is_some()
     }
 
-    /// Renders the photo at `target_age`.
+    /// The detail receiver (the photo's UV texture), when the model has detail.
+    pub fn receiver(&self) -> Option<&Receiver> {
+        self.receiver.as_ref()
+    }
+
+    /// Renders the photo at `target_age` with the components of the options.
     pub fn age_to(&self, target_age: f32) -> Result<AgedPhoto, AgeError> {
+        self.age_to_with(target_age, &self.options.components())
+    }
+
+    /// Renders the photo at `target_age` with the given components (each limited to what
+    /// the options prepared: self-shadowing and detail need them switched on at [`Ager::new`]).
+    pub fn age_to_with(&self, target_age: f32, parts: &Components) -> Result<AgedPhoto, AgeError> {
         check_age(target_age)?;
         let years = target_age - self.current_age;
         let age = self.model.age.as_ref().ok_or(AgeError::ModelLacks { what: "age direction" })?;
@@ -191,24 +275,40 @@ impl<'m> Ager<'m> {
         let warp_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
+        let (detail_change, detail) = match &self.receiver {
+            Some(receiver) if parts.details != DetailMode::Off || parts.spots => {
+                let details = parts.details;
+                receiver.texture_change(self.model, target_age, details, parts.spots)?
+            }
+            _ => (None, DetailReport::default()),
+        };
+        let detail_seconds = clock.elapsed().as_secs_f64();
+
+        let clock = Instant::now();
+        let (light, transfer) = match &self.transfer {
+            Some(t) if parts.self_shadowing => (&self.light, Some(t)),
+            _ => (&self.local_light, None),
+        };
         let colour_change = match (&self.model.texture, &age.texture) {
-            (Some(texture), Some(direction)) if self.options.colour => {
+            (Some(texture), Some(direction)) if parts.colour => {
                 let step = age_step(direction, years);
                 Some(albedo_change(texture, &step))
             }
             _ => None,
         };
-        if self.options.shading || colour_change.is_some() {
+        if parts.shading || colour_change.is_some() || detail_change.is_some() {
             let aged_raster = rasterize(&aged_screen, triangles, w, h, true);
             let weight = self.change_weight(&aged_raster);
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
-            let prt_shading = match &self.transfer {
+            let prt_shading = match transfer {
                 Some(old) => {
                     let aged = prt_transfer_at(self.model, &aged_coefficients)?.unwrap_or_default();
-                    Some((shade_prt(old, &self.light), shade_prt(&aged, &self.light)))
+                    Some((shade_prt(old, light), shade_prt(&aged, light)))
                 }
                 None => None,
             };
+            // The detail change is sharp: added after the smoothing, per pixel.
+            let mut detail_offset = vec![[0.0f32; 3]; if detail_change.is_some() { image.pixels.len() } else { 0 }];
             let n = image.pixels.len();
             // Per pixel: photo ← photo · ratio + offset (shading ratio, albedo change ·
             // new shading), computed on the face and then low-passed: the model predicts
@@ -232,10 +332,16 @@ impl<'m> Ager<'m> {
                         let n_old = unit_or_facing(
                             aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
                         );
-                        (self.light.shade(n_new), self.light.shade(n_old))
+                        (light.shade(n_new), light.shade(n_old))
                     }
                 };
-                if self.options.shading {
+                if let Some(change) = &detail_change {
+                    if let Some(uv) = uv_at(self.model, &aged_raster, i) {
+                        let d = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
+                        detail_offset[i] = std::array::from_fn(|k| d[k] * s_new[k].max(0.0));
+                    }
+                }
+                if parts.shading {
                     for k in 0..3 {
                         ratio[k][i] = shading_ratio(s_new[k], s_old[k]);
                     }
@@ -256,8 +362,10 @@ impl<'m> Ager<'m> {
             image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
+                    let detail = detail_offset.get(i).copied().unwrap_or([0.0; 3]);
                     for k in 0..3 {
-                        pixel[k] = (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) + wt * offset[k][i]).max(0.0);
+                        pixel[k] =
+                            (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) + wt * (offset[k][i] + detail[k])).max(0.0);
                     }
                 }
             });
@@ -266,7 +374,15 @@ impl<'m> Ager<'m> {
         Ok(AgedPhoto {
             target_age,
             image,
-            stats: AgeStats { max_displacement_px, laplace, render_seconds, warp_seconds, shading_seconds },
+            stats: AgeStats {
+                max_displacement_px,
+                laplace,
+                render_seconds,
+                warp_seconds,
+                shading_seconds,
+                detail_seconds,
+                detail,
+            },
         })
     }
 }

@@ -47,7 +47,7 @@ pub mod render;
 pub mod shading;
 pub mod warp;
 
-pub use ageing::{AgeOptions, AgeStats, AgedPhoto, Ager, AGE_RANGE};
+pub use ageing::{AgeOptions, AgeStats, AgedPhoto, Ager, Components, AGE_RANGE};
 pub use error::AgeError;
 pub use example_model::{example_landmarks, example_model};
 pub use faceage_formats::container::load_model;

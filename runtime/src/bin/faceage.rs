@@ -5,7 +5,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
+use faceage::details::receiver::{DetailMode, DetailOptions};
 use faceage::output::write_gif;
+use faceage::Components;
 use faceage::{contact_sheet, load_model, read_photo, write_png, AgeError, AgeOptions, Ager};
 use faceage_formats::container::{inspect, write_atomically};
 use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts, write_pts};
@@ -65,6 +67,50 @@ struct AgeArgs {
     /// Do not change the skin colour.
     #[arg(long)]
     no_colour: bool,
+    /// Shade with local normals even when the model has self-shadowing (MoMo-PRT).
+    #[arg(long)]
+    no_self_shadowing: bool,
+    /// Skin detail from a donor: auto = wrinkle growth when ageing, full detail transfer
+    /// when rejuvenating (the combined model); off; transfer; wrinkles.
+    #[arg(long, value_enum, default_value_t = Detail::Auto)]
+    details: Detail,
+    /// Do not add pigment spots when ageing nor remove them when rejuvenating.
+    #[arg(long)]
+    no_spots: bool,
+    /// The donor (its id in the model; `faceage inspect` lists them) instead of the nearest
+    /// face of suitable age.
+    #[arg(long)]
+    donor: Option<String>,
+    /// Seed of the spot synthesis (same seed, same bytes).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Side of the UV texture the detail is synthesised in.
+    #[arg(long, default_value_t = 512)]
+    detail_size: u32,
+    /// Also write the stages of the combined model at the oldest (or, rejuvenating only,
+    /// youngest) target age into this folder: shape, colour, local shading, PRT shading,
+    /// full detail, wrinkles, wrinkles + spots (thesis Fig 8.2).
+    #[arg(long)]
+    stages: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum Detail {
+    Auto,
+    Off,
+    Transfer,
+    Wrinkles,
+}
+
+impl From<Detail> for DetailMode {
+    fn from(d: Detail) -> Self {
+        match d {
+            Detail::Auto => DetailMode::Auto,
+            Detail::Off => DetailMode::Off,
+            Detail::Transfer => DetailMode::Transfer,
+            Detail::Wrinkles => DetailMode::Wrinkles,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -136,7 +182,20 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     let model = load_model(&args.model)?;
     let photo = read_photo(&args.image)?;
     let landmarks = photo_landmarks(args, &photo)?;
-    let options = AgeOptions { shading: !args.no_shading, colour: !args.no_colour, ..AgeOptions::default() };
+    let options = AgeOptions {
+        shading: !args.no_shading,
+        colour: !args.no_colour,
+        self_shadowing: !args.no_self_shadowing,
+        details: args.details.into(),
+        spots: !args.no_spots,
+        detail: DetailOptions {
+            texture_size: args.detail_size,
+            seed: args.seed,
+            donor: args.donor.clone(),
+            ..DetailOptions::default()
+        },
+        ..AgeOptions::default()
+    };
     let original = photo.clone();
     let ager = Ager::new(&model, photo, &landmarks, args.age, options)?;
     eprintln!(
@@ -152,8 +211,15 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     }
     let mut series = Vec::new();
     let mut report = Vec::new();
+    let bar = indicatif::ProgressBar::new(args.to.len() as u64).with_message("ageing");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} target ages, {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     for &target in &args.to {
+        bar.set_message(format!("ageing to {target}"));
         let aged = ager.age_to(target)?;
+        bar.inc(1);
         let path = args.out.join(format!("age_{:03}.png", target.round() as i32));
         write_png(&path, &aged.image)?;
         eprintln!(
@@ -175,8 +241,21 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
             "render_seconds": aged.stats.render_seconds,
             "warp_seconds": aged.stats.warp_seconds,
             "shading_seconds": aged.stats.shading_seconds,
+            "detail_seconds": aged.stats.detail_seconds,
+            "detail": {
+                "method": aged.stats.detail.method,
+                "donor": aged.stats.detail.donor,
+                "donor_age": aged.stats.detail.donor_age,
+                "mean_weight": aged.stats.detail.mean_weight,
+                "spots_added": aged.stats.detail.spots_added,
+                "spots_removed_texels": aged.stats.detail.spots_removed_texels,
+            },
         }));
         series.push(aged);
+    }
+    bar.finish_and_clear();
+    if let Some(dir) = &args.stages {
+        write_stages(&ager, &original, args, dir)?;
     }
     let mut cells = vec![(args.age, &original)];
     cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
@@ -195,6 +274,50 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     });
     write_json(&args.out.join("series.json"), &summary)?;
     eprintln!("faceage: done in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
+/// part to the previous one.
+fn write_stages(ager: &Ager, original: &faceage::LinearImage, args: &AgeArgs, dir: &Path) -> Result<(), AgeError> {
+    let older = args
+        .to
+        .iter()
+        .copied()
+        .filter(|&t| t > args.age)
+        .fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
+    let target = older.or_else(|| args.to.iter().copied().reduce(f32::min)).unwrap_or(args.age);
+    std::fs::create_dir_all(dir).map_err(|e| AgeError::Output { path: dir.to_path_buf(), message: e.to_string() })?;
+    let off =
+        Components { shading: false, self_shadowing: false, colour: false, details: DetailMode::Off, spots: false };
+    let colour = Components { colour: true, ..off };
+    let local = Components { shading: true, ..colour };
+    let prt = Components { self_shadowing: true, ..local };
+    let stages = [
+        ("1_shape", off),
+        ("2_colour", colour),
+        ("3_local_shading", local),
+        ("4_prt_shading", prt),
+        ("5_full_detail", Components { details: DetailMode::Transfer, ..prt }),
+        ("6_wrinkles", Components { details: DetailMode::Wrinkles, ..prt }),
+        ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, ..prt }),
+    ];
+    write_png(&dir.join("0_input.png"), original)?;
+    let mut images = vec![original.clone()];
+    for (name, parts) in stages {
+        let clock = Instant::now();
+        let aged = ager.age_to_with(target, &parts)?;
+        let path = dir.join(format!("{name}.png"));
+        write_png(&path, &aged.image)?;
+        eprintln!(
+            "faceage: stage {name} at {target}: {:.2} s, wrote {}",
+            clock.elapsed().as_secs_f64(),
+            path.display()
+        );
+        images.push(aged.image);
+    }
+    let cells: Vec<(f32, &faceage::LinearImage)> = images.iter().enumerate().map(|(k, im)| (k as f32, im)).collect();
+    write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384))?;
     Ok(())
 }
 

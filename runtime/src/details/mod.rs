@@ -5,6 +5,7 @@
 
 pub mod fill;
 pub mod pyramid;
+pub mod receiver;
 pub mod spots;
 pub mod transfer;
 pub mod wrinkle_growth;

@@ -1,0 +1,306 @@
+//! The photo's face as a detail receiver (thesis ch. 8): its UV texture, extracted once
+//! from the fitted photo, and for every target age the texture change the combined model
+//! asks for — wrinkle growth or full detail transfer from a donor, new pigment spots, or
+//! spot removal — as a UV-space difference that `crate::ageing` renders into the photo.
+
+use faceage_formats::details::Donor;
+use faceage_formats::image::LinearImage;
+use faceage_formats::model::Model;
+use rayon::prelude::*;
+
+use super::fill::push_pull_fill;
+use super::spots::{add_spots, draw_count, remove_spots, spots_to_add, SpotRng, SpotSynthesis};
+use super::transfer::{blend_details, choose_donor, feature_mask, transfer_amount, DETAIL_LEVELS};
+use super::wrinkle_growth::{blend_mask, GrowthOptions};
+use crate::extract::extract_texture;
+use crate::model_space::{instance, positions, project};
+use crate::render::{rasterize_uv, Camera, ShLight};
+use crate::AgeError;
+
+/// Which skin detail the texture change carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DetailMode {
+    /// No texture detail.
+    Off,
+    /// The combined model: wrinkle growth when ageing (full transfer when the model has
+    /// no wrinkle maps), full detail transfer from a young donor when rejuvenating.
+    Auto,
+    /// Full detail transfer (eq 5.1) in both directions.
+    Transfer,
+    /// Wrinkle growth (eq 6.7) when ageing, nothing when rejuvenating.
+    Wrinkles,
+}
+
+/// How the receiver is extracted and the detail synthesised.
+#[derive(Clone, Debug)]
+pub struct DetailOptions {
+    /// Side of the UV texture the detail is synthesised in (the donors are resampled to it).
+    pub texture_size: u32,
+    /// Seed of the spot synthesis: the same seed gives the same spots at every target age
+    /// (a later age keeps the earlier age's spots and adds more).
+    pub seed: u64,
+    /// Donor id to use instead of the automatic choice.
+    pub donor: Option<String>,
+    pub growth: GrowthOptions,
+    /// Softness (texels) of the edge of the eyes/brows/lips exclusion mask.
+    pub mask_softness: f32,
+    /// Remove the photo's own spots when rejuvenating (thesis §7.4.4).
+    pub remove_spots: bool,
+}
+
+impl Default for DetailOptions {
+    fn default() -> Self {
+        Self {
+            texture_size: 512,
+            seed: 1,
+            donor: None,
+            growth: GrowthOptions::default(),
+            mask_softness: 2.0,
+            remove_spots: true,
+        }
+    }
+}
+
+/// What the texture change of one target age did.
+#[derive(Clone, Debug, Default)]
+pub struct DetailReport {
+    pub donor: Option<String>,
+    pub donor_age: Option<f32>,
+    /// "wrinkles", "transfer" or "none".
+    pub method: &'static str,
+    /// Mean blending weight over the receiving skin.
+    pub mean_weight: f32,
+    pub spots_added: usize,
+    pub spots_removed_texels: usize,
+}
+
+/// The photo's face in UV space, ready to receive detail.
+pub struct Receiver {
+    age: f32,
+    /// Extracted albedo (in the fitted light's units), holes filled by push-pull.
+    texture: LinearImage,
+    /// How well the photo sees each texel (0–1).
+    seen: Vec<f32>,
+    /// m(x) of eq 5.1 times `seen`: where detail may be changed.
+    receiving: Vec<f32>,
+    /// Mean-shape position of each texel (NaN off the layout), for the spot model.
+    reference_positions: Vec<[f32; 3]>,
+    shape_coefficients: Vec<f32>,
+    texture_coefficients: Option<Vec<f32>>,
+    options: DetailOptions,
+}
+
+impl Receiver {
+    /// Extracts the receiver texture of the face fitted by `camera` and `shape_coefficients`
+    /// (σ units) from `photo`, delit by `light`; `age` is the person's age in the photo.
+    pub fn new(
+        model: &Model,
+        photo: &LinearImage,
+        camera: &Camera,
+        shape_coefficients: &[f32],
+        light: &ShLight,
+        age: f32,
+        options: DetailOptions,
+    ) -> Result<Self, AgeError> {
+        let size = options.texture_size;
+        if size < 16 {
+            return Err(AgeError::Invalid(format!("detail texture size {size} is below 16 texels")));
+        }
+        let extracted = extract_texture(model, photo, camera, shape_coefficients, size, Some(light));
+        let texture = push_pull_fill(&extracted.image, &extracted.weight)?;
+        let mask = feature_mask(model, size, size, options.mask_softness);
+        let receiving: Vec<f32> = mask.iter().zip(&extracted.weight).map(|(m, s)| m * s).collect();
+        let mean_shape = positions(&instance(&model.shape, &[]));
+        let reference_positions = texel_positions(model, &mean_shape, size);
+        let texture_coefficients = model.texture.as_ref().map(|t| {
+            let at_model_size = texture.resized(t.width, t.height);
+            let flat: Vec<f32> = at_model_size.pixels.iter().flatten().copied().collect();
+            project(&t.linear, &flat)
+        });
+        Ok(Self {
+            age,
+            texture,
+            seen: extracted.weight,
+            receiving,
+            reference_positions,
+            shape_coefficients: shape_coefficients.to_vec(),
+            texture_coefficients,
+            options,
+        })
+    }
+
+    /// Side of the UV texture.
+    pub fn size(&self) -> u32 {
+        self.texture.width
+    }
+
+    /// The donor the combined model would use at `target_age`.
+    pub fn donor<'m>(&self, model: &'m Model, target_age: f32) -> Result<Option<&'m Donor>, AgeError> {
+        let donors = model.details.as_ref().map(|d| d.donors.as_slice()).unwrap_or_default();
+        if let Some(id) = &self.options.donor {
+            return donors.iter().find(|d| &d.id == id).map(Some).ok_or_else(|| {
+                let known: Vec<&str> = donors.iter().map(|d| d.id.as_str()).collect();
+                AgeError::Invalid(format!("the model has no donor {id:?}; its donors are {known:?}"))
+            });
+        }
+        Ok(choose_donor(donors, &self.shape_coefficients, self.texture_coefficients.as_deref(), target_age, self.age))
+    }
+
+    /// The UV texture change (albedo units of the receiver) at `target_age`, `None` when
+    /// nothing changes.
+    pub fn texture_change(
+        &self,
+        model: &Model,
+        target_age: f32,
+        detail: DetailMode,
+        spots: bool,
+    ) -> Result<(Option<LinearImage>, DetailReport), AgeError> {
+        let ageing = target_age > self.age;
+        let mut report = DetailReport { method: "none", ..Default::default() };
+        let mut texture = self.texture.clone();
+        let wrinkle_maps = model.details.as_ref().and_then(|d| d.wrinkles.as_ref()).map(|w| &w.propagation);
+        let method = match detail {
+            DetailMode::Off => None,
+            DetailMode::Transfer => Some("transfer"),
+            DetailMode::Wrinkles => ageing.then_some("wrinkles"),
+            DetailMode::Auto if ageing && wrinkle_maps.is_some() => Some("wrinkles"),
+            DetailMode::Auto => Some("transfer"),
+        };
+        if let Some(method) = method.filter(|_| target_age != self.age) {
+            if let Some(donor) = self.donor(model, target_age)? {
+                let size = self.size();
+                let donor_texture = self.matched_donor_texture(&donor.texture);
+                let weight: Vec<f32> = match (method, wrinkle_maps) {
+                    ("wrinkles", Some(maps)) if !donor.wrinkles.is_empty() => {
+                        let (dw, dh) = (donor.texture.width, donor.texture.height);
+                        let detection = resample_scalar(&donor.wrinkles, dw, dh, size);
+                        let b = blend_mask(maps, &detection, size, size, target_age, donor.age, &self.options.growth)?;
+                        b.iter().zip(&self.receiving).map(|(b, r)| b * r).collect()
+                    }
+                    ("wrinkles", _) => {
+                        return Err(AgeError::ModelLacks { what: "wrinkle maps or a donor wrinkle detection" })
+                    }
+                    _ => {
+                        let q = transfer_amount(self.age, donor.age, target_age);
+                        self.receiving.iter().map(|r| q * r).collect()
+                    }
+                };
+                texture = blend_details(&texture, &donor_texture, &weight, DETAIL_LEVELS)?;
+                report.method = method;
+                report.donor = Some(donor.id.clone());
+                report.donor_age = Some(donor.age);
+                report.mean_weight = mean_where(&weight, &self.receiving);
+            }
+        }
+        if let Some(spot_model) = model.details.as_ref().and_then(|d| d.spots.as_ref()).filter(|_| spots) {
+            if ageing {
+                // Common random numbers: the count is monotone in the age change and the
+                // spots of a younger target are the first ones of an older target's.
+                let mut rng = SpotRng::new(self.options.seed);
+                let count = draw_count(spots_to_add(spot_model, self.age, target_age), &mut rng);
+                let skin: Vec<f32> = self.receiving.clone();
+                let synthesis = SpotSynthesis { seed: self.options.seed ^ 0x5107, ..SpotSynthesis::default() };
+                let placed = add_spots(&mut texture, &skin, spot_model, &self.reference_positions, count, &synthesis)?;
+                report.spots_added = placed.len();
+            } else if self.options.remove_spots {
+                // The detector's thresholds hold at the texture size it was trained at.
+                let side = (spot_model.detector.support.len() as f64).sqrt().round() as u32;
+                let size = self.size();
+                let at_detector = texture.resized(side, side);
+                let receiving = resample_scalar(&self.receiving, size, size, side);
+                let (removed, mask) = remove_spots(&at_detector, &receiving, &spot_model.detector)?;
+                let change: Vec<f32> = mask.iter().map(|&m| m as f32).collect();
+                let change = resample_scalar(&change, side, side, size);
+                let removed = removed.resized(size, size);
+                // Rejuvenation removes the spots in proportion to how far it goes back.
+                let amount = ((self.age - target_age) / 20.0).clamp(0.0, 1.0);
+                for ((t, r), &m) in texture.pixels.iter_mut().zip(&removed.pixels).zip(&change) {
+                    for k in 0..3 {
+                        t[k] += amount * m * (r[k] - t[k]);
+                    }
+                }
+                report.spots_removed_texels = mask.iter().filter(|&&m| m != 0).count();
+            }
+        }
+        if report.method == "none" && report.spots_added == 0 && report.spots_removed_texels == 0 {
+            return Ok((None, report));
+        }
+        let pixels = texture
+            .pixels
+            .par_iter()
+            .zip(&self.texture.pixels)
+            .zip(&self.seen)
+            .map(|((new, old), &s)| [s * (new[0] - old[0]), s * (new[1] - old[1]), s * (new[2] - old[2])])
+            .collect();
+        Ok((Some(LinearImage { width: texture.width, height: texture.height, pixels }), report))
+    }
+
+    /// The donor's texture at the receiver's size, scaled per channel to the receiver's
+    /// mean skin colour: the donor gives detail, not its own skin tone or light units.
+    fn matched_donor_texture(&self, donor: &LinearImage) -> LinearImage {
+        let size = self.size();
+        let mut donor = donor.resized(size, size);
+        let (mut sum_r, mut sum_d, mut total) = ([0.0f64; 3], [0.0f64; 3], 0.0f64);
+        for ((r, d), &w) in self.texture.pixels.iter().zip(&donor.pixels).zip(&self.receiving) {
+            for k in 0..3 {
+                sum_r[k] += (w * r[k]) as f64;
+                sum_d[k] += (w * d[k]) as f64;
+            }
+            total += w as f64;
+        }
+        if total > 0.0 {
+            let gain: Vec<f32> =
+                (0..3).map(|k| if sum_d[k] > 0.0 { (sum_r[k] / sum_d[k]) as f32 } else { 1.0 }).collect();
+            for p in &mut donor.pixels {
+                for k in 0..3 {
+                    p[k] *= gain[k];
+                }
+            }
+        }
+        donor
+    }
+}
+
+/// Mean of `values` weighted by `weights` (0 when the weights vanish).
+fn mean_where(values: &[f32], weights: &[f32]) -> f32 {
+    let (sum, total) =
+        values.iter().zip(weights).fold((0.0f64, 0.0f64), |(s, t), (v, w)| (s + (v * w) as f64, t + *w as f64));
+    if total > 0.0 {
+        (sum / total) as f32
+    } else {
+        0.0
+    }
+}
+
+/// The position on `shape` of every texel of a `size²` UV layout (NaN off the layout).
+fn texel_positions(model: &Model, shape: &[[f32; 3]], size: u32) -> Vec<[f32; 3]> {
+    let mesh = &model.mesh;
+    let raster = rasterize_uv(&mesh.uvs, &mesh.uv_triangles, size, size);
+    (0..size as usize * size as usize)
+        .map(|i| {
+            let t = raster.triangle[i];
+            match mesh.triangles.get(t as usize) {
+                Some(corners) if corners.iter().all(|&c| (c as usize) < shape.len()) => {
+                    let b = raster.bary[i];
+                    let mut p = [0.0f32; 3];
+                    for (c, w) in corners.iter().zip(b) {
+                        for k in 0..3 {
+                            p[k] += w * shape[*c as usize][k];
+                        }
+                    }
+                    p
+                }
+                _ => [f32::NAN; 3],
+            }
+        })
+        .collect()
+}
+
+/// A per-texel scalar map resampled to `size²`.
+fn resample_scalar(values: &[f32], width: u32, height: u32, size: u32) -> Vec<f32> {
+    if (width, height) == (size, size) {
+        return values.to_vec();
+    }
+    let image = LinearImage { width, height, pixels: values.iter().map(|&v| [v; 3]).collect() };
+    image.resized(size, size).pixels.iter().map(|p| p[0]).collect()
+}
