@@ -414,7 +414,8 @@ mod tests {
     fn older_masks_contain_younger_ones() {
         // Sparse detection lines so that the growth operator matters.
         let s = SIZE as usize;
-        let detection: Vec<f32> = (0..s * s).map(|t| if (t / s) % 6 == 0 || t % s == 17 { 1.0 } else { 0.0 }).collect();
+        let detection: Vec<f32> =
+            (0..s * s).map(|t| if (t / s).is_multiple_of(6) || t % s == 17 { 1.0 } else { 0.0 }).collect();
         assert_contained(&two_regions(), &detection);
     }
 
@@ -559,8 +560,9 @@ mod tests {
     #[ignore]
     fn grow_timing() {
         let n = 1024u32;
-        let mask: Vec<f32> =
-            (0..n * n).map(|i| if (i / n) % 37 == 0 || (i % n) % 53 == 0 { 0.8 } else { 0.0 }).collect();
+        let mask: Vec<f32> = (0..n * n)
+            .map(|i| if (i / n).is_multiple_of(37) || (i % n).is_multiple_of(53) { 0.8 } else { 0.0 })
+            .collect();
         for radius in [4.0f32, 16.0] {
             let start = std::time::Instant::now();
             let g = grow(&mask, n, n, radius, 6.0);
