@@ -3,123 +3,43 @@
 //! Hessian eigenvalue) responds to a dark blob there, searched only near where training scans have spots. Both
 //! thresholds are chosen on training scans' masks (best pixel F1).
 
-use super::detect::median;
 use crate::phantom::texels::TexelMap;
+use faceage::details::spots::{detect_spots, spot_features, spot_relative_darkness};
 use faceage_formats::details::SpotDetector;
 use faceage_formats::image::LinearImage;
 use rayon::prelude::*;
 
-/// Channel weights of the brightness: spots darken blue most.
-const WEIGHTS: [f32; 3] = [0.25, 0.35, 0.4];
-/// Half side of the local-median window (texels).
-pub const MEDIAN_HALF: usize = 4;
+/// Half side of the local-median window (texels); the runtime computes the features.
+pub const MEDIAN_HALF: usize = faceage::details::spots::DETECTOR_MEDIAN_HALF;
 /// Candidates of the relative-darkness threshold.
 const RELATIVE: [f32; 4] = [0.0, 0.4, 0.5, 0.6];
 /// Threshold candidates per feature in the search.
 const STEPS: usize = 24;
 
-/// Per texel: log brightness below the local median, and the scale-normalised blob
-/// response of the Gaussian-smoothed log brightness (smaller Hessian eigenvalue,
-/// positive on dark blobs, about zero on dark lines).
-pub fn features(map: &TexelMap, tex: &LinearImage, sigma_texels: f32) -> (Vec<f32>, Vec<f32>) {
-    let (w, h) = (tex.width as usize, tex.height as usize);
-    let log: Vec<f32> =
-        tex.pixels.iter().map(|p| (WEIGHTS[0] * p[0] + WEIGHTS[1] * p[1] + WEIGHTS[2] * p[2]).max(1e-4).ln()).collect();
-    let mut dark = vec![0.0f32; w * h];
-    let mut window = Vec::with_capacity((2 * MEDIAN_HALF + 1).pow(2));
+/// The map's covered texels as the runtime's coverage mask (1 = covered).
+fn coverage(map: &TexelMap) -> Vec<f32> {
+    let mut out = vec![0.0f32; map.width as usize * map.height as usize];
     for &i in &map.covered {
-        let i = i as usize;
-        let (x, y) = (i % w, i / w);
-        window.clear();
-        for yy in y.saturating_sub(MEDIAN_HALF)..=(y + MEDIAN_HALF).min(h - 1) {
-            for xx in x.saturating_sub(MEDIAN_HALF)..=(x + MEDIAN_HALF).min(w - 1) {
-                let j = yy * w + xx;
-                if map.is_covered(j) {
-                    window.push(log[j]);
-                }
-            }
-        }
-        dark[i] = median(&mut window) - log[i];
-    }
-    let smooth = gaussian(&log, w, h, sigma_texels);
-    let s2 = sigma_texels * sigma_texels;
-    let mut blob = vec![0.0f32; w * h];
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w - 1 {
-            let i = y * w + x;
-            // The smaller Hessian eigenvalue: the LoG's blob response without the
-            // half-strength answer to lines (wrinkles), whose along-line curvature is 0.
-            let hxx = smooth[i - 1] + smooth[i + 1] - 2.0 * smooth[i];
-            let hyy = smooth[i - w] + smooth[i + w] - 2.0 * smooth[i];
-            let hxy = 0.25 * (smooth[i + w + 1] + smooth[i - w - 1] - smooth[i + w - 1] - smooth[i - w + 1]);
-            let lambda_min = 0.5 * (hxx + hyy) - (0.25 * (hxx - hyy).powi(2) + hxy * hxy).sqrt();
-            blob[i] = s2 * lambda_min;
-        }
-    }
-    (dark, blob)
-}
-
-/// Half side of the window whose darkest texel a spot texel is compared with.
-const PEAK_HALF: usize = 2;
-
-/// Darkness over the largest darkness within `PEAK_HALF`: the mask is the half-strength
-/// disc of each spot, whatever the spot's strength, so its rim fails a relative test.
-pub fn relative(dark: &[f32], w: usize, h: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let mut peak = 0.0f32;
-            for yy in y.saturating_sub(PEAK_HALF)..=(y + PEAK_HALF).min(h - 1) {
-                for xx in x.saturating_sub(PEAK_HALF)..=(x + PEAK_HALF).min(w - 1) {
-                    peak = peak.max(dark[yy * w + xx]);
-                }
-            }
-            out[y * w + x] = if peak > 0.0 { dark[y * w + x] / peak } else { 0.0 };
-        }
+        out[i as usize] = 1.0;
     }
     out
 }
 
-/// Separable Gaussian blur (clamped borders).
-fn gaussian(image: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    let r = (3.0 * sigma).ceil().max(1.0) as i64;
-    let kernel: Vec<f32> = (-r..=r).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-    let sum: f32 = kernel.iter().sum();
-    let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
-    let pass = |src: &[f32], horizontal: bool| {
-        let mut out = vec![0.0f32; w * h];
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
-                let mut acc = 0.0;
-                for (k, &c) in kernel.iter().enumerate() {
-                    let d = k as i64 - r;
-                    let (xx, yy) = if horizontal {
-                        ((x + d).clamp(0, w as i64 - 1), y)
-                    } else {
-                        (x, (y + d).clamp(0, h as i64 - 1))
-                    };
-                    acc += c * src[yy as usize * w + xx as usize];
-                }
-                out[y as usize * w + x as usize] = acc;
-            }
-        }
-        out
-    };
-    pass(&pass(image, true), false)
+/// Per texel: log brightness below the local median, and the scale-normalised blob
+/// response (see [`faceage::details::spots::spot_features`], the one implementation
+/// the runtime's spot removal uses too).
+pub fn features(map: &TexelMap, tex: &LinearImage, sigma_texels: f32) -> (Vec<f32>, Vec<f32>) {
+    spot_features(tex, &coverage(map), sigma_texels)
+}
+
+/// Darkness over the largest darkness within 2 texels.
+pub fn relative(dark: &[f32], w: usize, h: usize) -> Vec<f32> {
+    spot_relative_darkness(dark, w, h)
 }
 
 /// The detection of one texture (1 = spot, covered texels only).
 pub fn detect(map: &TexelMap, tex: &LinearImage, detector: &SpotDetector) -> Vec<u8> {
-    let (dark, blob) = features(map, tex, detector.sigma_texels);
-    let rel = relative(&dark, tex.width as usize, tex.height as usize);
-    let mut out = vec![0u8; dark.len()];
-    for &i in &map.covered {
-        let i = i as usize;
-        let searched = detector.support.get(i).is_some_and(|&s| s != 0);
-        out[i] =
-            (searched && dark[i] > detector.darkness && blob[i] > detector.blob && rel[i] >= detector.relative) as u8;
-    }
-    out
+    detect_spots(tex, &coverage(map), detector)
 }
 
 /// Texels within `reach` (Chebyshev) of a labelled texel of any of `masks`.
