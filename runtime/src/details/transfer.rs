@@ -385,7 +385,7 @@ mod tests {
             // the split between levels 4 and 5; the two levels next to it still lean the
             // right way and level 4 itself is a mix (measured: 0.6 of the gap to either).
             let (wanted, other) = if l < DETAIL_LEVELS { (to_d, to_r) } else { (to_r, to_d) };
-            if l + 2 <= DETAIL_LEVELS - 1 || l > DETAIL_LEVELS {
+            if l + 2 < DETAIL_LEVELS || l > DETAIL_LEVELS {
                 assert!(wanted < 0.1 * r_vs_d, "level {l}: {wanted} off, donor–receiver {r_vs_d}");
             } else if l + 1 != DETAIL_LEVELS {
                 assert!(wanted < 0.5 * other, "level {l}: {wanted} off, {other} from the other");
