@@ -462,8 +462,12 @@ mod tests {
         };
         // Ageing 30 → 70: suitable ≥ 65, band 68–78: old-near is nearest (85 is too old).
         assert_eq!(pick(70.0, 30.0, Some(&[0.0])), "old-near");
-        // Texture coefficients count: with old-near's texture far away, old-far can't win anyway.
         assert_eq!(pick(70.0, 30.0, None), "old-near");
+        // Texture coefficients count when given (over the shared leading ones).
+        let pair =
+            [donor("shape-near", 70.0, &[0.5, 0.0], &[3.0, 9.0]), donor("texture-near", 72.0, &[1.0, 0.0], &[0.0])];
+        assert_eq!(choose_donor(&pair, &me, None, 70.0, 30.0).unwrap().id, "shape-near");
+        assert_eq!(choose_donor(&pair, &me, Some(&[0.0]), 70.0, 30.0).unwrap().id, "texture-near");
         // Rejuvenating 60 → 30: suitable ≤ 35 and younger than 60: young-near.
         assert_eq!(pick(30.0, 60.0, None), "young-near");
         // Ageing to 95: nobody ≥ 90, so the age nearest the target.
