@@ -154,34 +154,43 @@ pub fn grow(mask: &[f32], width: u32, height: u32, radius_px: f32, falloff_px: f
     gaussian_dilate(&disk, w, h, falloff_px / 3.0, falloff_px.ceil() as usize)
 }
 
-/// Flat dilation by the digital disk {dx² + dy² ≤ r²}: for each row offset dy a running
-/// horizontal maximum of half width ⌊√(r² − dy²)⌋, so O(pixels · (2r + 1)).
+/// Flat dilation by the digital disk {dx² + dy² ≤ r²}, written as the union of the
+/// rectangles |dx| ≤ h(k), |dy| ≤ k with h(k) = ⌊√(r² − k²)⌋: a vertical running maximum
+/// grown one row at a time, and for each k whose rectangle is not inside the next one a
+/// horizontal running maximum of it. O(pixels · r) with contiguous row operations only.
 fn dilate_disk(input: &[f32], w: usize, h: usize, radius: f32) -> Vec<f32> {
     if radius.is_nan() || radius < 1.0 {
         return input.to_vec();
     }
     let r = (radius.floor() as usize).min(w.max(h));
     let r2 = radius * radius;
-    let spans: Vec<usize> = (0..=r).map(|dy| (r2 - (dy * dy) as f32).max(0.0).sqrt().floor() as usize).collect();
+    let spans: Vec<usize> = (0..=r).map(|k| (r2 - (k * k) as f32).max(0.0).sqrt().floor() as usize).collect();
+    let mut vertical = input.to_vec();
     let mut out = vec![0.0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each_init(
-        || (vec![0.0f32; w], Scratch::default()),
-        |(filtered, scratch), (y, row)| {
-            for dy in -(r as isize)..=(r as isize) {
-                let sy = y as isize + dy;
-                if sy < 0 || sy >= h as isize {
-                    continue;
-                }
-                let source = &input[sy as usize * w..(sy as usize + 1) * w];
-                running_max(source, spans[dy.unsigned_abs()], filtered, scratch);
-                for (o, &f) in row.iter_mut().zip(filtered.iter()) {
-                    if f > *o {
-                        *o = f;
+    for k in 0..=r {
+        if k > 0 {
+            // vertical(y) = max(input[y − k ..= y + k]) from the previous k.
+            vertical.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                for sy in [y.checked_sub(k), Some(y + k).filter(|&s| s < h)].into_iter().flatten() {
+                    for (v, &m) in row.iter_mut().zip(&input[sy * w..(sy + 1) * w]) {
+                        *v = v.max(m);
                     }
                 }
-            }
-        },
-    );
+            });
+        }
+        if k < r && spans[k + 1] == spans[k] {
+            continue;
+        }
+        out.par_chunks_mut(w).zip(vertical.par_chunks(w)).for_each_init(
+            || (vec![0.0f32; w], Scratch::default()),
+            |(filtered, scratch), (row, source)| {
+                running_max(source, spans[k], filtered, scratch);
+                for (o, &f) in row.iter_mut().zip(filtered.iter()) {
+                    *o = o.max(f);
+                }
+            },
+        );
+    }
     out
 }
 
@@ -205,18 +214,23 @@ fn running_max(row: &[f32], k: usize, out: &mut [f32], scratch: &mut Scratch) {
     padded.resize(k, 0.0);
     padded.extend_from_slice(row);
     padded.resize(row.len() + 2 * k, 0.0);
-    let len = padded.len();
-    forward.resize(len, 0.0);
-    backward.resize(len, 0.0);
-    for i in 0..len {
-        forward[i] = if i % block == 0 { padded[i] } else { forward[i - 1].max(padded[i]) };
+    forward.clear();
+    forward.extend_from_slice(padded);
+    backward.clear();
+    backward.extend_from_slice(padded);
+    for chunk in forward.chunks_mut(block) {
+        for i in 1..chunk.len() {
+            chunk[i] = chunk[i].max(chunk[i - 1]);
+        }
     }
-    for i in (0..len).rev() {
-        backward[i] = if i % block == block - 1 || i == len - 1 { padded[i] } else { backward[i + 1].max(padded[i]) };
+    for chunk in backward.chunks_mut(block) {
+        for i in (0..chunk.len() - 1).rev() {
+            chunk[i] = chunk[i].max(chunk[i + 1]);
+        }
     }
     // The window of out[x] is padded[x ..= x + 2k]: the suffix of one block and the prefix of the next.
-    for (x, o) in out.iter_mut().enumerate() {
-        *o = backward[x].max(forward[x + 2 * k]);
+    for ((o, &b), &f) in out.iter_mut().zip(backward.iter()).zip(&forward[2 * k..]) {
+        *o = b.max(f);
     }
 }
 
@@ -225,39 +239,32 @@ fn running_max(row: &[f32], k: usize, out: &mut [f32], scratch: &mut Scratch) {
 fn gaussian_dilate(input: &[f32], w: usize, h: usize, sigma: f32, reach: usize) -> Vec<f32> {
     let weights: Vec<f32> = (0..=reach).map(|d| (-((d * d) as f32) / (2.0 * sigma * sigma)).exp()).collect();
     let mut rows = vec![0.0f32; w * h];
-    rows.par_chunks_mut(w).zip(input.par_chunks(w)).for_each(|(out, src)| dilate_line(src, out, &weights));
-    // The column pass runs on the transpose so that both passes read contiguous lines.
-    let transposed = transpose(&rows, w, h);
-    let mut columns = vec![0.0f32; w * h];
-    columns.par_chunks_mut(h).zip(transposed.par_chunks(h)).for_each(|(out, src)| dilate_line(src, out, &weights));
-    let mut out = transpose(&columns, h, w);
-    for v in &mut out {
-        *v = v.clamp(0.0, 1.0);
-    }
-    out
-}
-
-/// One line of [`gaussian_dilate`]: `out[x] = max_d src[x ± d] · weights[d]`.
-fn dilate_line(src: &[f32], out: &mut [f32], weights: &[f32]) {
-    out.copy_from_slice(src);
-    for (d, &k) in weights.iter().enumerate().skip(1) {
-        if d >= src.len() {
-            break;
+    rows.par_chunks_mut(w).zip(input.par_chunks(w)).for_each_init(Vec::new, |padded, (out, src)| {
+        padded.clear();
+        padded.resize(reach, 0.0);
+        padded.extend_from_slice(src);
+        padded.resize(w + 2 * reach, 0.0);
+        out.copy_from_slice(src);
+        for (d, &k) in weights.iter().enumerate().skip(1) {
+            let (left, right) = (&padded[reach - d..], &padded[reach + d..]);
+            for ((o, &a), &b) in out.iter_mut().zip(left).zip(right) {
+                *o = o.max(a.max(b) * k);
+            }
         }
-        for x in d..src.len() {
-            let (left, right) = (src[x - d] * k, src[x] * k);
-            out[x] = out[x].max(left);
-            out[x - d] = out[x - d].max(right);
-        }
-    }
-}
-
-/// Row-major `w × h` to row-major `h × w`.
-fn transpose(src: &[f32], w: usize, h: usize) -> Vec<f32> {
+    });
+    // The column pass combines whole rows, so it stays contiguous too.
     let mut out = vec![0.0f32; w * h];
-    out.par_chunks_mut(h).enumerate().for_each(|(x, column)| {
-        for (y, o) in column.iter_mut().enumerate() {
-            *o = src[y * w + x];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+        out.copy_from_slice(&rows[y * w..(y + 1) * w]);
+        for (d, &k) in weights.iter().enumerate().skip(1) {
+            for sy in [y.checked_sub(d), Some(y + d).filter(|&s| s < h)].into_iter().flatten() {
+                for (o, &v) in out.iter_mut().zip(&rows[sy * w..(sy + 1) * w]) {
+                    *o = o.max(v * k);
+                }
+            }
+        }
+        for v in out.iter_mut() {
+            *v = v.clamp(0.0, 1.0);
         }
     });
     out
@@ -563,10 +570,23 @@ mod tests {
         let mask: Vec<f32> = (0..n * n)
             .map(|i| if (i / n).is_multiple_of(37) || (i % n).is_multiple_of(53) { 0.8 } else { 0.0 })
             .collect();
-        for radius in [4.0f32, 16.0] {
-            let start = std::time::Instant::now();
-            let g = grow(&mask, n, n, radius, 6.0);
-            eprintln!("grow 1024² radius {radius} falloff 6: {:.1} ms ({})", start.elapsed().as_secs_f64() * 1e3, g[0]);
+        let time = |f: &dyn Fn() -> Vec<f32>| {
+            let best = (0..5)
+                .map(|_| {
+                    let start = std::time::Instant::now();
+                    std::hint::black_box(f());
+                    start.elapsed().as_secs_f64() * 1e3
+                })
+                .fold(f64::INFINITY, f64::min);
+            format!("{best:.1} ms")
+        };
+        for (radius, falloff) in [(4.0f32, 1.5f32), (4.0, 6.0), (16.0, 6.0)] {
+            eprintln!(
+                "grow 1024² radius {radius} falloff {falloff}: {} (disk {}, fall-off {})",
+                time(&|| grow(&mask, n, n, radius, falloff)),
+                time(&|| dilate_disk(&mask, n as usize, n as usize, radius)),
+                time(&|| gaussian_dilate(&mask, n as usize, n as usize, falloff / 3.0, falloff.ceil() as usize)),
+            );
         }
     }
 }
