@@ -30,7 +30,7 @@ use crate::model_space::{age_step, instance, positions, predicted_age};
 use crate::prt::{estimate_light_prt, shade as shade_prt, transfer as prt_transfer, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
-use crate::warp::{extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
+use crate::warp::{band_weights, extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
 use crate::AgeError;
 
 /// Ages outside this range are refused.
@@ -54,6 +54,10 @@ pub struct AgeOptions {
     pub field_smoothing_px: f32,
     /// σ (pixels) of the smoothing of the shading and colour change.
     pub change_smoothing_px: f32,
+    /// The warp field is kept in full within this fraction of the face's on-screen size
+    /// around the face and fades to zero at `warp_band.1` of it: the photo's background
+    /// beyond stays untouched (the Laplace extension alone reaches every pixel).
+    pub warp_band: (f32, f32),
     /// Use the model's self-shadowing (MoMo-PRT) for the shading when it has one.
     pub self_shadowing: bool,
     /// Skin detail: wrinkle growth / detail transfer from a donor (needs model donors).
@@ -98,6 +102,7 @@ impl Default for AgeOptions {
             feather_px: 6,
             field_smoothing_px: 3.0,
             change_smoothing_px: 2.0,
+            warp_band: (0.15, 0.45),
             self_shadowing: true,
             details: DetailMode::Auto,
             spots: true,
@@ -182,7 +187,7 @@ impl<'m> Ager<'m> {
         };
         let light = match &transfer {
             Some(t) if options.shading || wants_detail => fit_light(model, &photo, &raster, &normals, Some(t))?,
-            _ => local_light.clone(),
+            _ => local_light,
         };
         let has_detail = model.details.as_ref().is_some_and(|d| !d.donors.is_empty() || d.spots.is_some());
         let receiver = if wants_detail && has_detail {
@@ -270,7 +275,12 @@ impl<'m> Ager<'m> {
         let render_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        let (extended, laplace) = extend_warp_field(&field, &known, &self.options.laplace)?;
+        let (mut extended, laplace) = extend_warp_field(&field, &known, &self.options.laplace)?;
+        let band = self.warp_band(&known);
+        for (i, &b) in band.iter().enumerate() {
+            extended.dx[i] *= b;
+            extended.dy[i] *= b;
+        }
         let mut image = warp_image(&self.photo, &extended)?;
         let warp_seconds = clock.elapsed().as_secs_f64();
 
@@ -388,6 +398,20 @@ impl<'m> Ager<'m> {
 }
 
 impl Ager<'_> {
+    /// The weight of the extended warp field per pixel (see [`AgeOptions::warp_band`]),
+    /// measured from the pixels where the rendered face defines it.
+    fn warp_band(&self, known: &[bool]) -> Vec<f32> {
+        let (w, h) = (self.photo.width, self.photo.height);
+        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+        for (i, _) in known.iter().enumerate().filter(|(_, &k)| k) {
+            let (x, y) = (i as u32 % w, i as u32 / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        let size = x1.saturating_sub(x0).max(y1.saturating_sub(y0)) as f32;
+        let (inner, outer) = self.options.warp_band;
+        band_weights(known, w, h, inner * size, outer * size)
+    }
+
     /// Where shading and colour may change: the rendered face, fading out over
     /// `feather_px` at its silhouette, and not on the eyes (the eyeballs of a photo do
     /// not age like skin, and a fitted mesh rarely matches the eye openings exactly).

@@ -212,3 +212,133 @@ fn the_same_seed_writes_the_same_bytes_and_another_seed_other_faces() {
     let mesh = |files: &[(PathBuf, Vec<u8>)]| files.iter().find(|(p, _)| p.ends_with("s0001.ply")).unwrap().1.clone();
     assert_ne!(mesh(&fa), mesh(&fc), "another seed gave the same face");
 }
+
+/// The demo portrait's fit, shared by the combined-model tests.
+fn demo_ager(f: &Fixture, options: AgeOptions) -> (Ager<'_>, faceage::LinearImage, Vec<[f32; 2]>, f32) {
+    let (image, pts, current) = demo_files(&f.root);
+    let photo = faceage::read_photo(&image).unwrap();
+    let landmarks = faceage::read_pts(&pts).unwrap();
+    let ager = Ager::new(&f.model, photo.clone(), &landmarks, current, options).unwrap();
+    (ager, photo, landmarks, current)
+}
+
+/// Pixel indices farther than `margin` (fraction of the landmarks' box size) outside it.
+fn far_from_face(landmarks: &[[f32; 2]], width: u32, height: u32, margin: f32) -> Vec<usize> {
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for p in landmarks {
+        (x0, y0, x1, y1) = (x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1]));
+    }
+    let pad = margin * (x1 - x0).max(y1 - y0);
+    (0..(width * height) as usize)
+        .filter(|&i| {
+            let (x, y) = ((i as u32 % width) as f32, (i as u32 / width) as f32);
+            x < x0 - pad || x > x1 + pad || y < y0 - pad || y > y1 + pad
+        })
+        .collect()
+}
+
+#[test]
+fn the_combined_model_adds_detail_on_the_face_only_and_is_deterministic() {
+    let f = fixture();
+    let details = f.model.details.as_ref().expect("the phantom model has a details section");
+    assert!(!details.donors.is_empty(), "the build kept no donors");
+    assert!(details.spots.is_some(), "the build made no spot model");
+    let (ager, photo, _, current) = demo_ager(f, AgeOptions::default());
+    let target = current + 30.0;
+    let full = ager.age_to(target).unwrap();
+    let again = ager.age_to(target).unwrap();
+    assert_eq!(full.image, again.image, "the same seed gave another image");
+    assert!(full.stats.detail.donor.is_some(), "no donor was used: {:?}", full.stats.detail);
+    let plain = faceage::Components {
+        details: faceage::details::receiver::DetailMode::Off,
+        spots: false,
+        ..AgeOptions::default().components()
+    };
+    let model_space = ager.age_to_with(target, &plain).unwrap();
+    let detail_change: Vec<f32> = full
+        .image
+        .pixels
+        .iter()
+        .zip(&model_space.image.pixels)
+        .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f32::max))
+        .collect();
+    let changed = detail_change.iter().filter(|&&d| d > 0.005).count();
+    eprintln!("detail {:?}: {changed} pixels changed by > 0.005", full.stats.detail);
+    assert!(changed > 200, "the detail changed only {changed} pixels");
+    // Beyond the warp band around the rendered head neither the warp nor the detail
+    // reaches: those pixels stay the photo's.
+    let fit = ager.fit();
+    let shape = positions(&instance(&f.model.shape, &fit.shape_coefficients));
+    let raster = faceage::render::rasterize(
+        &fit.camera.project_all(&shape),
+        &f.model.mesh.triangles,
+        photo.width,
+        photo.height,
+        true,
+    );
+    let head: Vec<[f32; 2]> = (0..photo.pixels.len())
+        .filter(|&i| raster.covered(i))
+        .map(|i| [(i as u32 % photo.width) as f32, (i as u32 / photo.width) as f32])
+        .collect();
+    let far = far_from_face(&head, photo.width, photo.height, AgeOptions::default().warp_band.1 + 0.02);
+    assert!(far.len() > 1000);
+    for &i in &far {
+        assert_eq!(full.image.pixels[i], photo.pixels[i], "pixel {i} far from the face changed");
+    }
+}
+
+/// Gaussian low-pass of one channel (σ in pixels), clamped borders.
+fn low_pass(image: &faceage::LinearImage, sigma: f32) -> Vec<[f32; 3]> {
+    let (w, h) = (image.width as i64, image.height as i64);
+    let r = (3.0 * sigma).ceil() as i64;
+    let kernel: Vec<f32> = (-r..=r).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let total: f32 = kernel.iter().sum();
+    let pass = |src: &[[f32; 3]], dx: i64, dy: i64| -> Vec<[f32; 3]> {
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let mut acc = [0.0f32; 3];
+                for (k, g) in kernel.iter().enumerate() {
+                    let o = k as i64 - r;
+                    let (xx, yy) = ((x + o * dx).clamp(0, w - 1), (y + o * dy).clamp(0, h - 1));
+                    let p = src[(yy * w + xx) as usize];
+                    for c in 0..3 {
+                        acc[c] += g / total * p[c];
+                    }
+                }
+                acc
+            })
+            .collect()
+    };
+    pass(&pass(&image.pixels, 1, 0), 0, 1)
+}
+
+#[test]
+fn a_rejuvenated_then_re_aged_face_stays_close_in_the_low_frequencies() {
+    let f = fixture();
+    let (ager, photo, landmarks, current) = demo_ager(f, AgeOptions::default());
+    let younger_age = (current - 20.0).max(1.0);
+    let younger = ager.age_to(younger_age).unwrap();
+    assert!(younger.stats.detail.donor.is_some(), "rejuvenation used no donor: {:?}", younger.stats.detail);
+    let back = Ager::new(&f.model, younger.image.clone(), &landmarks, younger_age, AgeOptions::default())
+        .unwrap()
+        .age_to(current)
+        .unwrap();
+    let (lp_photo, lp_young, lp_back) =
+        (low_pass(&photo, 6.0), low_pass(&younger.image, 6.0), low_pass(&back.image, 6.0));
+    // Over the face (the landmarks' box): the round trip must undo most of the low-frequency change.
+    let face: Vec<usize> = {
+        let outside = far_from_face(&landmarks, photo.width, photo.height, 0.0);
+        let mut inside = vec![true; photo.pixels.len()];
+        outside.iter().for_each(|&i| inside[i] = false);
+        (0..photo.pixels.len()).filter(|&i| inside[i]).collect()
+    };
+    let mean_diff = |a: &[[f32; 3]], b: &[[f32; 3]]| {
+        face.iter().map(|&i| (0..3).map(|k| (a[i][k] - b[i][k]).abs()).sum::<f32>() / 3.0).sum::<f32>()
+            / face.len() as f32
+    };
+    let (change, residual) = (mean_diff(&lp_photo, &lp_young), mean_diff(&lp_photo, &lp_back));
+    eprintln!("low-pass change by rejuvenation {change:.4}, after re-ageing {residual:.4}");
+    assert!(change > 0.002, "rejuvenating 20 years changed the low frequencies by only {change}");
+    assert!(residual < 0.5 * change, "re-ageing left {residual} of a {change} low-frequency change");
+}

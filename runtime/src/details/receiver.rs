@@ -202,7 +202,7 @@ impl Receiver {
                 let synthesis = SpotSynthesis { seed: self.options.seed ^ 0x5107, ..SpotSynthesis::default() };
                 let placed = add_spots(&mut texture, &skin, spot_model, &self.reference_positions, count, &synthesis)?;
                 report.spots_added = placed.len();
-            } else if self.options.remove_spots {
+            } else if target_age < self.age && self.options.remove_spots {
                 // The detector's thresholds hold at the texture size it was trained at.
                 let side = (spot_model.detector.support.len() as f64).sqrt().round() as u32;
                 let size = self.size();

@@ -8,10 +8,13 @@
 //!   CG and serves as the reference in tests and in `examples/laplace_bench.rs`.
 //! * [`warp_image`] resamples the photo ([`resample`]); see there for the sign
 //!   convention of a [`DisplacementField`].
+//! * [`band_weights`] fades the extended field to zero beyond a band around the face.
 
+mod band;
 mod laplace;
 mod resample;
 
+pub use band::band_weights;
 pub use laplace::{conjugate_gradient_baseline, extend_warp_field, relative_residual};
 pub use resample::warp_image;
 
