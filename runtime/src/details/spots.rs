@@ -6,6 +6,8 @@
 use faceage_formats::details::{SpotDetector, SpotExemplar, SpotModel};
 use faceage_formats::image::LinearImage;
 
+use rayon::prelude::*;
+
 use super::fill::push_pull_fill;
 use crate::error::AgeError;
 use crate::model_space::instance;
@@ -106,20 +108,28 @@ pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32)
         .map(|p| (DETECTOR_WEIGHTS[0] * p[0] + DETECTOR_WEIGHTS[1] * p[1] + DETECTOR_WEIGHTS[2] * p[2]).max(1e-4).ln())
         .collect();
     let mut dark = vec![0.0f32; w * h];
-    let mut window = Vec::with_capacity((2 * DETECTOR_MEDIAN_HALF + 1).pow(2));
-    for i in (0..w * h).filter(|&i| is_covered(coverage, i)) {
-        let (x, y) = (i % w, i / w);
-        window.clear();
-        for yy in y.saturating_sub(DETECTOR_MEDIAN_HALF)..=(y + DETECTOR_MEDIAN_HALF).min(h - 1) {
-            for xx in x.saturating_sub(DETECTOR_MEDIAN_HALF)..=(x + DETECTOR_MEDIAN_HALF).min(w - 1) {
-                let j = yy * w + xx;
-                if is_covered(coverage, j) {
-                    window.push(log[j]);
+    // Rows are independent: the parallel result is the sequential one.
+    dark.par_chunks_mut(w.max(1)).enumerate().for_each_init(
+        || Vec::with_capacity((2 * DETECTOR_MEDIAN_HALF + 1).pow(2)),
+        |window, (y, row)| {
+            for (x, d) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                if !is_covered(coverage, i) {
+                    continue;
                 }
+                window.clear();
+                for yy in y.saturating_sub(DETECTOR_MEDIAN_HALF)..=(y + DETECTOR_MEDIAN_HALF).min(h - 1) {
+                    for xx in x.saturating_sub(DETECTOR_MEDIAN_HALF)..=(x + DETECTOR_MEDIAN_HALF).min(w - 1) {
+                        let j = yy * w + xx;
+                        if is_covered(coverage, j) {
+                            window.push(log[j]);
+                        }
+                    }
+                }
+                *d = median(window) - log[i];
             }
-        }
-        dark[i] = median(&mut window) - log[i];
-    }
+        },
+    );
     let smooth = gaussian(&log, w, h, sigma_texels);
     let s2 = sigma_texels * sigma_texels;
     let mut blob = vec![0.0f32; w * h];
@@ -232,8 +242,10 @@ fn gaussian(image: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
     let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
     let pass = |src: &[f32], horizontal: bool| {
         let mut out = vec![0.0f32; w * h];
-        for y in 0..h as i64 {
-            for x in 0..w as i64 {
+        out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+            let y = y as i64;
+            for (x, o) in row.iter_mut().enumerate() {
+                let x = x as i64;
                 let mut acc = 0.0;
                 for (k, &c) in kernel.iter().enumerate() {
                     let d = k as i64 - r;
@@ -244,9 +256,9 @@ fn gaussian(image: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
                     };
                     acc += c * src[yy as usize * w + xx as usize];
                 }
-                out[y as usize * w + x as usize] = acc;
+                *o = acc;
             }
-        }
+        });
         out
     };
     pass(&pass(image, true), false)
@@ -288,6 +300,9 @@ const MAX_HALF: usize = 20;
 /// Smallest spot radius drawn (texels).
 const MIN_RADIUS_TEXELS: f32 = 0.5;
 const LOG_FLOOR: f32 = 1e-5;
+/// SOR stops when no log value moves more than this (1e-5 ≈ 0.001 % in linear).
+const SWEEP_TOLERANCE: f32 = 1e-5;
+const MAX_SWEEPS: usize = 2000;
 
 /// An exemplar prepared for cloning: per-texel log contrast against its own tone.
 struct Source {
@@ -745,45 +760,38 @@ fn clone_spot(
         .collect();
     let side = rw.max(rh) as f32;
     let omega = 2.0 / (1.0 + (std::f32::consts::PI / (side + 1.0)).sin());
-    for _ in 0..2000 {
-        let mut change = 0.0f32;
-        for &j in &unknowns {
+    // Per unknown: its in-image neighbours (off-image ones dropped: Neumann) and the
+    // guidance divergence Σ_q (g_j − g_q).
+    let stencil: Vec<(usize, [usize; 4], usize, [f32; 3])> = unknowns
+        .iter()
+        .map(|&j| {
             let (lx, ly) = (j % rw, j / rw);
-            let (gx, gy) = (x0 + lx, y0 + ly);
-            let mut neighbours = [usize::MAX; 4];
+            let mut neighbours = [j; 4];
             let mut count = 0;
-            // Neighbours off the image are dropped (Neumann); others in the square.
-            if gx > 0 && lx > 0 {
-                neighbours[count] = j - 1;
-                count += 1;
-            }
-            if gx + 1 < w && lx + 1 < rw {
-                neighbours[count] = j + 1;
-                count += 1;
-            }
-            if gy > 0 && ly > 0 {
-                neighbours[count] = j - rw;
-                count += 1;
-            }
-            if gy + 1 < h && ly + 1 < rh {
-                neighbours[count] = j + rw;
-                count += 1;
-            }
-            if count == 0 {
-                continue;
-            }
-            for k in 0..3 {
-                let mut sum = 0.0f32;
-                for &q in &neighbours[..count] {
-                    sum += f[q][k] + guide[j][k] - guide[q][k];
+            for (ok, q) in
+                [(lx > 0, j.wrapping_sub(1)), (lx + 1 < rw, j + 1), (ly > 0, j.wrapping_sub(rw)), (ly + 1 < rh, j + rw)]
+            {
+                if ok {
+                    neighbours[count] = q;
+                    count += 1;
                 }
-                let new = sum / count as f32;
-                let delta = omega * (new - f[j][k]);
+            }
+            let div = std::array::from_fn(|k| neighbours[..count].iter().map(|&q| guide[j][k] - guide[q][k]).sum());
+            (j, neighbours, count, div)
+        })
+        .filter(|s| s.2 > 0)
+        .collect();
+    for _ in 0..MAX_SWEEPS {
+        let mut change = 0.0f32;
+        for &(j, neighbours, count, div) in &stencil {
+            for k in 0..3 {
+                let sum: f32 = neighbours[..count].iter().map(|&q| f[q][k]).sum();
+                let delta = omega * ((sum + div[k]) / count as f32 - f[j][k]);
                 f[j][k] += delta;
                 change = change.max(delta.abs());
             }
         }
-        if change < 1e-6 {
+        if change < SWEEP_TOLERANCE {
             break;
         }
     }
