@@ -580,4 +580,27 @@ mod tests {
         assert!((shading - 0.1).abs() < 1e-5, "{shading}");
         assert!((uniform(0.0) - 0.5).abs() < 1e-6 && uniform(3.0) > 0.99 && uniform(-3.0) < 0.01);
     }
+
+    /// Measurement on a real model: `FIT_EVAL_MODEL=model.faceage FIT_EVAL_REPORT=out.json
+    /// [FIT_EVAL_FACES=20 FIT_EVAL_RAYS=256 FIT_EVAL_SIZE=512] cargo test -p faceage-builder
+    /// --lib fit_eval::tests::measure_model -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn measure_model() {
+        let var = |name: &str| std::env::var(name).ok();
+        let (Some(model), Some(report)) = (var("FIT_EVAL_MODEL"), var("FIT_EVAL_REPORT")) else {
+            eprintln!("skipped: set FIT_EVAL_MODEL and FIT_EVAL_REPORT");
+            return;
+        };
+        let number = |name: &str, default: usize| var(name).and_then(|v| v.parse().ok()).unwrap_or(default);
+        run(&FitEvalArgs {
+            model: model.into(),
+            report: report.into(),
+            faces: number("FIT_EVAL_FACES", 20),
+            rays: number("FIT_EVAL_RAYS", 256),
+            seed: 1,
+            image_size: number("FIT_EVAL_SIZE", 512) as u32,
+        })
+        .unwrap();
+    }
 }
