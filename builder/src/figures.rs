@@ -33,7 +33,7 @@ pub struct FiguresReport {
     pub skipped: Vec<String>,
 }
 
-/// One strip of tiles, left to right.
+/// One figure: tiles in reading order, at most ten per row.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct FigureInfo {
     /// File name inside the output folder.
@@ -55,6 +55,8 @@ type WindowField = fn(&WrinkleWindow) -> &[f32];
 
 /// Pixels per grid cell so that a tile is at least this wide.
 const TILE_PX: u32 = 128;
+/// Tiles per row of a figure; longer series wrap, reading order left to right, top to bottom.
+const COLUMNS: u32 = 10;
 /// Pixels between tiles.
 const SPACING: u32 = 2;
 /// sRGB colour of the spacing and of gap tiles.
@@ -202,10 +204,13 @@ fn write_strip(
     let cell_px = TILE_PX.div_ceil(grid).max(1);
     let side = grid * cell_px;
     let count = tiles.len() as u32;
-    let width = count * side + (count - 1) * SPACING;
-    let mut image = LinearImage::filled(width, side, BACKGROUND.map(srgb_to_linear));
+    let columns = count.min(COLUMNS);
+    let rows = count.div_ceil(columns);
+    let width = columns * side + (columns - 1) * SPACING;
+    let height = rows * side + (rows - 1) * SPACING;
+    let mut image = LinearImage::filled(width, height, BACKGROUND.map(srgb_to_linear));
     for (n, (_, tile)) in tiles.iter().enumerate() {
-        let x0 = n as u32 * (side + SPACING);
+        let (x0, y0) = ((n as u32 % columns) * (side + SPACING), (n as u32 / columns) * (side + SPACING));
         for y in 0..side {
             for x in 0..side {
                 let colour = match tile {
@@ -215,7 +220,7 @@ fn write_strip(
                     }
                     None => GAP,
                 };
-                image.set(x0 + x, y, colour.map(srgb_to_linear));
+                image.set(x0 + x, y0 + y, colour.map(srgb_to_linear));
             }
         }
     }
@@ -407,5 +412,17 @@ mod tests {
         let err = write_figures(&model(None, None), &empty.path().join("figs")).unwrap_err();
         assert!(err.to_string().contains("neither a wrinkle model nor a pigment-spot model"), "{err}");
         assert!(!empty.path().join("figs").exists());
+    }
+
+    /// `FACEAGE_FIGURES_MODEL=m.faceage FACEAGE_FIGURES_OUT=dir cargo test -p faceage-builder --lib
+    /// figures_of_a_built_model -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn figures_of_a_built_model() {
+        let (Ok(model), Ok(out)) = (std::env::var("FACEAGE_FIGURES_MODEL"), std::env::var("FACEAGE_FIGURES_OUT"))
+        else {
+            return;
+        };
+        run(&FiguresArgs { model: model.into(), out: out.into() }).unwrap();
     }
 }
