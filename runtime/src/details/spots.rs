@@ -1057,6 +1057,24 @@ mod tests {
         assert!(remove_spots(&spotted, &coverage[1..], &detector).is_err());
     }
 
+    #[test]
+    fn synthesised_spots_are_found_by_the_detector_and_removed() {
+        let (mut tex, skin, positions) = scene(96, 96);
+        let before = tex.clone();
+        let m = model(4, vec![1.0; 16]);
+        let placed = add_spots(&mut tex, &skin, &m, &positions, 12, &options(21)).expect("spots");
+        let mut detector = m.detector.clone();
+        detector.support = skin.iter().map(|&s| (s >= 0.5) as u8).collect();
+        let (cleaned, region) = remove_spots(&tex, &skin, &detector).expect("removal");
+        let found = placed.iter().filter(|p| region[p.texel[1] as usize * 96 + p.texel[0] as usize] != 0).count();
+        assert!(found * 10 >= placed.len() * 9, "{found} of {} spots detected", placed.len());
+        let err = |a: &LinearImage| {
+            a.pixels.iter().zip(&before.pixels).map(|(p, q)| (p[2] / q[2] - 1.0).abs()).fold(0.0f32, f32::max)
+        };
+        assert!(err(&tex) > 0.2, "spots darken blue by {}", err(&tex));
+        assert!(err(&cleaned) < 0.5 * err(&tex), "after removal {} (before {})", err(&cleaned), err(&tex));
+    }
+
     /// Timing: `cargo test -p faceage --release --lib details::spots::tests::timing -- --ignored --nocapture`.
     #[test]
     #[ignore = "timing"]
