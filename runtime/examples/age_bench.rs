@@ -31,7 +31,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     let started = Instant::now();
-    let ager = Ager::new(&model, photo, &landmarks, age, AgeOptions::default())?;
+    let mut options = AgeOptions::default();
+    options.detail.series = Some((TARGETS[0], TARGETS[TARGETS.len() - 1]));
+    let ager = Ager::new(&model, photo, &landmarks, age, options)?;
     let fit_seconds = started.elapsed().as_secs_f64();
     println!("fit + light + receiver texture: {fit_seconds:.3} s");
     let (mut render, mut warp, mut detail, mut shading) = (0.0, 0.0, 0.0, 0.0);

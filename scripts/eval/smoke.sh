@@ -19,7 +19,7 @@ stage "3/4: small phantom model -> $work/model.faceage"
 rm -rf "$work" && mkdir -p "$work"
 $bin/faceage-build phantom --count 40 --texture-size 256 --ao-rays 16 --portrait-size 0 --seed 1 \
   --out "$work/phantom" >"$work/phantom.log" 2>&1 || { cat "$work/phantom.log" >&2; echo "eval smoke: FAILED: phantom" >&2; exit 1; }
-$bin/faceage-build build "$work/phantom" --out "$work/model.faceage" >"$work/build.log" 2>&1 \
+$bin/faceage-build build "$work/phantom" --wrinkles --out "$work/model.faceage" >"$work/build.log" 2>&1 \
   || { cat "$work/build.log" >&2; echo "eval smoke: FAILED: build" >&2; exit 1; }
 stage "4/4: run.py on 2 photos, 2 targets"
 "$venv/bin/python" scripts/eval/run.py --strict --limit 2 --targets=-10,20 --longitudinal 1 \

@@ -192,6 +192,10 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
             texture_size: args.detail_size,
             seed: args.seed,
             donor: args.donor.clone(),
+            series: Some((
+                args.to.iter().copied().fold(f32::INFINITY, f32::min),
+                args.to.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+            )),
             ..DetailOptions::default()
         },
         ..AgeOptions::default()

@@ -41,6 +41,11 @@ pub struct DetailOptions {
     pub seed: u64,
     /// Donor id to use instead of the automatic choice.
     pub donor: Option<String>,
+    /// Youngest and oldest target age of the series being rendered. The thesis picks one
+    /// donor near the series' oldest age (§5.1), so every older frame carries the same
+    /// person's detail, only more of it; likewise one young donor for rejuvenation.
+    /// `None`: each target age picks its own donor.
+    pub series: Option<(f32, f32)>,
     pub growth: GrowthOptions,
     /// Softness (texels) of the edge of the eyes/brows/lips exclusion mask.
     pub mask_softness: f32,
@@ -54,6 +59,7 @@ impl Default for DetailOptions {
             texture_size: 512,
             seed: 1,
             donor: None,
+            series: None,
             growth: GrowthOptions::default(),
             mask_softness: 2.0,
             remove_spots: true,
@@ -143,7 +149,12 @@ impl Receiver {
                 AgeError::Invalid(format!("the model has no donor {id:?}; its donors are {known:?}"))
             });
         }
-        Ok(choose_donor(donors, &self.shape_coefficients, self.texture_coefficients.as_deref(), target_age, self.age))
+        let choice_age = match self.options.series {
+            Some((_, oldest)) if target_age > self.age && oldest > target_age => oldest,
+            Some((youngest, _)) if target_age < self.age && youngest < target_age => youngest,
+            _ => target_age,
+        };
+        Ok(choose_donor(donors, &self.shape_coefficients, self.texture_coefficients.as_deref(), choice_age, self.age))
     }
 
     /// The UV texture change (albedo units of the receiver) at `target_age`, `None` when
