@@ -384,7 +384,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         texture: texture_model,
         age: Some(AgeModel { shape: shape_fit.direction, texture: texture_fit.map(|f| f.direction) }),
         prt: None,
-        details: (spot_model.is_some() || wrinkle_model.is_some() || !donors.is_empty()).then(|| DetailModel {
+        details: (spot_model.is_some() || wrinkle_model.is_some() || !donors.is_empty()).then_some(DetailModel {
             donors,
             spots: spot_model,
             wrinkles: wrinkle_model,

@@ -1,7 +1,7 @@
 //! `faceage-build`: the model builder's command line.
 
 use clap::{Parser, Subcommand};
-use faceage_builder::{build, commands, ict, phantom, photos};
+use faceage_builder::{build, commands, figures, ict, phantom, photos};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -27,6 +27,9 @@ enum Command {
     EvalPrt(commands::EvalPrtArgs),
     /// Texture PCA and age directions from age-labelled photos fitted with a base shape model.
     Photos(photos::PhotosArgs),
+    /// PNG figures of a model's detail section: wrinkle μ(α), c(α), l(α) and the first
+    /// spot-density component at −2σ…+2σ (Figs 6.3, 6.5, 7.2).
+    Figures(figures::FiguresArgs),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
         Command::Prt(args) => commands::run_prt(args),
         Command::EvalSpots(args) => commands::run_eval_spots(args),
         Command::EvalPrt(args) => commands::run_eval_prt(args),
+        Command::Figures(args) => figures::run(args),
         Command::Photos(args) => photos::run(args),
     };
     match result {

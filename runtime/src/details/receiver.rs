@@ -185,7 +185,14 @@ impl Receiver {
                     ("wrinkles", Some(maps)) if !donor.wrinkles.is_empty() => {
                         let (dw, dh) = (donor.texture.width, donor.texture.height);
                         let detection = resample_scalar(&donor.wrinkles, dw, dh, size);
-                        let b = blend_mask(maps, &detection, size, size, target_age, donor.age, &self.options.growth)?;
+                        // Growth is specified in texels of a 256² texture.
+                        let scale = size as f32 / 256.0;
+                        let growth = GrowthOptions {
+                            px_per_decade: self.options.growth.px_per_decade * scale,
+                            falloff_px: self.options.growth.falloff_px * scale,
+                            ..self.options.growth
+                        };
+                        let b = blend_mask(maps, &detection, size, size, target_age, donor.age, &growth)?;
                         b.iter().zip(&self.receiving).map(|(b, r)| b * r).collect()
                     }
                     ("wrinkles", _) => {
