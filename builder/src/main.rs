@@ -1,7 +1,7 @@
 //! `faceage-build`: the model builder's command line.
 
 use clap::{Parser, Subcommand};
-use faceage_builder::{build, commands, figures, ict, phantom, photos};
+use faceage_builder::{build, commands, figures, fit_eval, ict, phantom, photos};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -30,6 +30,8 @@ enum Command {
     /// PNG figures of a model's detail section: wrinkle μ(α), c(α), l(α) and the first
     /// spot-density component at −2σ…+2σ (Figs 6.3, 6.5, 7.2).
     Figures(figures::FiguresArgs),
+    /// Landmark + photometric fitting, local vs MoMo-PRT, on ray-traced synthetic renders (Table 4.2).
+    FitEval(fit_eval::FitEvalArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Command::EvalSpots(args) => commands::run_eval_spots(args),
         Command::EvalPrt(args) => commands::run_eval_prt(args),
         Command::Figures(args) => figures::run(args),
+        Command::FitEval(args) => fit_eval::run(args),
         Command::Photos(args) => photos::run(args),
     };
     match result {
