@@ -300,6 +300,29 @@ pub fn fgnet_to_ibug(fgnet: &[[f32; 2]; FGNET_POINT_COUNT]) -> [[f32; 2]; IBUG_P
     out
 }
 
+/// Normalised mean error of `predicted` against `truth` (both iBUG order): the mean point
+/// distance divided by the inter-ocular distance, outer eye corners 36–45 of `truth` (the
+/// 300-W convention). NaN when the lists differ in length, hold fewer than 46 points or
+/// the eye corners coincide, so a bad pair cannot pass for a good score.
+///
+/// ```
+/// let truth: Vec<[f32; 2]> = (0..68).map(|i| [i as f32, 0.0]).collect();
+/// let moved: Vec<[f32; 2]> = truth.iter().map(|p| [p[0], p[1] + 0.9]).collect();
+/// assert!((faceage_formats::landmarks::nme(&moved, &truth) - 0.1).abs() < 1e-6); // 0.9 / 9
+/// assert!(faceage_formats::landmarks::nme(&moved[..40], &truth[..40]).is_nan());
+/// ```
+pub fn nme(predicted: &[[f32; 2]], truth: &[[f32; 2]]) -> f32 {
+    let d = |a: [f32; 2], b: [f32; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    if predicted.len() != truth.len() || truth.len() < 46 {
+        return f32::NAN;
+    }
+    let iod = d(truth[36], truth[45]);
+    if iod <= 0.0 {
+        return f32::NAN;
+    }
+    predicted.iter().zip(truth).map(|(&a, &b)| d(a, b)).sum::<f32>() / truth.len() as f32 / iod
+}
+
 /// Reads an FG-NET `.pts` file (same text format as iBUG, FG-NET point order) and
 /// returns the 68 points in iBUG order. With `image = Some((width, height))` every
 /// FG-NET point must lie inside the image (the error names the line).
