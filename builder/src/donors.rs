@@ -4,7 +4,7 @@
 //! wrinkle detection d(x).
 
 use faceage_formats::details::{Donor, WrinkleDetector};
-use faceage_formats::image::LinearImage;
+use faceage_formats::image::resized_scalar;
 use faceage_formats::scan::{load_mask, load_texture, ScanFolder};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
@@ -100,10 +100,9 @@ pub fn build_donors(
         .collect()
 }
 
-/// A per-texel scalar map resampled to `size²` (bilinear, as [`LinearImage::resized`]).
+/// A per-texel scalar map resampled to `size²`, kept in [0, 1].
 fn resize_scalar(values: &[f32], width: u32, height: u32, size: u32) -> Vec<f32> {
-    let image = LinearImage { width, height, pixels: values.iter().map(|&v| [v; 3]).collect() };
-    image.resized(size, size).pixels.iter().map(|p| p[0].clamp(0.0, 1.0)).collect()
+    resized_scalar(values, width, height, size, size).into_iter().map(|v| v.clamp(0.0, 1.0)).collect()
 }
 
 #[cfg(test)]

@@ -48,6 +48,15 @@ impl LinearImage {
     }
 }
 
+/// A per-pixel scalar map (a mask, a weight) resampled like [`LinearImage::resized`].
+pub fn resized_scalar(values: &[f32], width: u32, height: u32, new_width: u32, new_height: u32) -> Vec<f32> {
+    if (width, height) == (new_width, new_height) {
+        return values.to_vec();
+    }
+    let image = LinearImage { width, height, pixels: values.iter().map(|&v| [v; 3]).collect() };
+    image.resized(new_width, new_height).pixels.iter().map(|p| p[0]).collect()
+}
+
 impl LinearImage {
     /// Resamples to `width × height`: an area average when shrinking (each output pixel
     /// is the mean of the source pixels whose centres fall in its footprint, so no

@@ -4,7 +4,7 @@
 //! spot removal — as a UV-space difference that `crate::ageing` renders into the photo.
 
 use faceage_formats::details::Donor;
-use faceage_formats::image::LinearImage;
+use faceage_formats::image::{resized_scalar, LinearImage};
 use faceage_formats::model::Model;
 use rayon::prelude::*;
 
@@ -316,9 +316,5 @@ fn texel_positions(model: &Model, shape: &[[f32; 3]], size: u32) -> Vec<[f32; 3]
 
 /// A per-texel scalar map resampled to `size²`.
 fn resample_scalar(values: &[f32], width: u32, height: u32, size: u32) -> Vec<f32> {
-    if (width, height) == (size, size) {
-        return values.to_vec();
-    }
-    let image = LinearImage { width, height, pixels: values.iter().map(|&v| [v; 3]).collect() };
-    image.resized(size, size).pixels.iter().map(|p| p[0]).collect()
+    resized_scalar(values, width, height, size, size)
 }
