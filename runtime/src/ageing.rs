@@ -4,8 +4,9 @@
 //! change of shading and of skin colour on the face.
 //!
 //! Image formation is `photo = albedo · shading` in linear colour, so the aged pixel is
-//! `warped · shading_new / shading_old + Δalbedo · shading_new`: the photo keeps its own
-//! albedo and detail, only what the model predicts to change is changed.
+//! `warped · (shading_new / shading_old) · (albedo_new / albedo_old)`, the albedo ratio
+//! taken from the texture model: the photo keeps its own albedo and detail, only what
+//! the model predicts to change is changed, relative to what is there.
 //!
 //! With a details section (thesis ch. 5–8, the combined model) the photo's skin also
 //! changes in detail: its UV texture is extracted once, and per target age wrinkles grow
@@ -302,7 +303,7 @@ impl<'m> Ager<'m> {
         let colour_change = match (&self.model.texture, &age.texture) {
             (Some(texture), Some(direction)) if parts.colour => {
                 let step = age_step(direction, years);
-                Some(albedo_change(texture, &step))
+                Some(albedo_ratio(texture, &step))
             }
             _ => None,
         };
@@ -320,12 +321,13 @@ impl<'m> Ager<'m> {
             // The detail change is sharp: added after the smoothing, per pixel.
             let mut detail_offset = vec![[0.0f32; 3]; if detail_change.is_some() { image.pixels.len() } else { 0 }];
             let n = image.pixels.len();
-            // Per pixel: photo ← photo · ratio + offset (shading ratio, albedo change ·
-            // new shading), computed on the face and then low-passed: the model predicts
-            // smooth changes, and a mesh that fits a real face only approximately would
-            // otherwise print its own creases and edges into the photo.
+            // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
+            // computed on the face and then low-passed: the model predicts smooth changes,
+            // and a mesh that fits a real face only approximately would otherwise print its
+            // own creases and edges into the photo. Relative, not additive: on what the
+            // model mistakes for skin (hair at the hairline, a beard) a darkening of the
+            // model's skin must not paint skin colour over the photo.
             let mut ratio = vec![vec![1.0f32; n]; 3];
-            let mut offset = vec![vec![0.0f32; n]; 3];
             for i in 0..n {
                 if weight[i] <= 0.0 {
                     continue;
@@ -356,17 +358,17 @@ impl<'m> Ager<'m> {
                         ratio[k][i] = shading_ratio(s_new[k], s_old[k]);
                     }
                 }
-                if let Some((change, texture)) = colour_change.as_ref().zip(self.model.texture.as_ref()) {
+                if let Some(change) = &colour_change {
                     if let Some(uv) = uv_at(self.model, &aged_raster, i) {
-                        let d = change.sample_bilinear(uv[0] * texture.width as f32, uv[1] * texture.height as f32);
+                        let r = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
                         for k in 0..3 {
-                            offset[k][i] = d[k] * s_new[k].max(0.0);
+                            ratio[k][i] *= r[k];
                         }
                     }
                 }
             }
             let blur = MaskedBlur::new(&weight, w as usize, h as usize, self.options.change_smoothing_px);
-            for channel in ratio.iter_mut().chain(offset.iter_mut()) {
+            for channel in ratio.iter_mut() {
                 blur.apply(channel);
             }
             image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
@@ -374,8 +376,7 @@ impl<'m> Ager<'m> {
                 if wt > 0.0 {
                     let detail = detail_offset.get(i).copied().unwrap_or([0.0; 3]);
                     for k in 0..3 {
-                        pixel[k] =
-                            (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) + wt * (offset[k][i] + detail[k])).max(0.0);
+                        pixel[k] = (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) + wt * detail[k]).max(0.0);
                     }
                 }
             });
@@ -542,13 +543,19 @@ impl<'a> MaskedBlur<'a> {
     }
 }
 
-/// The texture model's change of albedo for an age coefficient step, as a UV image.
-fn albedo_change(texture: &TextureModel, step: &[f32]) -> LinearImage {
-    let delta = instance(&texture.linear, step);
-    let pixels = delta
-        .chunks_exact(3)
-        .zip(texture.linear.mean.chunks_exact(3))
-        .map(|(d, m)| [d[0] - m[0], d[1] - m[1], d[2] - m[2]]);
+/// Albedo below this is too dark to divide by (the change is then taken relative to it).
+const MIN_ALBEDO: f32 = 0.02;
+
+/// The texture model's relative change of albedo for an age coefficient step,
+/// `(mean + Δ) / mean` per texel and channel, bounded to [0.5, 2], as a UV image.
+fn albedo_ratio(texture: &TextureModel, step: &[f32]) -> LinearImage {
+    let aged = instance(&texture.linear, step);
+    let pixels = aged.chunks_exact(3).zip(texture.linear.mean.chunks_exact(3)).map(|(a, m)| {
+        std::array::from_fn(|k| {
+            let base = m[k].max(MIN_ALBEDO);
+            ((a[k] - m[k] + base) / base).clamp(0.5, 2.0)
+        })
+    });
     LinearImage { width: texture.width, height: texture.height, pixels: pixels.collect() }
 }
 

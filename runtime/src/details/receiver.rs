@@ -218,7 +218,15 @@ impl Receiver {
                 let count = draw_count(spots_to_add(spot_model, self.age, target_age), &mut rng);
                 let skin: Vec<f32> = self.receiving.clone();
                 let synthesis = SpotSynthesis { seed: self.options.seed ^ 0x5107, ..SpotSynthesis::default() };
+                let before = texture.pixels.clone();
                 let placed = add_spots(&mut texture, &skin, spot_model, &self.reference_positions, count, &synthesis)?;
+                // A pigment spot only darkens: the gradient-domain clone can overshoot
+                // where the receiver texture has strong edges of its own.
+                for (t, b) in texture.pixels.iter_mut().zip(&before) {
+                    for k in 0..3 {
+                        t[k] = t[k].min(b[k]);
+                    }
+                }
                 report.spots_added = placed.len();
             } else if target_age < self.age && self.options.remove_spots {
                 // The detector's thresholds hold at the texture size it was trained at.
