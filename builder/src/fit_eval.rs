@@ -20,6 +20,12 @@
 //!   show (on one hemisphere Y₀₀, Y₁₀ and Y₂₀ are nearly collinear).
 //! - image: RMS RGB error of the re-render (fitted shape, camera, light, albedo and
 //!   transfer) against the photo over the pixels both renders cover.
+//!
+//! With `--photos DIR --landmarks DIR` (FG-NET `NNNAyy.JPG` images and `NNNayy.pts` manual
+//! points) it also measures real photos of the FG-NET test subjects (odd ids): the automatic
+//! landmarks against the manual ones (`landmarks.nme`, [`faceage_formats::landmarks::nme`])
+//! and the photometric fit's image error with the manual and with the automatic landmarks
+//! (`photos.image_rms_manual`, `photos.image_rms_auto`), see [`evaluate_photos`].
 
 use crate::error::BuildError;
 use crate::phantom::fields::stream;
@@ -27,16 +33,19 @@ use crate::prt::bake::{bake_transfer, BakeOptions};
 use crate::prt::eval::side_light;
 use faceage::fit::{fit_landmarks, FitOptions, LandmarkFit};
 use faceage::fit_photo::{fit_photometric, PhotoFit, PhotoFitOptions};
+use faceage::landmarking::{auto_landmarks_gray, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH};
 use faceage::model_space::{instance, positions};
 use faceage::prt::{local_transfer, shade, transfer};
 use faceage::render::{rasterize, vertex_normals, Camera, ShLight};
 use faceage_formats::image::LinearImage;
+use faceage_formats::landmarks::{nme, read_fgnet_pts};
 use faceage_formats::model::Model;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Rotation3, Vector3};
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Purpose tags of the evaluation's random numbers.
@@ -53,7 +62,7 @@ pub struct FitEvalArgs {
     /// JSON report to write.
     #[arg(long)]
     pub report: PathBuf,
-    /// Random faces to render and fit.
+    /// Random faces to render and fit (0 skips the synthetic part; needs `--photos`).
     #[arg(long, default_value_t = 20)]
     pub faces: usize,
     /// Rays per vertex of the ground-truth self-shadowing bake.
@@ -64,6 +73,21 @@ pub struct FitEvalArgs {
     /// Side of the square renders, pixels.
     #[arg(long, default_value_t = 512)]
     pub image_size: u32,
+    /// FG-NET photos folder (`NNNAyy.JPG`): adds the real-photo measures (test subjects).
+    #[arg(long, requires = "landmarks")]
+    pub photos: Option<PathBuf>,
+    /// FG-NET manual landmarks folder (`NNNayy.pts`), for `--photos`.
+    #[arg(long, requires = "photos")]
+    pub landmarks: Option<PathBuf>,
+    /// At most this many FG-NET test photos, taken round-robin over the subjects.
+    #[arg(long)]
+    pub photo_limit: Option<usize>,
+    /// Only FG-NET photos at this age or older.
+    #[arg(long, default_value_t = 0)]
+    pub photo_min_age: u32,
+    /// dlib's 68-point shape predictor for the automatic landmarks.
+    #[arg(long, default_value = DEFAULT_MODEL_PATH)]
+    pub predictor: PathBuf,
 }
 
 /// Options of [`evaluate_fits`].
@@ -149,9 +173,50 @@ pub struct FitEvalReport {
     pub total_seconds: f64,
 }
 
+/// The JSON report: the synthetic part's keys at the top level, plus the FG-NET parts.
+#[derive(Serialize)]
+struct Report<'a> {
+    #[serde(flatten)]
+    synthetic: Option<&'a FitEvalReport>,
+    landmarks: Option<&'a LandmarkEval>,
+    photos: Option<&'a PhotoEval>,
+}
+
 /// Runs `faceage-build fit-eval`.
 pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
+    // Check the photo inputs before the long synthetic part.
+    let fgnet = match (&args.photos, &args.landmarks) {
+        (Some(photos), Some(landmarks)) => {
+            let list = fgnet_test_photos(photos, landmarks, args.photo_min_age, args.photo_limit)?;
+            Some((list, ShapePredictor::load(&args.predictor).map_err(|e| BuildError::Invalid(e.to_string()))?))
+        }
+        (None, None) => None,
+        _ => return Err(BuildError::Invalid("fit-eval: --photos and --landmarks go together".into())),
+    };
+    if args.faces == 0 && fgnet.is_none() {
+        return Err(BuildError::Invalid("fit-eval: --faces 0 leaves nothing to measure without --photos".into()));
+    }
     let model = faceage_formats::container::load_model(&args.model)?;
+    let (landmarks, photos) =
+        match &fgnet {
+            Some((list, predictor)) => {
+                let options = PhotoEvalOptions { progress: true, ..PhotoEvalOptions::default() };
+                let (mut l, p) = evaluate_photos(&model, list, predictor, &options)?;
+                l.predictor = args.predictor.display().to_string();
+                eprintln!(
+                "FG-NET: {} test photos, no face in {}; NME {:.4} (inner 51 points {:.4}); image RMS manual {:.4}, \
+                 auto {:.4}; {:.3} s/fit, {:.3} s/auto landmarks",
+                l.photos, l.no_face, l.nme, l.nme_inner, p.image_rms_manual, p.image_rms_auto, p.seconds_per_fit,
+                p.seconds_auto_landmarks
+            );
+                (Some(l), Some(p))
+            }
+            None => (None, None),
+        };
+    if args.faces == 0 {
+        let report = Report { synthetic: None, landmarks: landmarks.as_ref(), photos: photos.as_ref() };
+        return crate::commands::write_json(&args.report, &report);
+    }
     let options = FitEvalOptions {
         faces: args.faces,
         rays: args.rays,
@@ -179,7 +244,229 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
     if let Some(p) = &report.prt {
         line("prt", p);
     }
+    let report = Report { synthetic: Some(&report), landmarks: landmarks.as_ref(), photos: photos.as_ref() };
     crate::commands::write_json(&args.report, &report)
+}
+
+/// One FG-NET photo with its manual landmark file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FgnetPhoto {
+    pub name: String,
+    pub subject: u32,
+    pub age: u32,
+    pub image: PathBuf,
+    pub points: PathBuf,
+}
+
+/// The FG-NET test photos (odd subject ids) aged `min_age` or older that have a landmark
+/// file, round-robin over the subjects (each subject's by age), so a `limit` spreads over
+/// many people.
+pub fn fgnet_test_photos(
+    images: &Path,
+    points: &Path,
+    min_age: u32,
+    limit: Option<usize>,
+) -> Result<Vec<FgnetPhoto>, BuildError> {
+    let mut by_subject: BTreeMap<u32, Vec<FgnetPhoto>> = BTreeMap::new();
+    for entry in std::fs::read_dir(images).map_err(|e| BuildError::io(images, e))? {
+        let path = entry.map_err(|e| BuildError::io(images, e))?.path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
+        // NNNAyy[x].JPG
+        let Some(stem) = name.strip_suffix(".JPG").or_else(|| name.strip_suffix(".jpg")) else { continue };
+        let (Some(subject), Some(age)) =
+            (stem.get(..3).and_then(|s| s.parse::<u32>().ok()), stem.get(4..6).and_then(|s| s.parse::<u32>().ok()))
+        else {
+            continue;
+        };
+        if subject % 2 == 0 || age < min_age || !stem[3..].starts_with(['A', 'a']) {
+            continue;
+        }
+        let pts = points.join(format!("{}a{}.pts", &stem[..3], &stem[4..]));
+        if !pts.exists() {
+            continue;
+        }
+        by_subject.entry(subject).or_default().push(FgnetPhoto {
+            name: stem.to_string(),
+            subject,
+            age,
+            image: path.clone(),
+            points: pts,
+        });
+    }
+    for photos in by_subject.values_mut() {
+        photos.sort_by(|a, b| (a.age, &a.name).cmp(&(b.age, &b.name)));
+    }
+    let mut order = Vec::new();
+    for depth in 0.. {
+        let layer: Vec<FgnetPhoto> = by_subject.values().filter_map(|v| v.get(depth).cloned()).collect();
+        if layer.is_empty() {
+            break;
+        }
+        order.extend(layer);
+    }
+    order.truncate(limit.unwrap_or(usize::MAX));
+    if order.is_empty() {
+        return Err(BuildError::Invalid(format!(
+            "fit-eval: no FG-NET test photos (odd subject, age ≥ {min_age}, with a landmark file in {}) in {}",
+            points.display(),
+            images.display()
+        )));
+    }
+    Ok(order)
+}
+
+/// Options of [`evaluate_photos`].
+#[derive(Clone, Debug, Default)]
+pub struct PhotoEvalOptions {
+    pub fit: FitOptions,
+    pub photo: PhotoFitOptions,
+    pub progress: bool,
+}
+
+/// Automatic against manual landmarks on the FG-NET test photos.
+#[derive(Clone, Debug, Serialize)]
+pub struct LandmarkEval {
+    /// Mean over the photos with a face of the 68-point NME (outer eye corners).
+    pub nme: f64,
+    /// The same over the 51 inner points (17–67; FG-NET's jaw line is interpolated to iBUG's).
+    pub nme_inner: f64,
+    /// Photos with a detected face.
+    pub photos: usize,
+    /// Photos where no face was found.
+    pub no_face: usize,
+    pub predictor: String,
+}
+
+/// The photometric fit on the FG-NET test photos, at their own resolution.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhotoEval {
+    /// Photos fitted with the manual landmarks.
+    pub photos: usize,
+    /// Mean `fit_photometric` image RMS (linear RGB) with the manual landmarks, over the
+    /// photos where a face was also found (so it pairs with `image_rms_auto`).
+    pub image_rms_manual: f64,
+    /// The same with the automatic landmarks.
+    pub image_rms_auto: f64,
+    /// Mean time of `fit_landmarks` + `fit_photometric` with the manual landmarks.
+    pub seconds_per_fit: f64,
+    /// Mean time of the automatic landmarks (grey conversion, detection, prediction).
+    pub seconds_auto_landmarks: f64,
+    pub rows: Vec<PhotoRow>,
+}
+
+/// One FG-NET photo.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhotoRow {
+    pub name: String,
+    pub age: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Null when no face was found.
+    pub nme: Option<f32>,
+    pub nme_inner: Option<f32>,
+    pub landmark_rms_px_manual: f32,
+    pub image_rms_manual: f32,
+    pub landmark_rms_px_auto: Option<f32>,
+    pub image_rms_auto: Option<f32>,
+    pub seconds_per_fit: f64,
+    /// Why the automatic row is missing.
+    pub auto_failed: Option<String>,
+}
+
+/// Measures the automatic landmarks and the fit on `photos` (one after another, so the
+/// timings are those of one photo on the whole machine).
+pub fn evaluate_photos(
+    model: &Model,
+    photos: &[FgnetPhoto],
+    predictor: &ShapePredictor,
+    options: &PhotoEvalOptions,
+) -> Result<(LandmarkEval, PhotoEval), BuildError> {
+    let bar = if options.progress { ProgressBar::new(photos.len() as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("fit-eval FG-NET {bar:30} {pos}/{len} photos, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let k_tex = model.texture.as_ref().map_or(0, |t| options.photo.texture_components.min(t.linear.std_dev.len()));
+    let photo_options = PhotoFitOptions { texture_components: k_tex, ..options.photo.clone() };
+    let fit = |image: &LinearImage, landmarks: &[[f32; 2]]| -> Result<(LandmarkFit, PhotoFit), faceage::AgeError> {
+        let lf = fit_landmarks(model, landmarks, image.width, image.height, &options.fit)?;
+        let pf = fit_photometric(model, image, &lf, &photo_options)?;
+        Ok((lf, pf))
+    };
+    let (mut rows, mut auto_seconds) = (Vec::with_capacity(photos.len()), 0.0f64);
+    for photo in photos {
+        let named = |e: &dyn std::fmt::Display| BuildError::Invalid(format!("{}: {e}", photo.image.display()));
+        let image = faceage::read_photo(&photo.image).map_err(|e| named(&e))?;
+        let manual = read_fgnet_pts(&photo.points, Some((image.width, image.height)))?;
+        let start = Instant::now();
+        let (lf, pf) = fit(&image, &manual).map_err(|e| named(&e))?;
+        let seconds_per_fit = start.elapsed().as_secs_f64();
+
+        let start = Instant::now();
+        let auto = auto_landmarks_gray(&GrayImage::from_linear(&image), predictor);
+        auto_seconds += start.elapsed().as_secs_f64();
+        let mut row = PhotoRow {
+            name: photo.name.clone(),
+            age: photo.age,
+            width: image.width,
+            height: image.height,
+            nme: None,
+            nme_inner: None,
+            landmark_rms_px_manual: lf.rms_px,
+            image_rms_manual: pf.image_rms,
+            landmark_rms_px_auto: None,
+            image_rms_auto: None,
+            seconds_per_fit,
+            auto_failed: None,
+        };
+        match auto {
+            Ok(auto) => {
+                row.nme = Some(nme(&auto, &manual));
+                // Inner points through the same measure: jaw points set to the truth add zero.
+                let mut inner = auto.clone();
+                inner[..17].copy_from_slice(&manual[..17]);
+                row.nme_inner = Some(nme(&inner, &manual) * 68.0 / 51.0);
+                match fit(&image, &auto) {
+                    Ok((lf, pf)) => {
+                        row.landmark_rms_px_auto = Some(lf.rms_px);
+                        row.image_rms_auto = Some(pf.image_rms);
+                    }
+                    Err(e) => row.auto_failed = Some(format!("fit: {e}")),
+                }
+            }
+            Err(e) => row.auto_failed = Some(e.to_string()),
+        }
+        rows.push(row);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+
+    let mean = |v: &mut dyn Iterator<Item = f64>| {
+        let (sum, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+        if n == 0 {
+            f64::NAN
+        } else {
+            sum / n as f64
+        }
+    };
+    let with_face: Vec<&PhotoRow> = rows.iter().filter(|r| r.nme.is_some()).collect();
+    let paired: Vec<&PhotoRow> = rows.iter().filter(|r| r.image_rms_auto.is_some()).collect();
+    let landmarks = LandmarkEval {
+        nme: mean(&mut with_face.iter().filter_map(|r| r.nme).map(f64::from)),
+        nme_inner: mean(&mut with_face.iter().filter_map(|r| r.nme_inner).map(f64::from)),
+        photos: with_face.len(),
+        no_face: rows.len() - with_face.len(),
+        predictor: String::new(),
+    };
+    let photos_eval = PhotoEval {
+        photos: rows.len(),
+        image_rms_manual: mean(&mut paired.iter().map(|r| r.image_rms_manual as f64)),
+        image_rms_auto: mean(&mut paired.iter().filter_map(|r| r.image_rms_auto).map(f64::from)),
+        seconds_per_fit: mean(&mut rows.iter().map(|r| r.seconds_per_fit)),
+        seconds_auto_landmarks: auto_seconds / rows.len().max(1) as f64,
+        rows,
+    };
+    Ok((landmarks, photos_eval))
 }
 
 /// Millimetres per model unit.
@@ -581,6 +868,53 @@ mod tests {
         assert!((uniform(0.0) - 0.5).abs() < 1e-6 && uniform(3.0) > 0.99 && uniform(-3.0) < 0.01);
     }
 
+    fn fgnet() -> Option<PathBuf> {
+        let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
+        data.is_dir().then_some(data)
+    }
+
+    #[test]
+    fn fgnet_test_photos_are_odd_subjects_round_robin() {
+        let Some(data) = fgnet() else {
+            eprintln!("skipping: no FG-NET data");
+            return;
+        };
+        let (images, points) = (data.join("images"), data.join("points"));
+        let all = fgnet_test_photos(&images, &points, 18, None).unwrap();
+        assert!(all.len() > 20 && all.iter().all(|p| p.subject % 2 == 1 && p.age >= 18 && p.points.exists()));
+        let first = fgnet_test_photos(&images, &points, 18, Some(5)).unwrap();
+        assert_eq!(first, all[..5].to_vec());
+        let mut subjects: Vec<u32> = first.iter().map(|p| p.subject).collect();
+        subjects.dedup();
+        assert_eq!(subjects.len(), 5, "a short list spreads over subjects: {first:?}");
+        assert!(first.windows(2).all(|w| w[0].subject < w[1].subject));
+        match fgnet_test_photos(&images, &points, 200, None) {
+            Err(BuildError::Invalid(m)) => assert!(m.contains("no FG-NET test photos"), "{m}"),
+            other => panic!("expected an error, got {other:?}"),
+        }
+    }
+
+    /// Automatic landmarks land near the manual ones and both fits give a finite image error.
+    #[test]
+    fn fgnet_photo_measures() {
+        let model_path = Path::new(DEFAULT_MODEL_PATH);
+        let Some(data) = fgnet().filter(|_| model_path.exists()) else {
+            eprintln!("skipping: no FG-NET data or {DEFAULT_MODEL_PATH}");
+            return;
+        };
+        let photos = fgnet_test_photos(&data.join("images"), &data.join("points"), 18, Some(3)).unwrap();
+        let predictor = ShapePredictor::load(model_path).unwrap();
+        let model = faceage::example_model();
+        let (l, p) = evaluate_photos(&model, &photos, &predictor, &PhotoEvalOptions::default()).unwrap();
+        eprintln!("{l:?}\n{p:?}");
+        assert_eq!((l.photos + l.no_face, p.photos, p.rows.len()), (3, 3, 3));
+        assert!(l.photos >= 2 && l.nme > 0.0 && l.nme < 0.15 && l.nme_inner > 0.0 && l.nme_inner < 0.15, "{l:?}");
+        assert!(p.image_rms_manual > 0.0 && p.image_rms_manual < 0.5 && p.image_rms_auto > 0.0, "{p:?}");
+        assert!(p.seconds_per_fit > 0.0 && p.seconds_auto_landmarks > 0.0);
+        let json = serde_json::to_value(Report { synthetic: None, landmarks: Some(&l), photos: Some(&p) }).unwrap();
+        assert!(json["landmarks"]["nme"].is_number() && json["photos"]["image_rms_auto"].is_number());
+    }
+
     /// Measurement on a real model: `FIT_EVAL_MODEL=model.faceage FIT_EVAL_REPORT=out.json
     /// [FIT_EVAL_FACES=20 FIT_EVAL_RAYS=256 FIT_EVAL_SIZE=512] cargo test -p faceage-builder
     /// --lib fit_eval::tests::measure_model -- --ignored --nocapture`.
@@ -600,6 +934,11 @@ mod tests {
             rays: number("FIT_EVAL_RAYS", 256),
             seed: 1,
             image_size: number("FIT_EVAL_SIZE", 512) as u32,
+            photos: var("FIT_EVAL_PHOTOS").map(PathBuf::from),
+            landmarks: var("FIT_EVAL_LANDMARKS").map(PathBuf::from),
+            photo_limit: var("FIT_EVAL_PHOTO_LIMIT").and_then(|v| v.parse().ok()),
+            photo_min_age: 0,
+            predictor: DEFAULT_MODEL_PATH.into(),
         })
         .unwrap();
     }
