@@ -24,6 +24,8 @@ use serde::Serialize;
 use crate::align::{align_to_reference, remove_rigid_component, AlignOptions, AlignReport};
 use crate::donors::{build_donors, spread_over_age, DonorOptions};
 use crate::pca::{self, DataMatrix, PcaOptions};
+use crate::prt::delight::{delight_by_vertex_shading, delight_scan, mesh_ambient_shading, texel_map};
+use crate::prt::{DelightOptions, DEFAULT_DELIGHT_RAYS};
 use crate::ridge::{self, RidgeOptions};
 use crate::spots::{build_spot_model, SpotOptions};
 use crate::wrinkles::{build_wrinkle_model, WrinkleOptions};
@@ -72,6 +74,11 @@ pub struct BuildArgs {
     /// Side of the donors' stored UV textures.
     #[arg(long, default_value_t = 512)]
     pub donor_size: u32,
+    /// Rays per vertex of the delighting (eq 4.7): each scan's ambient self-occlusion
+    /// is traced on its own mesh and divided out of its texture before the texture PCA
+    /// (0: off, the textures keep their baked-in shading).
+    #[arg(long, default_value_t = DEFAULT_DELIGHT_RAYS)]
+    pub delight_rays: usize,
 }
 
 /// What a build does, independent of the command line.
@@ -89,6 +96,8 @@ pub struct BuildOptions {
     pub wrinkles: Option<WrinkleOptions>,
     /// Detail donors (need a texture model); `None` keeps none.
     pub donors: Option<DonorOptions>,
+    /// Delighting of the scan textures before the texture PCA; `None` keeps them as scanned.
+    pub delight: Option<DelightOptions>,
     /// Show progress bars on stderr.
     pub progress: bool,
 }
@@ -104,6 +113,7 @@ impl Default for BuildOptions {
             spots: Some(SpotOptions::default()),
             wrinkles: None,
             donors: Some(DonorOptions::default()),
+            delight: Some(DelightOptions::default()),
             progress: false,
         }
     }
@@ -190,6 +200,8 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
             size: args.donor_size,
             ..Default::default()
         }),
+        delight: (args.delight_rays > 0)
+            .then(|| DelightOptions { rays_per_vertex: args.delight_rays, ..DelightOptions::default() }),
         progress: true,
         ..BuildOptions::default()
     };
@@ -270,18 +282,31 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         None => None,
         Some(size) => {
             let clock = Instant::now();
-            let bar = progress(options.progress, n, "loading textures");
+            let bar = match &options.delight {
+                None => progress(options.progress, n, "loading textures"),
+                Some(d) => ray_progress(options.progress, (n * nv * d.rays_per_vertex) as u64, "delighting"),
+            };
+            // The texel map of the scans' texture size, made once (every scan shares the layout).
+            let map = std::sync::OnceLock::new();
             let textures = folder
                 .scans
                 .par_iter()
-                .map(|scan| {
-                    let image = load_texture(&folder.path_of(&scan.texture))?;
-                    bar.inc(1);
+                .enumerate()
+                .map(|(i, scan)| {
+                    let mut image = load_texture(&folder.path_of(&scan.texture))?;
+                    match &options.delight {
+                        None => bar.inc(1),
+                        Some(d) => {
+                            let map = map.get_or_init(|| texel_map(folder, image.width, image.height).ok());
+                            image = delight_scan(folder, i, &image, d, map.as_ref(), Some(&bar))?;
+                        }
+                    }
                     Ok::<_, BuildError>(image.resized(size, size))
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             bar.finish_and_clear();
-            stages.push(StageTime { stage: "load textures", seconds: clock.elapsed().as_secs_f64() });
+            let stage = if options.delight.is_some() { "load and delight textures" } else { "load textures" };
+            stages.push(StageTime { stage, seconds: clock.elapsed().as_secs_f64() });
 
             let clock = Instant::now();
             let spinner = progress(options.progress, 0, "texture PCA");
@@ -305,6 +330,8 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
 
     let truth = match &folder.truth {
         Some(truth) => Some(check_truth(
+            folder,
+            options.delight.as_ref().filter(|_| texture.is_some()),
             truth,
             &reference.positions,
             skin.as_deref(),
@@ -442,6 +469,21 @@ fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
     bar
 }
 
+/// A progress bar counting rays, with the throughput.
+fn ray_progress(enabled: bool, rays: u64, message: &'static str) -> ProgressBar {
+    if !enabled {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(rays);
+    if let Ok(style) = ProgressStyle::with_template(
+        "{msg:>18} [{bar:40}] {human_pos}/{human_len} rays, {per_sec} {elapsed} (eta {eta})",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(message);
+    bar
+}
+
 fn summary(p: &pca::Pca) -> PcaSummary {
     PcaSummary {
         components: p.model.std_dev.len(),
@@ -501,7 +543,10 @@ fn cosine(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// Compares the recovered age directions with the generator's.
+#[allow(clippy::too_many_arguments)]
 fn check_truth(
+    folder: &ScanFolder,
+    delight: Option<&DelightOptions>,
     truth: &PhantomTruth,
     reference: &[[f32; 3]],
     fit: Option<&[u32]>,
@@ -538,12 +583,19 @@ fn check_truth(
                     truth.texture_height
                 )));
             }
-            let true_image = LinearImage {
+            let mut true_image = LinearImage {
                 width: truth.texture_width,
                 height: truth.texture_height,
                 pixels: truth.age_texture_per_year.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            };
+            // The truth is the albedo change seen through the reference head's ambient
+            // occlusion; a delit model holds albedo, so compare with the truth delit alike.
+            if let Some(d) = delight {
+                let shading = mesh_ambient_shading(reference, &mesh.triangles, d, u64::MAX, None)?;
+                let map = texel_map(folder, true_image.width, true_image.height)?;
+                true_image = delight_by_vertex_shading(&true_image, &map, &shading)?;
             }
-            .resized(size, size);
+            let true_image = true_image.resized(size, size);
             let coverage = uv_coverage(mesh, size);
             let recovered = age_direction_in_data_space(model, direction);
             let (mut a, mut b) = (Vec::new(), Vec::new());

@@ -27,7 +27,6 @@ use obvhs::ray::Ray;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 /// Default rays per vertex.
@@ -184,6 +183,39 @@ pub fn bake_transfer(
     options: &BakeOptions,
     progress: Option<&ProgressBar>,
 ) -> Result<Vec<Transfer>, BuildError> {
+    let inv_n = 1.0 / options.rays_per_vertex.max(1) as f32;
+    bake_with(positions, triangles, options, progress, [0.0; 9], open_transfer, |t, dir| {
+        let y = sh_basis(dir);
+        for j in 0..9 {
+            t[j] -= y[j] * inv_n;
+        }
+    })
+}
+
+/// Ambient-only bake (all delighting needs, eq 4.7): per vertex, the cosine-weighted
+/// fraction of open directions, i.e. `√(4π) t₀` of [`bake_transfer`] with the same rays
+/// but without the SH evaluation. Vertices without a normal get 1 (left unchanged).
+pub fn bake_ambient(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    options: &BakeOptions,
+    progress: Option<&ProgressBar>,
+) -> Result<Vec<f32>, BuildError> {
+    let inv_n = 1.0 / options.rays_per_vertex.max(1) as f32;
+    bake_with(positions, triangles, options, progress, 1.0, |_| 1.0, |s, _| *s -= inv_n)
+}
+
+/// The shared ray loop: `open(normal)` is a vertex's unoccluded value, `blocked` folds in
+/// each blocked direction; `none` is the value of a vertex without a normal.
+fn bake_with<T: Copy + Send + Sync>(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    options: &BakeOptions,
+    progress: Option<&ProgressBar>,
+    none: T,
+    open: impl Fn([f32; 3]) -> T + Sync,
+    blocked: impl Fn(&mut T, [f32; 3]) + Sync,
+) -> Result<Vec<T>, BuildError> {
     let n = options.rays_per_vertex;
     if n == 0 {
         return Err(BuildError::Invalid("PRT bake needs at least one ray per vertex".into()));
@@ -192,10 +224,8 @@ pub fn bake_transfer(
     let normals = vertex_normals(positions, triangles);
     let sectors = strata(n);
     let bake_key = key(options.seed, 0, PURPOSE_PRT);
-    let inv_n = 1.0 / n as f32;
-    let rays = AtomicU64::new(0);
 
-    let mut out = vec![[0.0f32; 9]; positions.len()];
+    let mut out = vec![none; positions.len()];
     out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, chunk)| {
         let mut traced = 0u64;
         for (k, t_out) in chunk.iter_mut().enumerate() {
@@ -204,7 +234,7 @@ pub fn bake_transfer(
             if norm(nrm) < 0.5 {
                 continue;
             }
-            let mut t = open_transfer(nrm);
+            let mut t = open(nrm);
             if triangles.is_empty() {
                 *t_out = t;
                 continue;
@@ -230,10 +260,7 @@ pub fn bake_transfer(
                         l[0] * ta[2] + l[1] * tb[2] + l[2] * nrm[2],
                     ];
                     if !tracer.escapes(origin, dir) {
-                        let y = sh_basis(dir);
-                        for j in 0..9 {
-                            t[j] -= y[j] * inv_n;
-                        }
+                        blocked(&mut t, dir);
                     }
                     i += 1;
                 }
@@ -241,7 +268,6 @@ pub fn bake_transfer(
             traced += n as u64;
             *t_out = t;
         }
-        rays.fetch_add(traced, Ordering::Relaxed);
         if let Some(pb) = progress {
             pb.inc(traced);
         }
@@ -398,6 +424,21 @@ pub(crate) mod tests {
         // Same geometry seen from the rotated light: only Monte Carlo noise differs.
         assert!(diff < 0.01, "mean shading change {diff}");
         assert!(diff_wrong > 5.0 * diff, "unrotated light should differ: {diff_wrong} vs {diff}");
+    }
+
+    #[test]
+    fn ambient_bake_is_the_dc_term_of_the_full_bake() {
+        let (p, t) = grid(30, |x, _| if x.abs() < 0.3 { -0.8 * (1.0 - x.abs() / 0.3) } else { 0.0 });
+        let o = BakeOptions { rays_per_vertex: 48, seed: 4 };
+        let full = bake_transfer(&p, &t, &o, None).unwrap();
+        let ambient = bake_ambient(&p, &t, &o, None).unwrap();
+        let l0 = (4.0 * std::f32::consts::PI).sqrt();
+        let mut darkest = 1.0f32;
+        for (f, a) in full.iter().zip(&ambient) {
+            assert!((f[0] * l0 - a).abs() < 1e-5, "DC {} vs ambient {a}", f[0] * l0);
+            darkest = darkest.min(*a);
+        }
+        assert!(darkest < 0.6, "the groove should be shadowed: darkest {darkest}");
     }
 
     #[test]

@@ -5,14 +5,114 @@
 //! difference `I − (R_s − R_s̄)` with the albedo `a` the texture itself implies is the
 //! division `I / s`, done in linear colour.
 
-use super::bake::Transfer;
+use super::bake::{bake_ambient, BakeOptions, Transfer};
 use crate::error::BuildError;
+use crate::phantom::fields::key;
 use crate::phantom::texels::TexelMap;
 use faceage_formats::image::LinearImage;
+use faceage_formats::scan::{load_mesh, load_texture, ScanFolder};
+use indicatif::ProgressBar;
 
 /// Shading below this is treated as this (a fully occluded texel cannot be recovered;
 /// dividing by ~0 would only amplify noise).
 pub const MIN_SHADING: f32 = 0.05;
+
+/// Default rays per vertex of the build's delighting: the ambient shading is smooth and
+/// is averaged again by interpolation, so few rays suffice (see the build test's sweep).
+pub const DEFAULT_DELIGHT_RAYS: usize = 64;
+/// Purpose tag of the delighting's random streams (per scan).
+const PURPOSE_DELIGHT: u64 = 0x4445_4c00;
+
+/// How scan textures are delit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DelightOptions {
+    pub rays_per_vertex: usize,
+    pub seed: u64,
+}
+
+impl Default for DelightOptions {
+    fn default() -> Self {
+        Self { rays_per_vertex: DEFAULT_DELIGHT_RAYS, seed: 1 }
+    }
+}
+
+/// Per vertex, the ambient shading of a mesh of the reference's topology, traced
+/// against the mesh itself. Shading under ambient light is invariant to a similarity
+/// transform, so the scan's own (unaligned) pose gives the same result as the aligned one.
+/// `stream` separates the random directions of different meshes.
+pub fn mesh_ambient_shading(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    options: &DelightOptions,
+    stream: u64,
+    progress: Option<&ProgressBar>,
+) -> Result<Vec<f32>, BuildError> {
+    let bake =
+        BakeOptions { rays_per_vertex: options.rays_per_vertex, seed: key(options.seed, stream, PURPOSE_DELIGHT) };
+    bake_ambient(positions, triangles, &bake, progress)
+}
+
+/// The reference's UV layout rasterized at `width × height` (texture space of the scans).
+pub fn texel_map(folder: &ScanFolder, width: u32, height: u32) -> Result<TexelMap, BuildError> {
+    TexelMap::new(&folder.reference.mesh, &folder.reference.positions, width, height)
+}
+
+/// Delights `texture` (in the reference's UV layout, `map` at its size) by per-vertex
+/// ambient shading.
+pub fn delight_by_vertex_shading(
+    texture: &LinearImage,
+    map: &TexelMap,
+    per_vertex: &[f32],
+) -> Result<LinearImage, BuildError> {
+    if (map.width, map.height) != (texture.width, texture.height) {
+        return Err(BuildError::Invalid(format!(
+            "delighting: a {}×{} texel map for a {}×{} texture",
+            map.width, map.height, texture.width, texture.height
+        )));
+    }
+    let mut s = map.interpolate_scalar(per_vertex);
+    map.pad(&mut s);
+    delight(texture, &s)
+}
+
+/// Scan `scan_index`'s `texture` (as loaded, in the reference's UV layout) with the
+/// ambient shading of the scan's own mesh divided out: what the build's texture PCA
+/// sees, before resampling. `map` is used when it has the texture's size.
+pub fn delight_scan(
+    folder: &ScanFolder,
+    scan_index: usize,
+    texture: &LinearImage,
+    options: &DelightOptions,
+    map: Option<&TexelMap>,
+    progress: Option<&ProgressBar>,
+) -> Result<LinearImage, BuildError> {
+    let scan = folder.scans.get(scan_index).ok_or_else(|| {
+        BuildError::Invalid(format!("delighting: scan {scan_index} of a folder of {}", folder.scans.len()))
+    })?;
+    let mesh = &folder.reference.mesh;
+    let positions = load_mesh(&folder.path_of(&scan.mesh), mesh.vertex_count as usize)?;
+    let shading = mesh_ambient_shading(&positions, &mesh.triangles, options, scan_index as u64, progress)?;
+    match map {
+        Some(m) if (m.width, m.height) == (texture.width, texture.height) => {
+            delight_by_vertex_shading(texture, m, &shading)
+        }
+        _ => delight_by_vertex_shading(texture, &texel_map(folder, texture.width, texture.height)?, &shading),
+    }
+}
+
+/// Scan `scan_index`'s texture at its own resolution, delit as the build delights it
+/// (for the donors).
+pub fn delit_texture(
+    folder: &ScanFolder,
+    scan_index: usize,
+    options: &DelightOptions,
+) -> Result<LinearImage, BuildError> {
+    let scan = folder.scans.get(scan_index).ok_or_else(|| {
+        BuildError::Invalid(format!("delighting: scan {scan_index} of a folder of {}", folder.scans.len()))
+    })?;
+    let texture = load_texture(&folder.path_of(&scan.texture))?;
+    delight_scan(folder, scan_index, &texture, options, None, None)
+}
 
 /// Per vertex, the shading under unit ambient light relative to an unoccluded vertex.
 pub fn ambient_shading(transfer: &[Transfer]) -> Vec<f32> {

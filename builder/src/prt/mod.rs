@@ -7,7 +7,9 @@ pub mod delight;
 pub mod eval;
 pub mod momo;
 
-pub use bake::{bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
-pub use delight::{ambient_shading, ambient_shading_texels, delight};
+pub use bake::{bake_ambient, bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
+pub use delight::{
+    ambient_shading, ambient_shading_texels, delight, delight_scan, delit_texture, DelightOptions, DEFAULT_DELIGHT_RAYS,
+};
 pub use eval::{eval_prt, EvalOptions, EvalReport};
 pub use momo::{bake_momo_prt, shape_instance, training_coefficients, MomoOptions, MomoOutcome, MomoStats};
