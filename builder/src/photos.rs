@@ -23,6 +23,8 @@ use faceage::fit::{fit_landmarks, FitOptions};
 use faceage::read_photo;
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
+use faceage_formats::details::{DetailModel, Donor};
+use faceage_formats::image::LinearImage;
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -31,6 +33,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::build::uv_coverage;
+use crate::donors::spread_over_age;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::ridge::{self, RidgeOptions};
 use crate::BuildError;
@@ -79,6 +82,10 @@ pub struct PhotosArgs {
     /// Keep the photo's shading in the texture.
     #[arg(long)]
     pub no_delight: bool,
+    /// Training photos kept as detail donors, spread over the training ages (0: none).
+    /// Test subjects are never donors.
+    #[arg(long, default_value_t = 8)]
+    pub donors: usize,
     /// Mesh region whose texture may vary (elsewhere the model keeps the mean texture, so
     /// hair, neck and clothing do not enter the PCA); falls back to "face", "skin", all.
     #[arg(long, default_value = "narrow_face")]
@@ -287,6 +294,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         delight: !args.no_delight,
         fgnet_landmarks: args.fgnet && args.manifest.is_none(),
         region: Some(args.region.clone()),
+        donors: args.donors,
         progress: true,
     };
     let (model, mut report) = build_from_photos(&base, &entries, &options)?;
@@ -320,6 +328,8 @@ pub struct PhotosOptions {
     pub fgnet_landmarks: bool,
     /// The region whose texture varies (see [`PhotosArgs::region`]); `None`: everywhere.
     pub region: Option<String>,
+    /// Number of training photos kept as detail donors.
+    pub donors: usize,
     pub progress: bool,
 }
 
@@ -467,6 +477,33 @@ pub fn build_from_photos(
     model.meta.scan_count = train.len() as u32;
     model.texture = Some(TextureModel { width: size, height: size, linear: pca.model.clone(), coverage });
     model.age = Some(AgeModel { shape: shape_direction, texture: Some(texture_fit.direction.clone()) });
+    // Donors: real skin detail of training photos, the texels the photo does not see
+    // filled with the training mean (smooth: it adds no detail).
+    let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
+    let donors: Vec<Donor> = spread_over_age(&train_ages, options.donors)
+        .into_iter()
+        .map(|r| {
+            let (entry, sample) = &kept[train[r]];
+            let texels = (0..n_tex).map(|t| {
+                let a = (sample.weight[t] / FULL_WEIGHT).min(1.0);
+                std::array::from_fn(|k| a * sample.texture[3 * t + k] + (1.0 - a) * fill[3 * t + k])
+            });
+            Donor {
+                id: entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into()),
+                age: entry.age,
+                shape_coefficients: sample.shape.clone(),
+                texture_coefficients: pca.coefficients.row(r).iter().map(|&c| c as f32).collect(),
+                texture: LinearImage { width: size, height: size, pixels: texels.collect() },
+                wrinkles: vec![],
+                wrinkle_source: "none".into(),
+            }
+        })
+        .collect();
+    if !donors.is_empty() {
+        let base_details = model.details.take();
+        let (spots, wrinkles) = base_details.map_or((None, None), |d| (d.spots, d.wrinkles));
+        model.details = Some(DetailModel { donors, spots, wrinkles });
+    }
 
     let report = PhotosReport {
         base: String::new(),

@@ -103,6 +103,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         delight: true,
         fgnet_landmarks: true,
         region: Some("narrow_face".into()),
+        donors: 3,
         progress: false,
     };
     let (model, report) = build_from_photos(&base, &few, &options).unwrap();
@@ -123,6 +124,19 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
     assert_eq!(age.texture.as_ref().unwrap().omega.len(), texture.linear.std_dev.len());
     assert!(report.test_mae_texture_years.is_some_and(f64::is_finite));
     assert_eq!(report.region, "narrow_face");
+    // Donors: training photos only, spread from the youngest to the oldest training age.
+    let donors = &model.details.as_ref().expect("donors kept").donors;
+    assert_eq!(donors.len(), 3);
+    let train_ages: Vec<f32> = report.photos.iter().filter(|p| !p.test).map(|p| p.age).collect();
+    let youngest = train_ages.iter().copied().fold(f32::INFINITY, f32::min);
+    let oldest = train_ages.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    assert!(donors.iter().any(|d| d.age == youngest) && donors.iter().any(|d| d.age == oldest));
+    for d in donors {
+        let photo = report.photos.iter().find(|p| p.image.contains(&d.id)).expect("donor is a kept photo");
+        assert!(!photo.test, "test photo {} became a donor", d.id);
+        assert_eq!((d.texture.width, d.texture.height), (64, 64));
+        assert_eq!(d.texture_coefficients.len(), texture.linear.std_dev.len());
+    }
     // The mean texture is skin-like: delit by an albedo-1 light, its face texels sit near 1.
     let face: Vec<f32> =
         texture.linear.mean.chunks_exact(3).zip(&texture.coverage).filter(|(_, &c)| c > 0).map(|(m, _)| m[0]).collect();
