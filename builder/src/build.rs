@@ -370,6 +370,7 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
                 &shape_pca.coefficients,
                 Some(&texture_pca.coefficients),
                 detector,
+                options.delight.as_ref(),
                 donor_options,
             )?;
             stages.push(StageTime { stage: "donors", seconds: clock.elapsed().as_secs_f64() });

@@ -9,6 +9,7 @@ use faceage_formats::scan::{load_mask, load_texture, ScanFolder};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 
+use crate::prt::delight::{delit_texture, DelightOptions};
 use crate::wrinkles::{blending_mask, detect_wrinkles};
 use crate::BuildError;
 
@@ -52,13 +53,14 @@ pub fn spread_over_age(ages: &[f32], count: usize) -> Vec<usize> {
 
 /// The donors of `folder`: scans at `indices`, with their rows of the shape and texture
 /// PCA coefficient matrices (n × k, σ units) and, when given, the wrinkle detector run on
-/// their textures.
+/// their textures and the delighting of eq 4.7 (as the texture PCA saw them).
 pub fn build_donors(
     folder: &ScanFolder,
     indices: &[usize],
     shape_coefficients: &DMatrix<f64>,
     texture_coefficients: Option<&DMatrix<f64>>,
     detector: Option<&WrinkleDetector>,
+    delight: Option<&DelightOptions>,
     options: &DonorOptions,
 ) -> Result<Vec<Donor>, BuildError> {
     if options.size == 0 {
@@ -71,8 +73,10 @@ pub fn build_donors(
             let record = folder.scans.get(i).ok_or_else(|| {
                 BuildError::Invalid(format!("donor index {i} outside the {} scans", folder.scans.len()))
             })?;
-            let texture_path = folder.path_of(&record.texture);
-            let full = load_texture(&texture_path)?;
+            let full = match delight {
+                Some(d) => delit_texture(folder, i, d)?,
+                None => load_texture(&folder.path_of(&record.texture))?,
+            };
             let (wrinkles, wrinkle_source) = match (detector, &record.wrinkle_mask) {
                 (Some(detector), _) => {
                     let at_detector = full.resized(detector.width, detector.height);
