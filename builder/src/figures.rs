@@ -334,6 +334,7 @@ mod tests {
                 darkness: 0.1,
                 blob: 0.1,
                 relative: 0.5,
+                chroma: 0.0,
                 training_f1: 0.0,
                 support: Vec::new(),
             },

@@ -189,11 +189,61 @@ fn diag_detector() {
     use faceage_builder::spots::blobs;
     use faceage_builder::spots::model::load_labelled;
     let f = fixture();
-    eprintln!("{:?}", f.model.detector);
+    let d = &f.model.detector;
+    eprintln!(
+        "detector σ {} dark {} blob {} rel {} chroma {} train F1 {}",
+        d.sigma_texels, d.darkness, d.blob, d.relative, d.chroma, d.training_f1
+    );
+    let map = texture_map(&f.test).expect("map");
+    let (w, h) = (map.width as usize, map.height as usize);
+    // FPs by Chebyshev distance to the mask; FNs by the peak darkness near them.
+    let (mut fp_by, mut fn_by) = ([0usize; 4], [0usize; 4]);
+    for r in f.test.scans.iter() {
+        let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
+        let det = blobs::detect(&map, &tex, d);
+        let dark = blobs::features(&map, &tex, d.sigma_texels).dark;
+        for &i in &map.covered {
+            let i = i as usize;
+            let (x, y) = (i % w, i / w);
+            let near = |reach: usize, m: &[u8]| {
+                (y.saturating_sub(reach)..=(y + reach).min(h - 1))
+                    .any(|yy| (x.saturating_sub(reach)..=(x + reach).min(w - 1)).any(|xx| m[yy * w + xx] != 0))
+            };
+            if det[i] != 0 && mask[i] == 0 {
+                fp_by[if near(1, &mask) {
+                    0
+                } else if near(2, &mask) {
+                    1
+                } else if near(4, &mask) {
+                    2
+                } else {
+                    3
+                }] += 1;
+            }
+            if det[i] == 0 && mask[i] != 0 {
+                let mut peak = 0.0f32;
+                for yy in y.saturating_sub(2)..=(y + 2).min(h - 1) {
+                    for xx in x.saturating_sub(2)..=(x + 2).min(w - 1) {
+                        peak = peak.max(dark[yy * w + xx]);
+                    }
+                }
+                fn_by[if peak < 0.1 {
+                    0
+                } else if peak < 0.2 {
+                    1
+                } else if peak < 0.3 {
+                    2
+                } else {
+                    3
+                }] += 1;
+            }
+        }
+    }
+    eprintln!("FP at mask distance 1, 2, 3–4, ≥5: {fp_by:?}; FN with peak darkness <0.1, <0.2, <0.3, ≥0.3: {fn_by:?}");
     let map = texture_map(&f.test).expect("map");
     for r in f.test.scans.iter().take(3) {
         let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
-        let (dark, blob) = blobs::features(&map, &tex, f.model.detector.sigma_texels);
+        let blobs::SpotFeatures { dark, blob, .. } = blobs::features(&map, &tex, f.model.detector.sigma_texels);
         let stats = |sel: &dyn Fn(usize) -> bool, v: &[f32]| {
             let mut x: Vec<f32> = map.covered.iter().map(|&i| i as usize).filter(|&i| sel(i)).map(|i| v[i]).collect();
             x.sort_by(f32::total_cmp);

@@ -5,7 +5,7 @@
 //! ```text
 //! offset  size  field
 //!      0     8  magic: b"FACEAGE\0" (model) or b"FAGTRUTH" (phantom truth)
-//!      8     4  format version (u32), currently FORMAT_VERSION = 3
+//!      8     4  format version (u32), currently FORMAT_VERSION = 4
 //!     12     4  header length H (u32): bytes from offset 0 to the payload
 //!     16     8  payload length P (u64)
 //!     24     4  CRC32 of the payload (u32)
@@ -38,7 +38,7 @@ use crate::truth::PhantomTruth;
 
 /// Version of the container layout and of the section encodings. A reader accepts
 /// exactly this version; any change that an older reader would misread bumps it.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 
 /// Written into every file so that a damaged or odd file can be traced to its writer.
 pub const PRODUCER: &str = concat!("faceage-formats ", env!("CARGO_PKG_VERSION"));

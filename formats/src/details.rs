@@ -65,7 +65,8 @@ pub struct SpotModel {
 }
 
 /// A texel is a spot when its log brightness is `darkness` below the local median and
-/// the σ²-normalised Laplacian of Gaussian (σ = `sigma_texels`) exceeds `blob`.
+/// the σ²-normalised smaller Hessian eigenvalue of the smoothed log brightness
+/// (σ = `sigma_texels`) exceeds `blob`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SpotDetector {
     pub sigma_texels: f32,
@@ -73,6 +74,10 @@ pub struct SpotDetector {
     pub blob: f32,
     /// ... and its darkness is at least this fraction of the darkest within 2 texels.
     pub relative: f32,
+    /// ... and `ln R − ln B` above its local median is at least this times the darkness
+    /// (pigment is brown; wrinkles and shadows are grey). Darkness, blob and colour are
+    /// tested at the darkest texel within 2 texels, the relative darkness at the texel.
+    pub chroma: f32,
     /// Pooled pixel F1 on the training scans the thresholds were chosen on.
     pub training_f1: f32,
     /// Texels searched (texture-sized, 1 = within a few texels of some training scan's spot):

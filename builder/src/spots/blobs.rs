@@ -1,18 +1,24 @@
-//! Texture-only spot detector: a texel is a spot when its brightness is below the
-//! local median by some margin and a Gaussian-scale blob filter (the LoG's smaller
-//! Hessian eigenvalue) responds to a dark blob there, searched only near where training scans have spots. Both
-//! thresholds are chosen on training scans' masks (best pixel F1).
+//! Texture-only spot detector: a texel is a spot when it is at least a fraction of the
+//! darkness of the darkest texel near it, and that peak is below the local median by some
+//! margin, a Gaussian-scale blob filter (the smaller Hessian eigenvalue) responds to a
+//! dark blob there and its colour is brown rather than grey; searched only near where
+//! training scans have spots. The thresholds are chosen on training scans' masks (best
+//! pooled pixel F1).
 
 use crate::phantom::texels::TexelMap;
-use faceage::details::spots::{detect_spots, spot_features, spot_relative_darkness};
+pub use faceage::details::spots::SpotFeatures;
+use faceage::details::spots::{detect_spots, spot_features, spot_peaks};
 use faceage_formats::details::SpotDetector;
 use faceage_formats::image::LinearImage;
 use rayon::prelude::*;
 
 /// Half side of the local-median window (texels); the runtime computes the features.
 pub const MEDIAN_HALF: usize = faceage::details::spots::DETECTOR_MEDIAN_HALF;
-/// Candidates of the relative-darkness threshold.
-const RELATIVE: [f32; 4] = [0.0, 0.4, 0.5, 0.6];
+/// Candidates of the relative-darkness threshold (linear contrast: the mask's edge is
+/// the half-strength one).
+const RELATIVE: [f32; 5] = [0.3, 0.4, 0.45, 0.5, 0.6];
+/// Candidates of the colour threshold; the first switches the test off.
+const CHROMA: [f32; 6] = [-10.0, 0.0, 0.1, 0.2, 0.3, 0.4];
 /// Threshold candidates per feature in the search.
 const STEPS: usize = 24;
 
@@ -25,16 +31,15 @@ fn coverage(map: &TexelMap) -> Vec<f32> {
     out
 }
 
-/// Per texel: log brightness below the local median, and the scale-normalised blob
-/// response (see [`faceage::details::spots::spot_features`], the one implementation
-/// the runtime's spot removal uses too).
-pub fn features(map: &TexelMap, tex: &LinearImage, sigma_texels: f32) -> (Vec<f32>, Vec<f32>) {
+/// Per texel features (see [`faceage::details::spots::spot_features`], the one
+/// implementation the runtime's spot removal uses too).
+pub fn features(map: &TexelMap, tex: &LinearImage, sigma_texels: f32) -> SpotFeatures {
     spot_features(tex, &coverage(map), sigma_texels)
 }
 
-/// Darkness over the largest darkness within 2 texels.
-pub fn relative(dark: &[f32], w: usize, h: usize) -> Vec<f32> {
-    spot_relative_darkness(dark, w, h)
+/// The darkest texel near each texel and the darkness relative to it.
+pub fn peaks(dark: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
+    spot_peaks(dark, w, h)
 }
 
 /// The detection of one texture (1 = spot, covered texels only).
@@ -90,51 +95,75 @@ pub fn f1(c: [u64; 3]) -> f64 {
     2.0 * c[0] as f64 / denom as f64
 }
 
+/// One training texel: relative darkness, the peak's darkness, blob response and colour
+/// over darkness, and the label.
+type Sample = (f32, f32, f32, f32, bool);
+
 /// Thresholds with the best pooled pixel F1 over `training` (texture, mask) pairs,
-/// searched over quantiles of each feature on the labelled texels.
+/// searched over quantiles of the peak features on the labelled texels.
 pub fn train(map: &TexelMap, training: &[(LinearImage, Vec<u8>)], sigma_texels: f32, support: Vec<u8>) -> SpotDetector {
-    let samples: Vec<(f32, f32, f32, bool)> = training
-        .iter()
-        .flat_map(|(tex, mask)| {
-            let (dark, blob) = features(map, tex, sigma_texels);
-            let rel = relative(&dark, tex.width as usize, tex.height as usize);
+    let samples: Vec<Sample> = training
+        .par_iter()
+        .flat_map_iter(|(tex, mask)| {
+            let f = features(map, tex, sigma_texels);
+            let (peak, rel) = peaks(&f.dark, tex.width as usize, tex.height as usize);
             let support = &support;
             map.covered
                 .iter()
                 .map(|&i| i as usize)
                 .filter(move |&i| support.get(i).is_some_and(|&s| s != 0))
-                .map(move |i| (dark[i], blob[i], rel[i], mask[i] != 0))
+                .map(move |i| {
+                    let p = peak[i] as usize;
+                    let ratio = if f.dark[p] > 0.0 { f.chroma[p] / f.dark[p] } else { f32::NEG_INFINITY };
+                    (rel[i], f.dark[p], f.blob[p], ratio, mask[i] != 0)
+                })
                 .collect::<Vec<_>>()
         })
         .collect();
-    let mut pos_dark: Vec<f32> = samples.iter().filter(|s| s.3).map(|s| s.0).collect();
-    let mut pos_blob: Vec<f32> = samples.iter().filter(|s| s.3).map(|s| s.1).collect();
-    let quantiles = |v: &mut Vec<f32>| -> Vec<f32> {
+    let quantiles = |v: Vec<f32>| -> Vec<f32> {
+        let mut v = v;
         v.sort_by(f32::total_cmp);
         if v.is_empty() {
             return vec![0.0];
         }
         (0..STEPS).map(|k| v[(k * (v.len() - 1)) / (STEPS - 1) * 3 / 4]).collect()
     };
-    let (cand_dark, cand_blob) = (quantiles(&mut pos_dark), quantiles(&mut pos_blob));
-    let candidates: Vec<(f32, f32, f32)> = cand_dark
+    let cand_dark = quantiles(samples.iter().filter(|s| s.4).map(|s| s.1).collect());
+    let cand_blob = quantiles(samples.iter().filter(|s| s.4).map(|s| s.2).collect());
+    // Texels the loosest candidate rejects are rejected by all: only their positives count.
+    let loose = |s: &&Sample| s.0 >= RELATIVE[0] && s.1 > cand_dark[0] && s.2 > cand_blob[0] && s.3 >= CHROMA[0];
+    let missed = samples.iter().filter(|s| s.4 && !loose(s)).count() as u64;
+    let kept: Vec<Sample> = samples.iter().filter(loose).copied().collect();
+    let candidates: Vec<(f32, f32, f32, f32)> = cand_dark
         .iter()
-        .flat_map(|&td| cand_blob.iter().flat_map(move |&tb| RELATIVE.iter().map(move |&tr| (td, tb, tr))))
+        .flat_map(|&td| {
+            cand_blob.iter().flat_map(move |&tb| {
+                RELATIVE.iter().flat_map(move |&tr| CHROMA.iter().map(move |&tc| (td, tb, tr, tc)))
+            })
+        })
         .collect();
     let best = candidates
         .par_iter()
-        .map(|&(td, tb, tr)| {
-            let mut c = [0u64; 3];
-            for &(d, b, r, label) in &samples {
-                match (d > td && b > tb && r >= tr, label) {
+        .map(|&(td, tb, tr, tc)| {
+            let mut c = [0u64, 0, missed];
+            for &(r, d, b, q, label) in &kept {
+                match (r >= tr && d > td && b > tb && q >= tc, label) {
                     (true, true) => c[0] += 1,
                     (true, false) => c[1] += 1,
                     (false, true) => c[2] += 1,
                     _ => {}
                 }
             }
-            (f1(c), td, tb, tr)
+            (f1(c), td, tb, tr, tc)
         })
-        .reduce(|| (f64::NEG_INFINITY, 0.0, 0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
-    SpotDetector { sigma_texels, darkness: best.1, blob: best.2, relative: best.3, training_f1: best.0 as f32, support }
+        .reduce(|| (f64::NEG_INFINITY, 0.0, 0.0, 0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
+    SpotDetector {
+        sigma_texels,
+        darkness: best.1,
+        blob: best.2,
+        relative: best.3,
+        chroma: best.4,
+        training_f1: best.0 as f32,
+        support,
+    }
 }

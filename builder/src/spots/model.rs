@@ -429,6 +429,7 @@ pub fn fit_spot_model(grid: &DensityGrid, scans: &[ScanSpots], options: &SpotOpt
             darkness: 0.0,
             blob: 0.0,
             relative: 0.0,
+            chroma: 0.0,
             training_f1: f32::NAN,
             support: vec![],
         },

@@ -95,38 +95,54 @@ fn is_covered(coverage: &[f32], i: usize) -> bool {
     coverage.get(i).is_some_and(|&c| c >= 0.5)
 }
 
-/// Per texel: log brightness below the median of the covered texels in a
-/// `2·DETECTOR_MEDIAN_HALF + 1` window (0 off the layout), and the σ²-normalised smaller
-/// Hessian eigenvalue of the Gaussian-smoothed log brightness (positive on dark blobs,
-/// about zero on dark lines). `coverage[i] ≥ 0.5` marks texels on the layout; a short
-/// mask counts as uncovered beyond its end.
-pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32) -> (Vec<f32>, Vec<f32>) {
+/// Per-texel features of the spot detector.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpotFeatures {
+    /// Log brightness below the median of the covered texels in a
+    /// `2·DETECTOR_MEDIAN_HALF + 1` window (0 off the layout).
+    pub dark: Vec<f32>,
+    /// σ²-normalised smaller Hessian eigenvalue of the Gaussian-smoothed log brightness
+    /// (positive on dark blobs, about zero on dark lines).
+    pub blob: Vec<f32>,
+    /// `ln R − ln B` above its window median: pigment darkens blue most, while wrinkles,
+    /// pores and shadows darken the channels alike.
+    pub chroma: Vec<f32>,
+}
+
+/// The detector's features of `texture`. `coverage[i] ≥ 0.5` marks texels on the
+/// layout; a short mask counts as uncovered beyond its end.
+pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32) -> SpotFeatures {
     let (w, h) = (texture.width as usize, texture.height as usize);
     let log: Vec<f32> = texture
         .pixels
         .iter()
         .map(|p| (DETECTOR_WEIGHTS[0] * p[0] + DETECTOR_WEIGHTS[1] * p[1] + DETECTOR_WEIGHTS[2] * p[2]).max(1e-4).ln())
         .collect();
+    let hue: Vec<f32> = texture.pixels.iter().map(|p| p[0].max(1e-4).ln() - p[2].max(1e-4).ln()).collect();
     let mut dark = vec![0.0f32; w * h];
+    let mut chroma = vec![0.0f32; w * h];
     // Rows are independent: the parallel result is the sequential one.
-    dark.par_chunks_mut(w.max(1)).enumerate().for_each_init(
-        || Vec::with_capacity((2 * DETECTOR_MEDIAN_HALF + 1).pow(2)),
-        |window, (y, row)| {
+    dark.par_chunks_mut(w.max(1)).zip(chroma.par_chunks_mut(w.max(1))).enumerate().for_each_init(
+        || (Vec::with_capacity((2 * DETECTOR_MEDIAN_HALF + 1).pow(2)), Vec::new()),
+        |(window, hues), (y, (row, chroma_row))| {
             for (x, d) in row.iter_mut().enumerate() {
                 let i = y * w + x;
                 if !is_covered(coverage, i) {
                     continue;
                 }
                 window.clear();
+                hues.clear();
                 for yy in y.saturating_sub(DETECTOR_MEDIAN_HALF)..=(y + DETECTOR_MEDIAN_HALF).min(h - 1) {
                     for xx in x.saturating_sub(DETECTOR_MEDIAN_HALF)..=(x + DETECTOR_MEDIAN_HALF).min(w - 1) {
                         let j = yy * w + xx;
                         if is_covered(coverage, j) {
                             window.push(log[j]);
+                            hues.push(hue[j]);
                         }
                     }
                 }
                 *d = median(window) - log[i];
+                chroma_row[x] = hue[i] - median(hues);
             }
         },
     );
@@ -145,39 +161,57 @@ pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32)
             blob[i] = s2 * lambda_min;
         }
     }
-    (dark, blob)
+    SpotFeatures { dark, blob, chroma }
 }
 
-/// Darkness over the largest darkness within `PEAK_HALF`: the mask is the half-strength
-/// disc of each spot, whatever the spot's strength, so its rim fails a relative test.
-pub fn spot_relative_darkness(dark: &[f32], w: usize, h: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; w * h];
-    for y in 0..h {
+/// Per texel: the index of the darkest texel within `PEAK_HALF` (itself on ties) and
+/// the texel's darkness over that peak's (0 when the peak is not dark). The mask is the
+/// half-strength disc of each spot, whatever the spot's strength: its extent is a
+/// fraction of the spot's own peak, its evidence (darkness, blob, colour) the peak's.
+pub fn spot_peaks(dark: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
+    let mut peaks = vec![0u32; w * h];
+    let mut rel = vec![0.0f32; w * h];
+    peaks.par_chunks_mut(w.max(1)).zip(rel.par_chunks_mut(w.max(1))).enumerate().for_each(|(y, (prow, rrow))| {
         for x in 0..w {
-            let mut peak = 0.0f32;
+            let i = y * w + x;
+            let mut best = i;
             for yy in y.saturating_sub(PEAK_HALF)..=(y + PEAK_HALF).min(h - 1) {
                 for xx in x.saturating_sub(PEAK_HALF)..=(x + PEAK_HALF).min(w - 1) {
-                    peak = peak.max(dark[yy * w + xx]);
+                    let j = yy * w + xx;
+                    if dark[j] > dark[best] {
+                        best = j;
+                    }
                 }
             }
-            out[y * w + x] = if peak > 0.0 { dark[y * w + x] / peak } else { 0.0 };
+            prow[x] = best as u32;
+            // Linear contrast: the half-strength edge halves the brightness loss.
+            let loss = |d: f32| 1.0 - (-d.max(0.0)).exp();
+            rrow[x] = if dark[best] > 0.0 { loss(dark[i]) / loss(dark[best]) } else { 0.0 };
         }
-    }
-    out
+    });
+    (peaks, rel)
+}
+
+/// The detector's decision at one texel from its features.
+pub fn spot_decision(f: &SpotFeatures, peaks: &[u32], rel: &[f32], i: usize, detector: &SpotDetector) -> bool {
+    let p = peaks[i] as usize;
+    rel[i] >= detector.relative
+        && f.dark[p] > detector.darkness
+        && f.blob[p] > detector.blob
+        && f.chroma[p] >= detector.chroma * f.dark[p]
 }
 
 /// The detection of one texture with a model's detector (1 = spot; covered texels
 /// within the detector's support only).
 pub fn detect_spots(texture: &LinearImage, coverage: &[f32], detector: &SpotDetector) -> Vec<u8> {
-    let (dark, blob) = spot_features(texture, coverage, detector.sigma_texels);
-    let rel = spot_relative_darkness(&dark, texture.width as usize, texture.height as usize);
-    let mut out = vec![0u8; dark.len()];
-    for i in (0..dark.len()).filter(|&i| is_covered(coverage, i)) {
-        let searched = detector.support.get(i).is_some_and(|&s| s != 0);
-        out[i] =
-            (searched && dark[i] > detector.darkness && blob[i] > detector.blob && rel[i] >= detector.relative) as u8;
-    }
-    out
+    let f = spot_features(texture, coverage, detector.sigma_texels);
+    let (peaks, rel) = spot_peaks(&f.dark, texture.width as usize, texture.height as usize);
+    (0..f.dark.len())
+        .map(|i| {
+            let searched = is_covered(coverage, i) && detector.support.get(i).is_some_and(|&s| s != 0);
+            (searched && spot_decision(&f, &peaks, &rel, i, detector)) as u8
+        })
+        .collect()
 }
 
 /// §7.4.4: detects the spots of `texture` with `detector`, grows each detection by
@@ -868,6 +902,8 @@ mod tests {
                 darkness: 0.05,
                 blob: 0.01,
                 relative: 0.0,
+                // The test blobs are grey: no colour test.
+                chroma: -1.0,
                 training_f1: 1.0,
                 support: Vec::new(),
             },
