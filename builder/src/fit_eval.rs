@@ -204,9 +204,9 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
                 let (mut l, p) = evaluate_photos(&model, list, predictor, &options)?;
                 l.predictor = args.predictor.display().to_string();
                 eprintln!(
-                "FG-NET: {} test photos, no face in {}; NME {:.4} (inner 51 points {:.4}); image RMS manual {:.4}, \
+                "FG-NET: {} test photos, face found in {}; NME {:.4} (inner 51 points {:.4}); image RMS manual {:.4}, \
                  auto {:.4}; {:.3} s/fit, {:.3} s/auto landmarks",
-                l.photos, l.no_face, l.nme, l.nme_inner, p.image_rms_manual, p.image_rms_auto, p.seconds_per_fit,
+                p.photos, l.photos, l.nme, l.nme_inner, p.image_rms_manual, p.image_rms_auto, p.seconds_per_fit,
                 p.seconds_auto_landmarks
             );
                 (Some(l), Some(p))

@@ -15,17 +15,18 @@ use std::time::Instant;
 
 use faceage::landmarking::{detect_faces_gray, FaceBox, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH};
 use faceage::read_photo;
-use faceage_formats::landmarks::read_fgnet_pts;
+use faceage_formats::landmarks::{nme, read_fgnet_pts};
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
 }
 
-fn nme(pred: &[[f32; 2]], truth: &[[f32; 2]], range: std::ops::Range<usize>) -> f32 {
-    let d = |a: [f32; 2], b: [f32; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-    let iod = d(truth[36], truth[45]);
-    let n = range.len() as f32;
-    range.map(|i| d(pred[i], truth[i])).sum::<f32>() / n / iod
+/// NME over the 51 inner points 17–67 (FG-NET's jaw line is interpolated to iBUG's), with
+/// the library measure: jaw points set to the truth add nothing, so rescale 68 → 51.
+fn nme_inner(pred: &[[f32; 2]], truth: &[[f32; 2]]) -> f32 {
+    let mut inner = pred.to_vec();
+    inner[..17].copy_from_slice(&truth[..17]);
+    nme(&inner, truth) * 68.0 / 51.0
 }
 
 /// Box around landmarks 17–67 (brows to chin area), square, like dlib's detector framing.
@@ -97,7 +98,7 @@ fn main() {
         t_detect += t.elapsed().as_secs_f64();
         let manual_box = box_from_landmarks(&truth[17..]);
         let on_manual_box = predictor.predict_parts(&gray, &manual_box);
-        nme_box.push(nme(&on_manual_box, &truth, 17..68));
+        nme_box.push(nme_inner(&on_manual_box, &truth));
         let largest = faces.iter().max_by(|a, b| a.area().total_cmp(&b.area())).copied();
         let mut json =
             format!("{{\"manual_box\":{},\"on_manual_box\":{}", json_box(&manual_box), json_points(&on_manual_box));
@@ -108,8 +109,8 @@ fn main() {
             let pred = predictor.predict_parts(&gray, &framed);
             t_predict += t.elapsed().as_secs_f64();
             n_nme += 1;
-            nme_auto.push(nme(&pred, &truth, 0..68));
-            nme_auto_inner.push(nme(&pred, &truth, 17..68));
+            nme_auto.push(nme(&pred, &truth));
+            nme_auto_inner.push(nme_inner(&pred, &truth));
             json += &format!(
                 ",\"seeta_box\":{},\"box\":{},\"points\":{}",
                 json_box(&face),
