@@ -133,6 +133,32 @@ fn count_slope_and_proposed_beats_baseline() {
     assert!(report.proposed.total < report.baseline.total, "{:?} vs {:?}", report.proposed, report.baseline);
 }
 
+/// Issue 4: the texture-only spot detector's pooled pixel F1 on the held-out scans.
+#[test]
+fn spot_detector_pixel_f1_on_held_out_scans() {
+    use faceage_builder::spots::blobs;
+    use faceage_builder::spots::model::load_labelled;
+    let f = fixture();
+    let map = texture_map(&f.test).expect("map");
+    let mut c = [0u64; 3];
+    for r in &f.test.scans {
+        let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
+        let k = blobs::confusion(&map, &blobs::detect(&map, &tex, &f.model.detector), &mask);
+        c = [c[0] + k[0], c[1] + k[1], c[2] + k[2]];
+    }
+    let (precision, recall) = (c[0] as f64 / (c[0] + c[1]) as f64, c[0] as f64 / (c[0] + c[2]) as f64);
+    let f1 = blobs::f1(c);
+    eprintln!(
+        "spot detector on {} held-out scans: precision {precision:.3} recall {recall:.3} F1 {f1:.3} (training F1 {:.3})",
+        f.test.scans.len(),
+        f.model.detector.training_f1
+    );
+    // The report's number is the same pooled F1.
+    let reported = report().truth.as_ref().expect("truth report").spot_detector_f1;
+    assert!((reported - f1).abs() < 1e-9, "report {reported} vs {f1}");
+    assert!(f1 >= 0.8, "held-out spot pixel F1 {f1}");
+}
+
 #[test]
 #[ignore = "diagnostic"]
 fn diag_train_counts() {
@@ -197,11 +223,14 @@ fn diag_detector() {
     let map = texture_map(&f.test).expect("map");
     let (w, h) = (map.width as usize, map.height as usize);
     // FPs by Chebyshev distance to the mask; FNs by the peak darkness near them.
-    let (mut fp_by, mut fn_by) = ([0usize; 4], [0usize; 4]);
+    let (mut fp_by, mut fn_by, mut fails) = ([0usize; 4], [0usize; 4], [0usize; 5]);
     for r in f.test.scans.iter() {
         let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
         let det = blobs::detect(&map, &tex, d);
-        let dark = blobs::features(&map, &tex, d.sigma_texels).dark;
+        let feat = blobs::features(&map, &tex, d.sigma_texels);
+        let (pk, rel) = blobs::peaks(&feat, w, h);
+        let dark = &feat.dark;
+        let support = &d.support;
         for &i in &map.covered {
             let i = i as usize;
             let (x, y) = (i % w, i / w);
@@ -219,6 +248,16 @@ fn diag_detector() {
                 } else {
                     3
                 }] += 1;
+            }
+            if det[i] == 0 && mask[i] != 0 && support[i] != 0 {
+                let p = pk[i] as usize;
+                fails[0] += (rel[i] < d.relative) as usize;
+                fails[1] += (feat.dark[p] <= d.darkness) as usize;
+                fails[2] += (feat.blob[p] <= d.blob) as usize;
+                fails[3] += (feat.chroma[p] < d.chroma * feat.dark[p]) as usize;
+            }
+            if det[i] == 0 && mask[i] != 0 && support[i] == 0 {
+                fails[4] += 1;
             }
             if det[i] == 0 && mask[i] != 0 {
                 let mut peak = 0.0f32;
@@ -239,7 +278,7 @@ fn diag_detector() {
             }
         }
     }
-    eprintln!("FP at mask distance 1, 2, 3–4, ≥5: {fp_by:?}; FN with peak darkness <0.1, <0.2, <0.3, ≥0.3: {fn_by:?}");
+    eprintln!("FP at mask distance 1, 2, 3–4, ≥5: {fp_by:?}; FN with peak darkness <0.1, <0.2, <0.3, ≥0.3: {fn_by:?}; FN failing relative, darkness, blob, colour, outside support: {fails:?}");
     let map = texture_map(&f.test).expect("map");
     for r in f.test.scans.iter().take(3) {
         let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");

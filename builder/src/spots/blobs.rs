@@ -38,8 +38,8 @@ pub fn features(map: &TexelMap, tex: &LinearImage, sigma_texels: f32) -> SpotFea
 }
 
 /// The darkest texel near each texel and the darkness relative to it.
-pub fn peaks(dark: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
-    spot_peaks(dark, w, h)
+pub fn peaks(f: &SpotFeatures, w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
+    spot_peaks(&f.dark, &f.chroma, w, h)
 }
 
 /// The detection of one texture (1 = spot, covered texels only).
@@ -106,7 +106,7 @@ pub fn train(map: &TexelMap, training: &[(LinearImage, Vec<u8>)], sigma_texels: 
         .par_iter()
         .flat_map_iter(|(tex, mask)| {
             let f = features(map, tex, sigma_texels);
-            let (peak, rel) = peaks(&f.dark, tex.width as usize, tex.height as usize);
+            let (peak, rel) = peaks(&f, tex.width as usize, tex.height as usize);
             let support = &support;
             map.covered
                 .iter()

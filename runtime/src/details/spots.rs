@@ -165,10 +165,11 @@ pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32)
 }
 
 /// Per texel: the index of the darkest texel within `PEAK_HALF` (itself on ties) and
-/// the texel's darkness over that peak's (0 when the peak is not dark). The mask is the
+/// the texel's darkness and colour over that peak's (mean of the two; 0 when the peak
+/// is not dark). The mask is the
 /// half-strength disc of each spot, whatever the spot's strength: its extent is a
 /// fraction of the spot's own peak, its evidence (darkness, blob, colour) the peak's.
-pub fn spot_peaks(dark: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
+pub fn spot_peaks(dark: &[f32], chroma: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
     let mut peaks = vec![0u32; w * h];
     let mut rel = vec![0.0f32; w * h];
     peaks.par_chunks_mut(w.max(1)).zip(rel.par_chunks_mut(w.max(1))).enumerate().for_each(|(y, (prow, rrow))| {
@@ -186,7 +187,10 @@ pub fn spot_peaks(dark: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
             prow[x] = best as u32;
             // Linear contrast: the half-strength edge halves the brightness loss.
             let loss = |d: f32| 1.0 - (-d.max(0.0)).exp();
-            rrow[x] = if dark[best] > 0.0 { loss(dark[i]) / loss(dark[best]) } else { 0.0 };
+            let by_dark = if dark[best] > 0.0 { loss(dark[i]) / loss(dark[best]) } else { 0.0 };
+            // Colour has no pore noise (pores are grey): average the two estimates.
+            let by_colour = if chroma[best] > 0.0 { chroma[i].max(0.0) / chroma[best] } else { by_dark };
+            rrow[x] = 0.5 * (by_dark + by_colour);
         }
     });
     (peaks, rel)
@@ -205,7 +209,7 @@ pub fn spot_decision(f: &SpotFeatures, peaks: &[u32], rel: &[f32], i: usize, det
 /// within the detector's support only).
 pub fn detect_spots(texture: &LinearImage, coverage: &[f32], detector: &SpotDetector) -> Vec<u8> {
     let f = spot_features(texture, coverage, detector.sigma_texels);
-    let (peaks, rel) = spot_peaks(&f.dark, texture.width as usize, texture.height as usize);
+    let (peaks, rel) = spot_peaks(&f.dark, &f.chroma, texture.width as usize, texture.height as usize);
     (0..f.dark.len())
         .map(|i| {
             let searched = is_covered(coverage, i) && detector.support.get(i).is_some_and(|&s| s != 0);
