@@ -3,8 +3,11 @@
 
 use faceage_builder::phantom::head::reference_head;
 use faceage_builder::phantom::identity::identity_modes;
-use faceage_builder::prt::{bake_momo_prt, bake_transfer, BakeOptions, MomoOptions, MomoOutcome};
+use faceage_builder::prt::{
+    bake_ambient, bake_momo_prt, bake_transfer, bake_transfer_with, BakeOptions, MomoOptions, MomoOutcome,
+};
 use faceage_formats::model::LinearModel;
+use obvhs::BvhBuildParams;
 use std::time::Instant;
 
 fn main() {
@@ -34,6 +37,49 @@ fn main() {
         );
     }
     println!("best: {:.2} M rays/s", (p.len() * rays) as f64 / best / 1e6);
+
+    // BVH build settings against the old default (slow_build), interleaved in the same run so
+    // that the machine's load affects all alike; occlusion is yes/no, so results must match.
+    let options = BakeOptions { rays_per_vertex: rays, seed: 1 };
+    let reference = bake_transfer(p, t, &options, None).expect("bake");
+    let leaf = |n: u32| BvhBuildParams { max_prims_per_leaf: n, ..BvhBuildParams::slow_build() };
+    let variants: Vec<(&str, BvhBuildParams)> = vec![
+        ("slow_build (old default)", BvhBuildParams::slow_build()),
+        ("medium_build", BvhBuildParams::medium_build()),
+        ("very_slow_build (default)", BvhBuildParams::very_slow_build()),
+        ("slow, no pre-split", BvhBuildParams { pre_split: false, ..BvhBuildParams::slow_build() }),
+        ("slow, leaf ≤ 1", leaf(1)),
+        ("slow, leaf ≤ 2", leaf(2)),
+        ("slow, leaf ≤ 4", leaf(4)),
+        ("slow, collapse cost 1", BvhBuildParams { collapse_traversal_cost: 1.0, ..BvhBuildParams::slow_build() }),
+        // The first row again: the spread of the two is the run's noise.
+        ("slow_build (again)", BvhBuildParams::slow_build()),
+    ];
+    let mut times = vec![f64::MAX; variants.len()];
+    for _ in 0..repeats {
+        for (i, (_, params)) in variants.iter().enumerate() {
+            let start = Instant::now();
+            let tr = bake_transfer_with(p, t, &options, None, *params).expect("bake");
+            times[i] = times[i].min(start.elapsed().as_secs_f64());
+            assert!(tr == reference, "{}: the bake differs from the default BVH's", variants[i].0);
+        }
+    }
+    for ((name, _), s) in variants.iter().zip(&times) {
+        println!(
+            "{name:>24}: {:.2} M rays/s, ×{:.3} vs slow_build (bit-identical)",
+            (p.len() * rays) as f64 / s / 1e6,
+            times[0] / s
+        );
+    }
+    let start = Instant::now();
+    let ambient = bake_ambient(p, t, &options, None).expect("ambient bake");
+    let s = start.elapsed().as_secs_f64();
+    println!(
+        "ambient-only bake (delighting): {:.2} M rays/s, ×{:.3} vs the full bake; DC matches: {}",
+        (p.len() * rays) as f64 / s / 1e6,
+        times[0] / s,
+        ambient.iter().zip(&reference).all(|(a, r)| (a - r[0] * (4.0 * std::f32::consts::PI).sqrt()).abs() < 1e-5)
+    );
 
     // MoMo-PRT on the phantom's identity modes: all 2^k corners of the first k.
     let k: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);

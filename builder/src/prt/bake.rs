@@ -104,6 +104,17 @@ pub struct Tracer {
 impl Tracer {
     /// Builds the BVH (a high-quality build: it is traced by millions of rays).
     pub fn new(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Self, BuildError> {
+        // very_slow_build traced 1.37–1.57× faster than slow_build (prt_bench, incl. the build).
+        Self::with_build(positions, triangles, BvhBuildParams::very_slow_build())
+    }
+
+    /// [`Tracer::new`] with other BVH build settings. Occlusion is a yes/no per ray, so
+    /// any valid BVH gives bit-identical bakes; only the speed differs.
+    pub fn with_build(
+        positions: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+        params: BvhBuildParams,
+    ) -> Result<Self, BuildError> {
         check_mesh(positions, triangles)?;
         let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
         for p in positions {
@@ -121,7 +132,7 @@ impl Tracer {
                 v2: positions[t[2] as usize].into(),
             })
             .collect();
-        let bvh = build_cwbvh_from_tris(&tris_in, BvhBuildParams::slow_build(), &mut Duration::default());
+        let bvh = build_cwbvh_from_tris(&tris_in, params, &mut Duration::default());
         let tris = bvh
             .primitive_indices
             .iter()
@@ -183,8 +194,21 @@ pub fn bake_transfer(
     options: &BakeOptions,
     progress: Option<&ProgressBar>,
 ) -> Result<Vec<Transfer>, BuildError> {
+    bake_transfer_with(positions, triangles, options, progress, BvhBuildParams::very_slow_build())
+}
+
+/// [`bake_transfer`] on a BVH built with `params` (for throughput experiments; the
+/// result is the same for every valid BVH).
+pub fn bake_transfer_with(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    options: &BakeOptions,
+    progress: Option<&ProgressBar>,
+    params: BvhBuildParams,
+) -> Result<Vec<Transfer>, BuildError> {
+    let tracer = Tracer::with_build(positions, triangles, params)?;
     let inv_n = 1.0 / options.rays_per_vertex.max(1) as f32;
-    bake_with(positions, triangles, options, progress, [0.0; 9], open_transfer, |t, dir| {
+    bake_with(&tracer, positions, triangles, options, progress, [0.0; 9], open_transfer, |t, dir| {
         let y = sh_basis(dir);
         for j in 0..9 {
             t[j] -= y[j] * inv_n;
@@ -201,13 +225,16 @@ pub fn bake_ambient(
     options: &BakeOptions,
     progress: Option<&ProgressBar>,
 ) -> Result<Vec<f32>, BuildError> {
+    let tracer = Tracer::new(positions, triangles)?;
     let inv_n = 1.0 / options.rays_per_vertex.max(1) as f32;
-    bake_with(positions, triangles, options, progress, 1.0, |_| 1.0, |s, _| *s -= inv_n)
+    bake_with(&tracer, positions, triangles, options, progress, 1.0, |_| 1.0, |s, _| *s -= inv_n)
 }
 
 /// The shared ray loop: `open(normal)` is a vertex's unoccluded value, `blocked` folds in
 /// each blocked direction; `none` is the value of a vertex without a normal.
+#[allow(clippy::too_many_arguments)]
 fn bake_with<T: Copy + Send + Sync>(
+    tracer: &Tracer,
     positions: &[[f32; 3]],
     triangles: &[[u32; 3]],
     options: &BakeOptions,
@@ -220,7 +247,6 @@ fn bake_with<T: Copy + Send + Sync>(
     if n == 0 {
         return Err(BuildError::Invalid("PRT bake needs at least one ray per vertex".into()));
     }
-    let tracer = Tracer::new(positions, triangles)?;
     let normals = vertex_normals(positions, triangles);
     let sectors = strata(n);
     let bake_key = key(options.seed, 0, PURPOSE_PRT);

@@ -7,7 +7,7 @@ pub mod delight;
 pub mod eval;
 pub mod momo;
 
-pub use bake::{bake_ambient, bake_transfer, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
+pub use bake::{bake_ambient, bake_transfer, bake_transfer_with, open_transfer, BakeOptions, Transfer, DEFAULT_RAYS};
 pub use delight::{
     ambient_shading, ambient_shading_texels, delight, delight_scan, delit_texture, DelightOptions, DEFAULT_DELIGHT_RAYS,
 };
