@@ -40,6 +40,11 @@ use crate::truth::PhantomTruth;
 /// exactly this version; any change that an older reader would misread bumps it.
 pub const FORMAT_VERSION: u32 = 4;
 
+/// Oldest truth-file version this build reads. The truth payload has not changed since
+/// version 2 (versions 3 and 4 changed model sections only), so a phantom folder need
+/// not be regenerated when the model format moves on.
+pub const OLDEST_TRUTH_VERSION: u32 = 2;
+
 /// Written into every file so that a damaged or odd file can be traced to its writer.
 pub const PRODUCER: &str = concat!("faceage-formats ", env!("CARGO_PKG_VERSION"));
 
@@ -396,7 +401,11 @@ fn parse<'a>(bytes: &'a [u8], path: &'a Path, expected: Option<FileKind>) -> Res
         return Err(truncated(FIXED_HEADER as u64));
     }
     let version = le_u32(&bytes[8..12]);
-    if version != FORMAT_VERSION {
+    let readable = match kind {
+        FileKind::Model => version == FORMAT_VERSION,
+        FileKind::Truth => (OLDEST_TRUTH_VERSION..=FORMAT_VERSION).contains(&version),
+    };
+    if !readable {
         return Err(FormatError::UnsupportedVersion {
             path: path.to_path_buf(),
             found: version,

@@ -172,3 +172,27 @@ fn wrong_kind() {
     let (model_path, _) = saved(dir.path());
     assert!(matches!(load_truth(&model_path).unwrap_err(), FormatError::WrongKind { expected: FileKind::Truth, .. }));
 }
+
+#[test]
+fn truth_files_older_than_their_oldest_readable_version_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("truth.bin");
+    let truth = PhantomTruth {
+        seed: 1,
+        age_shape_per_year: vec![0.1; 3],
+        texture_width: 1,
+        texture_height: 1,
+        age_texture_per_year: vec![0.0; 3],
+        wrinkles: vec![],
+        spot_count_slope: 0.0,
+        spot_count_intercept: 0.0,
+        spot_density_size: 1,
+        spot_density: vec![1.0],
+        biological_age_sd: 0.0,
+    };
+    save_truth(&truth, &path).unwrap();
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes[8..12].copy_from_slice(&(faceage_formats::container::OLDEST_TRUTH_VERSION - 1).to_le_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    assert!(matches!(load_truth(&path).unwrap_err(), FormatError::UnsupportedVersion { .. }));
+}
