@@ -30,7 +30,7 @@
 use crate::error::BuildError;
 use crate::phantom::fields::stream;
 use crate::prt::bake::{bake_transfer, BakeOptions};
-use crate::prt::eval::side_light;
+use crate::prt::eval::{framing_camera, side_light};
 use faceage::fit::{fit_landmarks, FitOptions, LandmarkFit};
 use faceage::fit_photo::{fit_photometric, PhotoFit, PhotoFitOptions};
 use faceage::landmarking::{auto_landmarks_gray, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH};
@@ -41,7 +41,6 @@ use faceage_formats::image::LinearImage;
 use faceage_formats::landmarks::{nme, read_fgnet_pts};
 use faceage_formats::model::Model;
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::{Rotation3, Vector3};
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -525,7 +524,7 @@ pub fn evaluate_fits(model: &Model, options: &FitEvalOptions) -> Result<FitEvalR
         let yaw_degrees = options.max_yaw_degrees * (2.0 * uniform(normal()) - 1.0);
 
         let truth = positions(&instance(&model.shape, &shape_c));
-        let camera = camera_for(&mean, size, yaw_degrees.to_radians());
+        let camera = framing_camera(&mean, size, yaw_degrees.to_radians());
         let full = bake_transfer(&truth, &mesh.triangles, &bake, None)?;
         let albedo = model.texture.as_ref().map(|t| instance(&t.linear, &tex_c));
         let photo = render(model, &camera, &truth, &shade(&full, &light), albedo.as_deref()).0;
@@ -697,26 +696,6 @@ fn erf(x: f64) -> f64 {
     } else {
         -y
     }
-}
-
-/// A camera in front of the face, turned by `yaw` about the model's vertical axis, framing
-/// the mean shape's x–y extent in the middle 80 % of the image.
-fn camera_for(mean: &[[f32; 3]], size: u32, yaw: f32) -> Camera {
-    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
-    for p in mean {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
-    let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-3);
-    let distance = 4.0 * extent;
-    let focal = 0.8 * size as f32 * distance / extent;
-    let mut camera = Camera::frontal(distance, focal, size, size);
-    camera.rotation *= Rotation3::from_axis_angle(&Vector3::y_axis(), yaw).matrix();
-    let centre = Vector3::new((lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, hi[2]);
-    camera.translation = Vector3::new(0.0, 0.0, distance) - camera.rotation * centre;
-    camera
 }
 
 /// Renders `albedo (nearest texel; 1 without a texture model) × per-vertex shading`

@@ -231,7 +231,8 @@ fn edge_fade(raster: &Raster, depth_edge: f32) -> Vec<f32> {
     distance.iter().map(|&d| (d / width).min(1.0)).collect()
 }
 
-fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
+/// Length of the diagonal of the points' axis-aligned bounding box.
+pub(crate) fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     for p in points {

@@ -11,6 +11,7 @@
 //! Light and normals are in the model frame, as elsewhere in the runtime.
 
 use crate::error::AgeError;
+use crate::extract::bounding_diagonal;
 use crate::fit::LandmarkFit;
 use crate::model_space::{instance, positions};
 use crate::prt::{estimate_light_prt, local_transfer, transfer, Transfer};
@@ -424,18 +425,6 @@ fn collect_samples(
         samples.push(Sample { transfer, texel, observed });
     }
     samples
-}
-
-fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for p in points {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
-    ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()
 }
 
 #[cfg(test)]

@@ -145,7 +145,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     let whites = lights.map(|l| white(&l));
 
     let mean = shape_instance(&model.shape, &[])?;
-    let camera = frontal_camera(&mean, options.image_size);
+    let camera = framing_camera(&mean, options.image_size, 0.0);
     let nv = mean.len();
     let total_faces = options.faces_per_distance * options.distances.len();
     let bar = if options.progress {
@@ -298,8 +298,10 @@ fn random_direction(k: usize, seed: u64, index: u64, distance: f32) -> Vec<f32> 
     g.iter().map(|v| (v / n * distance as f64) as f32).collect()
 }
 
-/// A camera in front of the face (+z), framing the mesh's x–y extent.
-fn frontal_camera(positions: &[[f32; 3]], size: u32) -> Camera {
+/// A camera in front of the face, turned by `yaw` (radians) about the model's vertical
+/// axis, framing the mesh's x–y extent in the middle 80 % of a `size²` image (near parts
+/// sit up to half the depth closer: that is the margin).
+pub fn framing_camera(positions: &[[f32; 3]], size: u32, yaw: f32) -> Camera {
     let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
     for p in positions {
         for k in 0..3 {
@@ -309,12 +311,11 @@ fn frontal_camera(positions: &[[f32; 3]], size: u32) -> Camera {
     }
     let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-3);
     let distance = 4.0 * extent;
-    // Near parts sit up to half the depth closer: leave a margin.
     let focal = 0.8 * size as f32 * distance / extent;
     let mut camera = Camera::frontal(distance, focal, size, size);
-    let c = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, hi[2]];
-    // p_cam = R p + t with R = diag(1, −1, −1): centre the box, front at `distance`.
-    camera.translation = Vector3::new(-c[0], c[1], c[2] + distance);
+    camera.rotation *= nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), yaw).matrix();
+    let centre = Vector3::new((lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, hi[2]);
+    camera.translation = Vector3::new(0.0, 0.0, distance) - camera.rotation * centre;
     camera
 }
 

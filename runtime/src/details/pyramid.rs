@@ -241,11 +241,11 @@ pub(crate) fn expand_into<T: Texel>(coarse: &Plane<T>, target: &mut Plane<T>, op
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Deterministic uniform [0, 1) values (xorshift), no RNG crate in the runtime.
-    fn noise(seed: u64, n: usize) -> Vec<f32> {
+    pub(crate) fn noise(seed: u64, n: usize) -> Vec<f32> {
         let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         (0..n)
             .map(|_| {

@@ -296,18 +296,7 @@ mod tests {
     use super::*;
     use faceage_formats::model::Region;
 
-    /// Deterministic uniform [0, 1) values (xorshift).
-    fn noise(seed: u64, n: usize) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 40) as f32 / (1u64 << 24) as f32
-            })
-            .collect()
-    }
+    use crate::details::pyramid::tests::noise;
 
     /// A smooth image (period ≈ the image size) plus fine noise of amplitude `fine`.
     fn textured(w: u32, h: u32, phase: f32, fine: f32, seed: u64) -> LinearImage {
