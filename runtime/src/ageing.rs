@@ -443,6 +443,10 @@ fn check_age(age: f32) -> Result<(), AgeError> {
     }
 }
 
+/// Width of the fade of the rendered motion towards the image border, as a fraction of
+/// the photo's larger side.
+const BORDER_FADE: f32 = 0.05;
+
 /// The rendered 2D displacement of every pixel the fitted face covers: where the
 /// surface point seen there lands after ageing (same camera), minus where it is now.
 fn rendered_displacement(
@@ -461,16 +465,21 @@ fn rendered_displacement(
             *known = true;
         }
     }
-    // The image border is the Laplace boundary (zero): a face touching it is clipped.
+    // The image border is the Laplace boundary (zero). A face (or neck) reaching it would
+    // jump from its motion to zero within one pixel and tear the photo there, so the
+    // rendered motion fades out over a margin along the border.
     let (w, h) = (raster.width as usize, raster.height as usize);
+    let margin = (BORDER_FADE * w.max(h) as f32).max(1.0);
     for y in 0..h {
         for x in 0..w {
-            if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
-                let i = y * w + x;
+            let i = y * w + x;
+            let to_border = x.min(y).min(w - 1 - x).min(h - 1 - y) as f32;
+            if to_border == 0.0 {
                 known[i] = false;
-                field.dx[i] = 0.0;
-                field.dy[i] = 0.0;
             }
+            let fade = (to_border / margin).min(1.0);
+            field.dx[i] *= fade;
+            field.dy[i] *= fade;
         }
     }
     (field, known)
