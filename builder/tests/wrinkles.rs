@@ -29,7 +29,7 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let dir = tempfile::tempdir().expect("tempdir");
         let t = Instant::now();
-        let (train, test) = train_test_phantom(dir.path(), TRAIN, TEST, SEED, TEXTURE, 4).expect("phantom");
+        let (train, test) = phantom(dir.path());
         eprintln!("phantom: {:.1} s", t.elapsed().as_secs_f64());
         let t = Instant::now();
         let build = build_wrinkles(&train, &WrinkleOptions::default()).expect("wrinkle model");
@@ -47,8 +47,24 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// The train/held-out phantom; in `WRINKLE_PHANTOM` (reused when complete) if set, to
+/// iterate on the detector without regenerating it.
+fn phantom(temp: &std::path::Path) -> (ScanFolder, ScanFolder) {
+    let dir = std::env::var_os("WRINKLE_PHANTOM").map(std::path::PathBuf::from);
+    if let Some(dir) = &dir {
+        if let Ok(all) = faceage_formats::scan::open_scan_folder(dir) {
+            if all.scans.len() == TRAIN + TEST {
+                let (mut train, mut test) = (all.clone(), all);
+                train.scans.truncate(TRAIN);
+                test.scans.drain(..TRAIN);
+                return (train, test);
+            }
+        }
+    }
+    train_test_phantom(dir.as_deref().unwrap_or(temp), TRAIN, TEST, SEED, TEXTURE, 4).expect("phantom")
+}
+
 #[test]
-#[ignore = "held-out pixel F1 is 0.757 (goal 0.8): run with --ignored"]
 fn detector_f1_on_held_out_scans() {
     let f = fixture();
     let t = Instant::now();
@@ -160,4 +176,120 @@ fn an_empty_age_window_is_an_error() {
     folder.scans.retain(|s| !(40.0..=60.0).contains(&s.age));
     let err = build_wrinkles(&folder, &WrinkleOptions::default()).err().expect("gap must fail").to_string();
     assert!(err.contains("no scan within"), "{err}");
+}
+
+/// Dilation distance (8-neighbourhood, capped at `cap`) of every texel to the set.
+fn distance_to(set: &[u8], w: usize, h: usize, cap: u8) -> Vec<u8> {
+    let mut d: Vec<u8> = set.iter().map(|&s| if s == 1 { 0 } else { cap }).collect();
+    for step in 1..cap {
+        let prev = d.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if prev[i] < cap {
+                    continue;
+                }
+                let near = (y.saturating_sub(1)..(y + 2).min(h))
+                    .any(|yy| (x.saturating_sub(1)..(x + 2).min(w)).any(|xx| prev[yy * w + xx] == step - 1));
+                if near {
+                    d[i] = step;
+                }
+            }
+        }
+    }
+    d
+}
+
+/// Where the held-out errors lie: false positives by distance to the mask and by
+/// region, misses by distance to the segmentation, by region and by age; and the best
+/// threshold on held-out data against the calibrated one. Run with --ignored.
+#[test]
+#[ignore = "diagnostic"]
+fn diagnose_detector() {
+    use faceage_builder::phantom::texels::Anatomy;
+    use faceage_builder::wrinkles::{detect_in, segment};
+    let f = fixture();
+    let d = &f.build.model.detector;
+    let map = texel_map(&f.test).expect("map");
+    let anatomy = Anatomy::new(&map, &f.test.reference.mesh, &f.test.reference.positions);
+    let (w, h) = (map.width as usize, map.height as usize);
+    let mut coverage = vec![false; map.len()];
+    map.covered.iter().for_each(|&i| coverage[i as usize] = true);
+    let regions: [(&str, &[f32]); 4] = [
+        ("crows", &anatomy.crows_feet),
+        ("forehead", &anatomy.forehead),
+        ("naso", &anatomy.nasolabial),
+        ("cheeks", &anatomy.cheeks),
+    ];
+    let region_of = |i: usize| {
+        regions
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.1[i] > 0.2)
+            .max_by(|a, b| a.1 .1[i].total_cmp(&b.1 .1[i]))
+            .map_or(4, |(k, _)| k)
+    };
+    let (mut fp_dist, mut fn_dist) = ([0u64; 4], [0u64; 4]);
+    let (mut fp_reg, mut fn_reg, mut tp_reg) = ([0u64; 5], [0u64; 5], [0u64; 5]);
+    let mut pairs = Vec::new();
+    for record in &f.test.scans {
+        let texture = load_texture(&f.test.path_of(&record.texture)).expect("texture");
+        let mask = faceage_formats::scan::load_mask(
+            &f.test.path_of(record.wrinkle_mask.as_ref().expect("mask")),
+            map.width,
+            map.height,
+        )
+        .expect("mask");
+        let p = detect_in(d, &texture, Some(&coverage)).expect("detect");
+        let seg = segment(d, &p, Some(&coverage));
+        let dm = distance_to(&mask, w, h, 3);
+        let ds = distance_to(&seg, w, h, 3);
+        let mut s = [0u64; 3];
+        for &i in &map.covered {
+            let i = i as usize;
+            pairs.push((p[i], mask[i]));
+            match (seg[i], mask[i]) {
+                (1, 0) => {
+                    fp_dist[dm[i] as usize] += 1;
+                    fp_reg[region_of(i)] += 1;
+                    s[1] += 1;
+                }
+                (0, 1) => {
+                    fn_dist[ds[i] as usize] += 1;
+                    fn_reg[region_of(i)] += 1;
+                    s[2] += 1;
+                }
+                (1, 1) => {
+                    tp_reg[region_of(i)] += 1;
+                    s[0] += 1;
+                }
+                _ => {}
+            }
+        }
+        eprintln!("age {:5.1}: tp {:5} fp {:5} fn {:5}", record.age, s[0], s[1], s[2]);
+    }
+    eprintln!("FP by distance to mask (1, 2, ≥3): {:?}", &fp_dist[1..]);
+    eprintln!("FN by distance to segmentation (1, 2, ≥3): {:?}", &fn_dist[1..]);
+    eprintln!("by region crows/forehead/naso/cheeks/other: tp {tp_reg:?} fp {fp_reg:?} fn {fn_reg:?}");
+    let mut best = (0.0, 0.0);
+    for k in 1..100 {
+        let t = k as f32 / 100.0;
+        let (mut tp, mut fp, mut fneg) = (0u64, 0u64, 0u64);
+        for &(p, l) in &pairs {
+            match (p >= t, l == 1) {
+                (true, true) => tp += 1,
+                (true, false) => fp += 1,
+                (false, true) => fneg += 1,
+                _ => {}
+            }
+        }
+        let f1 = 2.0 * tp as f64 / (2 * tp + fp + fneg).max(1) as f64;
+        if f1 > best.1 {
+            best = (t, f1);
+        }
+    }
+    eprintln!(
+        "calibrated threshold {} ; best held-out threshold {} (texel F1 before segment filtering {:.3})",
+        d.threshold, best.0, best.1
+    );
 }

@@ -33,7 +33,7 @@ impl Features {
 pub fn feature_names(scales: &[f32]) -> Vec<String> {
     let mut names: Vec<String> =
         scales.iter().flat_map(|s| PER_SCALE.iter().map(move |n| format!("{n}@{s}"))).collect();
-    names.extend(POSITION.iter().chain(&COLOUR).map(|s| s.to_string()));
+    names.extend(POSITION.iter().chain(&COLOUR).chain(&FINE).map(|s| s.to_string()));
     names
 }
 
@@ -45,9 +45,107 @@ pub const POSITION: [&str; 2] = ["u", "v"];
 /// (slightly bluish), pigment spots and stubble change the hue.
 pub const COLOUR: [&str; 4] = ["red_green", "red_green_contrast", "blue_green", "blue_green_contrast"];
 
+/// Unsmoothed per-texel features appended after [`COLOUR`]: the phantom's mask (and a
+/// real annotator's) marks single texels darkened past a threshold, which every
+/// Gaussian-smoothed filter blurs across the line's edge. `dark` is the texel's
+/// log-luminance against a local median (robust to the line itself); `line_dark` and
+/// `line_across` are that darkness averaged along the darkest and the perpendicular of
+/// [`ANGLES`] short segments (a line stays dark along itself, pores do not; a spot is
+/// dark both ways); `rb_dark` is ln(R/B) against its local median (wrinkle shadows are
+/// bluish, pigment is brown).
+pub const FINE: [&str; 4] = ["dark", "line_dark", "line_across", "rb_dark"];
+
+/// Orientations of the [`FINE`] line averages.
+pub const ANGLES: usize = 8;
+
+/// Half length (texels) of the [`FINE`] line averages.
+const LINE_HALF: i64 = 3;
+
 /// Number of features for `scales`.
 pub fn feature_count(scales: &[f32]) -> usize {
-    scales.len() * PER_SCALE.len() + POSITION.len() + COLOUR.len()
+    scales.len() * PER_SCALE.len() + POSITION.len() + COLOUR.len() + FINE.len()
+}
+
+/// Separable median (a row median of 2r+1, then a column median of 2r+1, clamped
+/// borders): close to the (2r+1)² median and as robust to thin lines, at a fraction
+/// of the cost.
+pub fn median_filter(image: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let pass = |src: &[f32], stride: usize, step: usize, len: usize, lines: usize| -> Vec<f32> {
+        let mut out = vec![0.0f32; w * h];
+        let rows: Vec<Vec<f32>> = (0..lines)
+            .into_par_iter()
+            .map(|l| {
+                let mut window = Vec::with_capacity(2 * r + 1);
+                (0..len)
+                    .map(|k| {
+                        window.clear();
+                        let (k0, k1) = (k.saturating_sub(r), (k + r + 1).min(len));
+                        window.extend((k0..k1).map(|j| src[l * stride + j * step]));
+                        let mid = window.len() / 2;
+                        *window.select_nth_unstable_by(mid, f32::total_cmp).1
+                    })
+                    .collect()
+            })
+            .collect();
+        for (l, row) in rows.iter().enumerate() {
+            for (k, v) in row.iter().enumerate() {
+                out[l * stride + k * step] = *v;
+            }
+        }
+        out
+    };
+    let rows = pass(image, w, 1, w, h);
+    pass(&rows, 1, w, h, w)
+}
+
+/// The [`FINE`] planes of a linear texture whose log-luminance is `lum`; the median
+/// window's radius follows the background scale (about 0.6 of it).
+pub fn fine_planes(texture: &LinearImage, lum: &[f32], background_scale: f32) -> Vec<Vec<f32>> {
+    let (w, h) = (texture.width as usize, texture.height as usize);
+    let r = (0.6 * background_scale).round().max(1.0) as usize;
+    let median = median_filter(lum, w, h, r);
+    let dark: Vec<f32> = lum.iter().zip(&median).map(|(a, b)| a - b).collect();
+    // Nearest-texel offsets of each orientation's segment.
+    let offsets: Vec<Vec<(i64, i64)>> = (0..ANGLES)
+        .map(|k| {
+            let a = std::f32::consts::PI * k as f32 / ANGLES as f32;
+            (-LINE_HALF..=LINE_HALF)
+                .map(|t| ((t as f32 * a.cos()).round() as i64, (t as f32 * a.sin()).round() as i64))
+                .collect()
+        })
+        .collect();
+    let n = (2 * LINE_HALF + 1) as f32;
+    let mut line_dark = vec![0.0f32; w * h];
+    let mut line_across = vec![0.0f32; w * h];
+    line_dark.par_chunks_mut(w).zip(line_across.par_chunks_mut(w)).enumerate().for_each(|(y, (rd, ra))| {
+        let inside = y as i64 >= LINE_HALF && y as i64 + LINE_HALF < h as i64;
+        for x in 0..w {
+            let interior = inside && x as i64 >= LINE_HALF && x as i64 + LINE_HALF < w as i64;
+            let mut means = [0.0f32; ANGLES];
+            for (m, o) in means.iter_mut().zip(&offsets) {
+                let mut sum = 0.0;
+                for &(dx, dy) in o {
+                    let (xx, yy) = if interior {
+                        ((x as i64 + dx) as usize, (y as i64 + dy) as usize)
+                    } else {
+                        (
+                            (x as i64 + dx).clamp(0, w as i64 - 1) as usize,
+                            (y as i64 + dy).clamp(0, h as i64 - 1) as usize,
+                        )
+                    };
+                    sum += dark[yy * w + xx];
+                }
+                *m = sum / n;
+            }
+            let k = (0..ANGLES).min_by(|&a, &b| means[a].total_cmp(&means[b])).unwrap_or(0);
+            rd[x] = means[k];
+            ra[x] = means[(k + ANGLES / 2) % ANGLES];
+        }
+    });
+    let rb: Vec<f32> = texture.pixels.par_iter().map(|p| (p[0].max(1e-4) / p[2].max(1e-4)).ln()).collect();
+    let rb_median = median_filter(&rb, w, h, r);
+    let rb_dark = rb.iter().zip(&rb_median).map(|(a, b)| a - b).collect();
+    vec![dark, line_dark, line_across, rb_dark]
 }
 
 /// The [`COLOUR`] planes of a linear texture: ln(R/G) and ln(B/G) smoothed at σ = 1
@@ -190,6 +288,31 @@ mod tests {
         let (hmax, hmin) = (f.planes[3][p], f.planes[4][p]);
         assert!(hmax > 0.1 && hmin.abs() < 0.1 * hmax, "{hmax} {hmin}");
         assert!(f.planes[7][p] < 0.0, "line darker than its background");
-        assert_eq!(f.planes.len() + COLOUR.len(), feature_names(&[1.0]).len());
+        assert_eq!(f.planes.len() + COLOUR.len() + FINE.len(), feature_names(&[1.0]).len());
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    #[test]
+    #[ignore = "timing"]
+    fn fine_planes_time() {
+        let (w, h) = (1024usize, 1024usize);
+        let pixels: Vec<[f32; 3]> =
+            (0..w * h).map(|i| [0.3 + 0.01 * ((i * 7919) % 13) as f32, 0.25, 0.2 + 0.001 * (i % 17) as f32]).collect();
+        let t = LinearImage { width: w as u32, height: h as u32, pixels };
+        let s = std::time::Instant::now();
+        let lum = log_luminance(&t);
+        let bank = feature_bank(&lum, w, h, &[0.7, 1.0, 1.6, 3.5], 7.0);
+        let c = colour_planes(&t, 7.0);
+        eprintln!("bank+colour {:.2} s", s.elapsed().as_secs_f64());
+        let s = std::time::Instant::now();
+        let m = median_filter(&lum, w, h, 4);
+        eprintln!("median {:.2} s", s.elapsed().as_secs_f64());
+        let s = std::time::Instant::now();
+        let f = fine_planes(&t, &lum, 7.0);
+        eprintln!("fine {:.2} s", s.elapsed().as_secs_f64());
+        assert!(bank.planes.len() + c.len() + f.len() > m.len() / w / h);
     }
 }

@@ -171,6 +171,7 @@ fn features_of(texture: &LinearImage, scales: &[f32], background: f32) -> featur
     let lum = features::log_luminance(texture);
     let mut f = features::feature_bank(&lum, texture.width as usize, texture.height as usize, scales, background);
     f.planes.extend(features::colour_planes(texture, background));
+    f.planes.extend(features::fine_planes(texture, &lum, background));
     f
 }
 
