@@ -152,6 +152,8 @@ pub struct Ager<'m> {
     transfer: Option<Vec<Transfer>>,
     /// The photo's skin in UV space, when the model has detail (donors or spots).
     receiver: Option<Receiver>,
+    /// Per vertex 1 on the face, 0 elsewhere (see [`face_indicator`]).
+    face: Vec<[f32; 1]>,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -219,6 +221,7 @@ impl<'m> Ager<'m> {
             local_light,
             transfer,
             receiver,
+            face: face_indicator(model),
             options,
             fit_seconds,
         })
@@ -270,7 +273,7 @@ impl<'m> Ager<'m> {
         let aged_shape = positions(&instance(&self.model.shape, &aged_coefficients));
         let aged_screen = self.fit.camera.project_all(&aged_shape);
         let aged_normals = vertex_normals(&aged_shape, triangles);
-        let (mut field, known) = rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen);
+        let (mut field, known) = rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen, &self.face);
         smooth_known(&mut field, &known, self.options.field_smoothing_px);
         let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
         let render_seconds = clock.elapsed().as_secs_f64();
@@ -418,6 +421,11 @@ impl Ager<'_> {
     /// not age like skin, and a fitted mesh rarely matches the eye openings exactly).
     fn change_weight(&self, raster: &Raster) -> Vec<f32> {
         let mut weight = feather(raster, self.options.feather_px);
+        for (i, wt) in weight.iter_mut().enumerate() {
+            if let Some([f]) = raster.interpolate(i, &self.model.mesh.triangles, &self.face) {
+                *wt *= f;
+            }
+        }
         if let Some(eyes) = self.model.mesh.regions.iter().find(|r| r.name == "eyes") {
             let mut per_vertex = vec![[0.0f32]; self.model.mesh.vertex_count as usize];
             for &v in &eyes.vertices {
@@ -435,6 +443,25 @@ impl Ager<'_> {
     }
 }
 
+/// Per vertex 1 inside the model's "face" region and 0 outside; all ones when the model
+/// names no face region. The thesis renders and changes the face: a head model's scalp,
+/// ears and neck are not predicted well enough to move hair and collars with them.
+fn face_indicator(model: &Model) -> Vec<[f32; 1]> {
+    let n = model.mesh.vertex_count as usize;
+    match model.mesh.regions.iter().find(|r| r.name == "face") {
+        Some(face) if !face.vertices.is_empty() => {
+            let mut out = vec![[0.0f32]; n];
+            for &v in &face.vertices {
+                if let Some(x) = out.get_mut(v as usize) {
+                    *x = [1.0];
+                }
+            }
+            out
+        }
+        _ => vec![[1.0f32]; n],
+    }
+}
+
 fn check_age(age: f32) -> Result<(), AgeError> {
     if age.is_finite() && AGE_RANGE.contains(&age) {
         Ok(())
@@ -449,16 +476,22 @@ const BORDER_FADE: f32 = 0.05;
 
 /// The rendered 2D displacement of every pixel the fitted face covers: where the
 /// surface point seen there lands after ageing (same camera), minus where it is now.
+/// Only pixels of the face (`face` per vertex, see [`face_indicator`]) are rendered; the
+/// rest of a head model (scalp, ears, neck) moves with the Laplace extension.
 fn rendered_displacement(
     raster: &Raster,
     triangles: &[[u32; 3]],
     screen: &[[f32; 3]],
     aged_screen: &[[f32; 3]],
+    face: &[[f32; 1]],
 ) -> (DisplacementField, Vec<bool>) {
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
     let mut field = DisplacementField::zeros(raster.width, raster.height);
     let mut known = vec![false; field.len()];
     for (i, known) in known.iter_mut().enumerate() {
+        if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
+            continue;
+        }
         if let Some([dx, dy]) = raster.interpolate(i, triangles, &motion) {
             field.dx[i] = dx;
             field.dy[i] = dy;
