@@ -18,7 +18,8 @@ const TEST: usize = 15;
 const TEXTURE: u32 = 256;
 
 struct Fixture {
-    dir: tempfile::TempDir,
+    // Keeps the temporary phantom alive.
+    _dir: tempfile::TempDir,
     train: ScanFolder,
     test: ScanFolder,
     build: WrinkleBuild,
@@ -43,7 +44,7 @@ fn fixture() -> &'static Fixture {
             build.model.detector.threshold,
             build.model.detector.oob_f1
         );
-        Fixture { dir, train, test, build }
+        Fixture { _dir: dir, train, test, build }
     })
 }
 
@@ -155,7 +156,7 @@ fn bad_masks_are_named_errors() {
     };
     // A mask of the wrong size.
     let record = &folder.scans[1];
-    let path = f.dir.path().join("masks").join("wrong_size.png");
+    let path = f.train.root.join("masks").join("wrong_size.png");
     write_mask_png(&path, 64, 64, &vec![0u8; 64 * 64]).expect("write");
     let mut bad = folder.clone();
     bad.scans[1].wrinkle_mask = Some("masks/wrong_size.png".into());
@@ -268,6 +269,8 @@ fn diagnose_detector() {
         }
         eprintln!("age {:5.1}: tp {:5} fp {:5} fn {:5}", record.age, s[0], s[1], s[2]);
     }
+    let (tp, fp, fneg) = (tp_reg.iter().sum::<u64>(), fp_reg.iter().sum::<u64>(), fn_reg.iter().sum::<u64>());
+    eprintln!("segmented F1 {:.3}", 2.0 * tp as f64 / (2 * tp + fp + fneg).max(1) as f64);
     eprintln!("FP by distance to mask (1, 2, ≥3): {:?}", &fp_dist[1..]);
     eprintln!("FN by distance to segmentation (1, 2, ≥3): {:?}", &fn_dist[1..]);
     eprintln!("by region crows/forehead/naso/cheeks/other: tp {tp_reg:?} fp {fp_reg:?} fn {fn_reg:?}");
