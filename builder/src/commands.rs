@@ -22,16 +22,19 @@ pub struct PrtArgs {
     /// Leading shape components the MoMo-PRT maps take.
     #[arg(long, default_value_t = 10)]
     pub components: usize,
-    /// Ray-traced training shapes (corners of the ±2σ hypercube).
+    /// Ray-traced training shapes (corners of the ±extent hypercube).
     #[arg(long, default_value_t = 600)]
     pub shapes: usize,
     /// Rays per vertex.
     #[arg(long, default_value_t = 256)]
     pub rays: usize,
-    /// Half edge of the training hypercube in standard deviations. The thesis used 2;
-    /// on the phantom 1 halves MoMo-PRT's error near the mean face (the ±2σ corners lie
-    /// at Mahalanobis distance 2√k, where occlusion is far from linear).
-    #[arg(long, default_value_t = 2.0)]
+    /// Half edge of the training hypercube in standard deviations. The thesis used 2, but
+    /// its corners lie at Mahalanobis distance 2√k, where occlusion is far from linear:
+    /// the maps' constant then carries the curvature and every face near the mean is off
+    /// (ICT, k = 6: 1.8 % ambient error at 0–2σ). ±1σ corners have the prior's second
+    /// moments (E θθᵀ = I), so they suit the faces a fit meets (ICT: 0.68 %, and below
+    /// 1 % out to 3σ); smaller extents win near the mean but extrapolate worse.
+    #[arg(long, default_value_t = 1.0)]
     pub extent: f32,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

@@ -1,6 +1,11 @@
-//! MoMo-PRT (eq 4.3–4.6): full bakes of training shapes on the corners of a ±2σ
-//! hypercube of the first shape components, then per vertex a least-squares map from
-//! `[1, θ]` to the transfer vector.
+//! MoMo-PRT (eq 4.3–4.6): full bakes of training shapes on the corners of a hypercube of
+//! the first shape components, then per vertex a least-squares map from `[1, θ]` to the
+//! transfer vector.
+//!
+//! The hypercube is ±1σ by default, not the thesis' ±2σ: with corners the design is
+//! orthogonal, so the maps' constant is the training mean of the transfer, i.e. the mean
+//! face's plus half the transfer's curvature times the corners' Σθ² (4k at ±2σ, k at
+//! ±1σ, which is what faces drawn from the prior have on average).
 //!
 //! All training shapes share the bake seed (common random numbers): the Monte Carlo
 //! error is then nearly the same in every shape, lands in the constant column of the
@@ -44,7 +49,7 @@ impl Default for MomoOptions {
         Self {
             components: 10,
             training_shapes: 600,
-            extent_sigma: 2.0,
+            extent_sigma: 1.0,
             bake: BakeOptions::default(),
             checkpoint: None,
             stop_after: None,
