@@ -63,7 +63,8 @@ pub struct AgeOptions {
     pub self_shadowing: bool,
     /// Skin detail: wrinkle growth / detail transfer from a donor (needs model donors).
     pub details: DetailMode,
-    /// Add pigment spots when ageing, remove them when rejuvenating (needs a spot model).
+    /// Add pigment spots when ageing (and, with `detail.remove_spots`, remove them when
+    /// rejuvenating); needs a spot model.
     pub spots: bool,
     /// Detail texture size, seed, donor choice, wrinkle growth.
     pub detail: DetailOptions,

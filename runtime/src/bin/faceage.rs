@@ -74,9 +74,13 @@ struct AgeArgs {
     /// when rejuvenating (the combined model); off; transfer; wrinkles.
     #[arg(long, value_enum, default_value_t = Detail::Auto)]
     details: Detail,
-    /// Do not add pigment spots when ageing nor remove them when rejuvenating.
+    /// Do not add pigment spots when ageing.
     #[arg(long)]
     no_spots: bool,
+    /// When rejuvenating, also remove the photo's detected pigment spots by push-pull
+    /// filling (thesis §7.4.4; needs a spot model).
+    #[arg(long)]
+    remove_spots: bool,
     /// The donor (its id in the model; `faceage inspect` lists them) instead of the nearest
     /// face of suitable age.
     #[arg(long)]
@@ -192,6 +196,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
             texture_size: args.detail_size,
             seed: args.seed,
             donor: args.donor.clone(),
+            remove_spots: args.remove_spots,
             series: Some((
                 args.to.iter().copied().fold(f32::INFINITY, f32::min),
                 args.to.iter().copied().fold(f32::NEG_INFINITY, f32::max),

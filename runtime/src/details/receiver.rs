@@ -49,7 +49,10 @@ pub struct DetailOptions {
     pub growth: GrowthOptions,
     /// Softness (texels) of the edge of the eyes/brows/lips exclusion mask.
     pub mask_softness: f32,
-    /// Remove the photo's own spots when rejuvenating (thesis §7.4.4).
+    /// Remove the photo's own spots when rejuvenating (thesis §7.4.4). Off by default: the
+    /// combined model's rejuvenation is detail transfer from a young donor (ch. 8), and a
+    /// detector trained on scans finds "spots" in the grain of old photos, whose filling
+    /// made FG-NET faces look 2–3 years older in the evaluation.
     pub remove_spots: bool,
 }
 
@@ -62,7 +65,7 @@ impl Default for DetailOptions {
             series: None,
             growth: GrowthOptions::default(),
             mask_softness: 2.0,
-            remove_spots: true,
+            remove_spots: false,
         }
     }
 }
