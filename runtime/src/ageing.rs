@@ -444,23 +444,45 @@ impl Ager<'_> {
     }
 }
 
-/// Per vertex 1 inside the model's "face" region and 0 outside; all ones when the model
-/// names no face region. The thesis renders and changes the face: a head model's scalp,
-/// ears and neck are not predicted well enough to move hair and collars with them.
+/// Mesh-neighbour averaging passes that soften the face region's edge (each pass
+/// widens the fade by about one ring of vertices).
+const FACE_EDGE_RINGS: usize = 12;
+
+/// Per vertex about 1 inside the model's "face" region and 0 outside, fading over
+/// [`FACE_EDGE_RINGS`] rings of vertices so that no seam shows where the change stops;
+/// all ones when the model names no face region. The thesis renders and changes the
+/// face: a head model's scalp, ears and neck are not predicted well enough to move hair
+/// and collars with them.
 fn face_indicator(model: &Model) -> Vec<[f32; 1]> {
     let n = model.mesh.vertex_count as usize;
-    match model.mesh.regions.iter().find(|r| r.name == "face") {
-        Some(face) if !face.vertices.is_empty() => {
-            let mut out = vec![[0.0f32]; n];
-            for &v in &face.vertices {
-                if let Some(x) = out.get_mut(v as usize) {
-                    *x = [1.0];
-                }
-            }
-            out
+    let Some(face) = model.mesh.regions.iter().find(|r| r.name == "face" && !r.vertices.is_empty()) else {
+        return vec![[1.0f32]; n];
+    };
+    let mut weight = vec![0.0f32; n];
+    for &v in &face.vertices {
+        if let Some(x) = weight.get_mut(v as usize) {
+            *x = 1.0;
         }
-        _ => vec![[1.0f32]; n],
     }
+    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in &model.mesh.triangles {
+        for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+            if (a as usize) < n && (b as usize) < n {
+                neighbours[a as usize].push(b);
+                neighbours[b as usize].push(a);
+            }
+        }
+    }
+    for _ in 0..FACE_EDGE_RINGS {
+        weight = (0..n)
+            .into_par_iter()
+            .map(|v| {
+                let sum: f32 = neighbours[v].iter().map(|&u| weight[u as usize]).sum();
+                (weight[v] + sum) / (1 + neighbours[v].len()) as f32
+            })
+            .collect();
+    }
+    weight.into_iter().map(|w| [w]).collect()
 }
 
 fn check_age(age: f32) -> Result<(), AgeError> {
