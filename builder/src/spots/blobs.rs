@@ -21,6 +21,8 @@ const RELATIVE: [f32; 5] = [0.3, 0.4, 0.45, 0.5, 0.6];
 const CHROMA: [f32; 6] = [-10.0, 0.0, 0.1, 0.2, 0.3, 0.4];
 /// Threshold candidates per feature in the search.
 const STEPS: usize = 24;
+/// At most this many searched texels choose the thresholds.
+const MAX_SEARCH_SAMPLES: usize = 500_000;
 
 /// The map's covered texels as the runtime's coverage mask (1 = covered).
 fn coverage(map: &TexelMap) -> Vec<f32> {
@@ -128,6 +130,10 @@ pub fn train(map: &TexelMap, training: &[(LinearImage, Vec<u8>)], sigma_texels: 
         }
         (0..STEPS).map(|k| v[(k * (v.len() - 1)) / (STEPS - 1) * 3 / 4]).collect()
     };
+    // The threshold search costs candidates × samples; at 1024² twelve scans give millions
+    // of searched texels, and an evenly strided subset estimates the same F1.
+    let stride = samples.len().div_ceil(MAX_SEARCH_SAMPLES).max(1);
+    let samples: Vec<Sample> = samples.into_iter().step_by(stride).collect();
     let cand_dark = quantiles(samples.iter().filter(|s| s.4).map(|s| s.1).collect());
     let cand_blob = quantiles(samples.iter().filter(|s| s.4).map(|s| s.2).collect());
     // Texels the loosest candidate rejects are rejected by all: only their positives count.
