@@ -219,10 +219,10 @@ impl Receiver {
                 // spots of a younger target are the first ones of an older target's.
                 let mut rng = SpotRng::new(self.options.seed);
                 let count = draw_count(spots_to_add(spot_model, self.age, target_age), &mut rng);
-                let skin: Vec<f32> = self.receiving.clone();
                 let synthesis = SpotSynthesis { seed: self.options.seed ^ 0x5107, ..SpotSynthesis::default() };
                 let before = texture.pixels.clone();
-                let placed = add_spots(&mut texture, &skin, spot_model, &self.reference_positions, count, &synthesis)?;
+                let placed =
+                    add_spots(&mut texture, &self.receiving, spot_model, &self.reference_positions, count, &synthesis)?;
                 // A pigment spot only darkens: the gradient-domain clone can overshoot
                 // where the receiver texture has strong edges of its own.
                 for (t, b) in texture.pixels.iter_mut().zip(&before) {
