@@ -144,11 +144,9 @@ fn not_a_model_file() {
     assert!(matches!(&e, FormatError::Io { path: p, .. } if p == &missing), "{e:?}");
 }
 
-#[test]
-fn wrong_kind() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("truth.bin");
-    let truth = PhantomTruth {
+/// A minimal valid truth file's content.
+fn small_truth() -> PhantomTruth {
+    PhantomTruth {
         seed: 1,
         age_shape_per_year: vec![0.1; 12],
         texture_width: 1,
@@ -160,7 +158,14 @@ fn wrong_kind() {
         spot_density_size: 1,
         spot_density: vec![1.0],
         biological_age_sd: 0.0,
-    };
+    }
+}
+
+#[test]
+fn wrong_kind() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("truth.bin");
+    let truth = small_truth();
     save_truth(&truth, &path).unwrap();
     assert_eq!(load_truth(&path).unwrap(), truth);
     match load_model(&path).unwrap_err() {
@@ -177,19 +182,7 @@ fn wrong_kind() {
 fn truth_files_older_than_their_oldest_readable_version_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("truth.bin");
-    let truth = PhantomTruth {
-        seed: 1,
-        age_shape_per_year: vec![0.1; 3],
-        texture_width: 1,
-        texture_height: 1,
-        age_texture_per_year: vec![0.0; 3],
-        wrinkles: vec![],
-        spot_count_slope: 0.0,
-        spot_count_intercept: 0.0,
-        spot_density_size: 1,
-        spot_density: vec![1.0],
-        biological_age_sd: 0.0,
-    };
+    let truth = small_truth();
     save_truth(&truth, &path).unwrap();
     let mut bytes = std::fs::read(&path).unwrap();
     bytes[8..12].copy_from_slice(&(faceage_formats::container::OLDEST_TRUTH_VERSION - 1).to_le_bytes());
