@@ -45,11 +45,24 @@ pub struct FitOptions {
     pub iterations: usize,
     /// Estimate the focal length; when false it stays at `1.5 · max(width, height)`.
     pub fit_focal: bool,
+    /// Expression components fitted jointly with the shape (clamped to what the model
+    /// has; 0 without an expression model). Default 10.
+    pub expression_components: usize,
+    /// Tikhonov weight on the expression coefficients, in px² per σ², like
+    /// `regularisation`. Default 1.0.
+    pub expression_regularisation: f32,
 }
 
 impl Default for FitOptions {
     fn default() -> Self {
-        Self { shape_components: 20, regularisation: 1.0, iterations: 8, fit_focal: true }
+        Self {
+            shape_components: 20,
+            regularisation: 1.0,
+            iterations: 8,
+            fit_focal: true,
+            expression_components: 10,
+            expression_regularisation: 1.0,
+        }
     }
 }
 
@@ -59,22 +72,33 @@ pub struct LandmarkFit {
     pub camera: Camera,
     /// Shape coefficients in standard deviations (length = fitted component count).
     pub shape_coefficients: Vec<f32>,
+    /// Expression coefficients in σ (empty when the model has no expression model or
+    /// `expression_components` is 0).
+    pub expression_coefficients: Vec<f32>,
     /// Root mean square of the unweighted per-landmark reprojection distance, in pixels.
     pub rms_px: f32,
     /// Alternations performed (may stop before `options.iterations` once converged).
     pub iterations: usize,
 }
 
-/// The 68 landmark vertices of the shape model: `p_l(c) = mean_l + basis_l · c`.
+/// The 68 landmark vertices of the shape and expression model: `p_l(c) = mean_l + basis_l · c`
+/// with `c` the shape coefficients followed by the expression coefficients.
 struct LandmarkModel {
     mean: Vec<Vector3<f64>>,
     /// Per landmark a 3×K matrix whose column i is `std_dev_i · U_i` at that vertex.
     basis: Vec<DMatrix<f64>>,
     k: usize,
+    /// How many of the `k` columns are shape (the rest are expression).
+    k_shape: usize,
+}
+
+/// Usable components of a linear model.
+fn available(m: &faceage_formats::model::LinearModel) -> usize {
+    m.components.len().checked_div(m.dim as usize).unwrap_or(0).min(m.std_dev.len())
 }
 
 impl LandmarkModel {
-    fn new(model: &Model, k_wanted: usize) -> Result<Self, AgeError> {
+    fn new(model: &Model, k_wanted: usize, ke_wanted: usize) -> Result<Self, AgeError> {
         let shape = &model.shape;
         let dim = shape.dim as usize;
         let ids = &model.mesh.landmarks;
@@ -90,8 +114,10 @@ impl LandmarkModel {
                 shape.mean.len()
             )));
         }
-        let available = shape.components.len().checked_div(dim).unwrap_or(0).min(shape.std_dev.len());
-        let k = k_wanted.min(available);
+        let k_shape = k_wanted.min(available(shape));
+        let expression = model.expression.as_ref().filter(|e| e.dim == shape.dim && e.mean.len() >= dim);
+        let ke = expression.map_or(0, |e| ke_wanted.min(available(e)));
+        let k = k_shape + ke;
         let mut mean = Vec::with_capacity(LANDMARK_COUNT);
         let mut basis = Vec::with_capacity(LANDMARK_COUNT);
         for (l, &id) in ids.iter().enumerate() {
@@ -102,15 +128,24 @@ impl LandmarkModel {
                     model.mesh.vertex_count.min((dim / 3) as u32)
                 )));
             }
-            let m = Vector3::new(shape.mean[o] as f64, shape.mean[o + 1] as f64, shape.mean[o + 2] as f64);
-            let b = DMatrix::from_fn(3, k, |a, i| shape.components[i * dim + o + a] as f64 * shape.std_dev[i] as f64);
+            let mut m = Vector3::new(shape.mean[o] as f64, shape.mean[o + 1] as f64, shape.mean[o + 2] as f64);
+            let b = DMatrix::from_fn(3, k, |a, i| match expression {
+                Some(e) if i >= k_shape => {
+                    let j = i - k_shape;
+                    e.components[j * dim + o + a] as f64 * e.std_dev[j] as f64
+                }
+                _ => shape.components[i * dim + o + a] as f64 * shape.std_dev[i] as f64,
+            });
+            if let Some(e) = expression {
+                m += Vector3::new(e.mean[o] as f64, e.mean[o + 1] as f64, e.mean[o + 2] as f64);
+            }
             if !m.iter().chain(b.iter()).all(|v| v.is_finite()) {
                 return Err(AgeError::Invalid(format!("the shape model is not finite at landmark {l}")));
             }
             mean.push(m);
             basis.push(b);
         }
-        Ok(Self { mean, basis, k })
+        Ok(Self { mean, basis, k, k_shape })
     }
 
     fn points(&self, c: &DVector<f64>) -> Vec<Vector3<f64>> {
@@ -174,14 +209,21 @@ pub fn fit_landmarks(
     if width == 0 || height == 0 {
         return Err(AgeError::Invalid(format!("the photo is {width}×{height} pixels")));
     }
-    let reg = options.regularisation as f64;
-    if !(reg.is_finite() && reg >= 0.0) {
-        return Err(AgeError::Invalid(format!(
-            "fit regularisation must be finite and ≥ 0, got {}",
-            options.regularisation
-        )));
+    for (name, value) in
+        [("regularisation", options.regularisation), ("expression regularisation", options.expression_regularisation)]
+    {
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(AgeError::Invalid(format!("fit {name} must be finite and ≥ 0, got {value}")));
+        }
     }
-    let lm = LandmarkModel::new(model, options.shape_components)?;
+    let lm = LandmarkModel::new(model, options.shape_components, options.expression_components)?;
+    let reg = DVector::from_fn(lm.k, |i, _| {
+        if i < lm.k_shape {
+            options.regularisation as f64
+        } else {
+            options.expression_regularisation as f64
+        }
+    });
     let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
     let weights: Vec<f64> = (0..LANDMARK_COUNT).map(|l| if l <= 16 { JAW_WEIGHT } else { 1.0 }).collect();
 
@@ -197,12 +239,12 @@ pub fn fit_landmarks(
         let points = lm.points(&c);
         pose = refine_pose(pose, &points, &observed, &weights, focal0, options.fit_focal);
         if lm.k > 0 {
-            c = fit_shape(&lm, &pose, &c, &observed, &weights, reg)?;
+            c = fit_shape(&lm, &pose, &c, &observed, &weights, &reg)?;
         }
         let total = pose
             .cost(&lm.points(&c), &observed, &weights)
             .ok_or_else(|| AgeError::Fit("a landmark ended up behind the camera".into()))?
-            + reg * c.norm_squared();
+            + c.component_mul(&reg).dot(&c);
         // Converged: the alternation no longer changes the cost noticeably.
         if previous - total < 1e-7 * previous.max(1.0) {
             break;
@@ -229,7 +271,15 @@ pub fn fit_landmarks(
     if !(rms_px.is_finite() && camera.focal.is_finite() && camera.focal > 0.0) {
         return Err(AgeError::Fit("the landmark fit diverged".into()));
     }
-    Ok(LandmarkFit { camera, shape_coefficients: c.iter().map(|&v| v as f32).collect(), rms_px, iterations: done })
+    let coefficients: Vec<f32> = c.iter().map(|&v| v as f32).collect();
+    let (shape, expression) = coefficients.split_at(lm.k_shape);
+    Ok(LandmarkFit {
+        camera,
+        shape_coefficients: shape.to_vec(),
+        expression_coefficients: expression.to_vec(),
+        rms_px,
+        iterations: done,
+    })
 }
 
 /// Closed-form scaled-orthographic start: `x ≈ A (X − X̄) + b`, with the rows of A the first
@@ -374,19 +424,19 @@ fn refine_pose(
 
 /// Regularised Gauss–Newton for the coefficients with the camera fixed: each pass
 /// linearises the projection at the current shape and solves
-/// `(Σ w MᵀM + reg·I) c = Σ w Mᵀ (r + M c₀)` with `M = ∂π/∂q · R · B_l`.
+/// `(Σ w MᵀM + diag(reg)) c = Σ w Mᵀ (r + M c₀)` with `M = ∂π/∂q · R · B_l`.
 fn fit_shape(
     lm: &LandmarkModel,
     pose: &Pose,
     start: &DVector<f64>,
     observed: &[[f64; 2]],
     weights: &[f64],
-    reg: f64,
+    reg: &DVector<f64>,
 ) -> Result<DVector<f64>, AgeError> {
     let k = lm.k;
     let mut c = start.clone();
     for _ in 0..3 {
-        let mut ata = DMatrix::<f64>::identity(k, k) * reg;
+        let mut ata = DMatrix::<f64>::from_diagonal(reg);
         let mut atb = DVector::<f64>::zeros(k);
         let points = lm.points(&c);
         for (l, p) in points.iter().enumerate() {
@@ -585,6 +635,84 @@ mod tests {
         assert!(fit.rms_px < 0.01, "rms {}", fit.rms_px);
         assert!(rotation_error_deg(&fit.camera.rotation, &truth_cam.rotation) < 0.05);
         assert!((fit.camera.translation - truth_cam.translation).norm() < 0.05);
+    }
+
+    /// `synthetic` plus `ke` expression components, orthonormal to each other (not to the
+    /// shape ones: real expression modes are not either), one σ ≈ 0.5 cm RMS per vertex.
+    fn with_expression(mut model: Model, ke: usize, seed: u64) -> Model {
+        let mut rng = Rng(seed);
+        let dim = model.shape.dim as usize;
+        let mut rows: Vec<Vec<f64>> = Vec::new();
+        for _ in 0..ke {
+            let mut v: Vec<f64> = (0..dim).map(|_| rng.normal()).collect();
+            for r in &rows {
+                let d: f64 = v.iter().zip(r).map(|(a, b)| a * b).sum();
+                v.iter_mut().zip(r).for_each(|(a, b)| *a -= d * b);
+            }
+            let n = v.iter().map(|a| a * a).sum::<f64>().sqrt();
+            v.iter_mut().for_each(|a| *a /= n);
+            rows.push(v);
+        }
+        let per_vertex = 0.5 * ((dim / 3) as f32).sqrt();
+        model.expression = Some(LinearModel {
+            dim: dim as u32,
+            mean: vec![0.0; dim],
+            components: rows.iter().flatten().map(|&a| a as f32).collect(),
+            std_dev: vec![per_vertex; ke],
+        });
+        model
+    }
+
+    #[test]
+    fn recovers_a_known_expression_and_improves_the_shape() {
+        let model = with_expression(synthetic(500, 5, 7), 4, 21);
+        let truth_cam = camera(-10.0, 4.0, 55.0, 1000.0);
+        let (truth_c, truth_e) = ([0.9f32, -0.7, 0.4, 1.1, -0.5], [1.5f32, -1.0, 0.8, 0.0]);
+        let observe_expr = |noise: f64, seed: u64| -> Vec<[f32; 2]> {
+            let x = crate::model_space::fitted_positions(&model, &truth_c, &truth_e);
+            let mut rng = Rng(seed);
+            model
+                .mesh
+                .landmarks
+                .iter()
+                .map(|&id| {
+                    let p = truth_cam.project(x[id as usize]);
+                    [p[0] + (noise * rng.normal()) as f32, p[1] + (noise * rng.normal()) as f32]
+                })
+                .collect()
+        };
+        let noise = 0.5;
+        let joint = FitOptions {
+            regularisation: (noise * noise) as f32,
+            expression_regularisation: (noise * noise) as f32,
+            iterations: 20,
+            ..FitOptions::default()
+        };
+        let shape_only = FitOptions { expression_components: 0, ..joint.clone() };
+        let shape_error = |c: &[f32]| -> f32 {
+            let (a, b) =
+                (crate::model_space::instance(&model.shape, c), crate::model_space::instance(&model.shape, &truth_c));
+            (a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum::<f32>() / (a.len() / 3) as f32).sqrt()
+        };
+        for seed in [5u64, 6, 7] {
+            let observed = observe_expr(noise, seed);
+            let fit = fit_landmarks(&model, &observed, 800, 800, &joint).unwrap();
+            let plain = fit_landmarks(&model, &observed, 800, 800, &shape_only).unwrap();
+            let (e_joint, e_plain) = (shape_error(&fit.shape_coefficients), shape_error(&plain.shape_coefficients));
+            eprintln!(
+                "seed {seed}: expression {:?} (truth {truth_e:?}); shape RMS error joint {e_joint:.3} cm, \
+                 shape only {e_plain:.3} cm; rms {:.3} vs {:.3} px",
+                fit.expression_coefficients, fit.rms_px, plain.rms_px
+            );
+            assert_eq!(fit.expression_coefficients.len(), 4);
+            assert!(plain.expression_coefficients.is_empty());
+            for (e, t) in fit.expression_coefficients.iter().zip(&truth_e) {
+                assert!((e - t).abs() < 0.1, "expression {:?} vs {truth_e:?}", fit.expression_coefficients);
+            }
+            assert!(e_joint < 0.5 * e_plain, "shape error joint {e_joint} vs shape only {e_plain}");
+            // Per-axis noise σ = 0.5 px gives ≈ 0.7 px RMS distance at the truth.
+            assert!(fit.rms_px < 1.0 && plain.rms_px > 2.0, "rms {} vs {}", fit.rms_px, plain.rms_px);
+        }
     }
 
     #[test]

@@ -13,6 +13,8 @@
 use crate::error::AgeError;
 use crate::extract::bounding_diagonal;
 use crate::fit::LandmarkFit;
+use crate::model_space::fitted_positions;
+#[cfg(test)]
 use crate::model_space::{instance, positions};
 use crate::prt::{estimate_light_prt, local_transfer, transfer, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight};
@@ -114,7 +116,7 @@ pub fn fit_photometric(
             options.max_samples
         )));
     }
-    let shape = positions(&instance(&model.shape, &fit.shape_coefficients));
+    let shape = fitted_positions(model, &fit.shape_coefficients, &fit.expression_coefficients);
     let mesh = &model.mesh;
     let triangles = &mesh.triangles;
     if triangles.iter().flatten().any(|&v| v as usize >= shape.len())

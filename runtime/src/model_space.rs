@@ -5,7 +5,7 @@
 //! the smallest of `std_dev.len()`, `components.len() / dim` and the coefficient count;
 //! missing coefficients count as zero and surplus ones are ignored.
 
-use faceage_formats::model::{AgeDirection, LinearModel};
+use faceage_formats::model::{AgeDirection, LinearModel, Model};
 use rayon::prelude::*;
 
 /// Output entries per rayon task in [`instance`]; small models stay single-threaded.
@@ -69,6 +69,19 @@ pub fn project(model: &LinearModel, x: &[f32]) -> Vec<f32> {
 /// Splits a flat `x0 y0 z0 x1 …` vector into points (a trailing partial point is dropped).
 pub fn positions(flat: &[f32]) -> Vec<[f32; 3]> {
     flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()
+}
+
+/// Vertex positions of the fitted face: shape instance plus, when the model has an
+/// expression model, the expression deformation (its mean is zero but is added anyway).
+/// An empty `expression` gives the neutral face.
+pub fn fitted_positions(model: &Model, shape: &[f32], expression: &[f32]) -> Vec<[f32; 3]> {
+    let mut flat = instance(&model.shape, shape);
+    if let Some(e) = model.expression.as_ref().filter(|e| !expression.is_empty() && e.dim == model.shape.dim) {
+        for (x, d) in flat.iter_mut().zip(instance(e, expression)) {
+            *x += d;
+        }
+    }
+    positions(&flat)
 }
 
 /// Predicted age `ω · c + intercept`.
