@@ -1,17 +1,39 @@
 //! PRT bake throughput on the phantom reference head:
-//! `cargo run --release -p faceage-builder --example prt_bench [rays] [repeats]`.
+//! `cargo run --release -p faceage-builder --example prt_bench [rays] [repeats] [k]`;
+//! eval-prt with the options the CLI does not expose yet:
+//! `prt_bench eval MODEL REPORT.json [rays] [reference_rays] [faces_per_distance]`.
 
 use faceage_builder::phantom::head::reference_head;
 use faceage_builder::phantom::identity::identity_modes;
 use faceage_builder::prt::{
-    bake_ambient, bake_momo_prt, bake_transfer, bake_transfer_with, BakeOptions, MomoOptions, MomoOutcome,
+    bake_ambient, bake_momo_prt, bake_transfer, bake_transfer_with, eval_prt, BakeOptions, EvalOptions, MomoOptions,
+    MomoOutcome,
 };
 use faceage_formats::model::LinearModel;
 use obvhs::BvhBuildParams;
 use std::time::Instant;
 
+/// `eval MODEL REPORT [rays] [reference_rays] [faces_per_distance]`.
+fn eval(args: &[String]) {
+    let model = faceage_formats::container::load_model(std::path::Path::new(&args[2])).expect("model");
+    let num = |i: usize| args.get(i).and_then(|s| s.parse::<usize>().ok());
+    let options = EvalOptions {
+        rays_per_vertex: num(4).unwrap_or(256),
+        reference_rays: num(5),
+        faces_per_distance: num(6).unwrap_or(10),
+        ..EvalOptions::default()
+    };
+    let report = eval_prt(&model, &options).expect("eval-prt");
+    let json = serde_json::to_string_pretty(&report).expect("json");
+    std::fs::write(&args[3], &json).expect("write report");
+    println!("{json}");
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    if args.get(1).map(String::as_str) == Some("eval") {
+        return eval(&args);
+    }
     let rays: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
     let repeats: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
     let head = reference_head();

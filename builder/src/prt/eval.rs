@@ -4,6 +4,9 @@
 //! the maps' k components, scaled to the distance) are shaded three ways — local
 //! (unshadowed normals), MoMo-PRT (`W_i [1, θ]`) and full PRT (a fresh ray-traced bake
 //! of the instance) — under an ambient light and a strong side light with weak ambient.
+//! The error reference is baked with more rays than the training (default 4×) and
+//! another seed, so that its own Monte Carlo noise (reported, from two seeds) does not
+//! dominate the error; the timed full bakes use the training rays.
 //!
 //! Error measure (§4.3.1: "pixel-wise RMS difference of RGB values, scaled relative to
 //! the maximally possible value (white)"): a white face is rendered frontally, per pixel
@@ -30,12 +33,22 @@ type ShadingDistance<'a> = dyn Fn(&[[f32; 3]], &[[f32; 3]]) -> f64 + 'a;
 
 /// Purpose tag of the evaluation's random face directions.
 const PURPOSE_EVAL: u64 = 0x5052_5445;
+/// Mixed into the seed of the error reference.
+const REFERENCE_SEED: u64 = 0x5245_4652;
 
 /// Options of the evaluation.
 #[derive(Clone, Debug)]
 pub struct EvalOptions {
-    /// Rays per vertex of the full-PRT reference bakes.
+    /// Rays per vertex of the timed full-PRT bakes (the speed comparison is at the
+    /// training rays).
     pub rays_per_vertex: usize,
+    /// Rays per vertex of the error reference; `None`: 4 × `rays_per_vertex`. The bake is
+    /// stratified, so its error falls faster than 1/√N where visibility has edges; with
+    /// 4× the rays the reference's own noise is well below the error being measured.
+    pub reference_rays: Option<usize>,
+    /// Faces whose full bake at `rays_per_vertex` is timed (the first of each distance
+    /// first); the others are only baked at the reference rays.
+    pub timing_faces: usize,
     /// Seed of the reference bakes (the model's bake seed gives common random numbers).
     pub seed: u64,
     pub faces_per_distance: usize,
@@ -52,6 +65,8 @@ impl Default for EvalOptions {
     fn default() -> Self {
         Self {
             rays_per_vertex: 256,
+            reference_rays: None,
+            timing_faces: 7,
             seed: 1,
             faces_per_distance: 10,
             distances: (0..=6).map(|i| i as f32 * 0.5).collect(),
@@ -92,7 +107,10 @@ pub struct EvalReport {
     pub shape_components: usize,
     pub training_shapes: usize,
     pub training_rays_per_vertex: usize,
+    /// Rays of the timed full bakes.
     pub rays_per_vertex: usize,
+    /// Rays of the error reference.
+    pub reference_rays: usize,
     pub reference_seed: u64,
     pub threads: usize,
     /// Pixel-wise (frontal render) means over faces within 2σ.
@@ -105,17 +123,25 @@ pub struct EvalReport {
     /// The same over all mesh vertices.
     pub per_vertex: ErrorSummary,
     pub per_vertex_curves: Vec<ErrorRow>,
-    /// Monte Carlo noise of the reference: full PRT of the mean face with another seed
-    /// against the reference seed, pixel-wise (ambient, shadow).
+    /// Monte Carlo noise of the reference: two full PRTs of the mean face at the
+    /// reference rays with different seeds, pixel-wise RMS of their difference (ambient,
+    /// shadow). One reference's own error is this / √2.
     pub reference_noise_ambient: f64,
     pub reference_noise_shadow: f64,
+    /// The same for two bakes at the training rays (the noise the maps average over).
+    pub training_noise_ambient: f64,
+    pub training_noise_shadow: f64,
+    /// MoMo errors with one reference's noise removed in quadrature:
+    /// `√(rms² − (noise/√2)²)`, an estimate of the error against converged PRT.
+    pub rms_ambient_momo_vs_converged: f64,
+    pub rms_shadow_momo_vs_converged: f64,
     /// Median seconds to draw one new shape and shade it (Table 4.1).
     pub seconds_local: f64,
     pub seconds_momo: f64,
     pub seconds_full: f64,
     pub speedup_momo_vs_full: f64,
     pub speedup_local_vs_full: f64,
-    /// Ray throughput of the reference bakes.
+    /// Ray throughput of the timed bakes.
     pub rays_per_second: f64,
     pub total_seconds: f64,
 }
@@ -140,7 +166,13 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     }
     let k = prt.shape_components as usize;
     let triangles = &model.mesh.triangles;
+    let reference_rays = options.reference_rays.unwrap_or(4 * options.rays_per_vertex);
+    if reference_rays == 0 {
+        return Err(BuildError::Invalid("eval-prt needs reference rays".into()));
+    }
     let bake = BakeOptions { rays_per_vertex: options.rays_per_vertex, seed: options.seed };
+    // Another seed than the bakes': the reference must not share their Monte Carlo error.
+    let reference = BakeOptions { rays_per_vertex: reference_rays, seed: options.seed ^ REFERENCE_SEED };
     let lights = [ShLight::ambient([1.0; 3]), side_light()];
     let whites = lights.map(|l| white(&l));
 
@@ -148,26 +180,29 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     let camera = framing_camera(&mean, options.image_size, 0.0);
     let nv = mean.len();
     let total_faces = options.faces_per_distance * options.distances.len();
-    let bar = if options.progress {
-        ProgressBar::new((total_faces + 1) as u64 * nv as u64 * options.rays_per_vertex as u64)
-    } else {
-        ProgressBar::hidden()
-    };
+    let timed = options.timing_faces.clamp(1, total_faces);
+    let work = (total_faces + 2) * reference_rays + (timed + 2) * options.rays_per_vertex;
+    let bar = if options.progress { ProgressBar::new((nv * work) as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("eval-prt {bar:30} {msg} {per_sec} rays, ETA {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
 
-    // Reference noise: the mean face baked with the reference seed and with another one.
-    let (noise_ambient, noise_shadow) = {
-        bar.set_message("noise floor");
-        let a = bake_transfer(&mean, triangles, &bake, Some(&bar))?;
-        let b = bake_transfer(&mean, triangles, &BakeOptions { seed: options.seed ^ 0x9e37, ..bake.clone() }, None)?;
+    // Noise floors: the mean face baked twice with different seeds, at the reference
+    // rays and at the bake's rays.
+    let noise = |o: &BakeOptions| -> Result<(f64, f64), BuildError> {
+        let a = bake_transfer(&mean, triangles, o, Some(&bar))?;
+        let b = bake_transfer(&mean, triangles, &BakeOptions { seed: o.seed ^ 0x9e37, ..o.clone() }, Some(&bar))?;
         let e =
             |l: usize| pixel_rms(&camera, &mean, triangles, &shade(&a, &lights[l]), &shade(&b, &lights[l])) / whites[l];
-        (e(0), e(1))
+        Ok((e(0), e(1)))
     };
+    bar.set_message("noise floor");
+    let (noise_ambient, noise_shadow) = noise(&reference)?;
+    let (train_noise_ambient, train_noise_shadow) = noise(&bake)?;
 
+    // Timed faces: the first face of every distance, then the second, …
+    let is_timed = |di: usize, f: usize| f * options.distances.len() + di < timed;
     let mut curves = Vec::new();
     let mut vertex_curves = Vec::new();
     let (mut t_local, mut t_momo, mut t_full) = (Vec::new(), Vec::new(), Vec::new());
@@ -179,15 +214,20 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
             bar.set_message(format!("{distance}σ face {}/{}", f + 1, options.faces_per_distance));
             let theta = random_direction(k, options.seed, (di * options.faces_per_distance + f) as u64, distance);
 
-            // Full PRT: draw the shape, ray trace it, shade it.
-            let start = Instant::now();
+            // Full PRT at the bake's rays, timed: draw the shape, ray trace it, shade it.
+            if is_timed(di, f) {
+                let start = Instant::now();
+                let positions = shape_instance(&model.shape, &theta)?;
+                let full = bake_transfer(&positions, triangles, &bake, Some(&bar))?;
+                let full_shading = shade(&full, &lights[1]);
+                let seconds = start.elapsed().as_secs_f64();
+                std::hint::black_box(full_shading);
+                t_full.push(seconds);
+                bake_seconds += seconds;
+                rays += nv as u64 * options.rays_per_vertex as u64;
+            }
             let positions = shape_instance(&model.shape, &theta)?;
-            let full = bake_transfer(&positions, triangles, &bake, Some(&bar))?;
-            let full_shading = shade(&full, &lights[1]);
-            let seconds = start.elapsed().as_secs_f64();
-            t_full.push(seconds);
-            bake_seconds += seconds;
-            rays += nv as u64 * options.rays_per_vertex as u64;
+            let full = bake_transfer(&positions, triangles, &reference, Some(&bar))?;
 
             let mut momo = Vec::new();
             let mut local = Vec::new();
@@ -206,7 +246,6 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
                 t_local.push(start.elapsed().as_secs_f64());
                 std::hint::black_box(s);
             }
-            std::hint::black_box(full_shading);
 
             let errors = |measure: &ShadingDistance| -> [f64; 4] {
                 let mut out = [0.0; 4];
@@ -250,7 +289,8 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         training_shapes: prt.training_shapes as usize,
         training_rays_per_vertex: prt.rays_per_vertex as usize,
         rays_per_vertex: options.rays_per_vertex,
-        reference_seed: options.seed,
+        reference_rays,
+        reference_seed: reference.seed,
         threads: rayon::current_num_threads(),
         rms_ambient_momo: summary.rms_ambient_momo,
         rms_shadow_momo: summary.rms_shadow_momo,
@@ -261,6 +301,10 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         per_vertex_curves: vertex_curves,
         reference_noise_ambient: noise_ambient,
         reference_noise_shadow: noise_shadow,
+        training_noise_ambient: train_noise_ambient,
+        training_noise_shadow: train_noise_shadow,
+        rms_ambient_momo_vs_converged: in_quadrature(summary.rms_ambient_momo, noise_ambient),
+        rms_shadow_momo_vs_converged: in_quadrature(summary.rms_shadow_momo, noise_shadow),
         seconds_local: s_local,
         seconds_momo: s_momo,
         seconds_full: s_full,
@@ -381,6 +425,11 @@ fn summarise(rows: &[ErrorRow]) -> ErrorSummary {
     s.rms_ambient_local /= n;
     s.rms_shadow_local /= n;
     s
+}
+
+/// `√(rms² − (noise/√2)²)`: the error left once one reference's noise is removed.
+fn in_quadrature(rms: f64, noise: f64) -> f64 {
+    (rms * rms - noise * noise / 2.0).max(0.0).sqrt()
 }
 
 fn median(v: &mut [f64]) -> f64 {
