@@ -61,7 +61,7 @@ pub fn segment(map: &TexelMap, mask: &[u8], texture: Option<&LinearImage>) -> Ve
             }
         }
         match texture {
-            Some(tex) => components.extend(split_by_cores(tex, w, &texels)),
+            Some(tex) => components.extend(split_by_cores(map, tex, &texels)),
             None => components.push(texels),
         }
     }
@@ -107,44 +107,73 @@ pub fn segment(map: &TexelMap, mask: &[u8], texture: Option<&LinearImage>) -> Ve
         .collect()
 }
 
-/// Splits a segment where overlapping spots merged: every darkest texel of its
-/// 3×3 neighbourhood (3×3-smoothed brightness, within the segment) is a spot core,
-/// and each texel goes to the nearest core. Single spots have one core.
-fn split_by_cores(tex: &LinearImage, w: usize, texels: &[u32]) -> Vec<Vec<u32>> {
+/// Spot cores closer than this (cm) are one core, and the brightness is box-smoothed
+/// over the same radius before the cores are found. A spot's flat centre (0.6 r, about
+/// 1 mm) is several texels wide at 1024², where texture noise inside it made several
+/// 3×3 minima: one spot read as ~1.6 segments. A radius in cm counts alike at every
+/// resolution (≈ 1 texel, the former 3×3 rule, at 256²).
+pub const CORE_RADIUS_CM: f32 = 0.1;
+/// Largest core radius in texels (bounds the work on very fine textures).
+const MAX_CORE_TEXELS: usize = 8;
+
+/// The core radius in texels for a segment of mean texel size `cm_per_texel`.
+pub fn core_radius_texels(cm_per_texel: f32) -> usize {
+    if cm_per_texel.is_nan() || cm_per_texel <= 0.0 {
+        return 1;
+    }
+    ((CORE_RADIUS_CM / cm_per_texel).round() as usize).clamp(1, MAX_CORE_TEXELS)
+}
+
+/// Splits a segment where overlapping spots merged: every darkest texel within
+/// [`CORE_RADIUS_CM`] (Chebyshev, in texels; brightness box-smoothed over the same
+/// radius, darkest within the segment) is a spot core, and each texel goes to the
+/// nearest core. Single spots have one core.
+fn split_by_cores(map: &TexelMap, tex: &LinearImage, texels: &[u32]) -> Vec<Vec<u32>> {
     if texels.len() < 6 {
         return vec![texels.to_vec()];
     }
-    let h = tex.height as usize;
-    let brightness = |i: usize| {
-        let (x, y) = ((i % w) as i64, (i / w) as i64);
-        let mut sum = 0.0f32;
-        let mut n = 0.0f32;
-        for dy in -1..=1i64 {
-            for dx in -1..=1i64 {
-                let (nx, ny) = (x + dx, y + dy);
-                if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
-                    let p = tex.pixels[ny as usize * w + nx as usize];
-                    sum += p[0] + p[1] + p[2];
-                    n += 1.0;
-                }
+    let (w, h) = (tex.width as i64, tex.height as i64);
+    let mean_cm = texels.iter().map(|&t| map.cm_per_texel[t as usize] as f64).sum::<f64>() / texels.len() as f64;
+    let k = core_radius_texels(mean_cm as f32) as i64;
+    let xy = |t: u32| ((t as i64) % w, (t as i64) / w);
+    // The segment's bounding box, grown by k, as a local grid of smoothed brightness
+    // (NaN outside the segment).
+    let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+    for &t in texels {
+        let (x, y) = xy(t);
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    let bw = (x1 - x0 + 1) as usize;
+    let local = |x: i64, y: i64| (y - y0) as usize * bw + (x - x0) as usize;
+    let mut value = vec![f32::NAN; bw * (y1 - y0 + 1) as usize];
+    for &t in texels {
+        let (x, y) = xy(t);
+        let (mut sum, mut n) = (0.0f32, 0.0f32);
+        for ny in (y - k).max(0)..=(y + k).min(h - 1) {
+            for nx in (x - k).max(0)..=(x + k).min(w - 1) {
+                let p = tex.pixels[(ny * w + nx) as usize];
+                sum += p[0] + p[1] + p[2];
+                n += 1.0;
             }
         }
-        sum / n
-    };
-    let values: Vec<f32> = texels.iter().map(|&t| brightness(t as usize)).collect();
-    let xy = |t: u32| (((t as usize) % w) as i64, ((t as usize) / w) as i64);
-    let cores: Vec<(i64, i64)> = (0..texels.len())
-        .filter(|&a| {
-            let (ax, ay) = xy(texels[a]);
-            (0..texels.len()).all(|b| {
-                let (bx, by) = xy(texels[b]);
-                b == a
-                    || (ax - bx).abs().max((ay - by).abs()) > 1
-                    || values[a] < values[b]
-                    || (values[a] == values[b] && a < b)
-            })
+        value[local(x, y)] = sum / n;
+    }
+    let cores: Vec<(i64, i64)> = texels
+        .iter()
+        .filter_map(|&a| {
+            let (ax, ay) = xy(a);
+            let va = value[local(ax, ay)];
+            for by in (ay - k).max(y0)..=(ay + k).min(y1) {
+                for bx in (ax - k).max(x0)..=(ax + k).min(x1) {
+                    let vb = value[local(bx, by)];
+                    // Ties go to the earlier texel (row-major), so a flat core has one.
+                    if (bx, by) != (ax, ay) && !vb.is_nan() && (vb < va || (vb == va && (by, bx) < (ay, ax))) {
+                        return None;
+                    }
+                }
+            }
+            Some((ax, ay))
         })
-        .map(|a| xy(texels[a]))
         .collect();
     if cores.len() < 2 {
         return vec![texels.to_vec()];
@@ -152,8 +181,8 @@ fn split_by_cores(tex: &LinearImage, w: usize, texels: &[u32]) -> Vec<Vec<u32>> 
     let mut parts = vec![Vec::new(); cores.len()];
     for &t in texels {
         let (x, y) = xy(t);
-        let k = (0..cores.len()).min_by_key(|&k| (cores[k].0 - x).pow(2) + (cores[k].1 - y).pow(2)).unwrap_or(0);
-        parts[k].push(t);
+        let c = (0..cores.len()).min_by_key(|&c| (cores[c].0 - x).pow(2) + (cores[c].1 - y).pow(2)).unwrap_or(0);
+        parts[c].push(t);
     }
     parts.retain(|p| !p.is_empty());
     parts
@@ -222,4 +251,71 @@ pub fn patch(tex: &LinearImage, centre: u32, size: u32) -> Vec<[f32; 3]> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::phantom::population::Generator;
+    use crate::phantom::skin::test_head::test_maps;
+    use crate::phantom::spots::{paint_spots, sample_spots, Spot};
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    /// Separated spots on a noisy skin: one segment each, at 256² and at 1024² (where
+    /// a spot's flat centre spans several texels and noise makes local minima in it).
+    #[test]
+    fn one_segment_per_spot_at_every_resolution() {
+        let mut spots = Vec::new();
+        let mut rng = Pcg64::seed_from_u64(5);
+        for gy in 0..5 {
+            for gx in 0..8 {
+                // The test head's uv of (x, y) cm is ((x + 8) / 16, (9 − y) / 20).
+                let (x, y) = (-5.6 + 1.6 * gx as f32, 1.5 - 1.6 * gy as f32);
+                let uv = [(x + 8.0) / 16.0, (9.0 - y) / 20.0];
+                let radius_cm = 0.13 + 0.1 * rng.random::<f32>();
+                spots.push(Spot { uv, radius_cm, strength: 0.15 + 0.3 * rng.random::<f32>() });
+            }
+        }
+        for size in [256u32, 1024] {
+            let (map, _) = test_maps(size);
+            let mut albedo: Vec<[f32; 3]> =
+                (0..map.len()).map(|_| [0.5 * (1.0 + 0.04 * (rng.random::<f32>() - 0.5)); 3]).collect();
+            let mask = paint_spots(&map, &spots, &mut albedo);
+            let tex = LinearImage { width: size, height: size, pixels: albedo };
+            assert_eq!(segment(&map, &mask, None).len(), spots.len(), "{size}²: mask components");
+            let found = segment(&map, &mask, Some(&tex));
+            assert_eq!(found.len(), spots.len(), "{size}²: segments of {} separated spots", spots.len());
+        }
+    }
+
+    /// Painted spots vs mask components vs segments, per resolution.
+    #[test]
+    #[ignore = "diagnostic; run with --ignored --nocapture"]
+    fn diagnose_counts_by_resolution() {
+        for size in [256u32, 1024] {
+            let g = Generator::new(1, size, 20, 16).unwrap();
+            let (mut painted, mut comps, mut segs, mut uncovered) = (0usize, 0usize, 0usize, 0usize);
+            for index in 0..8u64 {
+                let subject = g.subject(index, None);
+                let mut rng =
+                    crate::phantom::fields::stream(g.seed, subject.index, crate::phantom::fields::purpose::SPOTS);
+                let spots = sample_spots(&g.spots, subject.age, &mut rng);
+                let (tex, _, mask) = g.texture(&subject).unwrap();
+                let c = segment(&g.map, &mask, None).len();
+                let s = segment(&g.map, &mask, Some(&tex)).len();
+                let gaps = (0..g.map.len()).filter(|&i| !g.map.is_covered(i)).count();
+                uncovered = gaps;
+                eprintln!(
+                    "{size}: subject {index} age {:.1}: painted {} components {c} segments {s}",
+                    subject.age,
+                    spots.len()
+                );
+                painted += spots.len();
+                comps += c;
+                segs += s;
+            }
+            eprintln!("{size}: painted {painted} components {comps} segments {segs} (uncovered texels {uncovered})");
+        }
+    }
 }
