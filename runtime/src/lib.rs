@@ -38,6 +38,7 @@ pub mod example_model;
 pub mod extract;
 pub mod fit;
 pub mod fit_photo;
+pub mod fit_refine;
 #[cfg(feature = "auto-landmarks")]
 pub mod landmarking;
 pub mod model_space;

@@ -1,0 +1,586 @@
+//! Shape refinement on the image error (thesis §3.3, §4.2.4): after the landmark fit and
+//! the photometric fit, the shape and expression coefficients (and optionally the pose)
+//! are refined by Levenberg–Marquardt on
+//!
+//! `E = image_weight · mean_s ‖I(π(p_s)) − a_s‖² / σ_I² + Σ_l w_l ‖x_l − π(p_l)‖² + Σ_i reg_i θ_i²`
+//!
+//! in px² like [`crate::fit`]: `p_s` are surface points (triangle + barycentrics) picked
+//! from the z-buffer of the current fit, `a_s` their predicted colour (fitted albedo times
+//! fitted light, held fixed within one re-render), `I` the photo (bilinear), `σ_I` the
+//! photometric fit's RMS error. Points move linearly with the coefficients, so the
+//! Jacobian is analytic: image gradient · projection Jacobian · basis. Each outer
+//! iteration re-renders (visibility, normals, colours) at a reduced resolution.
+
+use crate::error::AgeError;
+use crate::fit::{FitOptions, LandmarkFit, JAW_WEIGHT, LANDMARK_COUNT};
+use crate::fit_photo::PhotoFit;
+use crate::model_space::fitted_positions;
+use crate::prt::{local_transfer, transfer};
+use crate::render::{rasterize, vertex_normals, Camera};
+use faceage_formats::image::LinearImage;
+use faceage_formats::model::{LinearModel, Model};
+use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Rotation3, Vector3};
+
+/// Tuning of [`refine_shape`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RefineOptions {
+    /// Run the refinement at all (callers check this; [`refine_shape`] ignores it).
+    pub enabled: bool,
+    /// Re-renders (visibility and colours); each is followed by `steps` LM steps. Default 3.
+    pub iterations: usize,
+    /// LM steps per re-render. Default 2.
+    pub steps: usize,
+    /// Surface points sampled per re-render. Default 4000.
+    pub max_samples: usize,
+    /// The photo is reduced (area average) so its larger side is at most this. Default 512.
+    pub max_size: u32,
+    /// Weight of the mean normalised image error against the landmark px²: at the
+    /// photometric fit's error level the image counts as much as this many px². Default 1000.
+    pub image_weight: f32,
+    /// Also refine rotation and translation. Default true.
+    pub refine_pose: bool,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            iterations: 3,
+            steps: 2,
+            max_samples: 4000,
+            max_size: 512,
+            image_weight: 1000.0,
+            refine_pose: true,
+        }
+    }
+}
+
+/// The result of [`refine_shape`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Refinement {
+    /// The refined fit (focal length unchanged).
+    pub fit: LandmarkFit,
+    /// RMS RGB error of the sampled points at the start and the end (reduced photo).
+    pub image_rms_before: f32,
+    pub image_rms_after: f32,
+    /// Surface points of the last re-render.
+    pub samples: usize,
+}
+
+/// A surface point: `p(θ) = p0 + B θ` (θ = shape then expression coefficients).
+struct Point {
+    p0: Vector3<f64>,
+    basis: DMatrix<f64>,
+}
+
+/// Rows `o..o+3` of `mean + σ-scaled components` for the first `k` components.
+fn vertex_basis(m: &LinearModel, k: usize, v: usize, out: &mut DMatrix<f64>, col0: usize, weight: f64) {
+    let dim = m.dim as usize;
+    for i in 0..k {
+        for a in 0..3 {
+            out[(a, col0 + i)] += weight * m.components[i * dim + 3 * v + a] as f64 * m.std_dev[i] as f64;
+        }
+    }
+}
+
+struct Basis<'a> {
+    model: &'a Model,
+    k_shape: usize,
+    k_expr: usize,
+}
+
+impl Basis<'_> {
+    fn point(&self, corners: &[(usize, f64)], positions: &[[f32; 3]], theta: &DVector<f64>) -> Point {
+        let k = self.k_shape + self.k_expr;
+        let mut basis = DMatrix::zeros(3, k);
+        let mut p = Vector3::zeros();
+        for &(v, w) in corners {
+            let x = positions[v];
+            p += Vector3::new(x[0] as f64, x[1] as f64, x[2] as f64) * w;
+            vertex_basis(&self.model.shape, self.k_shape, v, &mut basis, 0, w);
+            if let Some(e) = &self.model.expression {
+                vertex_basis(e, self.k_expr, v, &mut basis, self.k_shape, w);
+            }
+        }
+        // Positions are at θ: p0 = p − B θ.
+        let p0 = p - &basis * theta;
+        Point { p0, basis }
+    }
+}
+
+/// Bilinear colour and its gradient (∂/∂x, ∂/∂y per channel) at continuous pixel position
+/// `u` (pixel i covers [i, i+1)); None outside.
+fn sample(image: &LinearImage, u: [f64; 2]) -> Option<([f64; 3], [[f64; 2]; 3])> {
+    let (x, y) = (u[0] - 0.5, u[1] - 0.5);
+    let (w, h) = (image.width as i64, image.height as i64);
+    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+    if x0 < 0 || y0 < 0 || x0 + 1 >= w || y0 + 1 >= h {
+        return None;
+    }
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let at = |xx: i64, yy: i64| image.pixels[(yy * w + xx) as usize];
+    let (a, b, c, d) = (at(x0, y0), at(x0 + 1, y0), at(x0, y0 + 1), at(x0 + 1, y0 + 1));
+    let mut value = [0.0; 3];
+    let mut grad = [[0.0; 2]; 3];
+    for ch in 0..3 {
+        let (a, b, c, d) = (a[ch] as f64, b[ch] as f64, c[ch] as f64, d[ch] as f64);
+        value[ch] = (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy;
+        grad[ch] = [(b - a) * (1.0 - fy) + (d - c) * fy, (c - a) * (1.0 - fx) + (d - b) * fx];
+    }
+    Some((value, grad))
+}
+
+#[derive(Clone, Copy)]
+struct Pose {
+    rotation: Matrix3<f64>,
+    translation: Vector3<f64>,
+    focal: f64,
+    principal: [f64; 2],
+}
+
+impl Pose {
+    fn apply(&self, delta: &DVector<f64>) -> Pose {
+        let rot = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2]));
+        Pose {
+            rotation: self.rotation * rot.matrix(),
+            translation: self.translation + Vector3::new(delta[3], delta[4], delta[5]),
+            ..*self
+        }
+    }
+
+    /// Pixel, ∂pixel/∂q and camera point q, or None behind the camera.
+    fn project(&self, p: &Vector3<f64>) -> Option<([f64; 2], Matrix2x3<f64>)> {
+        let q = self.rotation * p + self.translation;
+        if q.z <= 1e-9 {
+            return None;
+        }
+        let (iz, f) = (1.0 / q.z, self.focal);
+        let u = [f * q.x * iz + self.principal[0], f * q.y * iz + self.principal[1]];
+        Some((u, Matrix2x3::new(f * iz, 0.0, -f * q.x * iz * iz, 0.0, f * iz, -f * q.y * iz * iz)))
+    }
+
+    fn camera(&self, width: u32, height: u32) -> Camera {
+        Camera {
+            rotation: self.rotation.cast::<f32>(),
+            translation: self.translation.cast::<f32>(),
+            focal: self.focal as f32,
+            principal: [self.principal[0] as f32, self.principal[1] as f32],
+            width,
+            height,
+        }
+    }
+}
+
+/// Refines `fit` (from [`crate::fit::fit_landmarks`] with `fit_options`, on `landmarks`)
+/// against `photo`, with the albedo and light of `photo_fit`.
+pub fn refine_shape(
+    model: &Model,
+    photo: &LinearImage,
+    landmarks: &[[f32; 2]],
+    fit: &LandmarkFit,
+    photo_fit: &PhotoFit,
+    fit_options: &FitOptions,
+    options: &RefineOptions,
+) -> Result<Refinement, AgeError> {
+    let (w, h) = (photo.width, photo.height);
+    if (w, h) != (fit.camera.width, fit.camera.height) || photo.pixels.len() != w as usize * h as usize {
+        return Err(AgeError::Invalid(format!(
+            "the photo is {w}×{h} pixels but the fit was made for {}×{}",
+            fit.camera.width, fit.camera.height
+        )));
+    }
+    if landmarks.len() != LANDMARK_COUNT || model.mesh.landmarks.len() != LANDMARK_COUNT {
+        return Err(AgeError::Invalid(format!("the refinement needs {LANDMARK_COUNT} landmarks")));
+    }
+    if !(options.image_weight.is_finite() && options.image_weight >= 0.0) || options.max_samples < 27 {
+        return Err(AgeError::Invalid(format!(
+            "refinement needs a finite image weight ≥ 0 and ≥ 27 samples, got {} and {}",
+            options.image_weight, options.max_samples
+        )));
+    }
+    let k_shape = fit.shape_coefficients.len();
+    let k_expr = if model.expression.is_some() { fit.expression_coefficients.len() } else { 0 };
+    let k = k_shape + k_expr;
+    let n_pose = if options.refine_pose { 6 } else { 0 };
+    let basis = Basis { model, k_shape, k_expr };
+    let reg = DVector::from_fn(k, |i, _| {
+        if i < k_shape {
+            fit_options.regularisation as f64
+        } else {
+            fit_options.expression_regularisation as f64
+        }
+    });
+
+    // Reduced photo and camera (area convention: pixel coordinates scale).
+    let scale = (options.max_size as f64 / w.max(h) as f64).min(1.0);
+    let (ws, hs) = (((w as f64 * scale).round() as u32).max(1), ((h as f64 * scale).round() as u32).max(1));
+    let small = photo.resized(ws, hs);
+    let (sx, sy) = (ws as f64 / w as f64, hs as f64 / h as f64);
+    let mut pose = Pose {
+        rotation: fit.camera.rotation.cast::<f64>(),
+        translation: fit.camera.translation.cast::<f64>(),
+        focal: fit.camera.focal as f64,
+        principal: [fit.camera.principal[0] as f64, fit.camera.principal[1] as f64],
+    };
+    let to_small = |u: [f64; 2]| [u[0] * sx, u[1] * sy];
+
+    let texture = model.texture.as_ref();
+    let sigma_i = (photo_fit.image_rms as f64).max(1e-3);
+    let image_scale = options.image_weight as f64 / (sigma_i * sigma_i);
+    let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+    let lm_weights: Vec<f64> = (0..LANDMARK_COUNT).map(|l| if l <= 16 { JAW_WEIGHT } else { 1.0 }).collect();
+    let region = ["face", "skin"].iter().find_map(|name| model.mesh.regions.iter().find(|r| r.name == *name));
+    let mut inside = vec![[region.is_none() as u8 as f32]; model.mesh.vertex_count as usize];
+    if let Some(region) = region {
+        for &v in &region.vertices {
+            if let Some(x) = inside.get_mut(v as usize) {
+                *x = [1.0];
+            }
+        }
+    }
+    let albedo_coefficients = &photo_fit.texture_coefficients;
+
+    let mut theta = DVector::from_iterator(
+        k,
+        fit.shape_coefficients.iter().chain(&fit.expression_coefficients[..k_expr]).map(|&v| v as f64),
+    );
+    let (mut rms_before, mut rms_after, mut n_samples) = (f32::NAN, f32::NAN, 0);
+    for outer in 0..options.iterations {
+        let (shape_c, expr_c) = (theta.rows(0, k_shape), theta.rows(k_shape, k_expr));
+        let shape_c: Vec<f32> = shape_c.iter().map(|&v| v as f32).collect();
+        let expr_c: Vec<f32> = expr_c.iter().map(|&v| v as f32).collect();
+        let positions = fitted_positions(model, &shape_c, &expr_c);
+        let triangles = &model.mesh.triangles;
+        if triangles.iter().flatten().any(|&v| v as usize >= positions.len()) {
+            return Err(AgeError::Invalid("the mesh's triangles refer to missing vertices".into()));
+        }
+        let normals = vertex_normals(&positions, triangles);
+        let prt = match (&model.prt, photo_fit.self_shadowing) {
+            (Some(p), true) => Some(transfer(p, &shape_c)?),
+            _ => None,
+        };
+        let mut cam = pose.camera(ws, hs);
+        cam.focal *= sx as f32;
+        cam.principal = [cam.principal[0] * sx as f32, cam.principal[1] * sy as f32];
+        let raster = rasterize(&cam.project_all(&positions), triangles, ws, hs, true);
+
+        // Visible face points away from silhouettes and depth edges.
+        let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
+        let stride = covered.len().div_ceil(options.max_samples).max(1);
+        let margin = 2usize;
+        let depth_edge = 0.5 * positions_extent(&positions) / 20.0;
+        let (wu, hu) = (ws as usize, hs as usize);
+        let mut points = Vec::new();
+        let mut colours = Vec::new();
+        for &i in covered.iter().step_by(stride) {
+            let (x, y) = (i % wu, i / wu);
+            if x < margin || y < margin || x + margin >= wu || y + margin >= hu {
+                continue;
+            }
+            let d = raster.depth[i];
+            let edge = [(-1isize, 0isize), (1, 0), (0, -1), (0, 1)].iter().any(|&(dx, dy)| {
+                let j =
+                    (y as isize + dy * margin as isize) as usize * wu + (x as isize + dx * margin as isize) as usize;
+                !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge as f32
+            });
+            if edge || !matches!(raster.interpolate(i, triangles, &inside), Some([m]) if m >= 0.99) {
+                continue;
+            }
+            let tr = match &prt {
+                Some(p) => raster.interpolate(i, triangles, p),
+                None => raster.interpolate(i, triangles, &normals).and_then(|n| {
+                    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                    (len > 0.0).then(|| local_transfer(&[n.map(|v| v / len)])[0])
+                }),
+            };
+            let Some(tr) = tr else { continue };
+            let shade: [f64; 3] = std::array::from_fn(|ch| {
+                tr.iter().zip(&photo_fit.light.coefficients).map(|(t, l)| *t as f64 * l[ch] as f64).sum()
+            });
+            let albedo: [f64; 3] = match texture {
+                Some(t) => {
+                    let Some(uv) = raster.interpolate(i, &model.mesh.uv_triangles, &model.mesh.uvs) else { continue };
+                    let col = ((uv[0] * t.width as f32) as usize).min(t.width as usize - 1);
+                    let row = ((uv[1].max(0.0) * t.height as f32) as usize).min(t.height as usize - 1);
+                    let texel = row * t.width as usize + col;
+                    if t.coverage.get(texel).copied().unwrap_or(0) == 0 {
+                        continue;
+                    }
+                    let dim = t.linear.dim as usize;
+                    std::array::from_fn(|ch| {
+                        let o = 3 * texel + ch;
+                        let mut a = t.linear.mean[o] as f64;
+                        for (c, &v) in albedo_coefficients.iter().enumerate().take(t.linear.std_dev.len()) {
+                            a += v as f64 * t.linear.std_dev[c] as f64 * t.linear.components[c * dim + o] as f64;
+                        }
+                        a
+                    })
+                }
+                None => [1.0; 3],
+            };
+            let corners = triangles[raster.triangle[i] as usize];
+            let b = raster.bary[i];
+            let corners: Vec<(usize, f64)> = (0..3).map(|c| (corners[c] as usize, b[c] as f64)).collect();
+            points.push(basis.point(&corners, &positions, &theta));
+            colours.push(std::array::from_fn::<f64, 3, _>(|ch| albedo[ch] * shade[ch]));
+        }
+        if points.len() < 27 {
+            return Err(AgeError::Fit(format!("only {} face points visible for the shape refinement", points.len())));
+        }
+        n_samples = points.len();
+        let lm_points: Vec<Point> =
+            model.mesh.landmarks.iter().map(|&v| basis.point(&[(v as usize, 1.0)], &positions, &theta)).collect();
+
+        // Cost and robust weights: Huber at 3 σ_I on the per-point colour error.
+        let huber = 3.0 * sigma_i;
+        let evaluate = |pose: &Pose, theta: &DVector<f64>| -> Option<(f64, f64)> {
+            let mut image = 0.0;
+            let mut plain = 0.0;
+            for (pt, a) in points.iter().zip(&colours) {
+                let p = pt.p0 + &pt.basis * theta;
+                let (u, _) = pose.project(&p)?;
+                let r2 = match sample(&small, to_small(u)) {
+                    Some((v, _)) => (0..3).map(|ch| (v[ch] - a[ch]).powi(2)).sum::<f64>(),
+                    None => 9.0 * huber * huber,
+                };
+                plain += r2;
+                let r = r2.sqrt();
+                image += if r <= huber { r2 } else { huber * (2.0 * r - huber) };
+            }
+            let image = image_scale * image / (3 * points.len()) as f64;
+            let mut lm = 0.0;
+            for ((pt, x), wl) in lm_points.iter().zip(&observed).zip(&lm_weights) {
+                let (u, _) = pose.project(&(pt.p0 + &pt.basis * theta))?;
+                lm += wl * ((x[0] - u[0]).powi(2) + (x[1] - u[1]).powi(2));
+            }
+            Some((image + lm + theta.component_mul(&reg).dot(theta), (plain / (3 * points.len()) as f64).sqrt()))
+        };
+        let Some((mut cost, rms)) = evaluate(&pose, &theta) else {
+            return Err(AgeError::Fit("the face went behind the camera in the shape refinement".into()));
+        };
+        if outer == 0 {
+            rms_before = rms as f32;
+        }
+        rms_after = rms as f32;
+        let p_all = n_pose + k;
+        let mut mu = 1e-3;
+        for _ in 0..options.steps {
+            let mut jtj = DMatrix::<f64>::zeros(p_all, p_all);
+            let mut jtr = DVector::<f64>::zeros(p_all);
+            let mut row = DMatrix::<f64>::zeros(3, p_all);
+            let image_w = image_scale / (3 * points.len()) as f64;
+            let mut accumulate = |pt: &Point, jp: &Matrix2x3<f64>, left: &DMatrix<f64>, r: &DVector<f64>, wt: f64| {
+                // d pixel/d params = Jπ [−R[p]×, I, R B]; `left` maps pixels to residuals.
+                let p = pt.p0 + &pt.basis * &theta;
+                let jq_rb = pose.rotation * &pt.basis;
+                let lj = left * DMatrix::from_column_slice(2, 3, jp.as_slice());
+                let rows = left.nrows();
+                row.resize_mut(rows, p_all, 0.0);
+                if n_pose > 0 {
+                    let jrot = -pose.rotation * p.cross_matrix();
+                    for a in 0..rows {
+                        for c in 0..3 {
+                            row[(a, c)] = (0..3).map(|m| lj[(a, m)] * jrot[(m, c)]).sum();
+                            row[(a, 3 + c)] = lj[(a, c)];
+                        }
+                    }
+                }
+                let jb = &lj * jq_rb;
+                row.view_mut((0, n_pose), (rows, k)).copy_from(&jb);
+                jtj.gemm_tr(wt, &row, &row, 1.0);
+                jtr.gemv_tr(wt, &row, r, 1.0);
+            };
+            let mut ok = true;
+            for (pt, a) in points.iter().zip(&colours) {
+                let p = pt.p0 + &pt.basis * &theta;
+                let Some((u, jp)) = pose.project(&p) else {
+                    ok = false;
+                    break;
+                };
+                let Some((v, g)) = sample(&small, to_small(u)) else { continue };
+                let r = DVector::from_fn(3, |ch, _| v[ch] - a[ch]);
+                let rn = r.norm();
+                let robust = if rn <= huber { 1.0 } else { huber / rn };
+                // ∂I/∂u_full = ∂I/∂u_small · diag(sx, sy).
+                let left = DMatrix::from_fn(3, 2, |ch, c| g[ch][c] * if c == 0 { sx } else { sy });
+                accumulate(pt, &jp, &left, &(-r), image_w * robust);
+            }
+            for ((pt, x), &wl) in lm_points.iter().zip(&observed).zip(&lm_weights) {
+                let p = pt.p0 + &pt.basis * &theta;
+                let Some((u, jp)) = pose.project(&p) else {
+                    ok = false;
+                    break;
+                };
+                let r = DVector::from_vec(vec![x[0] - u[0], x[1] - u[1]]);
+                accumulate(pt, &jp, &DMatrix::identity(2, 2), &r, wl);
+            }
+            if !ok {
+                break;
+            }
+            // Prior gradient and curvature on the coefficients.
+            for i in 0..k {
+                jtj[(n_pose + i, n_pose + i)] += reg[i];
+                jtr[n_pose + i] -= reg[i] * theta[i];
+            }
+            let mut improved = false;
+            for _ in 0..8 {
+                let mut a = jtj.clone();
+                for i in 0..p_all {
+                    a[(i, i)] += mu * jtj[(i, i)].max(1e-9);
+                }
+                let Some(delta) = a.cholesky().map(|ch| ch.solve(&jtr)) else {
+                    mu *= 10.0;
+                    continue;
+                };
+                let candidate_pose = if n_pose > 0 { pose.apply(&delta.rows(0, 6).into_owned()) } else { pose };
+                let candidate = &theta + delta.rows(n_pose, k);
+                match evaluate(&candidate_pose, &candidate) {
+                    Some((c, r)) if c.is_finite() && c < cost => {
+                        (pose, theta, cost, rms_after) = (candidate_pose, candidate, c, r as f32);
+                        mu = (mu * 0.3).max(1e-9);
+                        improved = true;
+                        break;
+                    }
+                    _ => mu *= 10.0,
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+    }
+
+    // Landmark RMS of the refined fit (unweighted, full resolution).
+    let shape_c: Vec<f32> = theta.rows(0, k_shape).iter().map(|&v| v as f32).collect();
+    let expr_c: Vec<f32> = theta.rows(k_shape, k_expr).iter().map(|&v| v as f32).collect();
+    let positions = fitted_positions(model, &shape_c, &expr_c);
+    let camera = pose.camera(w, h);
+    let mut sum = 0.0f64;
+    for (&v, x) in model.mesh.landmarks.iter().zip(landmarks) {
+        let u = camera.project(positions[v as usize]);
+        sum += ((u[0] - x[0]) as f64).powi(2) + ((u[1] - x[1]) as f64).powi(2);
+    }
+    let rms_px = (sum / LANDMARK_COUNT as f64).sqrt() as f32;
+    if !(rms_px.is_finite() && shape_c.iter().chain(&expr_c).all(|v| v.is_finite())) {
+        return Err(AgeError::Fit("the shape refinement diverged".into()));
+    }
+    let mut expression_coefficients = expr_c;
+    expression_coefficients.extend_from_slice(&fit.expression_coefficients[k_expr..]);
+    Ok(Refinement {
+        fit: LandmarkFit {
+            camera,
+            shape_coefficients: shape_c,
+            expression_coefficients,
+            rms_px,
+            iterations: fit.iterations,
+        },
+        image_rms_before: rms_before,
+        image_rms_after: rms_after,
+        samples: n_samples,
+    })
+}
+
+/// Largest side of the bounding box.
+fn positions_extent(p: &[[f32; 3]]) -> f64 {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for x in p {
+        for a in 0..3 {
+            lo[a] = lo[a].min(x[a]);
+            hi[a] = hi[a].max(x[a]);
+        }
+    }
+    (0..3).map(|a| (hi[a] - lo[a]) as f64).fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example_model;
+    use crate::fit::fit_landmarks;
+    use crate::fit_photo::{fit_photometric, PhotoFitOptions};
+    use crate::model_space::{instance, positions};
+    use crate::render::ShLight;
+
+    const SIZE: u32 = 384;
+
+    fn camera() -> Camera {
+        let mut c = Camera::frontal(60.0, 2.0 * SIZE as f32, SIZE, SIZE);
+        c.rotation = Rotation3::from_euler_angles(0.08, 0.2, 0.0).matrix().cast::<f32>() * c.rotation;
+        c
+    }
+
+    fn light() -> ShLight {
+        ShLight::ambient([0.25, 0.22, 0.2]).add(&ShLight::directional([0.7, 0.4, 0.6], [1.4, 1.3, 1.2]))
+    }
+
+    /// Albedo 1 under a side light on a dark background.
+    fn render(model: &Model, c: &[f32]) -> LinearImage {
+        let shape = positions(&instance(&model.shape, c));
+        let normals = vertex_normals(&shape, &model.mesh.triangles);
+        let raster = rasterize(&camera().project_all(&shape), &model.mesh.triangles, SIZE, SIZE, true);
+        let mut image = LinearImage::filled(SIZE, SIZE, [0.05, 0.05, 0.08]);
+        for (i, px) in image.pixels.iter_mut().enumerate() {
+            if let Some(n) = raster.interpolate(i, &model.mesh.triangles, &normals) {
+                let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                *px = light().shade(n.map(|v| v / l));
+            }
+        }
+        image
+    }
+
+    fn shape_error(model: &Model, a: &[f32], b: &[f32]) -> f32 {
+        let (x, y) = (instance(&model.shape, a), instance(&model.shape, b));
+        (x.iter().zip(&y).map(|(p, q)| (p - q).powi(2)).sum::<f32>() / (x.len() / 3) as f32).sqrt()
+    }
+
+    #[test]
+    fn refinement_lowers_image_and_shape_error_of_a_render() {
+        let model = example_model();
+        let truth = [1.2f32, -1.0];
+        let photo = render(&model, &truth);
+        let shape = positions(&instance(&model.shape, &truth));
+        // Landmarks with a systematic 3 px error on one side: the landmark fit is off.
+        let landmarks: Vec<[f32; 2]> = model
+            .mesh
+            .landmarks
+            .iter()
+            .enumerate()
+            .map(|(l, &v)| {
+                let p = camera().project(shape[v as usize]);
+                // Too wide by 6 %, and jittered.
+                let jitter = if l % 2 == 0 { 1.0 } else { -1.0 };
+                [SIZE as f32 * 0.5 + 1.06 * (p[0] - SIZE as f32 * 0.5) + jitter, p[1] - jitter]
+            })
+            .collect();
+        let fit_options = FitOptions { regularisation: 4.0, ..FitOptions::default() };
+        let lf = fit_landmarks(&model, &landmarks, SIZE, SIZE, &fit_options).unwrap();
+        let photo_options = PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() };
+        let pf = fit_photometric(&model, &photo, &lf, &photo_options).unwrap();
+        let options = RefineOptions { iterations: 5, steps: 3, ..RefineOptions::default() };
+        let refined = refine_shape(&model, &photo, &landmarks, &lf, &pf, &fit_options, &options).unwrap();
+        let pf2 = fit_photometric(&model, &photo, &refined.fit, &photo_options).unwrap();
+        let (e0, e1) = (
+            shape_error(&model, &lf.shape_coefficients, &truth),
+            shape_error(&model, &refined.fit.shape_coefficients, &truth),
+        );
+        eprintln!(
+            "shape error {e0:.4} → {e1:.4} cm (c {:?} → {:?}, truth {truth:?}); sampled image rms {:.4} → {:.4}; \
+             photometric image rms {:.4} → {:.4}; {} samples; landmark rms {:.2} → {:.2} px",
+            lf.shape_coefficients,
+            refined.fit.shape_coefficients,
+            refined.image_rms_before,
+            refined.image_rms_after,
+            pf.image_rms,
+            pf2.image_rms,
+            refined.samples,
+            lf.rms_px,
+            refined.fit.rms_px
+        );
+        assert!(refined.image_rms_after < refined.image_rms_before);
+        assert!(pf2.image_rms < pf.image_rms, "image rms {} → {}", pf.image_rms, pf2.image_rms);
+        assert!(e1 < 0.7 * e0, "shape error {e0} → {e1}");
+        // Deterministic.
+        assert_eq!(refine_shape(&model, &photo, &landmarks, &lf, &pf, &fit_options, &options).unwrap(), refined);
+    }
+}
