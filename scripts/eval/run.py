@@ -5,8 +5,10 @@ Data: adults (age >= 18, from the file name NNNAyy[x].JPG) of ../shared/data/fgn
 SUBJECTS ONLY: subjects with an odd id (001, 003, ...). Even ids are reserved for learning
 a model from photos; the phantom model learns from no FG-NET subject at all.
 
-Each photo is aged to its own age + each offset of --targets (clamped to 0..120) in four
-variants:
+Each photo is aged to its own age + each offset of --targets in four variants. Targets
+outside --min-target..--max-target (default 18..90: the adult range the test set and the
+models cover) are dropped, not clamped: rejuvenating an 18-year-old by 20 years would ask
+an adult model for a toddler and count a clamped request as a real one.
   unchanged   the input photo itself (baseline: measures nothing but the age model's noise)
   model-only  model-space ageing only, ch. 3: shape and colour (--no-shading --details off --no-spots)
   shading     + the change of shading, self-shadowed where the model has PRT (--details off --no-spots)
@@ -77,7 +79,9 @@ class Fail(Exception):
 
 def test_photos(data: Path):
     """Adult photos of odd-id subjects: list of dicts, round-robin over subjects (so a
-    --limit spreads over many people), each subject's photos by age."""
+    --limit spreads over many people), each subject's median-age photo first and then
+    outward (so a limited run sees ages to rejuvenate from, not only 18-year-olds); and
+    per subject its photos by age."""
     by_subject = defaultdict(list)
     for f in sorted((data / "images").iterdir()):
         m = NAME.match(f.name)
@@ -93,10 +97,14 @@ def test_photos(data: Path):
         by_subject[subject].append({"name": f.stem, "subject": subject, "age": age, "image": f, "fgnet_pts": pts})
     for v in by_subject.values():
         v.sort(key=lambda p: (p["age"], p["name"]))
+    outward = {}
+    for subject, v in by_subject.items():
+        median = v[len(v) // 2]["age"]
+        outward[subject] = sorted(v, key=lambda p: (abs(p["age"] - median), p["age"], p["name"]))
     order = []
     depth = 0
     while True:
-        layer = [v[depth] for _, v in sorted(by_subject.items()) if len(v) > depth]
+        layer = [v[depth] for _, v in sorted(outward.items()) if len(v) > depth]
         if not layer:
             break
         order += layer
@@ -310,6 +318,8 @@ def main():
     ap.add_argument("--limit", type=int, default=0, help="at most N test photos (0: all 171)")
     ap.add_argument("--targets", default="-20,-10,-5,5,10,20,30",
                     help="target offsets in years around each photo's own age (default %(default)s)")
+    ap.add_argument("--min-target", type=float, default=18.0, help="drop younger target ages (default %(default)s)")
+    ap.add_argument("--max-target", type=float, default=90.0, help="drop older target ages (default %(default)s)")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--band-iod", type=float, default=0.5,
                     help="background = pixels farther than this x outer-eye-corner distance from the landmark hull")
@@ -412,6 +422,7 @@ def main():
             "data": str(args.data),
             "split": "test subjects = odd FG-NET subject ids; adults (age >= 18) only",
             "offsets": offsets,
+            "target_range": [args.min_target, args.max_target],
             "band": f"background = pixels farther than {args.band_iod} x outer-eye-corner distance from the landmark hull",
             "band_px_p50": float(np.median([i["band_px"] for i in inputs])) if inputs else None,
             "photos": len(inputs),
@@ -440,7 +451,9 @@ def main():
             continue
         inputs.append({"photo": photo["name"], "age": photo["age"], "apparent_age": ref["apparent_age"],
                        "band_px": ref["band_px"], "background_fraction": float(ref["mask"].mean())})
-        targets = sorted({min(120.0, max(0.0, photo["age"] + o)) for o in offsets} - {float(photo["age"])})
+        targets = sorted({photo["age"] + o for o in offsets if args.min_target <= photo["age"] + o <= args.max_target})
+        if not targets:
+            continue
         for variant in variants:
             try:
                 if VARIANTS[variant] is None:
@@ -490,7 +503,8 @@ def fmt(x, digits=2):
 
 def format_table(r):
     lines = [
-        f"FG-NET test adults: {r['photos']} photos, {r['subjects']} subjects, offsets {', '.join(f'{o:+g}' for o in r['offsets'])}; "
+        f"FG-NET test adults: {r['photos']} photos, {r['subjects']} subjects, offsets {', '.join(f'{o:+g}' for o in r['offsets'])} "
+        f"(targets within {'..'.join(f'{t:g}' for t in r.get('target_range', [0, 120]))}); "
         f"{r['date']}; {r['machine']}",
         f"age model on the unchanged inputs: MAE {fmt(r['age_model_on_inputs']['mae'], 1)} years, "
         f"bias {fmt(r['age_model_on_inputs']['bias'], 1)}",

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use clap::{Parser, Subcommand};
 use faceage::details::receiver::{DetailMode, DetailOptions};
+use faceage::details::skin::SkinOptions;
 use faceage::output::write_gif;
 use faceage::Components;
 use faceage::{contact_sheet, load_model, read_photo, write_png, AgeError, AgeOptions, Ager};
@@ -81,6 +82,10 @@ struct AgeArgs {
     /// filling (thesis §7.4.4; needs a spot model).
     #[arg(long)]
     remove_spots: bool,
+    /// Change detail on the model's whole skin region, also where the photo or the donor
+    /// shows hair, a beard or a hat instead of skin.
+    #[arg(long)]
+    no_skin_test: bool,
     /// The donor (its id in the model; `faceage inspect` lists them) instead of the nearest
     /// face of suitable age.
     #[arg(long)]
@@ -197,6 +202,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
             seed: args.seed,
             donor: args.donor.clone(),
             remove_spots: args.remove_spots,
+            skin: (!args.no_skin_test).then(SkinOptions::default),
             series: Some((
                 args.to.iter().copied().fold(f32::INFINITY, f32::min),
                 args.to.iter().copied().fold(f32::NEG_INFINITY, f32::max),

@@ -6,6 +6,7 @@
 pub mod fill;
 pub mod pyramid;
 pub mod receiver;
+pub mod skin;
 pub mod spots;
 pub mod transfer;
 pub mod wrinkle_growth;

@@ -9,6 +9,7 @@ use faceage_formats::model::Model;
 use rayon::prelude::*;
 
 use super::fill::push_pull_fill;
+use super::skin::{skin_likelihood, SkinOptions};
 use super::spots::{add_spots, draw_count, remove_spots, spots_to_add, SpotRng, SpotSynthesis};
 use super::transfer::{blend_details, choose_donor, feature_mask, transfer_amount, DETAIL_LEVELS};
 use super::wrinkle_growth::{blend_mask, GrowthOptions};
@@ -54,6 +55,10 @@ pub struct DetailOptions {
     /// detector trained on scans finds "spots" in the grain of old photos, whose filling
     /// made FG-NET faces look 2–3 years older in the evaluation.
     pub remove_spots: bool,
+    /// Detail is only taken from and put where the donor's and the photo's texture show
+    /// skin (not hair over the forehead, a beard or a hat), see [`super::skin`]. `None`
+    /// trusts the model's skin region alone.
+    pub skin: Option<SkinOptions>,
 }
 
 impl Default for DetailOptions {
@@ -66,6 +71,7 @@ impl Default for DetailOptions {
             growth: GrowthOptions::default(),
             mask_softness: 2.0,
             remove_spots: false,
+            skin: Some(SkinOptions::default()),
         }
     }
 }
@@ -90,7 +96,9 @@ pub struct Receiver {
     texture: LinearImage,
     /// How well the photo sees each texel (0–1).
     seen: Vec<f32>,
-    /// m(x) of eq 5.1 times `seen`: where detail may be changed.
+    /// m(x) of eq 5.1: the model's skin outside eyes, brows and lips.
+    mask: Vec<f32>,
+    /// `mask` times `seen` times the photo's skin likelihood: where detail may be changed.
     receiving: Vec<f32>,
     /// Mean-shape position of each texel (NaN off the layout), for the spot model.
     reference_positions: Vec<[f32; 3]>,
@@ -118,7 +126,11 @@ impl Receiver {
         let extracted = extract_texture(model, photo, camera, shape_coefficients, size, Some(light));
         let texture = push_pull_fill(&extracted.image, &extracted.weight)?;
         let mask = feature_mask(model, size, size, options.mask_softness);
-        let receiving: Vec<f32> = mask.iter().zip(&extracted.weight).map(|(m, s)| m * s).collect();
+        let mut receiving: Vec<f32> = mask.iter().zip(&extracted.weight).map(|(m, s)| m * s).collect();
+        if let Some(skin) = &options.skin {
+            let likelihood = skin_likelihood(&texture, &receiving, skin);
+            receiving.iter_mut().zip(&likelihood).for_each(|(r, l)| *r *= l);
+        }
         let mean_shape = positions(&instance(&model.shape, &[]));
         let reference_positions = texel_positions(model, &mean_shape, size);
         let texture_coefficients = model.texture.as_ref().map(|t| {
@@ -130,6 +142,7 @@ impl Receiver {
             age,
             texture,
             seen: extracted.weight,
+            mask,
             receiving,
             reference_positions,
             shape_coefficients: shape_coefficients.to_vec(),
@@ -205,6 +218,14 @@ impl Receiver {
                         let q = transfer_amount(self.age, donor.age, target_age);
                         self.receiving.iter().map(|r| q * r).collect()
                     }
+                };
+                let weight = match &self.options.skin {
+                    // The donor's own hair, beard or glasses are not detail to pass on.
+                    Some(skin) => {
+                        let donor_skin = skin_likelihood(&donor_texture, &self.mask, skin);
+                        weight.iter().zip(&donor_skin).map(|(w, s)| w * s).collect()
+                    }
+                    None => weight,
                 };
                 texture = blend_details(&texture, &donor_texture, &weight, DETAIL_LEVELS)?;
                 report.method = method;
