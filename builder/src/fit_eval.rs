@@ -33,8 +33,9 @@ use crate::prt::bake::{bake_transfer, BakeOptions};
 use crate::prt::eval::{framing_camera, side_light};
 use faceage::fit::{fit_landmarks, FitOptions, LandmarkFit};
 use faceage::fit_photo::{fit_photometric, PhotoFit, PhotoFitOptions};
+use faceage::fit_refine::{refine_shape, RefineOptions};
 use faceage::landmarking::{auto_landmarks_gray, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH};
-use faceage::model_space::{instance, positions};
+use faceage::model_space::{fitted_positions, instance, positions};
 use faceage::prt::{local_transfer, shade, transfer};
 use faceage::render::{rasterize, vertex_normals, Camera, ShLight};
 use faceage_formats::image::LinearImage;
@@ -84,6 +85,9 @@ pub struct FitEvalArgs {
     /// Only FG-NET photos at this age or older.
     #[arg(long, default_value_t = 0)]
     pub photo_min_age: u32,
+    /// Skip the shape refinement on the image error (report the landmark fit).
+    #[arg(long)]
+    pub no_refine: bool,
     /// dlib's 68-point shape predictor for the automatic landmarks.
     #[arg(long, default_value = DEFAULT_MODEL_PATH)]
     pub predictor: PathBuf,
@@ -104,6 +108,8 @@ pub struct FitEvalOptions {
     pub max_yaw_degrees: f32,
     /// Standard deviation of the landmark noise, pixels.
     pub landmark_noise_px: f32,
+    /// Shape refinement on the image error (`enabled: false` reports the landmark fit).
+    pub refine: RefineOptions,
     pub progress: bool,
 }
 
@@ -118,6 +124,7 @@ impl Default for FitEvalOptions {
             texture_components: 40,
             max_yaw_degrees: 10.0,
             landmark_noise_px: 0.5,
+            refine: RefineOptions::default(),
             progress: true,
         }
     }
@@ -148,6 +155,9 @@ pub struct FaceRow {
     pub samples: usize,
     pub local: FitErrors,
     pub prt: Option<FitErrors>,
+    /// The same fits without the shape refinement, measured in the same run.
+    pub local_unrefined: FitErrors,
+    pub prt_unrefined: Option<FitErrors>,
 }
 
 /// The report of `faceage-build fit-eval`.
@@ -165,6 +175,11 @@ pub struct FitEvalReport {
     pub measures: String,
     pub local: FitErrors,
     pub prt: Option<FitErrors>,
+    /// `local` and `prt` without the shape refinement (same faces, same run).
+    pub local_unrefined: FitErrors,
+    pub prt_unrefined: Option<FitErrors>,
+    /// Whether `local` and `prt` include the shape refinement.
+    pub refined: bool,
     /// Why the "prt" rows are missing.
     pub prt_skipped: Option<String>,
     pub rows: Vec<FaceRow>,
@@ -199,13 +214,16 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
     let (landmarks, photos) =
         match &fgnet {
             Some((list, predictor)) => {
-                let options = PhotoEvalOptions { progress: true, ..PhotoEvalOptions::default() };
+                let refine = RefineOptions { enabled: !args.no_refine, ..RefineOptions::default() };
+                let options = PhotoEvalOptions { progress: true, refine, ..PhotoEvalOptions::default() };
                 let (mut l, p) = evaluate_photos(&model, list, predictor, &options)?;
                 l.predictor = args.predictor.display().to_string();
                 eprintln!(
-                "FG-NET: {} test photos, face found in {}; NME {:.4} (inner 51 points {:.4}); image RMS manual {:.4}, \
-                 auto {:.4}; {:.3} s/fit, {:.3} s/auto landmarks",
-                p.photos, l.photos, l.nme, l.nme_inner, p.image_rms_manual, p.image_rms_auto, p.seconds_per_fit,
+                "FG-NET: {} test photos, face found in {}; NME {:.4} (inner 51 points {:.4}); image RMS manual {:.4} \
+                 (unrefined {:.4}), auto {:.4}; landmark RMS manual {:.2} px (unrefined {:.2}); {:.3} s/fit, \
+                 {:.3} s/auto landmarks",
+                p.photos, l.photos, l.nme, l.nme_inner, p.image_rms_manual, p.image_rms_manual_unrefined,
+                p.image_rms_auto, p.landmark_rms_px_manual, p.landmark_rms_px_manual_unrefined, p.seconds_per_fit,
                 p.seconds_auto_landmarks
             );
                 (Some(l), Some(p))
@@ -221,6 +239,7 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
         rays: args.rays,
         seed: args.seed,
         image_size: args.image_size,
+        refine: RefineOptions { enabled: !args.no_refine, ..RefineOptions::default() },
         ..FitEvalOptions::default()
     };
     let report = evaluate_fits(&model, &options)?;
@@ -242,6 +261,13 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
     line("local", &report.local);
     if let Some(p) = &report.prt {
         line("prt", p);
+    }
+    if report.refined {
+        eprintln!("without the shape refinement:");
+        line("local", &report.local_unrefined);
+        if let Some(p) = &report.prt_unrefined {
+            line("prt", p);
+        }
     }
     let report = Report { synthetic: Some(&report), landmarks: landmarks.as_ref(), photos: photos.as_ref() };
     crate::commands::write_json(&args.report, &report)
@@ -319,6 +345,8 @@ pub fn fgnet_test_photos(
 pub struct PhotoEvalOptions {
     pub fit: FitOptions,
     pub photo: PhotoFitOptions,
+    /// Shape refinement after the photometric fit (then the photometric fit again).
+    pub refine: RefineOptions,
     pub progress: bool,
 }
 
@@ -346,6 +374,11 @@ pub struct PhotoEval {
     pub image_rms_manual: f64,
     /// The same with the automatic landmarks.
     pub image_rms_auto: f64,
+    /// `image_rms_manual` without the shape refinement (same run).
+    pub image_rms_manual_unrefined: f64,
+    /// Mean landmark RMS (px) with the manual landmarks, refined and unrefined.
+    pub landmark_rms_px_manual: f64,
+    pub landmark_rms_px_manual_unrefined: f64,
     /// Mean time of `fit_landmarks` + `fit_photometric` with the manual landmarks.
     pub seconds_per_fit: f64,
     /// Mean time of the automatic landmarks (grey conversion, detection, prediction).
@@ -365,6 +398,8 @@ pub struct PhotoRow {
     pub nme_inner: Option<f32>,
     pub landmark_rms_px_manual: f32,
     pub image_rms_manual: f32,
+    pub landmark_rms_px_manual_unrefined: f32,
+    pub image_rms_manual_unrefined: f32,
     pub landmark_rms_px_auto: Option<f32>,
     pub image_rms_auto: Option<f32>,
     pub seconds_per_fit: f64,
@@ -387,10 +422,17 @@ pub fn evaluate_photos(
     );
     let k_tex = model.texture.as_ref().map_or(0, |t| options.photo.texture_components.min(t.linear.std_dev.len()));
     let photo_options = PhotoFitOptions { texture_components: k_tex, ..options.photo.clone() };
-    let fit = |image: &LinearImage, landmarks: &[[f32; 2]]| -> Result<(LandmarkFit, PhotoFit), faceage::AgeError> {
+    // (landmark fit, photometric fit, both before the refinement).
+    type Fitted = (LandmarkFit, PhotoFit, LandmarkFit, PhotoFit);
+    let fit = |image: &LinearImage, landmarks: &[[f32; 2]]| -> Result<Fitted, faceage::AgeError> {
         let lf = fit_landmarks(model, landmarks, image.width, image.height, &options.fit)?;
         let pf = fit_photometric(model, image, &lf, &photo_options)?;
-        Ok((lf, pf))
+        if !options.refine.enabled {
+            return Ok((lf.clone(), pf.clone(), lf, pf));
+        }
+        let refined = refine_shape(model, image, landmarks, &lf, &pf, &options.fit, &options.refine)?;
+        let pf2 = fit_photometric(model, image, &refined.fit, &photo_options)?;
+        Ok((refined.fit, pf2, lf, pf))
     };
     let (mut rows, mut auto_seconds) = (Vec::with_capacity(photos.len()), 0.0f64);
     for photo in photos {
@@ -398,7 +440,7 @@ pub fn evaluate_photos(
         let image = faceage::read_photo(&photo.image).map_err(|e| named(&e))?;
         let manual = read_fgnet_pts(&photo.points, Some((image.width, image.height)))?;
         let start = Instant::now();
-        let (lf, pf) = fit(&image, &manual).map_err(|e| named(&e))?;
+        let (lf, pf, lf0, pf0) = fit(&image, &manual).map_err(|e| named(&e))?;
         let seconds_per_fit = start.elapsed().as_secs_f64();
 
         let start = Instant::now();
@@ -413,6 +455,8 @@ pub fn evaluate_photos(
             nme_inner: None,
             landmark_rms_px_manual: lf.rms_px,
             image_rms_manual: pf.image_rms,
+            landmark_rms_px_manual_unrefined: lf0.rms_px,
+            image_rms_manual_unrefined: pf0.image_rms,
             landmark_rms_px_auto: None,
             image_rms_auto: None,
             seconds_per_fit,
@@ -426,7 +470,7 @@ pub fn evaluate_photos(
                 inner[..17].copy_from_slice(&manual[..17]);
                 row.nme_inner = Some(nme(&inner, &manual) * 68.0 / 51.0);
                 match fit(&image, &auto) {
-                    Ok((lf, pf)) => {
+                    Ok((lf, pf, _, _)) => {
                         row.landmark_rms_px_auto = Some(lf.rms_px);
                         row.image_rms_auto = Some(pf.image_rms);
                     }
@@ -461,6 +505,9 @@ pub fn evaluate_photos(
         photos: rows.len(),
         image_rms_manual: mean(&mut paired.iter().map(|r| r.image_rms_manual as f64)),
         image_rms_auto: mean(&mut paired.iter().filter_map(|r| r.image_rms_auto).map(f64::from)),
+        image_rms_manual_unrefined: mean(&mut paired.iter().map(|r| r.image_rms_manual_unrefined as f64)),
+        landmark_rms_px_manual: mean(&mut rows.iter().map(|r| r.landmark_rms_px_manual as f64)),
+        landmark_rms_px_manual_unrefined: mean(&mut rows.iter().map(|r| r.landmark_rms_px_manual_unrefined as f64)),
         seconds_per_fit: mean(&mut rows.iter().map(|r| r.seconds_per_fit)),
         seconds_auto_landmarks: auto_seconds / rows.len().max(1) as f64,
         rows,
@@ -541,25 +588,50 @@ pub fn evaluate_fits(model: &Model, options: &FitEvalOptions) -> Result<FitEvalR
             .collect();
 
         let truth_case = Truth { positions: &truth, albedo: albedo.as_deref(), light: &light, photo: &photo };
-        let variant = |use_prt: bool| -> Result<(FitErrors, LandmarkFit, PhotoFit), BuildError> {
+        // (refined or unrefined errors, unrefined errors, landmark fit, photometric fit).
+        type Variant = (FitErrors, FitErrors, LandmarkFit, PhotoFit);
+        let variant = |use_prt: bool| -> Result<Variant, BuildError> {
+            let named = |e: faceage::AgeError| BuildError::Invalid(format!("fit-eval face {index}: {e}"));
             let start = Instant::now();
-            let lf = fit_landmarks(model, &landmarks, size, size, &fit_options)
-                .map_err(|e| BuildError::Invalid(format!("fit-eval face {index}: {e}")))?;
-            let pf = fit_photometric(model, &photo, &lf, &PhotoFitOptions { use_prt, ..photo_options.clone() })
-                .map_err(|e| BuildError::Invalid(format!("fit-eval face {index}: {e}")))?;
+            let lf = fit_landmarks(model, &landmarks, size, size, &fit_options).map_err(named)?;
+            let po = PhotoFitOptions { use_prt, ..photo_options.clone() };
+            let pf = fit_photometric(model, &photo, &lf, &po).map_err(named)?;
             let seconds = start.elapsed().as_secs_f64();
-            let errors = measure(model, &truth_case, &lf, &pf, use_prt, seconds)?;
-            Ok((errors, lf, pf))
+            let unrefined = measure(model, &truth_case, &lf, &pf, use_prt, seconds)?;
+            if !options.refine.enabled {
+                return Ok((unrefined.clone(), unrefined, lf, pf));
+            }
+            let refined =
+                refine_shape(model, &photo, &landmarks, &lf, &pf, &fit_options, &options.refine).map_err(named)?;
+            let pf2 = fit_photometric(model, &photo, &refined.fit, &po).map_err(named)?;
+            let seconds = start.elapsed().as_secs_f64();
+            Ok((measure(model, &truth_case, &refined.fit, &pf2, use_prt, seconds)?, unrefined, refined.fit, pf2))
         };
-        let (local, lf, pf) = variant(false)?;
-        let prt = if prt_skipped.is_none() { Some(variant(true)?.0) } else { None };
-        rows.push(FaceRow { index, yaw_degrees, landmark_rms_px: lf.rms_px, samples: pf.samples, local, prt });
+        let (local, local_unrefined, lf, pf) = variant(false)?;
+        let (prt, prt_unrefined) = if prt_skipped.is_none() {
+            let v = variant(true)?;
+            (Some(v.0), Some(v.1))
+        } else {
+            (None, None)
+        };
+        rows.push(FaceRow {
+            index,
+            yaw_degrees,
+            landmark_rms_px: lf.rms_px,
+            samples: pf.samples,
+            local,
+            prt,
+            local_unrefined,
+            prt_unrefined,
+        });
         bar.inc(1);
     }
     bar.finish_and_clear();
 
     let local = average(rows.iter().map(|r| &r.local));
     let prt = prt_skipped.is_none().then(|| average(rows.iter().filter_map(|r| r.prt.as_ref())));
+    let local_unrefined = average(rows.iter().map(|r| &r.local_unrefined));
+    let prt_unrefined = prt_skipped.is_none().then(|| average(rows.iter().filter_map(|r| r.prt_unrefined.as_ref())));
     Ok(FitEvalReport {
         faces: options.faces,
         image_size: size,
@@ -578,6 +650,9 @@ pub fn evaluate_fits(model: &Model, options: &FitEvalOptions) -> Result<FitEvalR
             .into(),
         local,
         prt,
+        local_unrefined,
+        prt_unrefined,
+        refined: options.refine.enabled,
         prt_skipped,
         rows,
         threads: rayon::current_num_threads(),
@@ -601,7 +676,7 @@ fn measure(
     use_prt: bool,
     seconds: f64,
 ) -> Result<FitErrors, BuildError> {
-    let fitted = positions(&instance(&model.shape, &lf.shape_coefficients));
+    let fitted = fitted_positions(model, &lf.shape_coefficients, &lf.expression_coefficients);
     let shape = (fitted
         .iter()
         .zip(truth.positions)
@@ -814,10 +889,24 @@ mod tests {
     #[test]
     fn prt_fit_recovers_the_light_at_least_as_well_and_errors_are_sane() {
         let model = small_model();
-        let options =
-            FitEvalOptions { faces: 2, rays: 128, image_size: 128, progress: false, ..FitEvalOptions::default() };
+        let refine = RefineOptions { enabled: false, ..RefineOptions::default() };
+        let options = FitEvalOptions {
+            faces: 2,
+            rays: 128,
+            image_size: 128,
+            progress: false,
+            refine,
+            ..FitEvalOptions::default()
+        };
+        // With the refinement: the shadow-aware one lowers the shape error of the landmark fit.
+        let refined =
+            evaluate_fits(&model, &FitEvalOptions { refine: RefineOptions::default(), ..options.clone() }).unwrap();
+        let (before, after) = (refined.prt_unrefined.as_ref().unwrap(), refined.prt.as_ref().unwrap());
+        eprintln!("prt unrefined {before:?}\nprt refined {after:?}");
+        assert!(refined.refined && after.shape < before.shape, "refined {after:?} vs {before:?}");
         let report = evaluate_fits(&model, &options).unwrap();
         eprintln!("local {:?}\nprt {:?}", report.local, report.prt);
+        assert_eq!(report.local.shape, refined.local_unrefined.shape);
         let prt = report.prt.as_ref().expect("the model has PRT maps");
         assert_eq!(report.rows.len(), 2);
         assert!(prt.illumination <= report.local.illumination, "prt {prt:?} local {:?}", report.local);
@@ -917,6 +1006,7 @@ mod tests {
             landmarks: var("FIT_EVAL_LANDMARKS").map(PathBuf::from),
             photo_limit: var("FIT_EVAL_PHOTO_LIMIT").and_then(|v| v.parse().ok()),
             photo_min_age: 0,
+            no_refine: var("FIT_EVAL_NO_REFINE").is_some(),
             predictor: DEFAULT_MODEL_PATH.into(),
         })
         .unwrap();
