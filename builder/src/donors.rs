@@ -35,17 +35,30 @@ impl Default for DonorOptions {
 /// Indices of `count` scans spread over the age range: for each of `count` target ages
 /// evenly spaced from the youngest to the oldest age, the not yet chosen scan nearest to it.
 pub fn spread_over_age(ages: &[f32], count: usize) -> Vec<usize> {
+    spread_over_age_by_quality(ages, &vec![1.0; ages.len()], count, 0.0)
+}
+
+/// Like [`spread_over_age`], but among the not yet chosen candidates within `window`
+/// years of each target age (the nearest one when none is that close) the one of highest
+/// `quality` wins (ties: nearer the target). Photos differ far more than scans in how much
+/// skin they show; a donor whose forehead is under hair or whose face is turned away
+/// gives little detail.
+pub fn spread_over_age_by_quality(ages: &[f32], quality: &[f32], count: usize, window: f32) -> Vec<usize> {
     let count = count.min(ages.len());
-    if count == 0 {
+    if count == 0 || quality.len() != ages.len() {
         return vec![];
     }
     let (lo, hi) = ages.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &a| (lo.min(a), hi.max(a)));
     let mut chosen: Vec<usize> = Vec::with_capacity(count);
     for k in 0..count {
         let target = if count == 1 { hi } else { lo + (hi - lo) * k as f32 / (count - 1) as f32 };
-        let best = (0..ages.len())
-            .filter(|i| !chosen.contains(i))
-            .min_by(|&a, &b| (ages[a] - target).abs().total_cmp(&(ages[b] - target).abs()));
+        let gap = |i: usize| (ages[i] - target).abs();
+        let free: Vec<usize> = (0..ages.len()).filter(|i| !chosen.contains(i)).collect();
+        let nearest = free.iter().map(|&i| gap(i)).fold(f32::INFINITY, f32::min);
+        let best = free
+            .into_iter()
+            .filter(|&i| gap(i) <= window.max(nearest))
+            .max_by(|&a, &b| quality[a].total_cmp(&quality[b]).then(gap(b).total_cmp(&gap(a))));
         chosen.extend(best);
     }
     chosen
@@ -126,5 +139,18 @@ mod tests {
         sorted.sort();
         sorted.dedup();
         assert_eq!(sorted.len(), ages.len(), "asking for more donors than scans takes each scan once");
+    }
+    #[test]
+    fn quality_picks_the_best_candidate_near_each_target_age() {
+        // Two candidates near each of the targets 20, 40, 60: the better one must win,
+        // and without a window the nearest wins as before.
+        let ages = [20.0, 21.0, 39.0, 41.0, 59.0, 60.0];
+        let quality = [0.2, 0.9, 0.8, 0.1, 0.3, 0.7];
+        let mut chosen = spread_over_age_by_quality(&ages, &quality, 3, 2.5);
+        chosen.sort();
+        assert_eq!(chosen, vec![1, 2, 5]);
+        let mut nearest = spread_over_age_by_quality(&ages, &quality, 3, 0.0);
+        nearest.sort();
+        assert_eq!(nearest, vec![0, 2, 5]);
     }
 }

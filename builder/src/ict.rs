@@ -504,7 +504,9 @@ fn pack_uvs(obj: &Obj, path: &Path) -> Result<UvLayout, BuildError> {
     Ok((uvs, uv_triangles))
 }
 
-/// The ICT ranges plus "brows" and "lips" approximated around their landmarks.
+/// The ICT ranges plus "brows" and "lips" approximated around their landmarks, and
+/// "ageing" (= "narrow_face"), the part of the head the runtime changes: ICT's "face"
+/// also holds the ears and the neck, which a photo's landmarks do not constrain.
 fn regions(positions: &[[f32; 3]]) -> Vec<Region> {
     let mut regions: Vec<Region> = ICT_RANGES
         .iter()
@@ -528,6 +530,8 @@ fn regions(positions: &[[f32; 3]]) -> Vec<Region> {
         .collect();
     regions.push(Region { name: "brows".into(), vertices: brows });
     regions.push(Region { name: "lips".into(), vertices: lips });
+    let (_, narrow_first, narrow_last) = ICT_RANGES[2];
+    regions.push(Region { name: "ageing".into(), vertices: (narrow_first..=narrow_last).collect() });
     regions
 }
 
