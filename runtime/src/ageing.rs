@@ -27,7 +27,9 @@ use rayon::prelude::*;
 
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
-use crate::model_space::{age_step, instance, positions, predicted_age};
+use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
+#[cfg(test)]
+use crate::model_space::positions;
 use crate::prt::{estimate_light_prt, shade as shade_prt, transfer as prt_transfer, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
@@ -178,7 +180,9 @@ impl<'m> Ager<'m> {
         let fit = fit_landmarks(model, landmarks, photo.width, photo.height, &options.fit)?;
         let mut coefficients = fit.shape_coefficients.clone();
         coefficients.resize(model.shape.std_dev.len(), 0.0);
-        let shape = positions(&instance(&model.shape, &coefficients));
+        // The fitted expression stays on the face at every age (the age step moves the shape
+        // coefficients only).
+        let shape = fitted_positions(model, &coefficients, &fit.expression_coefficients);
         let screen = fit.camera.project_all(&shape);
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
@@ -271,7 +275,7 @@ impl<'m> Ager<'m> {
         let clock = Instant::now();
         let step = age_step(&age.shape, years);
         let aged_coefficients: Vec<f32> = self.coefficients.iter().zip(&step).map(|(c, s)| c + s).collect();
-        let aged_shape = positions(&instance(&self.model.shape, &aged_coefficients));
+        let aged_shape = fitted_positions(self.model, &aged_coefficients, &self.fit.expression_coefficients);
         let aged_screen = self.fit.camera.project_all(&aged_shape);
         let aged_normals = vertex_normals(&aged_shape, triangles);
         let (mut field, known) = rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen, &self.face);
