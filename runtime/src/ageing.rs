@@ -27,9 +27,9 @@ use rayon::prelude::*;
 
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
-use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
 #[cfg(test)]
 use crate::model_space::positions;
+use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
 use crate::prt::{estimate_light_prt, shade as shade_prt, transfer as prt_transfer, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
