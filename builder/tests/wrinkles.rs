@@ -8,7 +8,8 @@ use std::time::Instant;
 use faceage_builder::phantom::population::train_test_phantom;
 use faceage_builder::phantom::wrinkles::wrinkle_schedule;
 use faceage_builder::wrinkles::{
-    build_wrinkles, detect_wrinkles, evaluate_detector, region_grid, texel_map, WrinkleBuild, WrinkleOptions,
+    build_wrinkles, detect_in, detect_wrinkles, evaluate_detector, region_grid, segment, segment_texture, texel_map,
+    WrinkleBuild, WrinkleOptions,
 };
 use faceage_formats::scan::{load_texture, write_mask_png, ScanFolder};
 
@@ -81,6 +82,24 @@ fn detector_f1_on_held_out_scans() {
     );
     assert!(score.true_positives + score.false_negatives > 1000, "too few wrinkle texels to judge");
     assert!(score.f1() >= 0.8, "held-out pixel F1 {:.3}", score.f1());
+}
+
+/// The early-exit segmentation the build and the evaluation use is the thresholded
+/// full forest mean, texel for texel.
+#[test]
+fn early_exit_segmentation_equals_the_full_forest() {
+    let f = fixture();
+    let d = &f.build.model.detector;
+    let mut oldest: Vec<_> = f.test.scans.iter().collect();
+    oldest.sort_by(|a, b| b.age.total_cmp(&a.age));
+    for record in oldest.into_iter().take(3) {
+        let texture = load_texture(&f.test.path_of(&record.texture)).expect("texture");
+        let full = segment(d, &detect_in(d, &texture, None).expect("detect"), None);
+        let fast = segment_texture(d, &texture, None).expect("segment");
+        assert!(full.iter().any(|&s| s == 1), "scan {}: nothing detected", record.id);
+        let differ = full.iter().zip(&fast).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 0, "scan {}: {differ} texels differ", record.id);
+    }
 }
 
 #[test]

@@ -10,7 +10,7 @@ pub mod propagation;
 use std::path::Path;
 use std::time::Instant;
 
-use faceage_formats::details::{WrinkleDetector, WrinkleModel};
+use faceage_formats::details::{WrinkleDetector, WrinkleModel, WrinkleNode, WrinkleTree};
 use faceage_formats::image::LinearImage;
 use faceage_formats::scan::{load_mask, load_texture, ScanFolder, ScanRecord};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -351,7 +351,7 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
         .map(|record| {
             let path = folder.path_of(&record.texture);
             let texture = load_texture(&path)?;
-            let seg = segment(&detector, &detect_in(&detector, &texture, Some(&coverage))?, Some(&coverage));
+            let seg = segment_texture(&detector, &texture, Some(&coverage))?;
             let d: Vec<f32> = seg.iter().map(|&s| s as f32).collect();
             progress.inc(1);
             let grid = propagation::downsample(&d, map.width as usize, map.height as usize, grid as usize);
@@ -392,12 +392,8 @@ pub fn detect(detector: &WrinkleDetector, texture: &LinearImage) -> Result<Vec<f
     detect_in(detector, texture, None)
 }
 
-/// [`detect`] on the texels of `coverage` only (0 elsewhere).
-pub fn detect_in(
-    detector: &WrinkleDetector,
-    texture: &LinearImage,
-    coverage: Option<&[bool]>,
-) -> Result<Vec<f32>, BuildError> {
+/// The detector's features of `texture`, checked against the detector.
+fn checked_features(detector: &WrinkleDetector, texture: &LinearImage) -> Result<features::Features, BuildError> {
     if (texture.width, texture.height) != (detector.width, detector.height) {
         return Err(BuildError::Invalid(format!(
             "wrinkle detector: texture is {}×{} but the detector was trained at {}×{}",
@@ -412,6 +408,16 @@ pub fn detect_in(
             detector.features.len()
         )));
     }
+    Ok(f)
+}
+
+/// [`detect`] on the texels of `coverage` only (0 elsewhere).
+pub fn detect_in(
+    detector: &WrinkleDetector,
+    texture: &LinearImage,
+    coverage: Option<&[bool]>,
+) -> Result<Vec<f32>, BuildError> {
+    let f = checked_features(detector, texture)?;
     let n = f.width * f.height;
     Ok((0..n)
         .into_par_iter()
@@ -426,6 +432,66 @@ pub fn detect_in(
             },
         )
         .collect())
+}
+
+/// Whether the forest's mean probability at `x` reaches `threshold`, exactly as
+/// `predict(trees, x, None) >= threshold`, but stopping once the trees left cannot change
+/// the answer (leaf values lie in `leaf_range`). Most texels are clearly skin: at 1024²
+/// the tree walks were about half of the wrinkle build, and this skips most of them.
+fn reaches(trees: &[WrinkleTree], x: &[f32], threshold: f32, leaf_range: (f32, f32)) -> bool {
+    let n = trees.len();
+    if n == 0 {
+        return false;
+    }
+    let target = threshold * n as f32;
+    // Far above the rounding of a sum of ≤ n values in [0, 1].
+    let margin = 1e-3 * n as f32;
+    let mut sum = 0.0f32;
+    for (m, tree) in trees.iter().enumerate() {
+        sum += forest::predict_tree(tree, x);
+        let rest = (n - m - 1) as f32;
+        if sum + rest * leaf_range.0 >= target + margin {
+            return true;
+        }
+        if sum + rest * leaf_range.1 < target - margin {
+            return false;
+        }
+    }
+    sum / n as f32 >= threshold
+}
+
+/// Smallest and largest leaf value of `trees`, and 0 (a walk off a broken tree).
+fn leaf_range(trees: &[WrinkleTree]) -> (f32, f32) {
+    let leaves = trees.iter().flat_map(|t| &t.nodes).filter(|n| n.feature == WrinkleNode::LEAF).map(|n| n.value);
+    leaves.fold((0.0, 0.0), |(lo, hi), v| (lo.min(v), hi.max(v)))
+}
+
+/// `segment(detector, &detect_in(detector, texture, coverage)?, coverage)` without the
+/// probabilities: each texel's tree walk stops once the threshold decision is certain.
+pub fn segment_texture(
+    detector: &WrinkleDetector,
+    texture: &LinearImage,
+    coverage: Option<&[bool]>,
+) -> Result<Vec<u8>, BuildError> {
+    let f = checked_features(detector, texture)?;
+    let range = leaf_range(&detector.trees);
+    let mut seg: Vec<u8> = (0..f.width * f.height)
+        .into_par_iter()
+        .map_init(
+            || vec![0.0f32; f.planes.len()],
+            |x, i| {
+                if coverage.is_some_and(|c| c.get(i) != Some(&true)) {
+                    return 0;
+                }
+                f.row(i, x);
+                u8::from(reaches(&detector.trees, x, detector.threshold, range))
+            },
+        )
+        .collect();
+    if detector.min_segment > 1 {
+        remove_small(&mut seg, detector.width as usize, detector.height as usize, detector.min_segment as usize);
+    }
+    Ok(seg)
 }
 
 /// Thresholded probabilities (texels outside `coverage` are 0), without the segments
@@ -546,7 +612,7 @@ pub fn evaluate_detector(detector: &WrinkleDetector, folder: &ScanFolder) -> Res
         .par_iter()
         .map(|record| {
             let (texture, mask) = load_scan(folder, record, &map)?;
-            let seg = segment(detector, &detect_in(detector, &texture, Some(&coverage))?, Some(&coverage));
+            let seg = segment_texture(detector, &texture, Some(&coverage))?;
             let mut s = DetectorScore::default();
             for &i in &map.covered {
                 match (seg[i as usize] == 1, mask[i as usize] == 1) {
