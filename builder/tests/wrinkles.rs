@@ -96,7 +96,7 @@ fn early_exit_segmentation_equals_the_full_forest() {
         let texture = load_texture(&f.test.path_of(&record.texture)).expect("texture");
         let full = segment(d, &detect_in(d, &texture, None).expect("detect"), None);
         let fast = segment_texture(d, &texture, None).expect("segment");
-        assert!(full.iter().any(|&s| s == 1), "scan {}: nothing detected", record.id);
+        assert!(full.contains(&1), "scan {}: nothing detected", record.id);
         let differ = full.iter().zip(&fast).filter(|(a, b)| a != b).count();
         assert_eq!(differ, 0, "scan {}: {differ} texels differ", record.id);
     }
