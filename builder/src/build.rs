@@ -28,7 +28,7 @@ use crate::prt::delight::{delight_by_vertex_shading, delight_scan, mesh_ambient_
 use crate::prt::{DelightOptions, DEFAULT_DELIGHT_RAYS};
 use crate::ridge::{self, RidgeOptions};
 use crate::spots::{build_spot_model, SpotOptions};
-use crate::wrinkles::{build_wrinkle_model, WrinkleOptions};
+use crate::wrinkles::{build_wrinkles, WrinkleOptions};
 use crate::BuildError;
 
 /// Options of `faceage-build build`.
@@ -351,9 +351,13 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
     let clock = Instant::now();
     let wrinkle_model = match &options.wrinkles {
         Some(wrinkle_options) => {
-            let model = build_wrinkle_model(folder, wrinkle_options)?;
+            let build = build_wrinkles(folder, wrinkle_options)?;
             stages.push(StageTime { stage: "wrinkle model", seconds: clock.elapsed().as_secs_f64() });
-            Some(model)
+            let parts = ["wrinkle features and sampling", "wrinkle forest", "wrinkle calibration", "wrinkle detection"];
+            for (stage, &seconds) in parts.into_iter().zip(&build.seconds) {
+                stages.push(StageTime { stage, seconds });
+            }
+            Some(build.model)
         }
         None => None,
     };
