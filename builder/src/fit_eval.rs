@@ -85,9 +85,11 @@ pub struct FitEvalArgs {
     /// Only FG-NET photos at this age or older.
     #[arg(long, default_value_t = 0)]
     pub photo_min_age: u32,
-    /// Skip the shape refinement on the image error (report the landmark fit).
+    /// Add the shape refinement on the image error (`local`/`prt` then refined, the
+    /// `*_unrefined` keys the landmark fit of the same run). Off by default: it worsened
+    /// the shape error on the ICT renders.
     #[arg(long)]
-    pub no_refine: bool,
+    pub refine: bool,
     /// dlib's 68-point shape predictor for the automatic landmarks.
     #[arg(long, default_value = DEFAULT_MODEL_PATH)]
     pub predictor: PathBuf,
@@ -214,7 +216,7 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
     let (landmarks, photos) =
         match &fgnet {
             Some((list, predictor)) => {
-                let refine = RefineOptions { enabled: !args.no_refine, ..RefineOptions::default() };
+                let refine = RefineOptions { enabled: args.refine, ..RefineOptions::default() };
                 let options = PhotoEvalOptions { progress: true, refine, ..PhotoEvalOptions::default() };
                 let (mut l, p) = evaluate_photos(&model, list, predictor, &options)?;
                 l.predictor = args.predictor.display().to_string();
@@ -239,7 +241,7 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
         rays: args.rays,
         seed: args.seed,
         image_size: args.image_size,
-        refine: RefineOptions { enabled: !args.no_refine, ..RefineOptions::default() },
+        refine: RefineOptions { enabled: args.refine, ..RefineOptions::default() },
         ..FitEvalOptions::default()
     };
     let report = evaluate_fits(&model, &options)?;
@@ -899,8 +901,8 @@ mod tests {
             ..FitEvalOptions::default()
         };
         // With the refinement: the shadow-aware one lowers the shape error of the landmark fit.
-        let refined =
-            evaluate_fits(&model, &FitEvalOptions { refine: RefineOptions::default(), ..options.clone() }).unwrap();
+        let on = RefineOptions { enabled: true, ..RefineOptions::default() };
+        let refined = evaluate_fits(&model, &FitEvalOptions { refine: on, ..options.clone() }).unwrap();
         let (before, after) = (refined.prt_unrefined.as_ref().unwrap(), refined.prt.as_ref().unwrap());
         eprintln!("prt unrefined {before:?}\nprt refined {after:?}");
         assert!(refined.refined && after.shape < before.shape, "refined {after:?} vs {before:?}");
@@ -1006,7 +1008,7 @@ mod tests {
             landmarks: var("FIT_EVAL_LANDMARKS").map(PathBuf::from),
             photo_limit: var("FIT_EVAL_PHOTO_LIMIT").and_then(|v| v.parse().ok()),
             photo_min_age: 0,
-            no_refine: var("FIT_EVAL_NO_REFINE").is_some(),
+            refine: var("FIT_EVAL_REFINE").is_some(),
             predictor: DEFAULT_MODEL_PATH.into(),
         })
         .unwrap();

@@ -1,5 +1,6 @@
 //! The speed goals on 1024×1024 photos: automatic landmarks (goal ≤ 0.2 s) and the
-//! fit with given landmarks, `fit_landmarks` + `fit_photometric` (goal ≤ 1 s).
+//! fit with given landmarks, `fit_landmarks` + `fit_photometric` (goal ≤ 1 s), also with
+//! the shape refinement (`refine_shape` then `fit_photometric` again).
 //!
 //! `cargo run --release -p faceage --example fit_bench -- --model MODEL.faceage
 //!  [--data ../shared/data/fgnet] [--count 10] [--repeats 3] [--size 1024]
@@ -16,6 +17,7 @@ use std::time::Instant;
 
 use faceage::fit::{fit_landmarks, FitOptions};
 use faceage::fit_photo::{fit_photometric, PhotoFitOptions};
+use faceage::fit_refine::{refine_shape, RefineOptions};
 use faceage::landmarking::{auto_landmarks_gray, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH};
 use faceage::read_photo;
 use faceage_formats::image::LinearImage;
@@ -164,7 +166,9 @@ fn main() {
         let _ = fit_photometric(&model, &cases[0].image, &lf, &photo_options);
     }
 
+    let refine_options = RefineOptions::default();
     let (mut t_auto, mut t_lm, mut t_fit, mut t_one) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut t_refined = Vec::new();
     let (mut nmes, mut missed) = (Vec::new(), 0usize);
     for case in &cases {
         let mut auto_found = None;
@@ -179,7 +183,7 @@ fn main() {
             None => missed += 1,
         }
 
-        let mut rms = (0.0, 0.0);
+        let (mut rms, mut refined_rms) = ((0.0, 0.0), (0.0, 0.0));
         for _ in 0..repeats {
             let t = Instant::now();
             fit_landmarks(&model, &case.landmarks, size, size, &fit_options)
@@ -194,12 +198,28 @@ fn main() {
             t_fit.push(t.elapsed().as_secs_f64());
             rms = (lf.rms_px, pf.image_rms);
 
+            // Whole fit with the shape refinement (and the photometric fit again after it).
+            let t = Instant::now();
+            let lf = fit_landmarks(&model, &case.landmarks, size, size, &fit_options)
+                .unwrap_or_else(|e| fail(format!("{}: {e}", case.name)));
+            let pf = fit_photometric(&model, &case.image, &lf, &photo_options)
+                .unwrap_or_else(|e| fail(format!("{}: {e}", case.name)));
+            let refined = refine_shape(&model, &case.image, &case.landmarks, &lf, &pf, &fit_options, &refine_options)
+                .unwrap_or_else(|e| fail(format!("{}: {e}", case.name)));
+            let pf2 = fit_photometric(&model, &case.image, &refined.fit, &photo_options)
+                .unwrap_or_else(|e| fail(format!("{}: {e}", case.name)));
+            t_refined.push(t.elapsed().as_secs_f64());
+            refined_rms = (refined.fit.rms_px, pf2.image_rms);
+
             let t = Instant::now();
             let _ = fit_photometric(&model, &case.image, &lf, &one_iteration)
                 .unwrap_or_else(|e| fail(format!("{}: {e}", case.name)));
             t_one.push(t.elapsed().as_secs_f64());
         }
-        println!("  {}: landmark rms {:.2} px, image rms {:.4}", case.name, rms.0, rms.1);
+        println!(
+            "  {}: landmark rms {:.2} px, image rms {:.4}; refined: landmark rms {:.2} px, image rms {:.4}",
+            case.name, rms.0, rms.1, refined_rms.0, refined_rms.1
+        );
     }
 
     let (auto, lm, fit, one) = (median(&t_auto), median(&t_lm), median(&t_fit), median(&t_one));
@@ -216,6 +236,13 @@ fn main() {
         photo_options.iterations,
         1e3 * fit,
         fit / GOAL_FIT_S,
+        1e3 * GOAL_FIT_S
+    );
+    let refined = median(&t_refined);
+    println!(
+        "fit + shape refinement + photometric fit again: median {:.1} ms = {:.2} × goal {:.0} ms",
+        1e3 * refined,
+        refined / GOAL_FIT_S,
         1e3 * GOAL_FIT_S
     );
     println!(

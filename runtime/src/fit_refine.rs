@@ -25,6 +25,9 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Rotation3, Vector3};
 #[derive(Clone, Debug, PartialEq)]
 pub struct RefineOptions {
     /// Run the refinement at all (callers check this; [`refine_shape`] ignores it).
+    /// Default false: on the ICT fit-eval renders (self-shadowed, no texture model) it
+    /// doubled the shape error (2.3 → 4.5 mm) and raised the image error; with a
+    /// shadow-aware (PRT) model it lowered the shape error on the small test model.
     pub enabled: bool,
     /// Re-renders (visibility and colours); each is followed by `steps` LM steps. Default 3.
     pub iterations: usize,
@@ -44,7 +47,7 @@ pub struct RefineOptions {
 impl Default for RefineOptions {
     fn default() -> Self {
         Self {
-            enabled: true,
+            enabled: false,
             iterations: 3,
             steps: 2,
             max_samples: 4000,
