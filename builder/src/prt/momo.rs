@@ -7,14 +7,17 @@
 //! face's plus half the transfer's curvature times the corners' Σθ² (4k at ±2σ, k at
 //! ±1σ, which is what faces drawn from the prior have on average).
 //!
-//! All training shapes share the bake seed (common random numbers): the Monte Carlo
-//! error is then nearly the same in every shape, lands in the constant column of the
-//! maps and does not masquerade as shape dependence.
+//! Every training shape is baked with its own seed (derived from the bake seed and the
+//! shape index), so the regression averages the Monte Carlo noise over the shapes. With
+//! one common seed the noise is nearly the same in every shape and lands, unaveraged, in
+//! the maps' constant column: on the ICT import (k = 6, 64 corners, 256 rays) that left
+//! 0.71 % ambient error against a 1024-ray reference, flat over 0–2.5σ, of which a
+//! single 256-ray bake's noise is 0.44 %. `common_random_numbers` keeps the old way.
 
 use super::bake::{bake_transfer, BakeOptions, Transfer};
 use super::checkpoint;
 use crate::error::BuildError;
-use crate::phantom::fields::{purpose, stream};
+use crate::phantom::fields::{key, purpose, stream};
 use faceage_formats::model::LinearModel;
 use faceage_formats::prt::{PrtModel, TRANSFER_LEN};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -40,6 +43,8 @@ pub struct MomoOptions {
     /// Stop after baking this many new shapes (an interruption, for tests and for
     /// baking in installments).
     pub stop_after: Option<usize>,
+    /// Bake every shape with the same seed instead of one per shape.
+    pub common_random_numbers: bool,
     /// Show a progress bar.
     pub progress: bool,
 }
@@ -53,6 +58,7 @@ impl Default for MomoOptions {
             bake: BakeOptions::default(),
             checkpoint: None,
             stop_after: None,
+            common_random_numbers: false,
             progress: true,
         }
     }
@@ -111,6 +117,18 @@ pub fn training_coefficients(
         .map(|m| (0..components).map(|i| if m >> i & 1 == 1 { extent } else { -extent }).collect())
         .collect())
 }
+
+/// The bake seed of training shape `index`.
+fn shape_seed(options: &MomoOptions, index: usize) -> u64 {
+    if options.common_random_numbers {
+        options.bake.seed
+    } else {
+        key(options.bake.seed, index as u64, PURPOSE_SHAPE_SEED)
+    }
+}
+
+/// Purpose tag of the per-shape bake seeds.
+const PURPOSE_SHAPE_SEED: u64 = 0x5052_5453;
 
 /// `mean + Σ c_i σ_i U_i` as positions.
 pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[f32; 3]>, BuildError> {
@@ -176,7 +194,8 @@ pub fn bake_momo_prt(
     for (s, theta) in thetas.iter().enumerate() {
         bar.set_message(format!("shape {}/{n}", s + 1));
         let positions = shape_instance(shape, theta)?;
-        let fp = checkpoint::fingerprint(&positions, triangles, options.bake.rays_per_vertex, options.bake.seed);
+        let bake = BakeOptions { seed: shape_seed(options, s), ..options.bake.clone() };
+        let fp = checkpoint::fingerprint(&positions, triangles, bake.rays_per_vertex, bake.seed);
         let path = options.checkpoint.as_ref().map(|d| checkpoint::shape_path(d, s));
         let cached = match &path {
             Some(p) => checkpoint::read(p, fp, nv)?,
@@ -194,7 +213,7 @@ pub fn bake_momo_prt(
                     stats.seconds = start.elapsed().as_secs_f64();
                     return Ok((MomoOutcome::Interrupted { finished: s, total: n }, stats));
                 }
-                let t = bake_transfer(&positions, triangles, &options.bake, Some(&bar))?;
+                let t = bake_transfer(&positions, triangles, &bake, Some(&bar))?;
                 stats.baked += 1;
                 stats.rays += nv as u64 * rays;
                 if let Some(p) = &path {
