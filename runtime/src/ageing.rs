@@ -452,14 +452,15 @@ impl Ager<'_> {
 /// widens the fade by about one ring of vertices).
 const FACE_EDGE_RINGS: usize = 12;
 
-/// Per vertex about 1 inside the model's "face" region and 0 outside, fading over
-/// [`FACE_EDGE_RINGS`] rings of vertices so that no seam shows where the change stops;
-/// all ones when the model names no face region. The thesis renders and changes the
-/// face: a head model's scalp, ears and neck are not predicted well enough to move hair
-/// and collars with them.
+/// Per vertex about 1 inside the region the model changes ("ageing", else "face") and 0
+/// outside, fading over [`FACE_EDGE_RINGS`] rings of vertices so that no seam shows where
+/// the change stops; all ones when the model names neither. The thesis renders and
+/// changes the face: a head model's scalp, ears and neck are not predicted well enough to
+/// move hair and collars with them.
 fn face_indicator(model: &Model) -> Vec<[f32; 1]> {
     let n = model.mesh.vertex_count as usize;
-    let Some(face) = model.mesh.regions.iter().find(|r| r.name == "face" && !r.vertices.is_empty()) else {
+    let named = |name: &str| model.mesh.regions.iter().find(|r| r.name == name && !r.vertices.is_empty());
+    let Some(face) = named("ageing").or_else(|| named("face")) else {
         return vec![[1.0f32]; n];
     };
     let mut weight = vec![0.0f32; n];
