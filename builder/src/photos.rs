@@ -18,8 +18,11 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use faceage::details::skin::{skin_likelihood, SkinOptions};
+use faceage::details::transfer::feature_mask;
 use faceage::extract::{estimate_photo_light, extract_texture};
 use faceage::fit::{fit_landmarks, FitOptions};
+use faceage::model_space::fitted_positions;
 use faceage::read_photo;
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
@@ -33,7 +36,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::build::uv_coverage;
-use crate::donors::spread_over_age;
+use crate::donors::spread_over_age_by_quality;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::ridge::{self, RidgeOptions};
 use crate::BuildError;
@@ -43,6 +46,9 @@ pub const FULL_WEIGHT: f32 = 0.5;
 /// Delit colours are relative to the albedo-1 light (about 1 on skin); above this they are
 /// specular highlights or a light that fits the face badly, and would dominate the PCA.
 pub const MAX_DELIT: f32 = 3.0;
+/// Donors are chosen among the training photos within this many years of each target age,
+/// the one showing the most skin winning (see [`spread_over_age_by_quality`]).
+const DONOR_AGE_WINDOW: f32 = 4.0;
 
 /// Options of `faceage-build photos`.
 #[derive(Debug, Clone, clap::Args)]
@@ -82,9 +88,14 @@ pub struct PhotosArgs {
     /// Keep the photo's shading in the texture.
     #[arg(long)]
     pub no_delight: bool,
+    /// Keep texels of the skin region that show hair, a beard or a hand instead of skin
+    /// (by default they count as unseen; see `faceage::details::skin`).
+    #[arg(long)]
+    pub no_skin_test: bool,
     /// Training photos kept as detail donors, spread over the training ages (0: none).
-    /// Test subjects are never donors.
-    #[arg(long, default_value_t = 8)]
+    /// Test subjects are never donors. Each donor costs 3·size²·4 bytes (0.8 MB at 256²);
+    /// more donors let the runtime find a similar face (sex, build) near every target age.
+    #[arg(long, default_value_t = 24)]
     pub donors: usize,
     /// Mesh region whose texture may vary (elsewhere the model keeps the mean texture, so
     /// hair, neck and clothing do not enter the PCA); falls back to "face", "skin", all.
@@ -227,6 +238,9 @@ struct Sample {
     /// Flattened texture, `size² × 3`.
     texture: Vec<f32>,
     weight: Vec<f32>,
+    /// Share of the model's skin (outside eyes, brows and lips) the photo shows as skin,
+    /// fully weighted: how much detail it can give as a donor.
+    skin_shown: f32,
 }
 
 /// Per photo in the report.
@@ -292,6 +306,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         texture_size: args.texture_size,
         texture_variance: args.texture_variance,
         delight: !args.no_delight,
+        skin_test: !args.no_skin_test,
         fgnet_landmarks: args.fgnet && args.manifest.is_none(),
         region: Some(args.region.clone()),
         donors: args.donors,
@@ -324,6 +339,8 @@ pub struct PhotosOptions {
     pub texture_size: u32,
     pub texture_variance: f64,
     pub delight: bool,
+    /// Skin test of the extracted textures (see [`process`]).
+    pub skin_test: bool,
     /// Landmark files are in FG-NET order (else iBUG .pts).
     pub fgnet_landmarks: bool,
     /// The region whose texture varies (see [`PhotosArgs::region`]); `None`: everywhere.
@@ -353,11 +370,13 @@ pub fn build_from_photos(
         }
     }
     let fit_options = FitOptions { shape_components: base.shape.std_dev.len(), ..FitOptions::default() };
+    // Where the skin test applies: eyes, brows and lips are not skin but are kept.
+    let skin_region = feature_mask(base, size, size, 1.0);
     let bar = progress(options.progress, used.len(), "fit + extract");
     let results: Vec<Result<Sample, String>> = used
         .par_iter()
         .map(|e| {
-            let r = process(base, e, &fit_options, size, options);
+            let r = process(base, e, &fit_options, size, &skin_region, options);
             bar.inc(1);
             r
         })
@@ -480,7 +499,8 @@ pub fn build_from_photos(
     // Donors: real skin detail of training photos, the texels the photo does not see
     // filled with the training mean (smooth: it adds no detail).
     let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
-    let donors: Vec<Donor> = spread_over_age(&train_ages, options.donors)
+    let skin_shown: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
+    let donors: Vec<Donor> = spread_over_age_by_quality(&train_ages, &skin_shown, options.donors, DONOR_AGE_WINDOW)
         .into_iter()
         .map(|r| {
             let (entry, sample) = &kept[train[r]];
@@ -536,12 +556,16 @@ pub fn build_from_photos(
     Ok((model, report))
 }
 
-/// Fit + extract of one photo; `Err` is the reason it is skipped.
+/// Fit + extract of one photo; `Err` is the reason it is skipped. Texels of the skin
+/// region that show something else (hair over the forehead, a beard, a hand; see
+/// [`skin_likelihood`]) lose their weight: they are filled like unseen ones, so neither
+/// the texture PCA nor a donor carries them.
 fn process(
     base: &Model,
     e: &PhotoEntry,
     fit_options: &FitOptions,
     size: u32,
+    skin_region: &[f32],
     options: &PhotosOptions,
 ) -> Result<Sample, String> {
     let photo = read_photo(&e.image).map_err(|err| format!("cannot read photo: {err}"))?;
@@ -550,15 +574,13 @@ fn process(
         .map_err(|err| format!("landmarks: {err}"))?;
     let fit = fit_landmarks(base, &landmarks, photo.width, photo.height, fit_options)
         .map_err(|err| format!("landmark fit: {err}"))?;
+    let face = fitted_positions(base, &fit.shape_coefficients, &fit.expression_coefficients);
     let light = if options.delight {
-        Some(
-            estimate_photo_light(base, &photo, &fit.camera, &fit.shape_coefficients)
-                .map_err(|err| format!("light: {err}"))?,
-        )
+        Some(estimate_photo_light(base, &photo, &fit.camera, &face).map_err(|err| format!("light: {err}"))?)
     } else {
         None
     };
-    let tex = extract_texture(base, &photo, &fit.camera, &fit.shape_coefficients, size, light.as_ref());
+    let tex = extract_texture(base, &photo, &fit.camera, &face, size, light.as_ref());
     if !tex.weight.iter().any(|&w| w > 0.0) {
         return Err("no texel of the fitted face is visible".into());
     }
@@ -567,7 +589,22 @@ fn process(
     if texture.iter().any(|v| !v.is_finite()) {
         return Err("extracted texture is not finite".into());
     }
-    Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight: tex.weight })
+    let mut weight = tex.weight;
+    let mut skin_shown = 0.0;
+    if options.skin_test {
+        let reference: Vec<f32> =
+            skin_region.iter().zip(&weight).map(|(m, w)| m * (w / FULL_WEIGHT).min(1.0)).collect();
+        let skin = skin_likelihood(&tex.image, &reference, &SkinOptions::default());
+        for ((w, m), s) in weight.iter_mut().zip(skin_region).zip(&skin) {
+            *w *= 1.0 - m + m * s;
+        }
+    }
+    let region_total: f32 = skin_region.iter().sum();
+    if region_total > 0.0 {
+        let shown: f32 = skin_region.iter().zip(&weight).map(|(m, w)| m * (w / FULL_WEIGHT).min(1.0)).sum();
+        skin_shown = shown / region_total;
+    }
+    Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight, skin_shown })
 }
 
 /// Per texel, how much it belongs to the region (interpolated vertex membership), and the

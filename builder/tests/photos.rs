@@ -101,6 +101,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         texture_size: 64,
         texture_variance: 0.98,
         delight: true,
+        skin_test: true,
         fgnet_landmarks: true,
         region: Some("narrow_face".into()),
         donors: 3,
@@ -124,13 +125,14 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
     assert_eq!(age.texture.as_ref().unwrap().omega.len(), texture.linear.std_dev.len());
     assert!(report.test_mae_texture_years.is_some_and(f64::is_finite));
     assert_eq!(report.region, "narrow_face");
-    // Donors: training photos only, spread from the youngest to the oldest training age.
+    // Donors: training photos only, spread from the youngest to the oldest training age
+    // (each end within the 4-year window in which the photo showing most skin wins).
     let donors = &model.details.as_ref().expect("donors kept").donors;
     assert_eq!(donors.len(), 3);
     let train_ages: Vec<f32> = report.photos.iter().filter(|p| !p.test).map(|p| p.age).collect();
     let youngest = train_ages.iter().copied().fold(f32::INFINITY, f32::min);
     let oldest = train_ages.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    assert!(donors.iter().any(|d| d.age == youngest) && donors.iter().any(|d| d.age == oldest));
+    assert!(donors.iter().any(|d| d.age - youngest <= 4.0) && donors.iter().any(|d| oldest - d.age <= 4.0));
     for d in donors {
         let photo = report.photos.iter().find(|p| p.image.contains(&d.id)).expect("donor is a kept photo");
         assert!(!photo.test, "test photo {} became a donor", d.id);
@@ -172,11 +174,12 @@ fn inspect_one_photo() {
     )
     .unwrap();
     eprintln!("rms {} camera {:?} det {}", fit.rms_px, fit.camera, fit.camera.rotation.determinant());
-    let light = estimate_photo_light(&base, &photo, &fit.camera, &fit.shape_coefficients).unwrap();
+    let face = faceage::model_space::fitted_positions(&base, &fit.shape_coefficients, &fit.expression_coefficients);
+    let light = estimate_photo_light(&base, &photo, &fit.camera, &face).unwrap();
     eprintln!("light {:?} shade front {:?}", light.coefficients, light.shade([0.0, 0.0, 1.0]));
-    let t = extract_texture(&base, &photo, &fit.camera, &fit.shape_coefficients, 256, None);
+    let t = extract_texture(&base, &photo, &fit.camera, &face, 256, None);
     eprintln!("unlit seen {}", t.weight.iter().filter(|&&w| w > 0.0).count());
-    let t = extract_texture(&base, &photo, &fit.camera, &fit.shape_coefficients, 256, Some(&light));
+    let t = extract_texture(&base, &photo, &fit.camera, &face, 256, Some(&light));
     eprintln!("lit seen {}", t.weight.iter().filter(|&&w| w > 0.0).count());
     let mut img = t.image.clone();
     for (p, w) in img.pixels.iter_mut().zip(&t.weight) {

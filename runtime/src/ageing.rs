@@ -204,6 +204,7 @@ impl<'m> Ager<'m> {
                 model,
                 &photo,
                 camera,
+                &shape,
                 &coefficients,
                 &local_light,
                 current_age,

@@ -3,7 +3,6 @@
 //! projected into the photo and sampled there, with a weight that says how well the
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
-use crate::model_space::{instance, positions};
 use crate::render::{rasterize, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::AgeError;
@@ -33,15 +32,16 @@ const DEPTH_EDGE: f32 = 0.03;
 /// blue everywhere) is too dark to divide out reliably.
 const MIN_SHADING: f32 = 0.25;
 
-/// Extracts the `size × size` UV texture of the face fitted by `camera` and
-/// `shape_coefficients` (in σ, as [`crate::fit::LandmarkFit`] gives them) from `photo`.
+/// Extracts the `size × size` UV texture of the fitted face (vertex positions `face`, e.g.
+/// [`crate::model_space::fitted_positions`] of a [`crate::fit::LandmarkFit`], expression
+/// included) seen through `camera` from `photo`.
 /// With `light` (model-frame SH, as the runtime estimates it), colours are divided by the
 /// fitted shading, so the texture is an albedo in the light's units.
 pub fn extract_texture(
     model: &Model,
     photo: &LinearImage,
     camera: &Camera,
-    shape_coefficients: &[f32],
+    face: &[[f32; 3]],
     size: u32,
     light: Option<&ShLight>,
 ) -> ExtractedTexture {
@@ -49,7 +49,7 @@ pub fn extract_texture(
     let mut image = LinearImage { width: size, height: size, pixels: vec![[0.0; 3]; n_texels] };
     let mut weight = vec![0.0f32; n_texels];
     let mesh = &model.mesh;
-    let shape = positions(&instance(&model.shape, shape_coefficients));
+    let shape = face;
     if size == 0 || photo.width == 0 || photo.height == 0 || shape.is_empty() {
         return ExtractedTexture { image, weight };
     }
@@ -60,11 +60,11 @@ pub fn extract_texture(
     {
         return ExtractedTexture { image, weight }; // inconsistent mesh: nothing is seen
     }
-    let normals = vertex_normals(&shape, triangles);
-    let screen = camera.project_all(&shape);
+    let normals = vertex_normals(shape, triangles);
+    let screen = camera.project_all(shape);
     let (w, h) = (photo.width, photo.height);
     let raster = rasterize(&screen, triangles, w, h, true);
-    let diagonal = bounding_diagonal(&shape);
+    let diagonal = bounding_diagonal(shape);
     let tolerance = DEPTH_TOLERANCE * diagonal;
     let fade = edge_fade(&raster, DEPTH_EDGE * diagonal);
     let uv = rasterize_uv(&mesh.uvs, &mesh.uv_triangles, size, size);
@@ -129,20 +129,21 @@ pub fn extract_texture(
 
 /// Estimates the model-frame SH light of a fitted photo assuming albedo 1 (the light then
 /// carries the mean skin colour and exposure, so delighting also white-balances), from the
-/// pixels of the "face" region (or "skin", or the whole mesh when neither exists).
+/// pixels of the "face" region (or "skin", or the whole mesh when neither exists);
+/// `face` are the fitted face's vertex positions.
 pub fn estimate_photo_light(
     model: &Model,
     photo: &LinearImage,
     camera: &Camera,
-    shape_coefficients: &[f32],
+    face: &[[f32; 3]],
 ) -> Result<ShLight, AgeError> {
-    let shape = positions(&instance(&model.shape, shape_coefficients));
+    let shape = face;
     let triangles = &model.mesh.triangles;
     if triangles.iter().flatten().any(|&v| v as usize >= shape.len()) {
         return Err(AgeError::Invalid("the mesh's triangles refer to vertices the shape model lacks".into()));
     }
-    let normals = vertex_normals(&shape, triangles);
-    let screen = camera.project_all(&shape);
+    let normals = vertex_normals(shape, triangles);
+    let screen = camera.project_all(shape);
     let raster = rasterize(&screen, triangles, photo.width, photo.height, true);
     let region = ["face", "skin"].iter().find_map(|name| model.mesh.regions.iter().find(|r| r.name == *name));
     let mut inside = vec![[region.is_none() as u8 as f32]; shape.len()];
@@ -257,6 +258,11 @@ fn normalize(v: [f32; 3]) -> [f32; 3] {
 mod tests {
     use super::*;
     use crate::example_model;
+    use crate::model_space::{instance, positions};
+
+    fn mean_face(model: &Model) -> Vec<[f32; 3]> {
+        positions(&instance(&model.shape, &[]))
+    }
 
     /// A smooth known texture of the UV square.
     fn truth(u: f32, v: f32) -> [f32; 3] {
@@ -291,7 +297,7 @@ mod tests {
         let light = ShLight::ambient([0.5, 0.45, 0.4]).add(&ShLight::directional([0.3, 0.4, 1.0], [0.3, 0.3, 0.3]));
         let photo = render(&model, &camera, &light);
         let size = 64;
-        let tex = extract_texture(&model, &photo, &camera, &[], size, Some(&light));
+        let tex = extract_texture(&model, &photo, &camera, &mean_face(&model), size, Some(&light));
         let mut seen = 0;
         let mut worst = 0.0f32;
         for (i, (&wt, c)) in tex.weight.iter().zip(&tex.image.pixels).enumerate() {
@@ -309,7 +315,7 @@ mod tests {
         assert!(seen > (size * size / 2) as usize, "only {seen} texels seen well");
         assert!(worst < 0.03, "extracted texture differs from the truth by up to {worst}");
         // Without delighting the texture carries the shading instead.
-        let lit = extract_texture(&model, &photo, &camera, &[], size, None);
+        let lit = extract_texture(&model, &photo, &camera, &mean_face(&model), size, None);
         let i = (size * size / 2 + size / 2) as usize;
         let (u, v) = ((size / 2) as f32 + 0.5, (size / 2) as f32 + 0.5);
         let t = truth(u / size as f32, v / size as f32);
@@ -328,8 +334,8 @@ mod tests {
         let light = ShLight::ambient([1.0; 3]);
         let photo = render(&model, &camera, &light);
         let size = 64;
-        let tex = extract_texture(&model, &photo, &camera, &[], size, Some(&light));
-        let frontal = extract_texture(&model, &photo, &Camera::frontal(60.0, 500.0, 256, 256), &[], size, None);
+        let tex = extract_texture(&model, &photo, &camera, &mean_face(&model), size, Some(&light));
+        let frontal = extract_texture(&model, &photo, &Camera::frontal(60.0, 500.0, 256, 256), &mean_face(&model), size, None);
         let seen = |t: &ExtractedTexture, left: bool| -> f32 {
             (0..size * size).filter(|i| ((i % size) < size / 2) == left).map(|i| t.weight[i as usize]).sum::<f32>()
         };

@@ -108,12 +108,15 @@ pub struct Receiver {
 }
 
 impl Receiver {
-    /// Extracts the receiver texture of the face fitted by `camera` and `shape_coefficients`
-    /// (σ units) from `photo`, delit by `light`; `age` is the person's age in the photo.
+    /// Extracts the receiver texture of the fitted face (vertex positions `face`, expression
+    /// included; its shape coefficients `shape_coefficients` in σ choose the donor) seen by
+    /// `camera` from `photo`, delit by `light`; `age` is the person's age in the photo.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         model: &Model,
         photo: &LinearImage,
         camera: &Camera,
+        face: &[[f32; 3]],
         shape_coefficients: &[f32],
         light: &ShLight,
         age: f32,
@@ -123,7 +126,7 @@ impl Receiver {
         if size < 16 {
             return Err(AgeError::Invalid(format!("detail texture size {size} is below 16 texels")));
         }
-        let extracted = extract_texture(model, photo, camera, shape_coefficients, size, Some(light));
+        let extracted = extract_texture(model, photo, camera, face, size, Some(light));
         let texture = push_pull_fill(&extracted.image, &extracted.weight)?;
         let mask = feature_mask(model, size, size, options.mask_softness);
         let mut receiving: Vec<f32> = mask.iter().zip(&extracted.weight).map(|(m, s)| m * s).collect();
