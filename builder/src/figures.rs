@@ -331,6 +331,8 @@ mod tests {
             training_scans: 6,
             detector: SpotDetector {
                 sigma_texels: 1.0,
+                median_half: 4,
+                peak_half: 2,
                 darkness: 0.1,
                 blob: 0.1,
                 relative: 0.5,

@@ -227,8 +227,8 @@ fn diag_detector() {
     for r in f.test.scans.iter() {
         let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
         let det = blobs::detect(&map, &tex, d);
-        let feat = blobs::features(&map, &tex, d.sigma_texels);
-        let (pk, rel) = blobs::peaks(&feat, w, h);
+        let feat = blobs::features(&map, &tex, &blobs::Scales::of(d));
+        let (pk, rel) = blobs::peaks(&feat, w, h, &blobs::Scales::of(d));
         let dark = &feat.dark;
         let support = &d.support;
         for &i in &map.covered {
@@ -282,7 +282,7 @@ fn diag_detector() {
     let map = texture_map(&f.test).expect("map");
     for r in f.test.scans.iter().take(3) {
         let (tex, mask) = load_labelled(&f.test, r, &map).expect("load");
-        let blobs::SpotFeatures { dark, blob, .. } = blobs::features(&map, &tex, f.model.detector.sigma_texels);
+        let blobs::SpotFeatures { dark, blob, .. } = blobs::features(&map, &tex, &blobs::Scales::of(&f.model.detector));
         let stats = |sel: &dyn Fn(usize) -> bool, v: &[f32]| {
             let mut x: Vec<f32> = map.covered.iter().map(|&i| i as usize).filter(|&i| sel(i)).map(|i| v[i]).collect();
             x.sort_by(f32::total_cmp);

@@ -66,17 +66,24 @@ pub struct SpotModel {
 
 /// A texel is a spot when its log brightness is `darkness` below the local median and
 /// the σ²-normalised smaller Hessian eigenvalue of the smoothed log brightness
-/// (σ = `sigma_texels`) exceeds `blob`.
+/// (σ = `sigma_texels`) exceeds `blob`. The windows are in texels of the texture size
+/// the detector was trained at (`support` has that size); they come from lengths in cm,
+/// so a finer texture gets proportionally wider windows.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SpotDetector {
     pub sigma_texels: f32,
+    /// Half side of the local-median window (texels).
+    pub median_half: u32,
+    /// Half side of the window whose darkest texel is a texel's peak (texels); also the
+    /// removal's dilation of a detection.
+    pub peak_half: u32,
     pub darkness: f32,
     pub blob: f32,
-    /// ... and its darkness is at least this fraction of the darkest within 2 texels.
+    /// ... and its darkness is at least this fraction of the darkest within `peak_half`.
     pub relative: f32,
     /// ... and `ln R − ln B` above its local median is at least this times the darkness
     /// (pigment is brown; wrinkles and shadows are grey). Darkness, blob and colour are
-    /// tested at the darkest texel within 2 texels, the relative darkness at the texel.
+    /// tested at the darkest texel within `peak_half`, the relative darkness at the texel.
     pub chroma: f32,
     /// Pooled pixel F1 on the training scans the thresholds were chosen on.
     pub training_f1: f32,

@@ -12,8 +12,6 @@ use faceage_formats::details::SpotDetector;
 use faceage_formats::image::LinearImage;
 use rayon::prelude::*;
 
-/// Half side of the local-median window (texels); the runtime computes the features.
-pub const MEDIAN_HALF: usize = faceage::details::spots::DETECTOR_MEDIAN_HALF;
 /// Candidates of the relative-darkness threshold (linear contrast: the mask's edge is
 /// the half-strength one).
 const RELATIVE: [f32; 5] = [0.3, 0.4, 0.45, 0.5, 0.6];
@@ -35,13 +33,50 @@ fn coverage(map: &TexelMap) -> Vec<f32> {
 
 /// Per texel features (see [`faceage::details::spots::spot_features`], the one
 /// implementation the runtime's spot removal uses too).
-pub fn features(map: &TexelMap, tex: &LinearImage, sigma_texels: f32) -> SpotFeatures {
-    spot_features(tex, &coverage(map), sigma_texels)
+pub fn features(map: &TexelMap, tex: &LinearImage, scales: &Scales) -> SpotFeatures {
+    spot_features(tex, &coverage(map), scales.sigma_texels, scales.median_half as usize)
 }
 
 /// The darkest texel near each texel and the darkness relative to it.
-pub fn peaks(f: &SpotFeatures, w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
-    spot_peaks(&f.dark, &f.chroma, w, h)
+pub fn peaks(f: &SpotFeatures, w: usize, h: usize, scales: &Scales) -> (Vec<u32>, Vec<f32>) {
+    spot_peaks(&f.dark, &f.chroma, w, h, scales.peak_half as usize)
+}
+
+/// The detector's windows in cm. A spot (radius ≈ 0.1–0.3 cm) must fit well inside the
+/// median window or the local median is the spot itself; at the phantom's 256² layout
+/// (0.1065 cm per texel) these are the former fixed 4, 2 and 1 texels.
+pub const MEDIAN_HALF_CM: f32 = 0.42;
+pub const PEAK_HALF_CM: f32 = 0.21;
+pub const SIGMA_CM: f32 = 0.1065;
+/// Searched texels lie within this of a training scan's spot (cm).
+pub const SUPPORT_CM: f32 = 0.21;
+
+/// The detector's windows in texels of a layout of `cm_per_texel` (median over the
+/// covered texels).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scales {
+    pub sigma_texels: f32,
+    pub median_half: u32,
+    pub peak_half: u32,
+    pub support: u32,
+}
+
+impl Scales {
+    pub fn new(cm_per_texel: f32) -> Self {
+        let c = if cm_per_texel.is_finite() && cm_per_texel > 0.0 { cm_per_texel } else { SIGMA_CM };
+        let texels = |cm: f32| ((cm / c).round() as u32).clamp(1, 64);
+        Scales {
+            sigma_texels: (SIGMA_CM / c).clamp(0.5, 16.0),
+            median_half: texels(MEDIAN_HALF_CM),
+            peak_half: texels(PEAK_HALF_CM),
+            support: texels(SUPPORT_CM),
+        }
+    }
+
+    /// The windows a trained detector uses.
+    pub fn of(d: &SpotDetector) -> Self {
+        Scales { sigma_texels: d.sigma_texels, median_half: d.median_half, peak_half: d.peak_half, support: 0 }
+    }
 }
 
 /// The detection of one texture (1 = spot, covered texels only).
@@ -103,12 +138,12 @@ type Sample = (f32, f32, f32, f32, bool);
 
 /// Thresholds with the best pooled pixel F1 over `training` (texture, mask) pairs,
 /// searched over quantiles of the peak features on the labelled texels.
-pub fn train(map: &TexelMap, training: &[(LinearImage, Vec<u8>)], sigma_texels: f32, support: Vec<u8>) -> SpotDetector {
+pub fn train(map: &TexelMap, training: &[(LinearImage, Vec<u8>)], scales: &Scales, support: Vec<u8>) -> SpotDetector {
     let samples: Vec<Sample> = training
         .par_iter()
         .flat_map_iter(|(tex, mask)| {
-            let f = features(map, tex, sigma_texels);
-            let (peak, rel) = peaks(&f, tex.width as usize, tex.height as usize);
+            let f = features(map, tex, scales);
+            let (peak, rel) = peaks(&f, tex.width as usize, tex.height as usize, scales);
             let support = &support;
             map.covered
                 .iter()
@@ -164,7 +199,9 @@ pub fn train(map: &TexelMap, training: &[(LinearImage, Vec<u8>)], sigma_texels: 
         })
         .reduce(|| (f64::NEG_INFINITY, 0.0, 0.0, 0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
     SpotDetector {
-        sigma_texels,
+        sigma_texels: scales.sigma_texels,
+        median_half: scales.median_half,
+        peak_half: scales.peak_half,
         darkness: best.1,
         blob: best.2,
         relative: best.3,

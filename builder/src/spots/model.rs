@@ -286,10 +286,6 @@ pub fn build_spot_model(folder: &ScanFolder, options: &SpotOptions) -> Result<Sp
     Ok(model)
 }
 
-/// Scale of the detector's blob filter (texels).
-pub const DETECTOR_SIGMA_TEXELS: f32 = 1.0;
-/// The detector searches texels within this many of a training spot.
-const SUPPORT_TEXELS: usize = 2;
 /// At most this many training scans choose the detector thresholds.
 const DETECTOR_SCANS: usize = 12;
 
@@ -312,8 +308,9 @@ pub fn train_detector(folder: &ScanFolder, map: &TexelMap) -> Result<SpotDetecto
             Ok(load_mask(&folder.path_of(path), map.width, map.height)?)
         })
         .collect::<Result<Vec<_>, BuildError>>()?;
-    let support = blobs::support(map.width as usize, map.height as usize, &masks, SUPPORT_TEXELS);
-    Ok(blobs::train(map, &training, DETECTOR_SIGMA_TEXELS, support))
+    let scales = blobs::Scales::new(map.median_cm_per_texel());
+    let support = blobs::support(map.width as usize, map.height as usize, &masks, scales.support as usize);
+    Ok(blobs::train(map, &training, &scales, support))
 }
 
 /// A scan's texture and spot mask, checked against `map`.
@@ -425,7 +422,9 @@ pub fn fit_spot_model(grid: &DensityGrid, scans: &[ScanSpots], options: &SpotOpt
         training_scans: scans.len() as u32,
         // Set by build_spot_model, which has the textures.
         detector: SpotDetector {
-            sigma_texels: DETECTOR_SIGMA_TEXELS,
+            sigma_texels: 0.0,
+            median_half: 0,
+            peak_half: 0,
             darkness: 0.0,
             blob: 0.0,
             relative: 0.0,

@@ -83,13 +83,10 @@ impl SpotRng {
 
 /// Channel weights of the detector's brightness: spots darken blue most.
 pub const DETECTOR_WEIGHTS: [f32; 3] = [0.25, 0.35, 0.4];
-/// Half side of the detector's local-median window (texels).
-pub const DETECTOR_MEDIAN_HALF: usize = 4;
-/// Half side of the window whose darkest texel a spot texel is compared with.
-const PEAK_HALF: usize = 2;
-/// Texels the removal grows each detection by before filling (the rim the
-/// half-strength detection leaves out).
-pub const REMOVAL_DILATION: usize = 2;
+/// Most samples per half side of the local-median window: a wider window (a finer
+/// texture) takes its median over block means of the texels instead, so the cost per
+/// texel stays that of a `2·DETECTOR_MEDIAN_SAMPLES + 1` window.
+pub const DETECTOR_MEDIAN_SAMPLES: usize = 4;
 
 fn is_covered(coverage: &[f32], i: usize) -> bool {
     coverage.get(i).is_some_and(|&c| c >= 0.5)
@@ -99,7 +96,7 @@ fn is_covered(coverage: &[f32], i: usize) -> bool {
 #[derive(Clone, Debug, PartialEq)]
 pub struct SpotFeatures {
     /// Log brightness below the median of the covered texels in a
-    /// `2·DETECTOR_MEDIAN_HALF + 1` window (0 off the layout).
+    /// `2·median_half + 1` window (0 off the layout).
     pub dark: Vec<f32>,
     /// σ²-normalised smaller Hessian eigenvalue of the Gaussian-smoothed log brightness
     /// (positive on dark blobs, about zero on dark lines).
@@ -109,9 +106,95 @@ pub struct SpotFeatures {
     pub chroma: Vec<f32>,
 }
 
-/// The detector's features of `texture`. `coverage[i] ≥ 0.5` marks texels on the
-/// layout; a short mask counts as uncovered beyond its end.
-pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32) -> SpotFeatures {
+/// Local medians of `values` over the covered texels of a `2·half + 1` window. Up to
+/// [`DETECTOR_MEDIAN_SAMPLES`] it is the exact window median; beyond, the medians of
+/// `s × s` block means (s = ⌈half / SAMPLES⌉) over `half / s` blocks are taken at the
+/// block centres and interpolated bilinearly. A spot is a few blocks at most, so the
+/// median still ignores it, at 1/s² of the exact cost.
+fn local_medians(values: &[f32], coverage: &[f32], w: usize, h: usize, half: usize) -> Vec<f32> {
+    let s = half.div_ceil(DETECTOR_MEDIAN_SAMPLES).max(1);
+    let k = (half as f32 / s as f32).round() as usize;
+    let (bw, bh) = (w.div_ceil(s), h.div_ceil(s));
+    // Block means of the covered texels (NaN: none covered).
+    let mut blocks = vec![f32::NAN; bw * bh];
+    blocks.par_chunks_mut(bw.max(1)).enumerate().for_each(|(by, row)| {
+        for (bx, b) in row.iter_mut().enumerate() {
+            let (mut sum, mut n) = (0.0f32, 0usize);
+            for y in by * s..((by + 1) * s).min(h) {
+                for x in bx * s..((bx + 1) * s).min(w) {
+                    let i = y * w + x;
+                    if is_covered(coverage, i) {
+                        sum += values[i];
+                        n += 1;
+                    }
+                }
+            }
+            if n > 0 {
+                *b = sum / n as f32;
+            }
+        }
+    });
+    let mut medians = vec![f32::NAN; bw * bh];
+    // Rows are independent: the parallel result is the sequential one.
+    medians.par_chunks_mut(bw.max(1)).enumerate().for_each_init(
+        || Vec::with_capacity((2 * k + 1).pow(2)),
+        |window, (by, row)| {
+            for (bx, m) in row.iter_mut().enumerate() {
+                if blocks[by * bw + bx].is_nan() {
+                    continue;
+                }
+                window.clear();
+                for yy in by.saturating_sub(k)..=(by + k).min(bh - 1) {
+                    for xx in bx.saturating_sub(k)..=(bx + k).min(bw - 1) {
+                        let v = blocks[yy * bw + xx];
+                        if !v.is_nan() {
+                            window.push(v);
+                        }
+                    }
+                }
+                *m = median(window);
+            }
+        },
+    );
+    if s == 1 {
+        return medians;
+    }
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        // Block centres are at (b + ½)·s − ½ texels.
+        let fy = ((y as f32 + 0.5) / s as f32 - 0.5).max(0.0);
+        let y0 = (fy.floor() as usize).min(bh - 1);
+        let y1 = (y0 + 1).min(bh - 1);
+        let ty = fy - y0 as f32;
+        for (x, o) in row.iter_mut().enumerate() {
+            let fx = ((x as f32 + 0.5) / s as f32 - 0.5).max(0.0);
+            let x0 = (fx.floor() as usize).min(bw - 1);
+            let x1 = (x0 + 1).min(bw - 1);
+            let tx = fx - x0 as f32;
+            let (mut acc, mut wsum) = (0.0f32, 0.0f32);
+            for (bx, by, wt) in [
+                (x0, y0, (1.0 - tx) * (1.0 - ty)),
+                (x1, y0, tx * (1.0 - ty)),
+                (x0, y1, (1.0 - tx) * ty),
+                (x1, y1, tx * ty),
+            ] {
+                let m = medians[by * bw + bx];
+                if !m.is_nan() && wt > 0.0 {
+                    acc += wt * m;
+                    wsum += wt;
+                }
+            }
+            // A covered texel's own block is always valid.
+            *o = if wsum > 0.0 { acc / wsum } else { medians[(y / s) * bw + x / s] };
+        }
+    });
+    out
+}
+
+/// The detector's features of `texture` (blob scale `sigma_texels`, local-median window
+/// half side `median_half`). `coverage[i] ≥ 0.5` marks texels on the layout; a short
+/// mask counts as uncovered beyond its end.
+pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32, median_half: usize) -> SpotFeatures {
     let (w, h) = (texture.width as usize, texture.height as usize);
     let log: Vec<f32> = texture
         .pixels
@@ -119,33 +202,16 @@ pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32)
         .map(|p| (DETECTOR_WEIGHTS[0] * p[0] + DETECTOR_WEIGHTS[1] * p[1] + DETECTOR_WEIGHTS[2] * p[2]).max(1e-4).ln())
         .collect();
     let hue: Vec<f32> = texture.pixels.iter().map(|p| p[0].max(1e-4).ln() - p[2].max(1e-4).ln()).collect();
+    let median_log = local_medians(&log, coverage, w, h, median_half.max(1));
+    let median_hue = local_medians(&hue, coverage, w, h, median_half.max(1));
     let mut dark = vec![0.0f32; w * h];
     let mut chroma = vec![0.0f32; w * h];
-    // Rows are independent: the parallel result is the sequential one.
-    dark.par_chunks_mut(w.max(1)).zip(chroma.par_chunks_mut(w.max(1))).enumerate().for_each_init(
-        || (Vec::with_capacity((2 * DETECTOR_MEDIAN_HALF + 1).pow(2)), Vec::new()),
-        |(window, hues), (y, (row, chroma_row))| {
-            for (x, d) in row.iter_mut().enumerate() {
-                let i = y * w + x;
-                if !is_covered(coverage, i) {
-                    continue;
-                }
-                window.clear();
-                hues.clear();
-                for yy in y.saturating_sub(DETECTOR_MEDIAN_HALF)..=(y + DETECTOR_MEDIAN_HALF).min(h - 1) {
-                    for xx in x.saturating_sub(DETECTOR_MEDIAN_HALF)..=(x + DETECTOR_MEDIAN_HALF).min(w - 1) {
-                        let j = yy * w + xx;
-                        if is_covered(coverage, j) {
-                            window.push(log[j]);
-                            hues.push(hue[j]);
-                        }
-                    }
-                }
-                *d = median(window) - log[i];
-                chroma_row[x] = hue[i] - median(hues);
-            }
-        },
-    );
+    for i in 0..w * h {
+        if is_covered(coverage, i) {
+            dark[i] = median_log[i] - log[i];
+            chroma[i] = hue[i] - median_hue[i];
+        }
+    }
     let smooth = gaussian(&log, w, h, sigma_texels);
     let s2 = sigma_texels * sigma_texels;
     let mut blob = vec![0.0f32; w * h];
@@ -164,20 +230,20 @@ pub fn spot_features(texture: &LinearImage, coverage: &[f32], sigma_texels: f32)
     SpotFeatures { dark, blob, chroma }
 }
 
-/// Per texel: the index of the darkest texel within `PEAK_HALF` (itself on ties) and
+/// Per texel: the index of the darkest texel within `peak_half` (itself on ties) and
 /// the texel's darkness and colour over that peak's (mean of the two; 0 when the peak
 /// is not dark). The mask is the
 /// half-strength disc of each spot, whatever the spot's strength: its extent is a
 /// fraction of the spot's own peak, its evidence (darkness, blob, colour) the peak's.
-pub fn spot_peaks(dark: &[f32], chroma: &[f32], w: usize, h: usize) -> (Vec<u32>, Vec<f32>) {
+pub fn spot_peaks(dark: &[f32], chroma: &[f32], w: usize, h: usize, peak_half: usize) -> (Vec<u32>, Vec<f32>) {
     let mut peaks = vec![0u32; w * h];
     let mut rel = vec![0.0f32; w * h];
     peaks.par_chunks_mut(w.max(1)).zip(rel.par_chunks_mut(w.max(1))).enumerate().for_each(|(y, (prow, rrow))| {
         for x in 0..w {
             let i = y * w + x;
             let mut best = i;
-            for yy in y.saturating_sub(PEAK_HALF)..=(y + PEAK_HALF).min(h - 1) {
-                for xx in x.saturating_sub(PEAK_HALF)..=(x + PEAK_HALF).min(w - 1) {
+            for yy in y.saturating_sub(peak_half)..=(y + peak_half).min(h - 1) {
+                for xx in x.saturating_sub(peak_half)..=(x + peak_half).min(w - 1) {
                     let j = yy * w + xx;
                     if dark[j] > dark[best] {
                         best = j;
@@ -208,8 +274,9 @@ pub fn spot_decision(f: &SpotFeatures, peaks: &[u32], rel: &[f32], i: usize, det
 /// The detection of one texture with a model's detector (1 = spot; covered texels
 /// within the detector's support only).
 pub fn detect_spots(texture: &LinearImage, coverage: &[f32], detector: &SpotDetector) -> Vec<u8> {
-    let f = spot_features(texture, coverage, detector.sigma_texels);
-    let (peaks, rel) = spot_peaks(&f.dark, &f.chroma, texture.width as usize, texture.height as usize);
+    let f = spot_features(texture, coverage, detector.sigma_texels, detector.median_half as usize);
+    let (w, h) = (texture.width as usize, texture.height as usize);
+    let (peaks, rel) = spot_peaks(&f.dark, &f.chroma, w, h, detector.peak_half as usize);
     (0..f.dark.len())
         .map(|i| {
             let searched = is_covered(coverage, i) && detector.support.get(i).is_some_and(|&s| s != 0);
@@ -219,7 +286,7 @@ pub fn detect_spots(texture: &LinearImage, coverage: &[f32], detector: &SpotDete
 }
 
 /// §7.4.4: detects the spots of `texture` with `detector`, grows each detection by
-/// [`REMOVAL_DILATION`] texels and fills them by push-pull from the remaining covered
+/// `detector.peak_half` texels (the rim the half-strength detection leaves out) and fills them by push-pull from the remaining covered
 /// texels. Returns the cleaned texture (texels outside the filled region unchanged)
 /// and the filled region (1 = replaced). `coverage[i] ≥ 0.5` marks texels on the layout.
 pub fn remove_spots(
@@ -240,11 +307,12 @@ pub fn remove_spots(
         )));
     }
     let detection = detect_spots(texture, coverage, detector);
+    let dilation = detector.peak_half as usize;
     let mut region = vec![0u8; w * h];
     for i in (0..w * h).filter(|&i| detection[i] != 0) {
         let (x, y) = (i % w, i / w);
-        for yy in y.saturating_sub(REMOVAL_DILATION)..=(y + REMOVAL_DILATION).min(h - 1) {
-            for xx in x.saturating_sub(REMOVAL_DILATION)..=(x + REMOVAL_DILATION).min(w - 1) {
+        for yy in y.saturating_sub(dilation)..=(y + dilation).min(h - 1) {
+            for xx in x.saturating_sub(dilation)..=(x + dilation).min(w - 1) {
                 let j = yy * w + xx;
                 region[j] = is_covered(coverage, j) as u8;
             }
@@ -903,6 +971,8 @@ mod tests {
             training_scans: 10,
             detector: SpotDetector {
                 sigma_texels: 1.5,
+                median_half: 4,
+                peak_half: 2,
                 darkness: 0.05,
                 blob: 0.01,
                 relative: 0.0,
