@@ -1,13 +1,15 @@
 //! PRT bake throughput on the phantom reference head:
 //! `cargo run --release -p faceage-builder --example prt_bench [rays] [repeats] [k]`;
 //! eval-prt with the options the CLI does not expose yet:
-//! `prt_bench eval MODEL REPORT.json [rays] [reference_rays] [faces_per_distance]`.
+//! `prt_bench eval MODEL REPORT.json [rays] [reference_rays] [faces_per_distance]`;
+//! a MoMo-PRT bake with expressions:
+//! `prt_bench bake MODEL OUT [shape_k] [expression_k] [rays] [extent] [shapes] [checkpoint_dir]`.
 
 use faceage_builder::phantom::head::reference_head;
 use faceage_builder::phantom::identity::identity_modes;
 use faceage_builder::prt::{
-    bake_ambient, bake_momo_prt, bake_transfer, bake_transfer_with, eval_prt, BakeOptions, EvalOptions, MomoOptions,
-    MomoOutcome,
+    bake_ambient, bake_momo_prt, bake_momo_prt_with_expression, bake_transfer, bake_transfer_with, eval_prt,
+    BakeOptions, EvalOptions, MomoOptions, MomoOutcome,
 };
 use faceage_formats::model::LinearModel;
 use obvhs::BvhBuildParams;
@@ -29,10 +31,41 @@ fn eval(args: &[String]) {
     println!("{json}");
 }
 
+/// `bake MODEL OUT [shape_k] [expression_k] [rays] [extent] [shapes] [checkpoint_dir]`.
+fn bake(args: &[String]) {
+    let mut model = faceage_formats::container::load_model(std::path::Path::new(&args[2])).expect("model");
+    let num = |i: usize| args.get(i).and_then(|s| s.parse::<usize>().ok());
+    let options = MomoOptions {
+        components: num(4).unwrap_or(6),
+        expression_components: num(5).unwrap_or(2),
+        bake: BakeOptions { rays_per_vertex: num(6).unwrap_or(256), seed: 1 },
+        extent_sigma: args.get(7).and_then(|s| s.parse().ok()).unwrap_or(1.0),
+        training_shapes: num(8).unwrap_or(600),
+        checkpoint: args.get(9).map(std::path::PathBuf::from),
+        ..MomoOptions::default()
+    };
+    let (out, stats) =
+        bake_momo_prt_with_expression(&model.shape, model.expression.as_ref(), &model.mesh.triangles, &options)
+            .expect("MoMo-PRT bake");
+    let MomoOutcome::Done(prt) = out else { unreachable!("no interruption requested") };
+    println!(
+        "MoMo-PRT: {} shapes baked ({} resumed) in {:.1} s, {:.2} M rays/s, {} map floats/vertex",
+        stats.baked,
+        stats.resumed,
+        stats.seconds,
+        stats.rays as f64 / stats.seconds.max(1e-9) / 1e6,
+        prt.map_len()
+    );
+    model.prt = Some(prt);
+    faceage_formats::container::save_model(&model, std::path::Path::new(&args[3])).expect("save");
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    if args.get(1).map(String::as_str) == Some("eval") {
-        return eval(&args);
+    match args.get(1).map(String::as_str) {
+        Some("eval") => return eval(&args),
+        Some("bake") => return bake(&args),
+        _ => {}
     }
     let rays: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
     let repeats: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);

@@ -1,5 +1,6 @@
 //! The self-shadowing section of a model (MoMo-PRT, thesis ch. 4): per vertex, a
-//! linear map from shape coefficients to the vertex's Lambertian SH transfer vector.
+//! linear map from shape (and expression) coefficients to the vertex's Lambertian SH
+//! transfer vector.
 //!
 //! The light is rotated into the model frame, so a Lambertian transfer is a 9-vector
 //! per vertex (`t_j = ∫ V max(n·ω, 0) Y_j dω / π`, shading = `Σ_j t_j l_j`) rather than
@@ -19,6 +20,9 @@ pub struct PrtModel {
     pub vertex_count: u32,
     /// Number of leading shape coefficients the maps take.
     pub shape_components: u32,
+    /// Number of leading expression coefficients the maps take after the shape ones
+    /// (0: the maps know the neutral face only).
+    pub expression_components: u32,
     /// Rays per vertex of the bake.
     pub rays_per_vertex: u32,
     /// Number of ray-traced training shapes.
@@ -27,15 +31,16 @@ pub struct PrtModel {
     pub extent_sigma: f32,
     /// Seed of the bake.
     pub seed: u64,
-    /// Per vertex, a `9 × (shape_components + 1)` row-major map `W_i`: the transfer
-    /// vector is `W_i · [1, θ_1, …, θ_k]`, θ in standard deviations.
+    /// Per vertex, a `9 × (1 + shape_components + expression_components)` row-major map
+    /// `W_i`: the transfer vector is `W_i · [1, α_1, …, α_k, β_1, …, β_m]`, shape α and
+    /// expression β in standard deviations.
     pub maps: Vec<f32>,
 }
 
 impl PrtModel {
-    /// Columns of one map: the constant plus the shape coefficients.
+    /// Columns of one map: the constant, the shape and the expression coefficients.
     pub fn map_columns(&self) -> usize {
-        self.shape_components as usize + 1
+        1 + self.shape_components as usize + self.expression_components as usize
     }
 
     /// Floats per vertex.

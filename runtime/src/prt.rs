@@ -1,5 +1,5 @@
 //! Rendering with MoMo-PRT (thesis ch. 4): per-vertex transfer vectors `t_i = W_i [1, θ]`
-//! for given shape coefficients, shadowed Lambertian shading `Σ_j t_ij l_j` under an SH
+//! for given shape (and expression) coefficients θ, shadowed Lambertian shading `Σ_j t_ij l_j` under an SH
 //! light in the model frame, rotation of a camera-frame light into the model frame, and
 //! shadow-aware light estimation (eq 4.8–4.9).
 //!
@@ -18,10 +18,18 @@ type Vec9 = SVector<f64, 9>;
 /// One vertex's transfer vector.
 pub type Transfer = [f32; 9];
 
-/// Per-vertex transfer for shape coefficients θ (in standard deviations): `W_i [1, θ]`.
-/// Missing trailing coefficients count as 0; coefficients beyond the maps' are ignored
-/// (the regression did not see them).
+/// Per-vertex transfer for shape coefficients α (in standard deviations) of the
+/// neutral face: `W_i [1, α, 0]`. Missing trailing coefficients count as 0;
+/// coefficients beyond the maps' are ignored (the regression did not see them).
 pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, AgeError> {
+    transfer_with_expression(prt, coefficients, &[])
+}
+
+/// Per-vertex transfer for shape coefficients α and expression coefficients β (both in
+/// standard deviations): `W_i [1, α, β]`. Missing trailing coefficients of either count
+/// as 0, extra ones are ignored; a PRT section without expression columns gives the
+/// neutral face's transfer whatever β is.
+pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<Transfer>, AgeError> {
     if !prt.is_consistent() {
         return Err(AgeError::Invalid(format!(
             "PRT section: {} map values for {} vertices × {} (bands {})",
@@ -31,13 +39,17 @@ pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, A
             prt.bands
         )));
     }
-    if coefficients.iter().any(|c| !c.is_finite()) {
-        return Err(AgeError::Invalid("PRT transfer: a shape coefficient is not finite".into()));
+    if shape.iter().chain(expression).any(|c| !c.is_finite()) {
+        return Err(AgeError::Invalid("PRT transfer: a shape or expression coefficient is not finite".into()));
     }
     let cols = prt.map_columns();
+    let ks = prt.shape_components as usize;
     let mut x = vec![0.0f32; cols];
     x[0] = 1.0;
-    for (a, &c) in x[1..].iter_mut().zip(coefficients) {
+    for (a, &c) in x[1..1 + ks].iter_mut().zip(shape) {
+        *a = c;
+    }
+    for (a, &c) in x[1 + ks..].iter_mut().zip(expression) {
         *a = c;
     }
     Ok(prt
@@ -229,6 +241,7 @@ mod tests {
             bands: 3,
             vertex_count: 2,
             shape_components: 2,
+            expression_components: 0,
             rays_per_vertex: 1,
             training_shapes: 4,
             extent_sigma: 2.0,
@@ -242,6 +255,21 @@ mod tests {
         let mut bad = prt.clone();
         bad.maps.pop();
         assert!(transfer(&bad, &[0.0]).is_err());
+        // Expression columns follow the shape ones; `transfer` leaves them at 0.
+        let with_expression = PrtModel {
+            shape_components: 1,
+            expression_components: 1,
+            maps: (0..54).map(|i| i as f32).collect(),
+            ..prt.clone()
+        };
+        let t = transfer_with_expression(&with_expression, &[2.0, 7.0], &[-1.0]).unwrap();
+        assert_eq!(t[1][4], 39.0 + 80.0 - 41.0);
+        assert_eq!(transfer(&with_expression, &[2.0]).unwrap()[1][4], 39.0 + 80.0);
+        // Without expression columns β is ignored.
+        assert_eq!(
+            transfer_with_expression(&prt, &[2.0, -1.0], &[5.0]).unwrap(),
+            transfer(&prt, &[2.0, -1.0]).unwrap()
+        );
     }
 
     #[test]

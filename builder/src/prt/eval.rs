@@ -1,7 +1,7 @@
 //! Approximation quality and speed of MoMo-PRT (thesis §4.3.1–4.3.2, Fig 4.3, Table 4.1).
 //!
 //! Random faces at increasing Mahalanobis distance from the mean (a random direction in
-//! the maps' k components, scaled to the distance) are shaded three ways — local
+//! the maps' shape and, optionally, expression components, scaled to the distance) are shaded three ways — local
 //! (unshadowed normals), MoMo-PRT (`W_i [1, θ]`) and full PRT (a fresh ray-traced bake
 //! of the instance) — under an ambient light and a strong side light with weak ambient.
 //! The error reference is baked with more rays than the training (default 4×) and
@@ -16,10 +16,10 @@
 //! ambient light). The same measure over all mesh vertices is reported as `per_vertex`.
 
 use super::bake::{bake_transfer, BakeOptions};
-use super::momo::shape_instance;
+use super::momo::{face_instance, shape_instance};
 use crate::error::BuildError;
 use crate::phantom::fields::stream;
-use faceage::prt::{local_transfer, shade, transfer};
+use faceage::prt::{local_transfer, shade, transfer_with_expression};
 use faceage::render::{rasterize, vertex_normals, Camera, ShLight};
 use faceage_formats::model::Model;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -49,6 +49,8 @@ pub struct EvalOptions {
     /// Faces whose full bake at `rays_per_vertex` is timed (the first of each distance
     /// first); the others are only baked at the reference rays.
     pub timing_faces: usize,
+    /// Random faces vary the expression coefficients the maps take too (if any).
+    pub vary_expression: bool,
     /// Seed of the reference bakes (the model's bake seed gives common random numbers).
     pub seed: u64,
     pub faces_per_distance: usize,
@@ -67,6 +69,7 @@ impl Default for EvalOptions {
             rays_per_vertex: 256,
             reference_rays: None,
             timing_faces: 7,
+            vary_expression: true,
             seed: 1,
             faces_per_distance: 10,
             distances: (0..=6).map(|i| i as f32 * 0.5).collect(),
@@ -105,6 +108,9 @@ pub struct EvalReport {
     pub vertices: usize,
     pub triangles: usize,
     pub shape_components: usize,
+    /// Expression components of the maps, and whether the random faces varied them.
+    pub expression_components: usize,
+    pub expression_varied: bool,
     pub training_shapes: usize,
     pub training_rays_per_vertex: usize,
     /// Rays of the timed full bakes.
@@ -164,7 +170,10 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     if options.faces_per_distance == 0 || options.distances.is_empty() || options.rays_per_vertex == 0 {
         return Err(BuildError::Invalid("eval-prt needs faces, distances and rays".into()));
     }
-    let k = prt.shape_components as usize;
+    let ks = prt.shape_components as usize;
+    let ke = if options.vary_expression { prt.expression_components as usize } else { 0 };
+    let k = ks + ke;
+    let expression = model.expression.as_ref();
     let triangles = &model.mesh.triangles;
     let reference_rays = options.reference_rays.unwrap_or(4 * options.rays_per_vertex);
     if reference_rays == 0 {
@@ -214,10 +223,11 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
             bar.set_message(format!("{distance}σ face {}/{}", f + 1, options.faces_per_distance));
             let theta = random_direction(k, options.seed, (di * options.faces_per_distance + f) as u64, distance);
 
+            let (alpha, beta) = theta.split_at(ks);
             // Full PRT at the bake's rays, timed: draw the shape, ray trace it, shade it.
             if is_timed(di, f) {
                 let start = Instant::now();
-                let positions = shape_instance(&model.shape, &theta)?;
+                let positions = face_instance(&model.shape, expression, alpha, beta)?;
                 let full = bake_transfer(&positions, triangles, &bake, Some(&bar))?;
                 let full_shading = shade(&full, &lights[1]);
                 let seconds = start.elapsed().as_secs_f64();
@@ -226,21 +236,22 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
                 bake_seconds += seconds;
                 rays += nv as u64 * options.rays_per_vertex as u64;
             }
-            let positions = shape_instance(&model.shape, &theta)?;
+            let positions = face_instance(&model.shape, expression, alpha, beta)?;
             let full = bake_transfer(&positions, triangles, &reference, Some(&bar))?;
 
             let mut momo = Vec::new();
             let mut local = Vec::new();
             for _ in 0..options.timing_repeats.max(1) {
                 let start = Instant::now();
-                let p = shape_instance(&model.shape, &theta)?;
-                momo = transfer(prt, &theta).map_err(|e| BuildError::Invalid(format!("eval-prt: {e}")))?;
+                let p = face_instance(&model.shape, expression, alpha, beta)?;
+                momo = transfer_with_expression(prt, alpha, beta)
+                    .map_err(|e| BuildError::Invalid(format!("eval-prt: {e}")))?;
                 let s = shade(&momo, &lights[1]);
                 t_momo.push(start.elapsed().as_secs_f64());
                 std::hint::black_box((p, s));
 
                 let start = Instant::now();
-                let p = shape_instance(&model.shape, &theta)?;
+                let p = face_instance(&model.shape, expression, alpha, beta)?;
                 local = local_transfer(&vertex_normals(&p, triangles));
                 let s = shade(&local, &lights[1]);
                 t_local.push(start.elapsed().as_secs_f64());
@@ -285,7 +296,9 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
             .into(),
         vertices: nv,
         triangles: triangles.len(),
-        shape_components: k,
+        shape_components: ks,
+        expression_components: prt.expression_components as usize,
+        expression_varied: ke > 0,
         training_shapes: prt.training_shapes as usize,
         training_rays_per_vertex: prt.rays_per_vertex as usize,
         rays_per_vertex: options.rays_per_vertex,

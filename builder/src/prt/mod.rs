@@ -12,4 +12,7 @@ pub use delight::{
     ambient_shading, ambient_shading_texels, delight, delight_scan, delit_texture, DelightOptions, DEFAULT_DELIGHT_RAYS,
 };
 pub use eval::{eval_prt, EvalOptions, EvalReport};
-pub use momo::{bake_momo_prt, shape_instance, training_coefficients, MomoOptions, MomoOutcome, MomoStats};
+pub use momo::{
+    bake_momo_prt, bake_momo_prt_with_expression, face_instance, shape_instance, training_coefficients, MomoOptions,
+    MomoOutcome, MomoStats,
+};

@@ -1,20 +1,23 @@
 //! MoMo-PRT (eq 4.3–4.6): full bakes of training shapes on the corners of a hypercube of
-//! the first shape components, then per vertex a least-squares map from `[1, θ]` to the
-//! transfer vector.
+//! the first shape and expression components, then per vertex a least-squares map from
+//! `[1, α, β]` to the transfer vector.
 //!
 //! The hypercube is ±1σ by default, not the thesis' ±2σ: with corners the design is
 //! orthogonal, so the maps' constant is the training mean of the transfer, i.e. the mean
 //! face's plus half the transfer's curvature times the corners' Σθ² (4k at ±2σ, k at
 //! ±1σ, which is what faces drawn from the prior have on average).
 //!
-//! All training shapes share the bake seed (common random numbers): the Monte Carlo
-//! error is then nearly the same in every shape, lands in the constant column of the
-//! maps and does not masquerade as shape dependence.
+//! Every training shape is baked with its own seed (derived from the bake seed and the
+//! shape index), so the regression averages the Monte Carlo noise over the shapes. With
+//! one common seed the noise is nearly the same in every shape and lands, unaveraged, in
+//! the maps' constant column: on the ICT import (k = 6, 64 corners, 256 rays) that left
+//! 0.71 % ambient error against a 1024-ray reference, flat over 0–2.5σ, of which a
+//! single 256-ray bake's noise is 0.44 %. `common_random_numbers` keeps the old way.
 
 use super::bake::{bake_transfer, BakeOptions, Transfer};
 use super::checkpoint;
 use crate::error::BuildError;
-use crate::phantom::fields::{purpose, stream};
+use crate::phantom::fields::{key, purpose, stream};
 use faceage_formats::model::LinearModel;
 use faceage_formats::prt::{PrtModel, TRANSFER_LEN};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -30,6 +33,9 @@ use std::time::Instant;
 pub struct MomoOptions {
     /// Leading shape components the maps take (k).
     pub components: usize,
+    /// Leading expression components the maps take after the shape ones (0: neutral
+    /// face only; needs an expression model).
+    pub expression_components: usize,
     /// Requested training shapes; at most 2^k corners exist.
     pub training_shapes: usize,
     /// Half edge of the hypercube in standard deviations.
@@ -40,6 +46,8 @@ pub struct MomoOptions {
     /// Stop after baking this many new shapes (an interruption, for tests and for
     /// baking in installments).
     pub stop_after: Option<usize>,
+    /// Bake every shape with the same seed instead of one per shape.
+    pub common_random_numbers: bool,
     /// Show a progress bar.
     pub progress: bool,
 }
@@ -48,11 +56,13 @@ impl Default for MomoOptions {
     fn default() -> Self {
         Self {
             components: 10,
+            expression_components: 0,
             training_shapes: 600,
             extent_sigma: 1.0,
             bake: BakeOptions::default(),
             checkpoint: None,
             stop_after: None,
+            common_random_numbers: false,
             progress: true,
         }
     }
@@ -112,6 +122,18 @@ pub fn training_coefficients(
         .collect())
 }
 
+/// The bake seed of training shape `index`.
+fn shape_seed(options: &MomoOptions, index: usize) -> u64 {
+    if options.common_random_numbers {
+        options.bake.seed
+    } else {
+        key(options.bake.seed, index as u64, PURPOSE_SHAPE_SEED)
+    }
+}
+
+/// Purpose tag of the per-shape bake seeds.
+const PURPOSE_SHAPE_SEED: u64 = 0x5052_5453;
+
 /// `mean + Σ c_i σ_i U_i` as positions.
 pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[f32; 3]>, BuildError> {
     let dim = shape.dim as usize;
@@ -136,19 +158,69 @@ pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[
     Ok(x.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
 
-/// Bakes the training shapes (resuming from checkpoints) and fits the per-vertex maps.
+/// `mean + Σ α_i σ_i U_i + Σ β_j σ_j E_j` as positions: the shape instance plus the
+/// expression deformation (the expression model's mean, zero by convention, included).
+pub fn face_instance(
+    shape: &LinearModel,
+    expression: Option<&LinearModel>,
+    shape_coefficients: &[f32],
+    expression_coefficients: &[f32],
+) -> Result<Vec<[f32; 3]>, BuildError> {
+    let mut p = shape_instance(shape, shape_coefficients)?;
+    if expression_coefficients.is_empty() {
+        return Ok(p);
+    }
+    let e = expression.ok_or_else(|| {
+        BuildError::Invalid("MoMo-PRT: expression coefficients for a model without expressions".into())
+    })?;
+    if e.dim != shape.dim {
+        return Err(BuildError::Invalid(format!(
+            "MoMo-PRT: the expression model has dimension {}, the shape model {}",
+            e.dim, shape.dim
+        )));
+    }
+    for (a, d) in p.iter_mut().zip(shape_instance(e, expression_coefficients)?) {
+        for k in 0..3 {
+            a[k] += d[k];
+        }
+    }
+    Ok(p)
+}
+
+/// Bakes the training shapes (resuming from checkpoints) and fits the per-vertex maps
+/// of the neutral face (`options.expression_components` must be 0).
 pub fn bake_momo_prt(
     shape: &LinearModel,
     triangles: &[[u32; 3]],
     options: &MomoOptions,
 ) -> Result<(MomoOutcome, MomoStats), BuildError> {
-    let k = options.components;
-    if k > shape.std_dev.len() {
+    bake_momo_prt_with_expression(shape, None, triangles, options)
+}
+
+/// Bakes the training faces on the corners of the ±extent hypercube of the first
+/// `components` shape and `expression_components` expression coefficients (resuming
+/// from checkpoints) and fits the per-vertex maps from `[1, α, β]`.
+pub fn bake_momo_prt_with_expression(
+    shape: &LinearModel,
+    expression: Option<&LinearModel>,
+    triangles: &[[u32; 3]],
+    options: &MomoOptions,
+) -> Result<(MomoOutcome, MomoStats), BuildError> {
+    let ks = options.components;
+    let ke = options.expression_components;
+    if ks > shape.std_dev.len() {
         return Err(BuildError::Invalid(format!(
-            "MoMo-PRT: {k} components requested, the shape model has {}",
+            "MoMo-PRT: {ks} components requested, the shape model has {}",
             shape.std_dev.len()
         )));
     }
+    let available = expression.map_or(0, |e| e.std_dev.len());
+    if ke > available {
+        return Err(BuildError::Invalid(format!(
+            "MoMo-PRT: {ke} expression components requested, the model has {available}"
+        )));
+    }
+    let k = ks + ke;
     let thetas = training_coefficients(k, options.training_shapes, options.extent_sigma, options.bake.seed)?;
     let n = thetas.len();
     let nv = shape.dim as usize / 3;
@@ -175,8 +247,9 @@ pub fn bake_momo_prt(
     let mut acc = vec![0.0f64; nv * TRANSFER_LEN * cols];
     for (s, theta) in thetas.iter().enumerate() {
         bar.set_message(format!("shape {}/{n}", s + 1));
-        let positions = shape_instance(shape, theta)?;
-        let fp = checkpoint::fingerprint(&positions, triangles, options.bake.rays_per_vertex, options.bake.seed);
+        let positions = face_instance(shape, expression, &theta[..ks], &theta[ks..])?;
+        let bake = BakeOptions { seed: shape_seed(options, s), ..options.bake.clone() };
+        let fp = checkpoint::fingerprint(&positions, triangles, bake.rays_per_vertex, bake.seed);
         let path = options.checkpoint.as_ref().map(|d| checkpoint::shape_path(d, s));
         let cached = match &path {
             Some(p) => checkpoint::read(p, fp, nv)?,
@@ -194,7 +267,7 @@ pub fn bake_momo_prt(
                     stats.seconds = start.elapsed().as_secs_f64();
                     return Ok((MomoOutcome::Interrupted { finished: s, total: n }, stats));
                 }
-                let t = bake_transfer(&positions, triangles, &options.bake, Some(&bar))?;
+                let t = bake_transfer(&positions, triangles, &bake, Some(&bar))?;
                 stats.baked += 1;
                 stats.rays += nv as u64 * rays;
                 if let Some(p) = &path {
@@ -217,7 +290,8 @@ pub fn bake_momo_prt(
     let model = PrtModel {
         bands: 3,
         vertex_count: nv as u32,
-        shape_components: k as u32,
+        shape_components: ks as u32,
+        expression_components: ke as u32,
         rays_per_vertex: options.bake.rays_per_vertex as u32,
         training_shapes: n as u32,
         extent_sigma: options.extent_sigma,
@@ -326,5 +400,41 @@ mod tests {
         let (e_momo, e_local) = (rms(&faceage::prt::shade(&momo, &light)), rms(&faceage::prt::shade(&local, &light)));
         eprintln!("groove model: RMS shading error MoMo-PRT {e_momo:.4}, local {e_local:.4}");
         assert!(e_momo < 0.5 * e_local, "MoMo {e_momo} vs local {e_local}");
+    }
+
+    #[test]
+    fn expression_columns_follow_the_shape_ones_and_predict_expressed_faces() {
+        // The groove model's third mode (the tilt) becomes an expression.
+        let (full, t) = groove_model();
+        let dim = full.dim as usize;
+        let shape = LinearModel {
+            components: full.components[..2 * dim].to_vec(),
+            std_dev: full.std_dev[..2].to_vec(),
+            ..full.clone()
+        };
+        let expression = LinearModel {
+            dim: full.dim,
+            mean: vec![0.0; dim],
+            components: full.components[2 * dim..].to_vec(),
+            std_dev: vec![3.0 * full.std_dev[2]],
+        };
+        let o = MomoOptions { components: 2, expression_components: 1, ..options(None) };
+        assert!(bake_momo_prt(&shape, &t, &o).is_err(), "expressions need an expression model");
+        let (out, _) = bake_momo_prt_with_expression(&shape, Some(&expression), &t, &o).unwrap();
+        let MomoOutcome::Done(prt) = out else { panic!("bake did not finish") };
+        assert_eq!((prt.shape_components, prt.expression_components, prt.map_columns()), (2, 1, 4));
+        let (alpha, beta) = ([0.8f32, -0.5], [1.6f32]);
+        let positions = face_instance(&shape, Some(&expression), &alpha, &beta).unwrap();
+        let truth = bake_transfer(&positions, &t, &BakeOptions { rays_per_vertex: 256, seed: 77 }, None).unwrap();
+        let light = faceage::render::ShLight::directional([0.9, 0.0, 0.45], [1.0; 3]);
+        let s_truth = faceage::prt::shade(&truth, &light);
+        let rms = |tr: &[Transfer]| {
+            let s = faceage::prt::shade(tr, &light);
+            (s.iter().zip(&s_truth).map(|(a, b)| (a[0] - b[0]).powi(2)).sum::<f32>() / s.len() as f32).sqrt()
+        };
+        let with = rms(&faceage::prt::transfer_with_expression(&prt, &alpha, &beta).unwrap());
+        let neutral = rms(&faceage::prt::transfer(&prt, &alpha).unwrap());
+        eprintln!("expressed face: RMS with expression {with:.4}, neutral maps {neutral:.4}");
+        assert!(with < 0.7 * neutral, "with expression {with} vs neutral {neutral}");
     }
 }
