@@ -137,13 +137,23 @@ fn blocks(dim: usize) -> impl IndexedParallelIterator<Item = (usize, usize)> {
     (0..dim.div_ceil(BLOCK)).into_par_iter().map(move |b| (b * BLOCK, ((b + 1) * BLOCK).min(dim)))
 }
 
-/// A Bᵀ summed over dims (A: p × dim, B: q × dim), in f64: p × q.
+/// Partial sums of [`cross_products`]: blocks are summed in this many fixed groups.
+const CROSS_GROUPS: usize = 64;
+
+/// A Bᵀ summed over dims (A: p × dim, B: q × dim), in f64: p × q. The grouping of the
+/// blocks depends on `dim` only and the groups are added in order, so the sum is
+/// byte-reproducible (rayon's fold/reduce splits by work stealing, which changed the
+/// floating-point summation order from run to run).
 fn cross_products(a: Rows, b: Rows) -> DMatrix<f64> {
     let (p, q) = (a.rows, b.rows);
-    blocks(a.dim)
-        .fold(
-            || DMatrix::<f64>::zeros(p, q),
-            |mut acc, (d0, d1)| {
+    let n_blocks = a.dim.div_ceil(BLOCK);
+    let per_group = n_blocks.div_ceil(CROSS_GROUPS).max(1);
+    let partials: Vec<DMatrix<f64>> = (0..n_blocks.div_ceil(per_group))
+        .into_par_iter()
+        .map(|g| {
+            let mut acc = DMatrix::<f64>::zeros(p, q);
+            for blk in g * per_group..((g + 1) * per_group).min(n_blocks) {
+                let (d0, d1) = (blk * BLOCK, ((blk + 1) * BLOCK).min(a.dim));
                 let len = d1 - d0;
                 let ab = a.block(d0, d1);
                 let bb = b.block(d0, d1);
@@ -152,10 +162,11 @@ fn cross_products(a: Rows, b: Rows) -> DMatrix<f64> {
                 let a_t = DMatrixView::from_slice(&ab, len, p);
                 let b_view = DMatrixView::from_slice(&bb, len, q);
                 acc.gemm_tr(1.0, &a_t, &b_view, 1.0);
-                acc
-            },
-        )
-        .reduce(|| DMatrix::zeros(p, q), |x, y| x + y)
+            }
+            acc
+        })
+        .collect();
+    partials.into_iter().fold(DMatrix::zeros(p, q), |x, y| x + y)
 }
 
 /// C · X for C (k × rows) and X (rows × dim): k × dim, row-major f32.

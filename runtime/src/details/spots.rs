@@ -1199,6 +1199,12 @@ mod tests {
         let t = std::time::Instant::now();
         let placed = add_spots(&mut tex, &skin, &m, &positions, 100, &options(1)).expect("spots");
         eprintln!("add_spots 1024², {} spots: {:?}", placed.len(), t.elapsed());
+        // The 1024² windows (median half 16 over 4×4 block means) against the 256² ones.
+        for (median_half, sigma) in [(4usize, 1.0f32), (16, 4.0)] {
+            let t = std::time::Instant::now();
+            let f = spot_features(&tex, &skin, sigma, median_half);
+            eprintln!("spot_features 1024², median half {median_half}: {:?} ({})", t.elapsed(), f.dark.len());
+        }
         let mut detector = m.detector.clone();
         detector.support = vec![1; (w * h) as usize];
         let t = std::time::Instant::now();
