@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use faceage_formats::container::{load_model, save_model, write_atomically};
 use faceage_formats::scan::open_scan_folder;
 
-use crate::prt::{bake_momo_prt, BakeOptions, MomoOptions, MomoOutcome};
+use crate::prt::{bake_momo_prt_with_expression, BakeOptions, MomoOptions, MomoOutcome};
 use crate::spots::eval_spots;
 use crate::BuildError;
 
@@ -41,6 +41,26 @@ pub struct PrtArgs {
     /// Folder of per-shape checkpoints: an interrupted bake resumes from it.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
+    /// Leading expression components the maps take after the shape ones (0: neutral).
+    #[arg(long, default_value_t = 0)]
+    pub expression_components: usize,
+    /// Bake every training shape with the same seed (the old way; the Monte Carlo
+    /// noise then lands unaveraged in the maps' constant).
+    #[arg(long)]
+    pub common_random_numbers: bool,
+    /// Maps with the coefficients' squares too, trained on a central composite design
+    /// (corners, axial points, centre points).
+    #[arg(long)]
+    pub quadratic: bool,
+    /// Distance of the axial points in standard deviations (with --quadratic).
+    #[arg(long, default_value_t = 2.0)]
+    pub axial: f32,
+    /// Axial points per side and coefficient (with --quadratic).
+    #[arg(long, default_value_t = 1)]
+    pub axial_replicates: usize,
+    /// Training shapes at the mean face (with --quadratic).
+    #[arg(long, default_value_t = 2)]
+    pub centre_shapes: usize,
 }
 
 /// `faceage-build prt`: bakes MoMo-PRT for a model.
@@ -48,6 +68,12 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
     let mut model = load_model(&args.model)?;
     let options = MomoOptions {
         components: args.components,
+        expression_components: args.expression_components,
+        common_random_numbers: args.common_random_numbers,
+        quadratic: args.quadratic,
+        axial_sigma: args.axial,
+        axial_replicates: args.axial_replicates,
+        centre_shapes: args.centre_shapes,
         training_shapes: args.shapes,
         extent_sigma: args.extent,
         bake: BakeOptions { rays_per_vertex: args.rays, seed: args.seed },
@@ -55,7 +81,8 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
         progress: true,
         ..MomoOptions::default()
     };
-    let (outcome, stats) = bake_momo_prt(&model.shape, &model.mesh.triangles, &options)?;
+    let (outcome, stats) =
+        bake_momo_prt_with_expression(&model.shape, model.expression.as_ref(), &model.mesh.triangles, &options)?;
     match outcome {
         MomoOutcome::Done(prt) => {
             model.prt = Some(prt);
@@ -99,14 +126,16 @@ pub struct EvalSpotsArgs {
 /// against the mean-density baseline (thesis Table 7.1).
 pub fn run_eval_spots(args: &EvalSpotsArgs) -> Result<(), BuildError> {
     let model = load_model(&args.model)?;
-    let spots = model.details.and_then(|d| d.spots).ok_or_else(|| {
+    let details = model.details;
+    let spots = details.as_ref().and_then(|d| d.spots.as_ref()).ok_or_else(|| {
         BuildError::Invalid(format!(
             "{}: the model has no pigment-spot model (build it from scans with spot masks)",
             args.model.display()
         ))
     })?;
     let test = open_scan_folder(&args.test)?;
-    let report = eval_spots(&spots, &test, args.samples, args.seed)?;
+    let mut report = eval_spots(spots, &test, args.samples, args.seed)?;
+    crate::spots::eval::add_wrinkle_f1(&mut report, details.as_ref().and_then(|d| d.wrinkles.as_ref()), &test)?;
     write_json(&args.report, &report)?;
     println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     Ok(())
@@ -137,6 +166,15 @@ pub struct EvalPrtArgs {
     pub faces_per_distance: usize,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Rays per vertex of the error reference (default 4 × --rays, own seed).
+    #[arg(long)]
+    pub reference_rays: Option<usize>,
+    /// Faces whose full bake is timed for the speed-ups.
+    #[arg(long, default_value_t = 7)]
+    pub timing_faces: usize,
+    /// Keep the expression neutral in the random faces even if the maps take expressions.
+    #[arg(long)]
+    pub no_vary_expression: bool,
 }
 
 /// `faceage-build eval-prt`: MoMo-PRT and local shading against full PRT (thesis Fig 4.3,
@@ -147,6 +185,9 @@ pub fn run_eval_prt(args: &EvalPrtArgs) -> Result<(), BuildError> {
         rays_per_vertex: args.rays,
         faces_per_distance: args.faces_per_distance,
         seed: args.seed,
+        reference_rays: args.reference_rays,
+        timing_faces: args.timing_faces,
+        vary_expression: !args.no_vary_expression,
         ..crate::prt::EvalOptions::default()
     };
     let report = crate::prt::eval_prt(&model, &options)?;

@@ -1,6 +1,6 @@
 //! The self-shadowing section of a model (MoMo-PRT, thesis ch. 4): per vertex, a
-//! linear map from shape (and expression) coefficients to the vertex's Lambertian SH
-//! transfer vector.
+//! linear (optionally diagonal-quadratic) map from shape (and expression) coefficients
+//! to the vertex's Lambertian SH transfer vector.
 //!
 //! The light is rotated into the model frame, so a Lambertian transfer is a 9-vector
 //! per vertex (`t_j = ∫ V max(n·ω, 0) Y_j dω / π`, shading = `Σ_j t_j l_j`) rather than
@@ -23,6 +23,9 @@ pub struct PrtModel {
     /// Number of leading expression coefficients the maps take after the shape ones
     /// (0: the maps know the neutral face only).
     pub expression_components: u32,
+    /// The maps also take every coefficient's square (after the linear columns): the
+    /// transfer's curvature, which linear maps fold into their constant.
+    pub quadratic: bool,
     /// Rays per vertex of the bake.
     pub rays_per_vertex: u32,
     /// Number of ray-traced training shapes.
@@ -31,16 +34,23 @@ pub struct PrtModel {
     pub extent_sigma: f32,
     /// Seed of the bake.
     pub seed: u64,
-    /// Per vertex, a `9 × (1 + shape_components + expression_components)` row-major map
-    /// `W_i`: the transfer vector is `W_i · [1, α_1, …, α_k, β_1, …, β_m]`, shape α and
+    /// Per vertex, a `9 × map_columns()` row-major map `W_i`: the transfer vector is
+    /// `W_i · [1, α_1, …, α_k, β_1, …, β_m]` (linear), or
+    /// `W_i · [1, α, β, α_1², …, α_k², β_1², …, β_m²]` (quadratic), shape α and
     /// expression β in standard deviations.
     pub maps: Vec<f32>,
 }
 
 impl PrtModel {
-    /// Columns of one map: the constant, the shape and the expression coefficients.
+    /// Coefficients the maps take (shape, then expression).
+    pub fn coefficients(&self) -> usize {
+        self.shape_components as usize + self.expression_components as usize
+    }
+
+    /// Columns of one map: the constant, the coefficients and, if quadratic, their
+    /// squares.
     pub fn map_columns(&self) -> usize {
-        1 + self.shape_components as usize + self.expression_components as usize
+        1 + self.coefficients() * if self.quadratic { 2 } else { 1 }
     }
 
     /// Floats per vertex.

@@ -892,6 +892,8 @@ mod tests {
             bands: 3,
             vertex_count: nv as u32,
             shape_components: 2,
+            expression_components: 0,
+            quadratic: false,
             rays_per_vertex: 144,
             training_shapes: 4,
             extent_sigma: 2.0,

@@ -502,6 +502,8 @@ mod tests {
             bands: 3,
             vertex_count: shape.len() as u32,
             shape_components: 2,
+            expression_components: 0,
+            quadratic: false,
             rays_per_vertex: 1,
             training_shapes: 4,
             extent_sigma: 2.0,

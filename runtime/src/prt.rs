@@ -26,7 +26,8 @@ pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, A
 }
 
 /// Per-vertex transfer for shape coefficients α and expression coefficients β (both in
-/// standard deviations): `W_i [1, α, β]`. Missing trailing coefficients of either count
+/// standard deviations): `W_i [1, α, β]`, or `W_i [1, α, β, α², β²]` for quadratic maps
+/// (squares taken element-wise). Missing trailing coefficients of either count
 /// as 0, extra ones are ignored; a PRT section without expression columns gives the
 /// neutral face's transfer whatever β is.
 pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<Transfer>, AgeError> {
@@ -49,8 +50,14 @@ pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32
     for (a, &c) in x[1..1 + ks].iter_mut().zip(shape) {
         *a = c;
     }
-    for (a, &c) in x[1 + ks..].iter_mut().zip(expression) {
+    let m = prt.coefficients();
+    for (a, &c) in x[1 + ks..1 + m].iter_mut().zip(expression) {
         *a = c;
+    }
+    if prt.quadratic {
+        for i in 1..=m {
+            x[m + i] = x[i] * x[i];
+        }
     }
     Ok(prt
         .maps
@@ -242,6 +249,7 @@ mod tests {
             vertex_count: 2,
             shape_components: 2,
             expression_components: 0,
+            quadratic: false,
             rays_per_vertex: 1,
             training_shapes: 4,
             extent_sigma: 2.0,
@@ -265,6 +273,18 @@ mod tests {
         let t = transfer_with_expression(&with_expression, &[2.0, 7.0], &[-1.0]).unwrap();
         assert_eq!(t[1][4], 39.0 + 80.0 - 41.0);
         assert_eq!(transfer(&with_expression, &[2.0]).unwrap()[1][4], 39.0 + 80.0);
+        // Quadratic maps: [1, α, β, α², β²] with 1 + 2 + 2 = 5 columns; 90 floats.
+        let quadratic = PrtModel {
+            shape_components: 1,
+            expression_components: 1,
+            quadratic: true,
+            maps: (0..90).map(|i| i as f32).collect(),
+            ..prt.clone()
+        };
+        let t = transfer_with_expression(&quadratic, &[2.0], &[-3.0]).unwrap();
+        // Vertex 1, row 4: w = [65, 66, 67, 68, 69] · [1, 2, −3, 4, 9].
+        assert_eq!(t[1][4], 65.0 + 132.0 - 201.0 + 272.0 + 621.0);
+        assert!(transfer(&PrtModel { maps: vec![0.0; 54], ..quadratic }, &[1.0]).is_err());
         // Without expression columns β is ignored.
         assert_eq!(
             transfer_with_expression(&prt, &[2.0, -1.0], &[5.0]).unwrap(),

@@ -48,6 +48,16 @@ pub struct MomoOptions {
     pub stop_after: Option<usize>,
     /// Bake every shape with the same seed instead of one per shape.
     pub common_random_numbers: bool,
+    /// Maps with the coefficients' squares too; the design then adds axial and centre
+    /// points to the corners (a central composite design), since θ_i² is the same on
+    /// every corner and corners alone cannot tell curvature from the constant.
+    pub quadratic: bool,
+    /// Distance of the axial points (±a along each coefficient) in standard deviations.
+    pub axial_sigma: f32,
+    /// Axial points per side and coefficient (replicates with their own seeds).
+    pub axial_replicates: usize,
+    /// Training shapes at the mean face (replicates with their own seeds).
+    pub centre_shapes: usize,
     /// Show a progress bar.
     pub progress: bool,
 }
@@ -63,6 +73,10 @@ impl Default for MomoOptions {
             checkpoint: None,
             stop_after: None,
             common_random_numbers: false,
+            quadratic: false,
+            axial_sigma: 2.0,
+            axial_replicates: 1,
+            centre_shapes: 2,
             progress: true,
         }
     }
@@ -120,6 +134,27 @@ pub fn training_coefficients(
         .into_iter()
         .map(|m| (0..components).map(|i| if m >> i & 1 == 1 { extent } else { -extent }).collect())
         .collect())
+}
+
+/// The axial points (±axial_sigma along each of the `k` coefficients, `axial_replicates`
+/// times) and the centre points of a central composite design.
+pub fn axial_and_centre_points(k: usize, options: &MomoOptions) -> Result<Vec<Vec<f32>>, BuildError> {
+    let a = options.axial_sigma;
+    if !(a.is_finite() && a > 0.0) {
+        return Err(BuildError::Invalid(format!("MoMo-PRT: axial distance {a} must be finite and > 0")));
+    }
+    let mut points = Vec::with_capacity(2 * k * options.axial_replicates + options.centre_shapes);
+    for _ in 0..options.axial_replicates {
+        for i in 0..k {
+            for s in [-a, a] {
+                let mut p = vec![0.0; k];
+                p[i] = s;
+                points.push(p);
+            }
+        }
+    }
+    points.extend((0..options.centre_shapes).map(|_| vec![0.0; k]));
+    Ok(points)
 }
 
 /// The bake seed of training shape `index`.
@@ -221,13 +256,34 @@ pub fn bake_momo_prt_with_expression(
         )));
     }
     let k = ks + ke;
-    let thetas = training_coefficients(k, options.training_shapes, options.extent_sigma, options.bake.seed)?;
+    let mut thetas = training_coefficients(k, options.training_shapes, options.extent_sigma, options.bake.seed)?;
+    if options.quadratic {
+        // Appended after the corners, so the corners keep their indices, seeds and
+        // checkpoints.
+        thetas.extend(axial_and_centre_points(k, options)?);
+    }
     let n = thetas.len();
     let nv = shape.dim as usize / 3;
-    let cols = k + 1;
+    let cols = if options.quadratic { 1 + 2 * k } else { 1 + k };
 
     // Shared design matrix: W_i = T_i · pinv(X)ᵀ, accumulated shape by shape.
-    let x = DMatrix::<f64>::from_fn(n, cols, |s, c| if c == 0 { 1.0 } else { thetas[s][c - 1] as f64 });
+    let x = DMatrix::<f64>::from_fn(n, cols, |s, c| match c {
+        0 => 1.0,
+        c if c <= k => thetas[s][c - 1] as f64,
+        c => (thetas[s][c - 1 - k] as f64).powi(2),
+    });
+    let singular = x.clone().singular_values();
+    if singular.min() <= 1e-6 * singular.max() {
+        return Err(BuildError::Invalid(format!(
+            "MoMo-PRT: the {n} training shapes cannot determine maps of {cols} columns (the design is \
+             singular{})",
+            if options.quadratic {
+                "; quadratic maps need axial points at another distance than the corners"
+            } else {
+                ""
+            }
+        )));
+    }
     let pinv = x
         .clone()
         .pseudo_inverse(1e-12)
@@ -292,6 +348,7 @@ pub fn bake_momo_prt_with_expression(
         vertex_count: nv as u32,
         shape_components: ks as u32,
         expression_components: ke as u32,
+        quadratic: options.quadratic,
         rays_per_vertex: options.bake.rays_per_vertex as u32,
         training_shapes: n as u32,
         extent_sigma: options.extent_sigma,
@@ -400,6 +457,37 @@ mod tests {
         let (e_momo, e_local) = (rms(&faceage::prt::shade(&momo, &light)), rms(&faceage::prt::shade(&local, &light)));
         eprintln!("groove model: RMS shading error MoMo-PRT {e_momo:.4}, local {e_local:.4}");
         assert!(e_momo < 0.5 * e_local, "MoMo {e_momo} vs local {e_local}");
+    }
+
+    #[test]
+    fn quadratic_maps_separate_curvature_from_the_constant() {
+        // ±2σ corners: far enough out that the transfer's curvature matters.
+        let (model, t) = groove_model();
+        let base =
+            MomoOptions { extent_sigma: 2.0, bake: BakeOptions { rays_per_vertex: 128, seed: 4 }, ..options(None) };
+        let quad = MomoOptions { quadratic: true, axial_sigma: 1.0, centre_shapes: 2, ..base.clone() };
+        let bake = |o: &MomoOptions| match bake_momo_prt(&model, &t, o).unwrap().0 {
+            MomoOutcome::Done(p) => p,
+            _ => panic!("bake did not finish"),
+        };
+        let (linear, quadratic) = (bake(&base), bake(&quad));
+        assert_eq!((quadratic.training_shapes, quadratic.map_columns()), (8 + 6 + 2, 7));
+        let light = faceage::render::ShLight::ambient([1.0; 3]);
+        for theta in [[0.0f32, 0.0, 0.0], [1.0, -0.5, 0.5]] {
+            let positions = shape_instance(&model, &theta).unwrap();
+            let truth = bake_transfer(&positions, &t, &BakeOptions { rays_per_vertex: 1024, seed: 77 }, None).unwrap();
+            let s_truth = faceage::prt::shade(&truth, &light);
+            let rms = |p: &PrtModel| {
+                let s = faceage::prt::shade(&faceage::prt::transfer(p, &theta).unwrap(), &light);
+                (s.iter().zip(&s_truth).map(|(a, b)| (a[0] - b[0]).powi(2)).sum::<f32>() / s.len() as f32).sqrt()
+            };
+            let (e_lin, e_quad) = (rms(&linear), rms(&quadratic));
+            eprintln!("θ {theta:?}: ambient RMS linear {e_lin:.4}, quadratic {e_quad:.4}");
+            assert!(e_quad < 0.7 * e_lin, "θ {theta:?}: quadratic {e_quad} vs linear {e_lin}");
+        }
+        // Without axial points every θ_i² column is the same: an error, not a silent fit.
+        let corners_only = MomoOptions { axial_replicates: 0, centre_shapes: 1, ..quad };
+        assert!(bake_momo_prt(&model, &t, &corners_only).is_err());
     }
 
     #[test]
