@@ -10,7 +10,7 @@ use crate::error::BuildError;
 use crate::pca::reconstruct;
 use crate::phantom::fields::{standard_normal, stream};
 use crate::phantom::texels::TexelMap;
-use faceage_formats::details::SpotModel;
+use faceage_formats::details::{SpotModel, WrinkleModel};
 use faceage_formats::scan::ScanFolder;
 use faceage_formats::truth::PhantomTruth;
 use rand::Rng;
@@ -40,6 +40,11 @@ pub struct SpotTruthReport {
     pub density_correlation: f64,
     /// Pooled pixel F1 of the model's texture-only detector against the test masks.
     pub spot_detector_f1: f64,
+    /// Pooled pixel F1 of the model's wrinkle detector against the test scans' wrinkle
+    /// masks; `None` with the reason in `wrinkle_detector_gap` (no wrinkle model, or a
+    /// test scan without a wrinkle mask).
+    pub wrinkle_detector_f1: Option<f64>,
+    pub wrinkle_detector_gap: Option<String>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -201,5 +206,36 @@ fn truth_report(model: &SpotModel, grid: &DensityGrid, truth: &PhantomTruth, det
         count_intercept: truth.spot_count_intercept,
         density_correlation,
         spot_detector_f1: detector_f1,
+        wrinkle_detector_f1: None,
+        wrinkle_detector_gap: Some("not evaluated".into()),
     }
+}
+
+/// Fills the truth report's wrinkle-detector F1 from `wrinkles` on `test` (the issue
+/// asks for both detectors' held-out pixel F1), or states why it is missing.
+pub fn add_wrinkle_f1(
+    report: &mut SpotEvalReport,
+    wrinkles: Option<&WrinkleModel>,
+    test: &ScanFolder,
+) -> Result<(), BuildError> {
+    let Some(truth) = report.truth.as_mut() else { return Ok(()) };
+    let gap = match wrinkles {
+        None => Some("the model has no wrinkle model (build with --wrinkles)".to_string()),
+        Some(_) => test
+            .scans
+            .iter()
+            .find(|r| r.wrinkle_mask.is_none())
+            .map(|r| format!("test scan {} has no wrinkle mask", r.id)),
+    };
+    match (wrinkles, gap) {
+        (Some(w), None) => {
+            truth.wrinkle_detector_f1 = Some(crate::wrinkles::evaluate_detector(&w.detector, test)?.f1());
+            truth.wrinkle_detector_gap = None;
+        }
+        (_, gap) => {
+            truth.wrinkle_detector_f1 = None;
+            truth.wrinkle_detector_gap = gap;
+        }
+    }
+    Ok(())
 }
