@@ -7,6 +7,11 @@
 //! face's plus half the transfer's curvature times the corners' Σθ² (4k at ±2σ, k at
 //! ±1σ, which is what faces drawn from the prior have on average).
 //!
+//! Quadratic maps (`quadratic`) add a θ_i² column per coefficient, so the constant is the
+//! mean face's transfer and the curvature has its own columns. On corners every θ_i² is
+//! the same, so the design adds ±`axial_sigma` points along each coefficient and
+//! `centre_shapes` mean faces (a central composite design), after the corners.
+//!
 //! Every training shape is baked with its own seed (derived from the bake seed and the
 //! shape index), so the regression averages the Monte Carlo noise over the shapes. With
 //! one common seed the noise is nearly the same in every shape and lands, unaveraged, in
