@@ -17,19 +17,21 @@ pub struct SkinOptions {
     /// (thin or small) fade under it, a lock of hair does not. Default 1/170 (3 texels at 512²).
     pub blur_fraction: f32,
     /// Robust standard deviations within which a texel is fully skin; at twice this it is
-    /// not skin at all. Default 3.
+    /// not skin at all. Default 4: with the spread floors below, skin up to ~27 % darker
+    /// than the median is fully skin (strong pigment spots are detail to keep), and dark
+    /// hair (a third of the skin's albedo or less) is excluded.
     pub tolerance: f32,
 }
 
 impl Default for SkinOptions {
     fn default() -> Self {
-        Self { blur_fraction: 1.0 / 170.0, tolerance: 3.0 }
+        Self { blur_fraction: 1.0 / 170.0, tolerance: 4.0 }
     }
 }
 
 /// Smallest robust spread of log-luminance and of the log-chroma ratios: a very even
 /// texture must not turn its faint wrinkles into "not skin".
-const MIN_SPREAD: [f32; 3] = [0.08, 0.03, 0.03];
+const MIN_SPREAD: [f32; 3] = [0.08, 0.05, 0.05];
 
 /// Per texel, how surely it shows skin (0–1). `reference` (per texel, 0–1) marks where the
 /// skin statistics are gathered (e.g. the model's skin region times visibility); texels
@@ -101,7 +103,7 @@ fn median(values: &mut [f32]) -> f32 {
 mod tests {
     use super::*;
 
-    /// Skin with texel noise, a dark lock of hair and a thin, faint wrinkle line.
+    /// Skin with texel noise, a dark lock of hair, a thin wrinkle line and a pigment spot.
     fn face() -> (LinearImage, Vec<f32>) {
         let size = 128u32;
         let mut state = 0x9e37_79b9_7f4a_7c15u64;
@@ -121,6 +123,8 @@ mod tests {
                     hair
                 } else if y == 90 && (20..110).contains(&x) {
                     skin.map(|c| c * 0.8)
+                } else if (x as i32 - 90).pow(2) + (y as i32 - 30).pow(2) <= 16 {
+                    [0.45, 0.28, 0.21]
                 } else {
                     skin
                 };
@@ -138,7 +142,7 @@ mod tests {
         for (x, y) in [(30, 30), (40, 50), (25, 15)] {
             assert!(at(x, y) < 0.05, "hair at ({x},{y}) has skin likelihood {}", at(x, y));
         }
-        for (x, y) in [(60, 90), (100, 90), (80, 30), (10, 120)] {
+        for (x, y) in [(60, 90), (100, 90), (80, 30), (10, 120), (90, 30)] {
             assert!(at(x, y) > 0.95, "skin at ({x},{y}) has skin likelihood {}", at(x, y));
         }
     }
