@@ -85,9 +85,9 @@ pub struct FitEvalArgs {
     /// Only FG-NET photos at this age or older.
     #[arg(long, default_value_t = 0)]
     pub photo_min_age: u32,
-    /// Add the shape refinement on the image error (`local`/`prt` then refined, the
-    /// `*_unrefined` keys the landmark fit of the same run). Off by default: it worsened
-    /// the shape error on the ICT renders.
+    /// Shape refinement on the image error (`local`/`prt` then refined, the `*_unrefined`
+    /// keys the landmark fit of the same run): by default only for models with a texture
+    /// model (see `RefineOptions::enabled`); this flag forces it also without one.
     #[arg(long)]
     pub refine: bool,
     /// dlib's 68-point shape predictor for the automatic landmarks.
@@ -216,7 +216,7 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
     let (landmarks, photos) =
         match &fgnet {
             Some((list, predictor)) => {
-                let refine = RefineOptions { enabled: args.refine, ..RefineOptions::default() };
+                let refine = RefineOptions { without_texture: args.refine, ..RefineOptions::default() };
                 let options = PhotoEvalOptions { progress: true, refine, ..PhotoEvalOptions::default() };
                 let (mut l, p) = evaluate_photos(&model, list, predictor, &options)?;
                 l.predictor = args.predictor.display().to_string();
@@ -241,7 +241,7 @@ pub fn run(args: &FitEvalArgs) -> Result<(), BuildError> {
         rays: args.rays,
         seed: args.seed,
         image_size: args.image_size,
-        refine: RefineOptions { enabled: args.refine, ..RefineOptions::default() },
+        refine: RefineOptions { without_texture: args.refine, ..RefineOptions::default() },
         ..FitEvalOptions::default()
     };
     let report = evaluate_fits(&model, &options)?;
@@ -429,7 +429,7 @@ pub fn evaluate_photos(
     let fit = |image: &LinearImage, landmarks: &[[f32; 2]]| -> Result<Fitted, faceage::AgeError> {
         let lf = fit_landmarks(model, landmarks, image.width, image.height, &options.fit)?;
         let pf = fit_photometric(model, image, &lf, &photo_options)?;
-        if !options.refine.enabled {
+        if !options.refine.applies_to(model) {
             return Ok((lf.clone(), pf.clone(), lf, pf));
         }
         let refined = refine_shape(model, image, landmarks, &lf, &pf, &options.fit, &options.refine)?;
@@ -600,7 +600,7 @@ pub fn evaluate_fits(model: &Model, options: &FitEvalOptions) -> Result<FitEvalR
             let pf = fit_photometric(model, &photo, &lf, &po).map_err(named)?;
             let seconds = start.elapsed().as_secs_f64();
             let unrefined = measure(model, &truth_case, &lf, &pf, use_prt, seconds)?;
-            if !options.refine.enabled {
+            if !options.refine.applies_to(model) {
                 return Ok((unrefined.clone(), unrefined, lf, pf));
             }
             let refined =
@@ -654,7 +654,7 @@ pub fn evaluate_fits(model: &Model, options: &FitEvalOptions) -> Result<FitEvalR
         prt,
         local_unrefined,
         prt_unrefined,
-        refined: options.refine.enabled,
+        refined: options.refine.applies_to(model),
         prt_skipped,
         rows,
         threads: rayon::current_num_threads(),
@@ -901,7 +901,7 @@ mod tests {
             ..FitEvalOptions::default()
         };
         // With the refinement: the shadow-aware one lowers the shape error of the landmark fit.
-        let on = RefineOptions { enabled: true, ..RefineOptions::default() };
+        let on = RefineOptions { without_texture: true, ..RefineOptions::default() };
         let refined = evaluate_fits(&model, &FitEvalOptions { refine: on, ..options.clone() }).unwrap();
         let (before, after) = (refined.prt_unrefined.as_ref().unwrap(), refined.prt.as_ref().unwrap());
         eprintln!("prt unrefined {before:?}\nprt refined {after:?}");

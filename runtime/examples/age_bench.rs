@@ -4,10 +4,12 @@
 //! `cargo run --release -p faceage --example age_bench -- MODEL PHOTO LANDMARKS AGE`
 //! (the demo's `out/model.faceage` and `out/phantom/demo/portrait.{png,pts}` fit). The
 //! goal is under 5 s in total on the 2-core machine; the ratio to it is printed, as is the
-//! same series without detail (model-space ageing only) measured in the same run.
+//! same series without detail (model-space ageing only) measured in the same run, and the
+//! fit without the shape refinement (done by default when the model has a texture model).
 
 use std::time::Instant;
 
+use faceage::fit_refine::RefineOptions;
 use faceage::{load_model, read_photo, read_pts, AgeOptions, Ager, Components};
 
 const TARGETS: [f32; 6] = [25.0, 35.0, 45.0, 55.0, 65.0, 75.0];
@@ -33,9 +35,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let started = Instant::now();
     let mut options = AgeOptions::default();
     options.detail.series = Some((TARGETS[0], TARGETS[TARGETS.len() - 1]));
-    let ager = Ager::new(&model, photo, &landmarks, age, options)?;
+    let refined = options.refine.applies_to(&model);
+    let unrefined_options =
+        AgeOptions { refine: RefineOptions { enabled: false, ..options.refine.clone() }, ..options.clone() };
+    let ager = Ager::new(&model, photo.clone(), &landmarks, age, options)?;
     let fit_seconds = started.elapsed().as_secs_f64();
-    println!("fit + light + receiver texture: {fit_seconds:.3} s");
+    println!(
+        "fit + light + receiver texture: {fit_seconds:.3} s ({}; landmark rms {:.2} px)",
+        if refined { "with the shape refinement" } else { "no shape refinement" },
+        ager.fit().rms_px
+    );
     let (mut render, mut warp, mut detail, mut shading) = (0.0, 0.0, 0.0, 0.0);
     for &target in &TARGETS {
         let clock = Instant::now();
@@ -77,5 +86,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "baseline (same fit, model-space ageing without detail), 6 ages: {baseline:.2} s; detail costs {:.2}× it",
         (total - fit_seconds) / baseline.max(1e-9)
     );
+    if refined {
+        let clock = Instant::now();
+        let plain = Ager::new(&model, photo, &landmarks, age, unrefined_options)?;
+        let plain_seconds = clock.elapsed().as_secs_f64();
+        println!(
+            "fit without the shape refinement (same run): {plain_seconds:.3} s (landmark rms {:.2} px); \
+             the refinement costs {:.3} s",
+            plain.fit().rms_px,
+            fit_seconds - plain_seconds
+        );
+    }
     Ok(())
 }

@@ -27,6 +27,8 @@ use rayon::prelude::*;
 
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
+use crate::fit_photo::{fit_photometric, PhotoFitOptions};
+use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
 use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
@@ -43,6 +45,9 @@ pub const AGE_RANGE: std::ops::RangeInclusive<f32> = 0.0..=120.0;
 #[derive(Clone, Debug)]
 pub struct AgeOptions {
     pub fit: FitOptions,
+    /// Shape refinement on the image error after the landmark fit (photometric fit, then
+    /// [`refine_shape`]); by default only for models with a texture model.
+    pub refine: RefineOptions,
     pub laplace: LaplaceOptions,
     /// Apply the change of shading caused by the change of shape.
     pub shading: bool,
@@ -100,6 +105,7 @@ impl Default for AgeOptions {
     fn default() -> Self {
         Self {
             fit: FitOptions::default(),
+            refine: RefineOptions::default(),
             laplace: LaplaceOptions::default(),
             shading: true,
             colour: true,
@@ -177,7 +183,13 @@ impl<'m> Ager<'m> {
             return Err(AgeError::ModelLacks { what: "age direction" });
         }
         let clock = Instant::now();
-        let fit = fit_landmarks(model, landmarks, photo.width, photo.height, &options.fit)?;
+        let mut fit = fit_landmarks(model, landmarks, photo.width, photo.height, &options.fit)?;
+        if options.refine.applies_to(model) {
+            // Everything below (camera, shape, expression) uses the refined fit.
+            let photo_options = PhotoFitOptions { use_prt: options.self_shadowing, ..PhotoFitOptions::default() };
+            let photo_fit = fit_photometric(model, &photo, &fit, &photo_options)?;
+            fit = refine_shape(model, &photo, landmarks, &fit, &photo_fit, &options.fit, &options.refine)?.fit;
+        }
         let mut coefficients = fit.shape_coefficients.clone();
         coefficients.resize(model.shape.std_dev.len(), 0.0);
         // The fitted expression stays on the face at every age (the age step moves the shape

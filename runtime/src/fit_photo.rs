@@ -171,48 +171,55 @@ pub fn fit_photometric(
     }
     let n = samples.len();
 
-    // Albedo model at the samples: 3n values, mean and basis (σ-scaled components).
-    let (mean, basis) = match texture {
+    // Albedo model at the samples, channel-major (value (s, ch) at ch·n + s, so a channel is
+    // a contiguous block): mean (3n) and the σ-scaled basis stored transposed (k × 3n), so
+    // scaling a sample's row and the products below run over contiguous memory.
+    let (mean, basis_t) = match texture {
         Some(t) => {
             let dim = t.linear.dim as usize;
-            let mean = DVector::from_fn(3 * n, |r, _| t.linear.mean[samples[r / 3].texel + r % 3] as f64);
-            let basis = DMatrix::from_fn(3 * n, k, |r, c| {
-                (t.linear.components[c * dim + samples[r / 3].texel + r % 3] * t.linear.std_dev[c]) as f64
-            });
-            (mean, basis)
+            let mean = DVector::from_fn(3 * n, |r, _| t.linear.mean[samples[r % n].texel + r / n] as f64);
+            let mut basis_t = DMatrix::<f64>::zeros(k, 3 * n);
+            for i in 0..k {
+                let (row, sd) = (&t.linear.components[i * dim..(i + 1) * dim], t.linear.std_dev[i]);
+                for ch in 0..3 {
+                    for (s, x) in samples.iter().enumerate() {
+                        basis_t[(i, ch * n + s)] = (row[x.texel + ch] * sd) as f64;
+                    }
+                }
+            }
+            (mean, basis_t)
         }
-        None => (DVector::from_element(3 * n, 1.0), DMatrix::zeros(3 * n, 0)),
+        None => (DVector::from_element(3 * n, 1.0), DMatrix::zeros(0, 3 * n)),
     };
-    let observed = DVector::from_fn(3 * n, |r, _| samples[r / 3].observed[r % 3] as f64);
+    let observed = DVector::from_fn(3 * n, |r, _| samples[r % n].observed[r / n] as f64);
+    let problem =
+        Problem { transfers: DMatrix::from_fn(n, 9, |s, j| samples[s].transfer[j] as f64), mean, basis_t, observed };
 
     let mut c = DVector::<f64>::zeros(k);
     let estimate = |c: &DVector<f64>| -> Result<ShLight, AgeError> {
-        let albedo = if k > 0 { &mean + &basis * c } else { mean.clone() };
+        let albedo = problem.albedo(c);
         let light_samples: Vec<_> = samples
             .iter()
             .enumerate()
-            .map(|(s, x)| (x.transfer, std::array::from_fn(|ch| albedo[3 * s + ch] as f32), x.observed))
+            .map(|(s, x)| (x.transfer, std::array::from_fn(|ch| albedo[ch * n + s] as f32), x.observed))
             .collect();
         estimate_light_prt(&light_samples, options.light_ridge)
     };
+    let inv = 1.0 / (3 * n) as f64;
     let mut light = estimate(&c)?;
     for _ in 0..options.iterations {
         if k == 0 {
             break;
         }
-        let shading = sample_shading(&samples, &light);
+        let shading = problem.shading(&light);
         // observed − s ⊙ mean = (diag(s) B) c, regularised: (MᵀM/N + reg I) c = Mᵀ r / N.
-        let mut m = basis.clone();
-        for (mut row, &s) in m.row_iter_mut().zip(shading.iter()) {
-            row *= s;
-        }
-        let residual = &observed - shading.component_mul(&mean);
-        let inv = 1.0 / (3 * n) as f64;
-        let mut a = m.tr_mul(&m) * inv;
+        let m_t = problem.scaled_basis(&shading);
+        let residual = &problem.observed - shading.component_mul(&problem.mean);
+        let mut a = gram(&m_t) * inv;
         for i in 0..k {
             a[(i, i)] += reg as f64;
         }
-        let b = m.tr_mul(&residual) * inv;
+        let b = &m_t * residual * inv;
         // Without regularisation the normal equations may be singular: fall back to SVD.
         c = match a.clone().cholesky() {
             Some(ch) => ch.solve(&b),
@@ -225,13 +232,12 @@ pub fn fit_photometric(
     if k > 0 && options.iterations > 0 {
         // The alternation crawls along the light–albedo correlation (a light gradient and
         // an albedo gradient look alike on a face): finish with joint Gauss–Newton steps.
-        (light, c) = joint_refinement(&samples, &mean, &basis, &observed, light, c, reg as f64, options)?;
+        (light, c) = joint_refinement(&problem, light, c, reg as f64, options)?;
     }
 
-    let shading = sample_shading(&samples, &light);
-    let albedo = if k > 0 { &mean + &basis * &c } else { mean.clone() };
-    let error = albedo.component_mul(&shading) - &observed;
-    let image_rms = (error.norm_squared() / (3 * n) as f64).sqrt() as f32;
+    let shading = problem.shading(&light);
+    let error = problem.albedo(&c).component_mul(&shading) - &problem.observed;
+    let image_rms = (error.norm_squared() * inv).sqrt() as f32;
     let texture_coefficients: Vec<f32> = c.iter().map(|&v| v as f32).collect();
     if !(image_rms.is_finite() && texture_coefficients.iter().all(|v| v.is_finite())) {
         return Err(AgeError::Fit("the photometric fit diverged".into()));
@@ -239,40 +245,91 @@ pub fn fit_photometric(
     Ok(PhotoFit { light, texture_coefficients, image_rms, samples: n, self_shadowing: vertex_transfer.is_some() })
 }
 
+/// The samples as matrices, channel-major (see [`fit_photometric`]).
+struct Problem {
+    /// Transfer vectors, n × 9.
+    transfers: DMatrix<f64>,
+    /// Mean albedo, 3n.
+    mean: DVector<f64>,
+    /// σ-scaled texture basis, transposed: k × 3n.
+    basis_t: DMatrix<f64>,
+    observed: DVector<f64>,
+}
+
+impl Problem {
+    fn n(&self) -> usize {
+        self.transfers.nrows()
+    }
+
+    fn albedo(&self, c: &DVector<f64>) -> DVector<f64> {
+        if c.is_empty() {
+            return self.mean.clone();
+        }
+        let mut albedo = self.mean.clone();
+        albedo.gemv_tr(1.0, &self.basis_t, c, 1.0);
+        albedo
+    }
+
+    /// Shading `Σ_j t_j l_j` per sample and channel (3n values).
+    fn shading(&self, light: &ShLight) -> DVector<f64> {
+        let n = self.n();
+        let mut out = DVector::zeros(3 * n);
+        for ch in 0..3 {
+            let l = DVector::from_fn(9, |j, _| light.coefficients[j][ch] as f64);
+            out.rows_mut(ch * n, n).gemv(1.0, &self.transfers, &l, 0.0);
+        }
+        out
+    }
+
+    /// `(diag(w) B)ᵀ`: every column of the transposed basis scaled by its row's weight.
+    fn scaled_basis(&self, w: &DVector<f64>) -> DMatrix<f64> {
+        let mut m = self.basis_t.clone();
+        for (mut col, &s) in m.column_iter_mut().zip(w.iter()) {
+            col *= s;
+        }
+        m
+    }
+}
+
+/// `M Mᵀ` for a k × N matrix by the blocked matrix product: nalgebra's `tr_mul` is a loop
+/// of dot products, several times slower at these sizes.
+fn gram(m: &DMatrix<f64>) -> DMatrix<f64> {
+    let (k, cols) = m.shape();
+    // Mᵀ as a strided view of the same storage (element (r, i) at r·k + i).
+    let m_tr = nalgebra::DMatrixView::from_slice_with_strides(m.as_slice(), cols, k, k, 1);
+    m * m_tr
+}
+
 /// Damped Gauss–Newton on light and texture coefficients together, minimising
 /// `‖albedo ⊙ shading − observed‖² / N + reg ‖c‖² + ridge Σ_ch ‖l_ch‖²` (the ridge relative
 /// to the light's normal equations at the start, as in the light estimate).
-#[allow(clippy::too_many_arguments)]
+///
+/// The Jacobian is never formed: its light block has 9 non-zeros per row (`albedo · t`,
+/// one channel) and its texture block is `diag(shading) B`, so JᵀJ is assembled from
+/// per-channel 9 × 9 and 9 × k products and the weighted Gram matrix of the basis.
 fn joint_refinement(
-    samples: &[Sample],
-    mean: &DVector<f64>,
-    basis: &DMatrix<f64>,
-    observed: &DVector<f64>,
+    problem: &Problem,
     light: ShLight,
     c: DVector<f64>,
     reg: f64,
     options: &PhotoFitOptions,
 ) -> Result<(ShLight, DVector<f64>), AgeError> {
     const STEPS: usize = 10;
-    let (rows, k) = (basis.nrows(), basis.ncols());
+    let (n, k) = (problem.n(), problem.basis_t.nrows());
     let p = 27 + k;
-    let inv = 1.0 / rows as f64;
+    let inv = 1.0 / (3 * n) as f64;
     let to_light = |x: &DVector<f64>| ShLight {
         coefficients: std::array::from_fn(|j| std::array::from_fn(|ch| x[9 * ch + j] as f32)),
     };
     let mut x = DVector::from_fn(p, |i, _| if i < 27 { light.coefficients[i % 9][i / 9] as f64 } else { c[i - 27] });
-    let albedo_of = |x: &DVector<f64>| mean + basis * x.rows(27, k);
+    let albedo_of = |x: &DVector<f64>| problem.albedo(&x.rows(27, k).into_owned());
     // Fixed damping weights: the light ridge per channel, the texture prior.
     let mut prior = DVector::from_element(p, reg);
     {
         let albedo = albedo_of(&x);
+        let t2: Vec<f64> = problem.transfers.row_iter().map(|t| t.norm_squared()).collect();
         for ch in 0..3 {
-            let trace: f64 = (0..samples.len())
-                .map(|s| {
-                    albedo[3 * s + ch].powi(2) * samples[s].transfer.iter().map(|&t| (t as f64).powi(2)).sum::<f64>()
-                })
-                .sum::<f64>()
-                * inv;
+            let trace: f64 = (0..n).map(|s| albedo[ch * n + s] * albedo[ch * n + s] * t2[s]).sum::<f64>() * inv;
             for j in 0..9 {
                 prior[9 * ch + j] = options.light_ridge as f64 * trace / 9.0;
             }
@@ -280,27 +337,35 @@ fn joint_refinement(
     }
     let evaluate = |x: &DVector<f64>| -> (DVector<f64>, DVector<f64>, f64) {
         let albedo = albedo_of(x);
-        let shading = sample_shading(samples, &to_light(x));
-        let residual = albedo.component_mul(&shading) - observed;
+        let shading = problem.shading(&to_light(x));
+        let residual = albedo.component_mul(&shading) - &problem.observed;
         let cost = residual.norm_squared() * inv + x.component_mul(&prior).dot(x);
         (albedo, shading, cost)
     };
     let (mut albedo, mut shading, mut cost) = evaluate(&x);
     let mut mu = 1e-6;
     for _ in 0..STEPS {
-        let mut jac = DMatrix::<f64>::zeros(rows, p);
-        for r in 0..rows {
-            let (s, ch) = (r / 3, r % 3);
-            for (j, &t) in samples[s].transfer.iter().enumerate() {
-                jac[(r, 9 * ch + j)] = albedo[r] * t as f64;
+        let residual = albedo.component_mul(&shading) - &problem.observed;
+        let m_t = problem.scaled_basis(&shading);
+        let mut jtj = DMatrix::<f64>::zeros(p, p);
+        let mut gradient = DVector::<f64>::zeros(p);
+        jtj.view_mut((27, 27), (k, k)).copy_from(&gram(&m_t));
+        gradient.rows_mut(27, k).gemv(1.0, &m_t, &residual, 0.0);
+        for ch in 0..3 {
+            // Light block of this channel's rows: diag(albedo_ch) T.
+            let mut l = problem.transfers.clone();
+            for mut col in l.column_iter_mut() {
+                col.component_mul_assign(&albedo.rows(ch * n, n));
             }
-            for i in 0..k {
-                jac[(r, 27 + i)] = shading[r] * basis[(r, i)];
-            }
+            let o = 9 * ch;
+            jtj.view_mut((o, o), (9, 9)).copy_from(&l.tr_mul(&l));
+            let cross = m_t.columns(ch * n, n) * &l; // k × 9
+            jtj.view_mut((27, o), (k, 9)).copy_from(&cross);
+            jtj.view_mut((o, 27), (9, k)).copy_from(&cross.transpose());
+            gradient.rows_mut(o, 9).copy_from(&l.tr_mul(&residual.rows(ch * n, n)));
         }
-        let residual = albedo.component_mul(&shading) - observed;
-        let jtj = jac.tr_mul(&jac) * inv;
-        let gradient = jac.tr_mul(&residual) * inv + prior.component_mul(&x);
+        jtj *= inv;
+        gradient = gradient * inv + prior.component_mul(&x);
         let mut improved = false;
         for _ in 0..8 {
             let mut a = jtj.clone();
@@ -330,14 +395,6 @@ fn joint_refinement(
         return Err(AgeError::Fit("the joint light and texture refinement diverged".into()));
     }
     Ok((to_light(&x), x.rows(27, k).into_owned()))
-}
-
-/// Shading `Σ_j t_j l_j` per sample and channel (3n values).
-fn sample_shading(samples: &[Sample], light: &ShLight) -> DVector<f64> {
-    DVector::from_fn(3 * samples.len(), |r, _| {
-        let t = &samples[r / 3].transfer;
-        t.iter().zip(&light.coefficients).map(|(tj, lj)| *tj as f64 * lj[r % 3] as f64).sum()
-    })
 }
 
 /// Visible face pixels away from silhouettes and depth edges, at a deterministic stride.

@@ -24,11 +24,16 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Rotation3, Vector3};
 /// Tuning of [`refine_shape`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct RefineOptions {
-    /// Run the refinement at all (callers check this; [`refine_shape`] ignores it).
-    /// Default false: on the ICT fit-eval renders (self-shadowed, no texture model) it
-    /// doubled the shape error (2.3 → 4.5 mm) and raised the image error; with a
-    /// shadow-aware (PRT) model it lowered the shape error on the small test model.
+    /// Run the refinement at all (callers check [`RefineOptions::applies_to`];
+    /// [`refine_shape`] ignores it). Default true, but only for models with a texture
+    /// model: with FG-NET's (8 self-shadowed renders, 128 rays) it lowered the shape error
+    /// 2.62 → 1.96 mm and the image error 0.067 → 0.056, and on 20 FG-NET photos the image
+    /// RMS 0.0690 → 0.0672 and the landmark RMS 5.56 → 5.42 px. Without one (albedo 1) the
+    /// image term is dominated by the albedo the model cannot explain: on the ICT import's
+    /// renders it doubled the shape error (2.3 → 4.5 mm).
     pub enabled: bool,
+    /// Also refine models without a texture model (see `enabled`). Default false.
+    pub without_texture: bool,
     /// Re-renders (visibility and colours); each is followed by `steps` LM steps. Default 3.
     pub iterations: usize,
     /// LM steps per re-render. Default 2.
@@ -47,7 +52,8 @@ pub struct RefineOptions {
 impl Default for RefineOptions {
     fn default() -> Self {
         Self {
-            enabled: false,
+            enabled: true,
+            without_texture: false,
             iterations: 3,
             steps: 2,
             max_samples: 4000,
@@ -55,6 +61,13 @@ impl Default for RefineOptions {
             image_weight: 1000.0,
             refine_pose: true,
         }
+    }
+}
+
+impl RefineOptions {
+    /// Whether callers should refine fits of `model` (see `enabled`).
+    pub fn applies_to(&self, model: &Model) -> bool {
+        self.enabled && (self.without_texture || model.texture.is_some())
     }
 }
 

@@ -71,6 +71,10 @@ struct AgeArgs {
     /// Shade with local normals even when the model has self-shadowing (MoMo-PRT).
     #[arg(long)]
     no_self_shadowing: bool,
+    /// Skip the shape refinement on the image error after the landmark fit (by default
+    /// done when the model has a texture model).
+    #[arg(long)]
+    no_refine: bool,
     /// Skin detail from a donor: auto = wrinkle growth when ageing, full detail transfer
     /// when rejuvenating (the combined model); off; transfer; wrinkles.
     #[arg(long, value_enum, default_value_t = Detail::Auto)]
@@ -192,6 +196,10 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     let photo = read_photo(&args.image)?;
     let landmarks = photo_landmarks(args, &photo)?;
     let options = AgeOptions {
+        refine: faceage::fit_refine::RefineOptions {
+            enabled: !args.no_refine,
+            ..faceage::fit_refine::RefineOptions::default()
+        },
         shading: !args.no_shading,
         colour: !args.no_colour,
         self_shadowing: !args.no_self_shadowing,
