@@ -335,7 +335,8 @@ mod tests {
         let photo = render(&model, &camera, &light);
         let size = 64;
         let tex = extract_texture(&model, &photo, &camera, &mean_face(&model), size, Some(&light));
-        let frontal = extract_texture(&model, &photo, &Camera::frontal(60.0, 500.0, 256, 256), &mean_face(&model), size, None);
+        let frontal =
+            extract_texture(&model, &photo, &Camera::frontal(60.0, 500.0, 256, 256), &mean_face(&model), size, None);
         let seen = |t: &ExtractedTexture, left: bool| -> f32 {
             (0..size * size).filter(|i| ((i % size) < size / 2) == left).map(|i| t.weight[i as usize]).sum::<f32>()
         };
