@@ -48,17 +48,19 @@ pub struct PrtArgs {
     /// noise then lands unaveraged in the maps' constant).
     #[arg(long)]
     pub common_random_numbers: bool,
-    /// Maps with the coefficients' squares too, trained on a central composite design
-    /// (corners, axial points, centre points).
+    /// Linear maps from corners only. The default is quadratic maps (θ_i² columns too)
+    /// on a central composite design (corners, axial points, centre points): on the ICT
+    /// import (k = 6, 256 rays, 1024-ray reference) 0.52 / 0.35 % ambient / shadow error
+    /// within 2σ against 0.68 / 0.49 % linear, for 14 more shapes and 1.86× the section.
     #[arg(long)]
-    pub quadratic: bool,
-    /// Distance of the axial points in standard deviations (with --quadratic).
+    pub linear: bool,
+    /// Distance of the axial points in standard deviations (quadratic maps).
     #[arg(long, default_value_t = 2.0)]
     pub axial: f32,
-    /// Axial points per side and coefficient (with --quadratic).
+    /// Axial points per side and coefficient (quadratic maps).
     #[arg(long, default_value_t = 1)]
     pub axial_replicates: usize,
-    /// Training shapes at the mean face (with --quadratic).
+    /// Training shapes at the mean face (quadratic maps).
     #[arg(long, default_value_t = 2)]
     pub centre_shapes: usize,
 }
@@ -70,7 +72,7 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
         components: args.components,
         expression_components: args.expression_components,
         common_random_numbers: args.common_random_numbers,
-        quadratic: args.quadratic,
+        quadratic: !args.linear,
         axial_sigma: args.axial,
         axial_replicates: args.axial_replicates,
         centre_shapes: args.centre_shapes,
