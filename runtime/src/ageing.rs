@@ -32,7 +32,7 @@ use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
 use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
-use crate::prt::{estimate_light_prt, shade as shade_prt, transfer as prt_transfer, Transfer};
+use crate::prt::{estimate_light_prt, shade as shade_prt, transfer_with_expression, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::warp::{band_weights, extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
@@ -198,7 +198,11 @@ impl<'m> Ager<'m> {
         let screen = fit.camera.project_all(&shape);
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
-        let transfer = if options.self_shadowing { prt_transfer_at(model, &coefficients)? } else { None };
+        let transfer = if options.self_shadowing {
+            prt_transfer_at(model, &coefficients, &fit.expression_coefficients)?
+        } else {
+            None
+        };
         let wants_detail = options.details != DetailMode::Off || options.spots;
         let local_light = if options.shading || wants_detail {
             fit_light(model, &photo, &raster, &normals, None)?
@@ -334,7 +338,8 @@ impl<'m> Ager<'m> {
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
             let prt_shading = match transfer {
                 Some(old) => {
-                    let aged = prt_transfer_at(self.model, &aged_coefficients)?.unwrap_or_default();
+                    let aged = prt_transfer_at(self.model, &aged_coefficients, &self.fit.expression_coefficients)?
+                        .unwrap_or_default();
                     Some((shade_prt(old, light), shade_prt(&aged, light)))
                 }
                 None => None,
@@ -708,9 +713,9 @@ fn fit_light(
     estimate_light(&samples, 1e-3)
 }
 
-/// The MoMo-PRT transfer of the model's PRT section at shape coefficients θ (None
-/// without PRT); a section that does not match the mesh is an error.
-fn prt_transfer_at(model: &Model, coefficients: &[f32]) -> Result<Option<Vec<Transfer>>, AgeError> {
+/// The MoMo-PRT transfer of the model's PRT section at shape coefficients θ and the
+/// fitted expression (None without PRT); a section that does not match the mesh is an error.
+fn prt_transfer_at(model: &Model, coefficients: &[f32], expression: &[f32]) -> Result<Option<Vec<Transfer>>, AgeError> {
     let Some(prt) = &model.prt else { return Ok(None) };
     if prt.vertex_count != model.mesh.vertex_count {
         return Err(AgeError::Invalid(format!(
@@ -718,7 +723,7 @@ fn prt_transfer_at(model: &Model, coefficients: &[f32]) -> Result<Option<Vec<Tra
             prt.vertex_count, model.mesh.vertex_count
         )));
     }
-    prt_transfer(prt, coefficients).map(Some)
+    transfer_with_expression(prt, coefficients, expression).map(Some)
 }
 
 /// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
@@ -924,7 +929,7 @@ mod tests {
         let camera = Camera::frontal(60.0, 2.0 * size as f32, size, size);
         let mean = positions(&local_model.shape.mean);
         let raster = rasterize(&camera.project_all(&mean), &local_model.mesh.triangles, size, size, true);
-        let t0 = prt_transfer_at(&prt_model, &[]).unwrap().unwrap();
+        let t0 = prt_transfer_at(&prt_model, &[], &[]).unwrap().unwrap();
         let s0 = shade_prt(&t0, &ShLight::ambient([1.0; 3]));
         let pixels = (0..raster.triangle.len())
             .map(|i| raster.interpolate(i, &local_model.mesh.triangles, &s0).map_or([0.2; 3], |s| s.map(|v| 0.5 * v)))

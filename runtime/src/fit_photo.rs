@@ -16,7 +16,7 @@ use crate::fit::LandmarkFit;
 use crate::model_space::fitted_positions;
 #[cfg(test)]
 use crate::model_space::{instance, positions};
-use crate::prt::{estimate_light_prt, local_transfer, transfer, Transfer};
+use crate::prt::{estimate_light_prt, local_transfer, transfer_with_expression, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight};
 use faceage_formats::image::LinearImage;
 #[cfg(test)]
@@ -134,7 +134,7 @@ pub fn fit_photometric(
                 shape.len()
             )))
         }
-        Some(p) => Some(transfer(p, &fit.shape_coefficients)?),
+        Some(p) => Some(transfer_with_expression(p, &fit.shape_coefficients, &fit.expression_coefficients)?),
         None => None,
     };
     let normals = vertex_normals(&shape, triangles);
@@ -588,7 +588,7 @@ mod tests {
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let t = model.texture.as_ref().unwrap();
         let albedo = instance(&t.linear, tex_c);
-        let prt = shadowed.then(|| transfer(model.prt.as_ref().unwrap(), shape_c).unwrap());
+        let prt = shadowed.then(|| crate::prt::transfer(model.prt.as_ref().unwrap(), shape_c).unwrap());
         let raster = rasterize(&cam.project_all(&shape), &model.mesh.triangles, SIZE, SIZE, true);
         let mut image = LinearImage::filled(SIZE, SIZE, [0.1, 0.6, 0.1]);
         for i in 0..image.pixels.len() {

@@ -15,7 +15,7 @@ use crate::error::AgeError;
 use crate::fit::{FitOptions, LandmarkFit, JAW_WEIGHT, LANDMARK_COUNT};
 use crate::fit_photo::PhotoFit;
 use crate::model_space::fitted_positions;
-use crate::prt::{local_transfer, transfer};
+use crate::prt::{local_transfer, transfer_with_expression};
 use crate::render::{rasterize, vertex_normals, Camera};
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::{LinearModel, Model};
@@ -272,7 +272,7 @@ pub fn refine_shape(
         }
         let normals = vertex_normals(&positions, triangles);
         let prt = match (&model.prt, photo_fit.self_shadowing) {
-            (Some(p), true) => Some(transfer(p, &shape_c)?),
+            (Some(p), true) => Some(transfer_with_expression(p, &shape_c, &expr_c)?),
             _ => None,
         };
         let mut cam = pose.camera(ws, hs);
