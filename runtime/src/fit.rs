@@ -153,28 +153,48 @@ impl LandmarkModel {
     }
 }
 
-/// Perspective camera in f64 while fitting.
+/// Perspective camera in f64 while fitting (also [`crate::fit_refine`]'s).
 #[derive(Clone, Copy)]
-struct Pose {
-    rotation: Matrix3<f64>,
-    translation: Vector3<f64>,
-    focal: f64,
-    principal: [f64; 2],
+pub(crate) struct Pose {
+    pub(crate) rotation: Matrix3<f64>,
+    pub(crate) translation: Vector3<f64>,
+    pub(crate) focal: f64,
+    pub(crate) principal: [f64; 2],
 }
 
 impl Pose {
+    pub(crate) fn from_camera(camera: &Camera) -> Pose {
+        Pose {
+            rotation: camera.rotation.cast::<f64>(),
+            translation: camera.translation.cast::<f64>(),
+            focal: camera.focal as f64,
+            principal: [camera.principal[0] as f64, camera.principal[1] as f64],
+        }
+    }
+
+    pub(crate) fn camera(&self, width: u32, height: u32) -> Camera {
+        Camera {
+            rotation: self.rotation.cast::<f32>(),
+            translation: self.translation.cast::<f32>(),
+            focal: self.focal as f32,
+            principal: [self.principal[0] as f32, self.principal[1] as f32],
+            width,
+            height,
+        }
+    }
+
     /// Camera-space point, or `None` behind the camera.
-    fn camera_point(&self, p: &Vector3<f64>) -> Option<Vector3<f64>> {
+    pub(crate) fn camera_point(&self, p: &Vector3<f64>) -> Option<Vector3<f64>> {
         let q = self.rotation * p + self.translation;
         (q.z > 1e-9).then_some(q)
     }
 
-    fn pixel(&self, q: &Vector3<f64>) -> [f64; 2] {
+    pub(crate) fn pixel(&self, q: &Vector3<f64>) -> [f64; 2] {
         [self.focal * q.x / q.z + self.principal[0], self.focal * q.y / q.z + self.principal[1]]
     }
 
     /// ∂pixel/∂q for camera-space point q.
-    fn projection_jacobian(&self, q: &Vector3<f64>) -> Matrix2x3<f64> {
+    pub(crate) fn projection_jacobian(&self, q: &Vector3<f64>) -> Matrix2x3<f64> {
         let iz = 1.0 / q.z;
         let f = self.focal;
         Matrix2x3::new(f * iz, 0.0, -f * q.x * iz * iz, 0.0, f * iz, -f * q.y * iz * iz)
@@ -260,14 +280,7 @@ pub fn fit_landmarks(
         sum += (x[0] - u[0]).powi(2) + (x[1] - u[1]).powi(2);
     }
     let rms_px = (sum / LANDMARK_COUNT as f64).sqrt() as f32;
-    let camera = Camera {
-        rotation: pose.rotation.cast::<f32>(),
-        translation: pose.translation.cast::<f32>(),
-        focal: pose.focal as f32,
-        principal: [principal[0] as f32, principal[1] as f32],
-        width,
-        height,
-    };
+    let camera = Pose { principal, ..pose }.camera(width, height);
     if !(rms_px.is_finite() && camera.focal.is_finite() && camera.focal > 0.0) {
         return Err(AgeError::Fit("the landmark fit diverged".into()));
     }
@@ -498,17 +511,7 @@ mod tests {
             mean.extend([x * radius, y * radius, z * radius].map(|v| v as f32));
         }
         let dim = 3 * vertex_count;
-        let mut rows: Vec<Vec<f64>> = Vec::new();
-        for _ in 0..k {
-            let mut v: Vec<f64> = (0..dim).map(|_| rng.normal()).collect();
-            for r in &rows {
-                let d: f64 = v.iter().zip(r).map(|(a, b)| a * b).sum();
-                v.iter_mut().zip(r).for_each(|(a, b)| *a -= d * b);
-            }
-            let n = v.iter().map(|a| a * a).sum::<f64>().sqrt();
-            v.iter_mut().for_each(|a| *a /= n);
-            rows.push(v);
-        }
+        let rows = orthonormal_rows(dim, k, &mut rng);
         let per_vertex = (vertex_count as f32).sqrt();
         let std_dev = (0..k).map(|i| per_vertex * (1.0 - 0.1 * i as f32).max(0.3)).collect();
         // Front cap: the first vertices have the largest z; take 68 spread over them.
@@ -637,13 +640,10 @@ mod tests {
         assert!((fit.camera.translation - truth_cam.translation).norm() < 0.05);
     }
 
-    /// `synthetic` plus `ke` expression components, orthonormal to each other (not to the
-    /// shape ones: real expression modes are not either), one σ ≈ 0.5 cm RMS per vertex.
-    fn with_expression(mut model: Model, ke: usize, seed: u64) -> Model {
-        let mut rng = Rng(seed);
-        let dim = model.shape.dim as usize;
+    /// `k` orthonormal random rows of length `dim` (Gram–Schmidt on normal draws).
+    fn orthonormal_rows(dim: usize, k: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
         let mut rows: Vec<Vec<f64>> = Vec::new();
-        for _ in 0..ke {
+        for _ in 0..k {
             let mut v: Vec<f64> = (0..dim).map(|_| rng.normal()).collect();
             for r in &rows {
                 let d: f64 = v.iter().zip(r).map(|(a, b)| a * b).sum();
@@ -653,6 +653,15 @@ mod tests {
             v.iter_mut().for_each(|a| *a /= n);
             rows.push(v);
         }
+        rows
+    }
+
+    /// `synthetic` plus `ke` expression components, orthonormal to each other (not to the
+    /// shape ones: real expression modes are not either), one σ ≈ 0.5 cm RMS per vertex.
+    fn with_expression(mut model: Model, ke: usize, seed: u64) -> Model {
+        let mut rng = Rng(seed);
+        let dim = model.shape.dim as usize;
+        let rows = orthonormal_rows(dim, ke, &mut rng);
         let per_vertex = 0.5 * ((dim / 3) as f32).sqrt();
         model.expression = Some(LinearModel {
             dim: dim as u32,

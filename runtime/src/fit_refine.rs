@@ -12,14 +12,14 @@
 //! iteration re-renders (visibility, normals, colours) at a reduced resolution.
 
 use crate::error::AgeError;
-use crate::fit::{FitOptions, LandmarkFit, JAW_WEIGHT, LANDMARK_COUNT};
+use crate::fit::{FitOptions, LandmarkFit, Pose, JAW_WEIGHT, LANDMARK_COUNT};
 use crate::fit_photo::PhotoFit;
 use crate::model_space::fitted_positions;
 use crate::prt::{local_transfer, transfer_with_expression};
-use crate::render::{rasterize, vertex_normals, Camera};
+use crate::render::{rasterize, vertex_normals};
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::{LinearModel, Model};
-use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Rotation3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix2x3, Rotation3, Vector3};
 
 /// Tuning of [`refine_shape`].
 #[derive(Clone, Debug, PartialEq)]
@@ -146,14 +146,6 @@ fn sample(image: &LinearImage, u: [f64; 2]) -> Option<([f64; 3], [[f64; 2]; 3])>
     Some((value, grad))
 }
 
-#[derive(Clone, Copy)]
-struct Pose {
-    rotation: Matrix3<f64>,
-    translation: Vector3<f64>,
-    focal: f64,
-    principal: [f64; 2],
-}
-
 impl Pose {
     fn apply(&self, delta: &DVector<f64>) -> Pose {
         let rot = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2]));
@@ -164,26 +156,10 @@ impl Pose {
         }
     }
 
-    /// Pixel, ∂pixel/∂q and camera point q, or None behind the camera.
+    /// Pixel and ∂pixel/∂q (q the camera point), or None behind the camera.
     fn project(&self, p: &Vector3<f64>) -> Option<([f64; 2], Matrix2x3<f64>)> {
-        let q = self.rotation * p + self.translation;
-        if q.z <= 1e-9 {
-            return None;
-        }
-        let (iz, f) = (1.0 / q.z, self.focal);
-        let u = [f * q.x * iz + self.principal[0], f * q.y * iz + self.principal[1]];
-        Some((u, Matrix2x3::new(f * iz, 0.0, -f * q.x * iz * iz, 0.0, f * iz, -f * q.y * iz * iz)))
-    }
-
-    fn camera(&self, width: u32, height: u32) -> Camera {
-        Camera {
-            rotation: self.rotation.cast::<f32>(),
-            translation: self.translation.cast::<f32>(),
-            focal: self.focal as f32,
-            principal: [self.principal[0] as f32, self.principal[1] as f32],
-            width,
-            height,
-        }
+        let q = self.camera_point(p)?;
+        Some((self.pixel(&q), self.projection_jacobian(&q)))
     }
 }
 
@@ -232,12 +208,7 @@ pub fn refine_shape(
     let (ws, hs) = (((w as f64 * scale).round() as u32).max(1), ((h as f64 * scale).round() as u32).max(1));
     let small = photo.resized(ws, hs);
     let (sx, sy) = (ws as f64 / w as f64, hs as f64 / h as f64);
-    let mut pose = Pose {
-        rotation: fit.camera.rotation.cast::<f64>(),
-        translation: fit.camera.translation.cast::<f64>(),
-        focal: fit.camera.focal as f64,
-        principal: [fit.camera.principal[0] as f64, fit.camera.principal[1] as f64],
-    };
+    let mut pose = Pose::from_camera(&fit.camera);
     let to_small = |u: [f64; 2]| [u[0] * sx, u[1] * sy];
 
     let texture = model.texture.as_ref();
@@ -516,6 +487,7 @@ mod tests {
     use crate::fit::fit_landmarks;
     use crate::fit_photo::{fit_photometric, PhotoFitOptions};
     use crate::model_space::{instance, positions};
+    use crate::render::Camera;
     use crate::render::ShLight;
 
     const SIZE: u32 = 384;
