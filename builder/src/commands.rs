@@ -177,6 +177,10 @@ pub struct EvalPrtArgs {
     /// Keep the expression neutral in the random faces even if the maps take expressions.
     #[arg(long)]
     pub no_vary_expression: bool,
+    /// Folder keeping the reference bakes, so that evaluating other models against the
+    /// same faces (same seed, rays, mesh) does not bake them again.
+    #[arg(long)]
+    pub reference_cache: Option<PathBuf>,
 }
 
 /// `faceage-build eval-prt`: MoMo-PRT and local shading against full PRT (thesis Fig 4.3,
@@ -190,6 +194,7 @@ pub fn run_eval_prt(args: &EvalPrtArgs) -> Result<(), BuildError> {
         reference_rays: args.reference_rays,
         timing_faces: args.timing_faces,
         vary_expression: !args.no_vary_expression,
+        reference_cache: args.reference_cache.clone(),
         ..crate::prt::EvalOptions::default()
     };
     let report = crate::prt::eval_prt(&model, &options)?;

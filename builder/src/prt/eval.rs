@@ -15,7 +15,8 @@
 //! brightest shading an unoccluded white surface can have under that light (1 for the
 //! ambient light). The same measure over all mesh vertices is reported as `per_vertex`.
 
-use super::bake::{bake_transfer, BakeOptions};
+use super::bake::{bake_transfer, BakeOptions, Transfer};
+use super::checkpoint;
 use super::momo::{face_instance, shape_instance};
 use crate::error::BuildError;
 use crate::phantom::fields::stream;
@@ -26,6 +27,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// A distance between two per-vertex shadings.
@@ -60,6 +62,10 @@ pub struct EvalOptions {
     pub image_size: u32,
     /// Timed repetitions of the local and MoMo-PRT shading per face.
     pub timing_repeats: usize,
+    /// Folder keeping the untimed full bakes (references and noise floors, fingerprinted
+    /// like the training checkpoints), so that evaluating several models against the
+    /// same faces bakes the references once.
+    pub reference_cache: Option<PathBuf>,
     pub progress: bool,
 }
 
@@ -75,6 +81,7 @@ impl Default for EvalOptions {
             distances: (0..=6).map(|i| i as f32 * 0.5).collect(),
             image_size: 256,
             timing_repeats: 5,
+            reference_cache: None,
             progress: true,
         }
     }
@@ -199,16 +206,21 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
 
     // Noise floors: the mean face baked twice with different seeds, at the reference
     // rays and at the bake's rays.
-    let noise = |o: &BakeOptions| -> Result<(f64, f64), BuildError> {
-        let a = bake_transfer(&mean, triangles, o, Some(&bar))?;
-        let b = bake_transfer(&mean, triangles, &BakeOptions { seed: o.seed ^ 0x9e37, ..o.clone() }, Some(&bar))?;
+    let cache = options.reference_cache.as_deref();
+    if let Some(dir) = cache {
+        std::fs::create_dir_all(dir).map_err(|e| BuildError::io(dir, e))?;
+    }
+    let noise = |o: &BakeOptions, name: &str| -> Result<(f64, f64), BuildError> {
+        let a = cached_bake(&mean, triangles, o, cache, &format!("{name}-a"), &bar)?;
+        let b_options = BakeOptions { seed: o.seed ^ 0x9e37, ..o.clone() };
+        let b = cached_bake(&mean, triangles, &b_options, cache, &format!("{name}-b"), &bar)?;
         let e =
             |l: usize| pixel_rms(&camera, &mean, triangles, &shade(&a, &lights[l]), &shade(&b, &lights[l])) / whites[l];
         Ok((e(0), e(1)))
     };
     bar.set_message("noise floor");
-    let (noise_ambient, noise_shadow) = noise(&reference)?;
-    let (train_noise_ambient, train_noise_shadow) = noise(&bake)?;
+    let (noise_ambient, noise_shadow) = noise(&reference, "noise-reference")?;
+    let (train_noise_ambient, train_noise_shadow) = noise(&bake, "noise-training")?;
 
     // Timed faces: the first face of every distance, then the second, …
     let is_timed = |di: usize, f: usize| f * options.distances.len() + di < timed;
@@ -237,7 +249,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
                 rays += nv as u64 * options.rays_per_vertex as u64;
             }
             let positions = face_instance(&model.shape, expression, alpha, beta)?;
-            let full = bake_transfer(&positions, triangles, &reference, Some(&bar))?;
+            let full = cached_bake(&positions, triangles, &reference, cache, &format!("face-{di}-{f}"), &bar)?;
 
             let mut momo = Vec::new();
             let mut local = Vec::new();
@@ -326,6 +338,30 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         rays_per_second: rays as f64 / bake_seconds.max(1e-12),
         total_seconds: clock.elapsed().as_secs_f64(),
     })
+}
+
+/// A full bake, read from the cache folder if a file of that name matches it (same
+/// shape, mesh, rays and seed), baked and stored otherwise.
+fn cached_bake(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    options: &BakeOptions,
+    cache: Option<&Path>,
+    name: &str,
+    bar: &ProgressBar,
+) -> Result<Vec<Transfer>, BuildError> {
+    let Some(dir) = cache else {
+        return bake_transfer(positions, triangles, options, Some(bar));
+    };
+    let path = dir.join(format!("{name}.prtck"));
+    let fp = checkpoint::fingerprint(positions, triangles, options.rays_per_vertex, options.seed);
+    if let Some(t) = checkpoint::read(&path, fp, positions.len())? {
+        bar.inc((positions.len() * options.rays_per_vertex) as u64);
+        return Ok(t);
+    }
+    let t = bake_transfer(positions, triangles, options, Some(bar))?;
+    checkpoint::write(&path, fp, &t)?;
+    Ok(t)
 }
 
 /// The strong side light with weak ambient fill.
