@@ -60,9 +60,121 @@ fn bake(args: &[String]) {
     faceage_formats::container::save_model(&model, std::path::Path::new(&args[3])).expect("save");
 }
 
+/// `cross MODEL CHECKPOINT_DIR REFERENCE_CACHE SHAPES [seed]`: refits the maps of a
+/// central composite bake (k = the model's PRT components, all 2^k corners first, then
+/// axial ±2 and centres as the model's PRT section was baked) from its checkpoints with
+/// and without θ_iθ_j cross columns (which the format cannot hold yet), and measures
+/// both against eval-prt's cached references (faces-per-distance 3, seed 1).
+fn cross(args: &[String]) {
+    use faceage::prt::shade;
+    use faceage_builder::prt::eval::{framing_camera, pixel_rms, random_direction, side_light, white};
+    use faceage_builder::prt::Transfer;
+    use nalgebra::DMatrix;
+    let model = faceage_formats::container::load_model(std::path::Path::new(&args[2])).expect("model");
+    let prt = model.prt.as_ref().expect("PRT section");
+    let (ck, refs) = (std::path::Path::new(&args[3]), std::path::Path::new(&args[4]));
+    let n: usize = args[5].parse().expect("shapes");
+    let seed: u64 = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let k = prt.shape_components as usize;
+    let nv = prt.vertex_count as usize;
+    let read = |p: &std::path::Path| -> Vec<Transfer> {
+        let b = std::fs::read(p).expect("checkpoint");
+        b[20..20 + nv * 36]
+            .chunks_exact(36)
+            .map(|c| std::array::from_fn(|j| f32::from_le_bytes(c[4 * j..4 * j + 4].try_into().unwrap())))
+            .collect()
+    };
+    let mut thetas: Vec<Vec<f64>> =
+        (0..1usize << k).map(|m| (0..k).map(|i| if m >> i & 1 == 1 { 1.0 } else { -1.0 }).collect()).collect();
+    let axial = (n - thetas.len()) / (2 * k);
+    for _ in 0..axial {
+        for i in 0..k {
+            for s in [-2.0, 2.0] {
+                let mut p = vec![0.0; k];
+                p[i] = s;
+                thetas.push(p);
+            }
+        }
+    }
+    while thetas.len() < n {
+        thetas.push(vec![0.0; k]);
+    }
+    let pairs: Vec<(usize, usize)> = (0..k).flat_map(|i| (i + 1..k).map(move |j| (i, j))).collect();
+    let row = |t: &[f64], cross: bool| -> Vec<f64> {
+        let mut r = vec![1.0];
+        r.extend(t);
+        r.extend(t.iter().map(|v| v * v));
+        if cross {
+            r.extend(pairs.iter().map(|&(i, j)| t[i] * t[j]));
+        }
+        r
+    };
+    let shapes: Vec<Vec<Transfer>> = (0..n).map(|s| read(&ck.join(format!("shape-{s:05}.prtck")))).collect();
+    let fit = |cross: bool| -> Vec<f64> {
+        let cols = row(&thetas[0], cross).len();
+        let x = DMatrix::<f64>::from_fn(n, cols, |s, c| row(&thetas[s], cross)[c]);
+        let pinv = x.pseudo_inverse(1e-12).expect("pinv");
+        let mut w = vec![0.0f64; nv * 9 * cols];
+        for (s, t) in shapes.iter().enumerate() {
+            for v in 0..nv {
+                for j in 0..9 {
+                    for c in 0..cols {
+                        w[(v * 9 + j) * cols + c] += pinv[(c, s)] * t[v][j] as f64;
+                    }
+                }
+            }
+        }
+        w
+    };
+    let predict = |w: &[f64], theta: &[f64], cross: bool| -> Vec<Transfer> {
+        let r = row(theta, cross);
+        let cols = r.len();
+        (0..nv)
+            .map(|v| std::array::from_fn(|j| (0..cols).map(|c| w[(v * 9 + j) * cols + c] * r[c]).sum::<f64>() as f32))
+            .collect()
+    };
+    let (wq, wc) = (fit(false), fit(true));
+    let lights = [faceage::render::ShLight::ambient([1.0; 3]), side_light()];
+    let whites = lights.map(|l| white(&l));
+    let mean = faceage_builder::prt::shape_instance(&model.shape, &[]).expect("mean");
+    let camera = framing_camera(&mean, 256, 0.0);
+    println!("distance  ambient quad  ambient quad+cross  shadow quad  shadow quad+cross");
+    let mut within = [0.0f64; 4];
+    for di in 0..7 {
+        let d = di as f32 * 0.5;
+        let mut e = [0.0f64; 4];
+        for f in 0..3 {
+            let theta = random_direction(k, seed, (di * 3 + f) as u64, d);
+            let t64: Vec<f64> = theta.iter().map(|&v| v as f64).collect();
+            let reference = read(&refs.join(format!("face-{di}-{f}.prtck")));
+            let positions = faceage_builder::prt::shape_instance(&model.shape, &theta).expect("shape");
+            let (pq, pc) = (predict(&wq, &t64, false), predict(&wc, &t64, true));
+            for (l, light) in lights.iter().enumerate() {
+                let r = shade(&reference, light);
+                e[2 * l] +=
+                    pixel_rms(&camera, &positions, &model.mesh.triangles, &shade(&pq, light), &r) / whites[l] / 3.0;
+                e[2 * l + 1] +=
+                    pixel_rms(&camera, &positions, &model.mesh.triangles, &shade(&pc, light), &r) / whites[l] / 3.0;
+            }
+        }
+        if di <= 4 {
+            within.iter_mut().zip(e).for_each(|(a, b)| *a += b / 5.0);
+        }
+        println!("{d:4.1}  {:.4} %  {:.4} %  {:.4} %  {:.4} %", 100.0 * e[0], 100.0 * e[1], 100.0 * e[2], 100.0 * e[3]);
+    }
+    println!(
+        "0-2σ  {:.4} %  {:.4} %  {:.4} %  {:.4} %",
+        100.0 * within[0],
+        100.0 * within[1],
+        100.0 * within[2],
+        100.0 * within[3]
+    );
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     match args.get(1).map(String::as_str) {
+        Some("cross") => return cross(&args),
         Some("eval") => return eval(&args),
         Some("bake") => return bake(&args),
         _ => {}

@@ -370,7 +370,7 @@ pub fn side_light() -> ShLight {
 }
 
 /// The brightest shading an unoccluded white surface gets under `light` (its "white").
-fn white(light: &ShLight) -> f64 {
+pub fn white(light: &ShLight) -> f64 {
     let count = 4096;
     let mut best = 0.0f32;
     for s in 0..count {
@@ -384,7 +384,7 @@ fn white(light: &ShLight) -> f64 {
 }
 
 /// θ (standard deviations) with `|θ| = distance` along a seeded random direction.
-fn random_direction(k: usize, seed: u64, index: u64, distance: f32) -> Vec<f32> {
+pub fn random_direction(k: usize, seed: u64, index: u64, distance: f32) -> Vec<f32> {
     let mut rng = stream(seed, index, PURPOSE_EVAL);
     let g: Vec<f64> = (0..k).map(|_| StandardNormal.sample(&mut rng)).collect();
     let n = g.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
@@ -414,7 +414,13 @@ pub fn framing_camera(positions: &[[f32; 3]], size: u32, yaw: f32) -> Camera {
 
 /// Pixel-wise RMS over the frontal render of `positions` of the difference of two
 /// per-vertex shadings (interpolated with the raster barycentrics).
-fn pixel_rms(camera: &Camera, positions: &[[f32; 3]], triangles: &[[u32; 3]], a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+pub fn pixel_rms(
+    camera: &Camera,
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    a: &[[f32; 3]],
+    b: &[[f32; 3]],
+) -> f64 {
     let screen = camera.project_all(positions);
     let raster = rasterize(&screen, triangles, camera.width, camera.height, true);
     let diff: Vec<[f32; 3]> = a.iter().zip(b).map(|(x, y)| [x[0] - y[0], x[1] - y[1], x[2] - y[2]]).collect();
