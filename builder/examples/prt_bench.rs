@@ -60,9 +60,9 @@ fn bake(args: &[String]) {
     faceage_formats::container::save_model(&model, std::path::Path::new(&args[3])).expect("save");
 }
 
-/// `cross MODEL CHECKPOINT_DIR REFERENCE_CACHE SHAPES [seed]`: refits the maps of a
+/// `cross MODEL CHECKPOINT_DIR REFERENCE_CACHE SHAPES [seed] [axial]`: refits the maps of a
 /// central composite bake (k = the model's PRT components, all 2^k corners first, then
-/// axial ±2 and centres as the model's PRT section was baked) from its checkpoints with
+/// axial points (default ±2) and centres as the model's PRT section was baked) from its checkpoints with
 /// and without θ_iθ_j cross columns (which the format cannot hold yet), and measures
 /// both against eval-prt's cached references (faces-per-distance 3, seed 1).
 fn cross(args: &[String]) {
@@ -75,6 +75,7 @@ fn cross(args: &[String]) {
     let (ck, refs) = (std::path::Path::new(&args[3]), std::path::Path::new(&args[4]));
     let n: usize = args[5].parse().expect("shapes");
     let seed: u64 = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let a: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(2.0);
     let k = prt.shape_components as usize;
     let nv = prt.vertex_count as usize;
     let read = |p: &std::path::Path| -> Vec<Transfer> {
@@ -89,7 +90,7 @@ fn cross(args: &[String]) {
     let axial = (n - thetas.len()) / (2 * k);
     for _ in 0..axial {
         for i in 0..k {
-            for s in [-2.0, 2.0] {
+            for s in [-a, a] {
                 let mut p = vec![0.0; k];
                 p[i] = s;
                 thetas.push(p);
@@ -100,19 +101,24 @@ fn cross(args: &[String]) {
         thetas.push(vec![0.0; k]);
     }
     let pairs: Vec<(usize, usize)> = (0..k).flat_map(|i| (i + 1..k).map(move |j| (i, j))).collect();
-    let row = |t: &[f64], cross: bool| -> Vec<f64> {
+    // Columns: 0 quadratic, 1 with θ_iθ_j cross terms, 2 with θ_i³ (identifiable from
+    // corners and axial points at another distance).
+    let row = |t: &[f64], mode: usize| -> Vec<f64> {
         let mut r = vec![1.0];
         r.extend(t);
         r.extend(t.iter().map(|v| v * v));
-        if cross {
+        if mode == 1 {
             r.extend(pairs.iter().map(|&(i, j)| t[i] * t[j]));
+        }
+        if mode == 2 {
+            r.extend(t.iter().map(|v| v * v * v));
         }
         r
     };
     let shapes: Vec<Vec<Transfer>> = (0..n).map(|s| read(&ck.join(format!("shape-{s:05}.prtck")))).collect();
-    let fit = |cross: bool| -> Vec<f64> {
-        let cols = row(&thetas[0], cross).len();
-        let x = DMatrix::<f64>::from_fn(n, cols, |s, c| row(&thetas[s], cross)[c]);
+    let fit = |mode: usize| -> Vec<f64> {
+        let cols = row(&thetas[0], mode).len();
+        let x = DMatrix::<f64>::from_fn(n, cols, |s, c| row(&thetas[s], mode)[c]);
         let pinv = x.pseudo_inverse(1e-12).expect("pinv");
         let mut w = vec![0.0f64; nv * 9 * cols];
         for (s, t) in shapes.iter().enumerate() {
@@ -126,49 +132,51 @@ fn cross(args: &[String]) {
         }
         w
     };
-    let predict = |w: &[f64], theta: &[f64], cross: bool| -> Vec<Transfer> {
-        let r = row(theta, cross);
+    let predict = |w: &[f64], theta: &[f64], mode: usize| -> Vec<Transfer> {
+        let r = row(theta, mode);
         let cols = r.len();
         (0..nv)
             .map(|v| std::array::from_fn(|j| (0..cols).map(|c| w[(v * 9 + j) * cols + c] * r[c]).sum::<f64>() as f32))
             .collect()
     };
-    let (wq, wc) = (fit(false), fit(true));
+    let maps = [fit(0), fit(1), fit(2)];
     let lights = [faceage::render::ShLight::ambient([1.0; 3]), side_light()];
     let whites = lights.map(|l| white(&l));
     let mean = faceage_builder::prt::shape_instance(&model.shape, &[]).expect("mean");
     let camera = framing_camera(&mean, 256, 0.0);
-    println!("distance  ambient quad  ambient quad+cross  shadow quad  shadow quad+cross");
-    let mut within = [0.0f64; 4];
+    println!("distance: ambient quadratic, +cross, +cubic; shadow quadratic, +cross, +cubic (% of white)");
+    let mut within = [0.0f64; 6];
     for di in 0..7 {
         let d = di as f32 * 0.5;
-        let mut e = [0.0f64; 4];
+        let mut e = [0.0f64; 6];
         for f in 0..3 {
             let theta = random_direction(k, seed, (di * 3 + f) as u64, d);
             let t64: Vec<f64> = theta.iter().map(|&v| v as f64).collect();
             let reference = read(&refs.join(format!("face-{di}-{f}.prtck")));
             let positions = faceage_builder::prt::shape_instance(&model.shape, &theta).expect("shape");
-            let (pq, pc) = (predict(&wq, &t64, false), predict(&wc, &t64, true));
-            for (l, light) in lights.iter().enumerate() {
-                let r = shade(&reference, light);
-                e[2 * l] +=
-                    pixel_rms(&camera, &positions, &model.mesh.triangles, &shade(&pq, light), &r) / whites[l] / 3.0;
-                e[2 * l + 1] +=
-                    pixel_rms(&camera, &positions, &model.mesh.triangles, &shade(&pc, light), &r) / whites[l] / 3.0;
+            let mut face = [0.0f64; 6];
+            for (mode, w) in maps.iter().enumerate() {
+                let p = predict(w, &t64, mode);
+                for (l, light) in lights.iter().enumerate() {
+                    let r = shade(&reference, light);
+                    face[3 * l + mode] =
+                        pixel_rms(&camera, &positions, &model.mesh.triangles, &shade(&p, light), &r) / whites[l];
+                }
             }
+            println!(
+                "  face {d}σ #{f}: ambient {:.3} {:.3} {:.3} %",
+                100.0 * face[0],
+                100.0 * face[1],
+                100.0 * face[2]
+            );
+            e.iter_mut().zip(face).for_each(|(a, b)| *a += b / 3.0);
         }
         if di <= 4 {
             within.iter_mut().zip(e).for_each(|(a, b)| *a += b / 5.0);
         }
-        println!("{d:4.1}  {:.4} %  {:.4} %  {:.4} %  {:.4} %", 100.0 * e[0], 100.0 * e[1], 100.0 * e[2], 100.0 * e[3]);
+        println!("{d:4.1}: {}", e.map(|v| format!("{:.3}", 100.0 * v)).join(" "));
     }
-    println!(
-        "0-2σ  {:.4} %  {:.4} %  {:.4} %  {:.4} %",
-        100.0 * within[0],
-        100.0 * within[1],
-        100.0 * within[2],
-        100.0 * within[3]
-    );
+    println!("0-2σ: {}", within.map(|v| format!("{:.3}", 100.0 * v)).join(" "));
 }
 
 fn main() {
