@@ -315,3 +315,50 @@ fn diagnose_detector() {
         d.threshold, best.0, best.1
     );
 }
+
+/// The wrinkle model alone on a prepared train/test pair of scan folders (e.g. the
+/// 1024² phantom split): `WRINKLE_TRAIN=… WRINKLE_TEST=… cargo test --release
+/// --test wrinkles -- --ignored --nocapture folders`. Prints stage seconds and F1.
+#[test]
+#[ignore = "measurement on external folders"]
+fn held_out_f1_on_folders() {
+    let (Some(train), Some(test)) = (std::env::var_os("WRINKLE_TRAIN"), std::env::var_os("WRINKLE_TEST")) else {
+        eprintln!("set WRINKLE_TRAIN and WRINKLE_TEST");
+        return;
+    };
+    let train = faceage_formats::scan::open_scan_folder(std::path::Path::new(&train)).expect("train folder");
+    let test = faceage_formats::scan::open_scan_folder(std::path::Path::new(&test)).expect("test folder");
+    let map = texel_map(&train).expect("map");
+    let t = Instant::now();
+    let build = build_wrinkles(&train, &WrinkleOptions::default()).expect("wrinkle model");
+    let d = &build.model.detector;
+    eprintln!(
+        "{}² ({:.4} cm/texel): scales {:?}, background {}, min segment {}, falloff {}",
+        map.width,
+        map.median_cm_per_texel(),
+        d.scales,
+        d.background_scale,
+        d.min_segment,
+        d.falloff
+    );
+    eprintln!(
+        "build {:.1} s (features {:.1}, train {:.1}, calibrate {:.1}, detect {:.1}); threshold {}, OOB F1 {:.3}",
+        t.elapsed().as_secs_f64(),
+        build.seconds[0],
+        build.seconds[1],
+        build.seconds[2],
+        build.seconds[3],
+        d.threshold,
+        d.oob_f1
+    );
+    let t = Instant::now();
+    let score = evaluate_detector(d, &test).expect("evaluate");
+    eprintln!(
+        "held-out {} scans ({:.1} s): F1 {:.3}, precision {:.3}, recall {:.3}",
+        test.scans.len(),
+        t.elapsed().as_secs_f64(),
+        score.f1(),
+        score.precision(),
+        score.recall()
+    );
+}

@@ -58,8 +58,11 @@ pub const FINE: [&str; 4] = ["dark", "line_dark", "line_across", "rb_dark"];
 /// Orientations of the [`FINE`] line averages.
 pub const ANGLES: usize = 8;
 
-/// Half length (texels) of the [`FINE`] line averages.
-const LINE_HALF: i64 = 3;
+/// Half length of the [`FINE`] line averages and σ of the [`COLOUR`] planes, per
+/// texel of background scale (3 and 1 texels at the 256² phantom's background of 7):
+/// like the median window they follow the background, so one stored scale sets them.
+const LINE_HALF_PER_BACKGROUND: f32 = 3.0 / 7.0;
+const COLOUR_SIGMA_PER_BACKGROUND: f32 = 1.0 / 7.0;
 
 /// Number of features for `scales`.
 pub fn feature_count(scales: &[f32]) -> usize {
@@ -99,28 +102,29 @@ pub fn median_filter(image: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
 }
 
 /// The [`FINE`] planes of a linear texture whose log-luminance is `lum`; the median
-/// window's radius follows the background scale (about 0.6 of it).
+/// window's radius (about 0.6 of it) and the line length follow the background scale.
 pub fn fine_planes(texture: &LinearImage, lum: &[f32], background_scale: f32) -> Vec<Vec<f32>> {
     let (w, h) = (texture.width as usize, texture.height as usize);
     let r = (0.6 * background_scale).round().max(1.0) as usize;
+    let line_half = (LINE_HALF_PER_BACKGROUND * background_scale).round().max(1.0) as i64;
     let median = median_filter(lum, w, h, r);
     let dark: Vec<f32> = lum.iter().zip(&median).map(|(a, b)| a - b).collect();
     // Nearest-texel offsets of each orientation's segment.
     let offsets: Vec<Vec<(i64, i64)>> = (0..ANGLES)
         .map(|k| {
             let a = std::f32::consts::PI * k as f32 / ANGLES as f32;
-            (-LINE_HALF..=LINE_HALF)
+            (-line_half..=line_half)
                 .map(|t| ((t as f32 * a.cos()).round() as i64, (t as f32 * a.sin()).round() as i64))
                 .collect()
         })
         .collect();
-    let n = (2 * LINE_HALF + 1) as f32;
+    let n = (2 * line_half + 1) as f32;
     let mut line_dark = vec![0.0f32; w * h];
     let mut line_across = vec![0.0f32; w * h];
     line_dark.par_chunks_mut(w).zip(line_across.par_chunks_mut(w)).enumerate().for_each(|(y, (rd, ra))| {
-        let inside = y as i64 >= LINE_HALF && y as i64 + LINE_HALF < h as i64;
+        let inside = y as i64 >= line_half && y as i64 + line_half < h as i64;
         for x in 0..w {
-            let interior = inside && x as i64 >= LINE_HALF && x as i64 + LINE_HALF < w as i64;
+            let interior = inside && x as i64 >= line_half && x as i64 + line_half < w as i64;
             let mut means = [0.0f32; ANGLES];
             for (m, o) in means.iter_mut().zip(&offsets) {
                 let mut sum = 0.0;
@@ -148,8 +152,8 @@ pub fn fine_planes(texture: &LinearImage, lum: &[f32], background_scale: f32) ->
     vec![dark, line_dark, line_across, rb_dark]
 }
 
-/// The [`COLOUR`] planes of a linear texture: ln(R/G) and ln(B/G) smoothed at σ = 1
-/// texel, and each against its background at `background_scale`.
+/// The [`COLOUR`] planes of a linear texture: ln(R/G) and ln(B/G) smoothed at σ =
+/// background / 7 (1 texel at 256²), and each against its background at `background_scale`.
 pub fn colour_planes(texture: &LinearImage, background_scale: f32) -> Vec<Vec<f32>> {
     let (w, h) = (texture.width as usize, texture.height as usize);
     let ratio =
@@ -157,8 +161,8 @@ pub fn colour_planes(texture: &LinearImage, background_scale: f32) -> Vec<Vec<f3
     let mut out = Vec::with_capacity(4);
     for k in [0, 2] {
         let r = ratio(k);
-        let g = gaussian(&r, w, h, 1.0);
-        let b = gaussian(&r, w, h, background_scale);
+        let g = smooth(&r, w, h, (COLOUR_SIGMA_PER_BACKGROUND * background_scale).max(0.5));
+        let b = smooth(&r, w, h, background_scale);
         let c = g.iter().zip(&b).map(|(a, b)| a - b).collect();
         out.extend([g, c]);
     }
@@ -214,47 +218,128 @@ fn eigen2(a: f32, b: f32, c: f32) -> (f32, f32) {
     (m + d, m - d)
 }
 
+/// Scales at least this many texels are filtered on a 2× or 4× box-downsampled image
+/// (σ stays ≥ this in coarse texels) and the planes upsampled bilinearly: at 1024² the
+/// coarse scales are 4× wider, and a full-resolution Gaussian 4× slower.
+pub const COARSE_MIN_SIGMA: f32 = 2.0;
+
+/// Downsampling factor (1, 2 or 4) for a Gaussian of `sigma` texels.
+pub fn coarse_factor(sigma: f32) -> usize {
+    [4usize, 2].into_iter().find(|&f| sigma / f as f32 >= COARSE_MIN_SIGMA).unwrap_or(1)
+}
+
+/// Box average over f×f blocks (the last partial blocks average what they hold).
+fn downsample(image: &[f32], w: usize, h: usize, f: usize) -> (Vec<f32>, usize, usize) {
+    let (sw, sh) = (w.div_ceil(f), h.div_ceil(f));
+    let out = (0..sw * sh)
+        .into_par_iter()
+        .map(|k| {
+            let (cx, cy) = (k % sw, k / sw);
+            let (x1, y1) = ((cx * f + f).min(w), (cy * f + f).min(h));
+            let mut sum = 0.0f32;
+            for y in cy * f..y1 {
+                sum += image[y * w + cx * f..y * w + x1].iter().sum::<f32>();
+            }
+            sum / ((x1 - cx * f) * (y1 - cy * f)) as f32
+        })
+        .collect();
+    (out, sw, sh)
+}
+
+/// Bilinear upsampling of a [`downsample`]d plane back to w×h (block centres at the
+/// coarse texel centres, clamped borders).
+fn upsample(coarse: &[f32], sw: usize, sh: usize, f: usize, w: usize, h: usize) -> Vec<f32> {
+    let axis = |x: usize, n: usize| {
+        let u = ((x as f32 + 0.5) / f as f32 - 0.5).max(0.0);
+        let i = (u.floor() as usize).min(n - 1);
+        (i, (i + 1).min(n - 1), u - i as f32)
+    };
+    let xs: Vec<(usize, usize, f32)> = (0..w).map(|x| axis(x, sw)).collect();
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1, ty) = axis(y, sh);
+        let (r0, r1) = (&coarse[y0 * sw..(y0 + 1) * sw], &coarse[y1 * sw..(y1 + 1) * sw]);
+        for (o, &(x0, x1, tx)) in row.iter_mut().zip(&xs) {
+            let a = r0[x0] + tx * (r0[x1] - r0[x0]);
+            let b = r1[x0] + tx * (r1[x1] - r1[x0]);
+            *o = a + ty * (b - a);
+        }
+    });
+    out
+}
+
+/// σ on the f×-downsampled grid whose box average plus Gaussian matches σ at full size.
+fn coarse_sigma(sigma: f32, f: usize) -> f32 {
+    let box_var = (f * f - 1) as f32 / 12.0;
+    (sigma * sigma - box_var).max(0.25).sqrt() / f as f32
+}
+
+/// [`gaussian`], on a downsampled image for wide σ (see [`COARSE_MIN_SIGMA`]).
+pub fn smooth(image: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    let f = coarse_factor(sigma);
+    if f == 1 {
+        return gaussian(image, w, h, sigma);
+    }
+    let (small, sw, sh) = downsample(image, w, h, f);
+    upsample(&gaussian(&small, sw, sh, coarse_sigma(sigma, f)), sw, sh, f, w, h)
+}
+
+/// The per-scale planes but the contrast (first seven of [`PER_SCALE`]) at `sigma`.
+fn scale_planes(image: &[f32], w: usize, h: usize, sigma: f32) -> Vec<Vec<f32>> {
+    let at = |x: i64, y: i64| (x.clamp(0, w as i64 - 1) as usize, y.clamp(0, h as i64 - 1) as usize);
+    let g = gaussian(image, w, h, sigma);
+    // Derivatives by central differences of the smoothed image; scale-normalised
+    // (σ, σ²) so that the forest sees comparable ranges across scales (and the values
+    // do not depend on the grid they were computed on).
+    let n = w * h;
+    let mut gx = vec![0.0f32; n];
+    let mut gy = vec![0.0f32; n];
+    let mut hessian = vec![(0.0f32, 0.0f32, 0.0f32); n];
+    gx.par_chunks_mut(w).zip(gy.par_chunks_mut(w)).zip(hessian.par_chunks_mut(w)).enumerate().for_each(
+        |(y, ((rx, ry), rh))| {
+            for x in 0..w {
+                let v = |dx: i64, dy: i64| {
+                    let (xx, yy) = at(x as i64 + dx, y as i64 + dy);
+                    g[yy * w + xx]
+                };
+                let c = v(0, 0);
+                rx[x] = 0.5 * (v(1, 0) - v(-1, 0)) * sigma;
+                ry[x] = 0.5 * (v(0, 1) - v(0, -1)) * sigma;
+                let s2 = sigma * sigma;
+                let hxx = (v(1, 0) - 2.0 * c + v(-1, 0)) * s2;
+                let hyy = (v(0, 1) - 2.0 * c + v(0, -1)) * s2;
+                let hxy = 0.25 * (v(1, 1) - v(1, -1) - v(-1, 1) + v(-1, -1)) * s2;
+                rh[x] = (hxx, hxy, hyy);
+            }
+        },
+    );
+    let jxx = gaussian(&gx.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
+    let jxy = gaussian(&gx.iter().zip(&gy).map(|(a, b)| a * b).collect::<Vec<_>>(), w, h, sigma);
+    let jyy = gaussian(&gy.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
+    let gradient: Vec<f32> = gx.iter().zip(&gy).map(|(a, b)| (a * a + b * b).sqrt()).collect();
+    let log: Vec<f32> = hessian.iter().map(|h| h.0 + h.2).collect();
+    let (hmax, hmin): (Vec<f32>, Vec<f32>) = hessian.iter().map(|h| eigen2(h.0, h.1, h.2)).unzip();
+    let (smax, smin): (Vec<f32>, Vec<f32>) =
+        (0..n).map(|i| eigen2(jxx[i], jxy[i], jyy[i])).map(|(a, b)| (a.sqrt(), b.max(0.0).sqrt())).unzip();
+    vec![g, gradient, log, hmax, hmin, smax, smin]
+}
+
 /// The filter bank of a log-luminance image at `scales` (texels).
 pub fn feature_bank(image: &[f32], w: usize, h: usize, scales: &[f32], background_scale: f32) -> Features {
-    let background = gaussian(image, w, h, background_scale);
-    let at = |x: i64, y: i64| (x.clamp(0, w as i64 - 1) as usize, y.clamp(0, h as i64 - 1) as usize);
+    let background = smooth(image, w, h, background_scale);
     let mut planes = Vec::with_capacity(scales.len() * PER_SCALE.len());
     for &sigma in scales {
-        let g = gaussian(image, w, h, sigma);
-        // Derivatives by central differences of the smoothed image; scale-normalised
-        // (σ, σ²) so that the forest sees comparable ranges across scales.
-        let n = w * h;
-        let mut gx = vec![0.0f32; n];
-        let mut gy = vec![0.0f32; n];
-        let mut hessian = vec![(0.0f32, 0.0f32, 0.0f32); n];
-        gx.par_chunks_mut(w).zip(gy.par_chunks_mut(w)).zip(hessian.par_chunks_mut(w)).enumerate().for_each(
-            |(y, ((rx, ry), rh))| {
-                for x in 0..w {
-                    let v = |dx: i64, dy: i64| {
-                        let (xx, yy) = at(x as i64 + dx, y as i64 + dy);
-                        g[yy * w + xx]
-                    };
-                    let c = v(0, 0);
-                    rx[x] = 0.5 * (v(1, 0) - v(-1, 0)) * sigma;
-                    ry[x] = 0.5 * (v(0, 1) - v(0, -1)) * sigma;
-                    let s2 = sigma * sigma;
-                    let hxx = (v(1, 0) - 2.0 * c + v(-1, 0)) * s2;
-                    let hyy = (v(0, 1) - 2.0 * c + v(0, -1)) * s2;
-                    let hxy = 0.25 * (v(1, 1) - v(1, -1) - v(-1, 1) + v(-1, -1)) * s2;
-                    rh[x] = (hxx, hxy, hyy);
-                }
-            },
-        );
-        let jxx = gaussian(&gx.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
-        let jxy = gaussian(&gx.iter().zip(&gy).map(|(a, b)| a * b).collect::<Vec<_>>(), w, h, sigma);
-        let jyy = gaussian(&gy.iter().map(|v| v * v).collect::<Vec<_>>(), w, h, sigma);
-        let gradient: Vec<f32> = gx.iter().zip(&gy).map(|(a, b)| (a * a + b * b).sqrt()).collect();
-        let log: Vec<f32> = hessian.iter().map(|h| h.0 + h.2).collect();
-        let (hmax, hmin): (Vec<f32>, Vec<f32>) = hessian.iter().map(|h| eigen2(h.0, h.1, h.2)).unzip();
-        let (smax, smin): (Vec<f32>, Vec<f32>) =
-            (0..n).map(|i| eigen2(jxx[i], jxy[i], jyy[i])).map(|(a, b)| (a.sqrt(), b.max(0.0).sqrt())).unzip();
-        let contrast: Vec<f32> = g.iter().zip(&background).map(|(a, b)| a - b).collect();
-        planes.extend([g, gradient, log, hmax, hmin, smax, smin, contrast]);
+        let f = coarse_factor(sigma);
+        let mut p = if f == 1 {
+            scale_planes(image, w, h, sigma)
+        } else {
+            let (small, sw, sh) = downsample(image, w, h, f);
+            let p = scale_planes(&small, sw, sh, coarse_sigma(sigma, f));
+            p.iter().map(|q| upsample(q, sw, sh, f, w, h)).collect()
+        };
+        let contrast: Vec<f32> = p[0].iter().zip(&background).map(|(a, b)| a - b).collect();
+        p.push(contrast);
+        planes.extend(p);
     }
     planes.push((0..w * h).map(|i| ((i % w) as f32 + 0.5) / w as f32).collect());
     planes.push((0..w * h).map(|i| ((i / w) as f32 + 0.5) / h as f32).collect());
@@ -276,6 +361,27 @@ mod tests {
         let sum: f32 = g.iter().sum();
         assert!((sum - 1.0).abs() < 1e-4, "{sum}");
         assert!(g[15 * w + 20] > g[15 * w + 21] && g[15 * w + 21] > g[15 * w + 22]);
+    }
+
+    #[test]
+    fn coarse_smoothing_matches_the_full_gaussian() {
+        let (w, h) = (96, 80);
+        // A dark line on a ramp, with texel noise: what the wide scales see.
+        let img: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                0.01 * x - if (x - 0.5 * y - 30.0).abs() < 2.0 { 1.0 } else { 0.0 }
+                    + 0.1 * ((i * 7919 % 13) as f32 / 13.0)
+            })
+            .collect();
+        for sigma in [4.0f32, 9.0] {
+            assert!(coarse_factor(sigma) > 1);
+            let (full, fast) = (gaussian(&img, w, h, sigma), smooth(&img, w, h, sigma));
+            let interior = (0..w * h).filter(|i| (i % w) > 12 && (i % w) < w - 12 && i / w > 12 && i / w < h - 12);
+            let err = interior.map(|i| (full[i] - fast[i]).abs()).fold(0.0f32, f32::max);
+            assert!(err < 0.01, "σ {sigma}: max error {err}");
+        }
+        assert_eq!(coarse_factor(1.6), 1);
     }
 
     #[test]
@@ -304,14 +410,15 @@ mod timing {
         let t = LinearImage { width: w as u32, height: h as u32, pixels };
         let s = std::time::Instant::now();
         let lum = log_luminance(&t);
-        let bank = feature_bank(&lum, w, h, &[0.7, 1.0, 1.6, 3.5], 7.0);
-        let c = colour_planes(&t, 7.0);
+        // The default scales in texels at 1024² (4× those at 256²).
+        let bank = feature_bank(&lum, w, h, &[2.8, 4.0, 6.4, 14.0], 28.0);
+        let c = colour_planes(&t, 28.0);
         eprintln!("bank+colour {:.2} s", s.elapsed().as_secs_f64());
         let s = std::time::Instant::now();
-        let m = median_filter(&lum, w, h, 4);
+        let m = median_filter(&lum, w, h, 17);
         eprintln!("median {:.2} s", s.elapsed().as_secs_f64());
         let s = std::time::Instant::now();
-        let f = fine_planes(&t, &lum, 7.0);
+        let f = fine_planes(&t, &lum, 28.0);
         eprintln!("fine {:.2} s", s.elapsed().as_secs_f64());
         assert!(bank.planes.len() + c.len() + f.len() > m.len() / w / h);
     }

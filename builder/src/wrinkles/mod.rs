@@ -25,23 +25,28 @@ use crate::BuildError;
 pub use forest::ForestOptions;
 pub use propagation::WindowOptions;
 
-/// Options of the wrinkle model.
+/// Texel size of the 256² phantom layout the defaults were tuned at (cm).
+pub const TUNED_CM_PER_TEXEL: f32 = 0.1065;
+
+/// Options of the wrinkle model. Lengths are on the head surface (cm), converted to
+/// texels with the layout's median cm per texel at training time, so that the detector
+/// sees the same lines at every texture resolution.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WrinkleOptions {
-    /// Filter-bank scales (texels).
-    pub scales: Vec<f32>,
-    /// Background scale of the local-contrast features (texels).
-    pub background_scale: f32,
+    /// Filter-bank scales (cm).
+    pub scales_cm: Vec<f32>,
+    /// Background scale of the local-contrast features (cm).
+    pub background_cm: f32,
     pub forest: ForestOptions,
     /// Per scan, at most this many wrinkle and this many non-wrinkle training texels.
     pub samples_per_class: usize,
     /// Per scan, uniformly drawn covered texels on which the out-of-bag trees choose
     /// the threshold (the real class balance, unlike the training samples).
     pub calibration_pixels: usize,
-    /// Segments smaller than this many texels are dropped.
-    pub min_segment: u32,
-    /// Fall-off width of the blending mask outside a segment (texels).
-    pub falloff: f32,
+    /// Segments smaller than this (cm²) are dropped.
+    pub min_segment_cm2: f32,
+    /// Fall-off width of the blending mask outside a segment (cm).
+    pub falloff_cm: f32,
     /// Side of the stored propagation grids.
     pub grid_size: u32,
     pub windows: WindowOptions,
@@ -49,17 +54,47 @@ pub struct WrinkleOptions {
 
 impl Default for WrinkleOptions {
     fn default() -> Self {
+        // The former texel values at 256²: scales 0.7, 1, 1.6, 3.5, background 7,
+        // segments of 3 texels, fall-off 2 texels.
+        let c = TUNED_CM_PER_TEXEL;
         Self {
-            scales: vec![0.7, 1.0, 1.6, 3.5],
-            background_scale: 7.0,
+            scales_cm: [0.7, 1.0, 1.6, 3.5].iter().map(|s| s * c).collect(),
+            background_cm: 7.0 * c,
             forest: ForestOptions::default(),
             samples_per_class: 2500,
             calibration_pixels: 5000,
-            min_segment: 3,
-            falloff: 2.0,
+            min_segment_cm2: 3.0 * c * c,
+            falloff_cm: 2.0 * c,
             grid_size: 128,
             windows: WindowOptions::default(),
         }
+    }
+}
+
+/// The options' lengths in texels of a layout of `cm_per_texel`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TexelScales {
+    pub scales: Vec<f32>,
+    pub background_scale: f32,
+    pub min_segment: u32,
+    pub falloff: f32,
+}
+
+impl WrinkleOptions {
+    /// Lengths in texels, rounded to 0.01 texel (the defaults give the former values
+    /// exactly at 256²); an unusable `cm_per_texel` is an error.
+    pub fn in_texels(&self, cm_per_texel: f32) -> Result<TexelScales, BuildError> {
+        if !(cm_per_texel.is_finite() && cm_per_texel > 0.0) {
+            return Err(BuildError::Invalid(format!("wrinkle model: bad texel size {cm_per_texel} cm")));
+        }
+        let texels = |cm: f32| ((cm / cm_per_texel) * 100.0).round() / 100.0;
+        let area = self.min_segment_cm2 / (cm_per_texel * cm_per_texel);
+        Ok(TexelScales {
+            scales: self.scales_cm.iter().map(|&s| texels(s)).collect(),
+            background_scale: texels(self.background_cm),
+            min_segment: if area.is_finite() { area.round().max(0.0) as u32 } else { 0 },
+            falloff: texels(self.falloff_cm),
+        })
     }
 }
 
@@ -255,9 +290,6 @@ fn best_threshold(pairs: &[(f32, u8)]) -> (f32, f64) {
 /// Builds the detector and the propagation maps from every scan of `folder` (each needs
 /// a wrinkle mask of its texture's size).
 pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<WrinkleBuild, BuildError> {
-    if options.scales.is_empty() || options.scales.iter().any(|s| s.is_nan() || *s <= 0.0) {
-        return Err(BuildError::Invalid(format!("wrinkle model: bad filter scales {:?}", options.scales)));
-    }
     if let Some(r) = folder.scans.iter().find(|r| r.wrinkle_mask.is_none()) {
         return Err(BuildError::Invalid(format!(
             "wrinkle model: scan {} ({}) has no wrinkle mask; every scan needs one",
@@ -274,6 +306,15 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
         )));
     }
     let map = texel_map(folder)?;
+    let cm_per_texel = map.median_cm_per_texel();
+    let texels = options.in_texels(cm_per_texel)?;
+    let bad = |s: f32| s.is_nan() || s < 0.05;
+    if texels.scales.is_empty() || texels.scales.iter().any(|&s| bad(s)) || bad(texels.background_scale) {
+        return Err(BuildError::Invalid(format!(
+            "wrinkle model: bad filter scales {:?} cm, background {} cm ({:?} and {} texels of {cm_per_texel} cm)",
+            options.scales_cm, options.background_cm, texels.scales, texels.background_scale
+        )));
+    }
     let grid = options.grid_size.min(map.width).min(map.height).max(1);
     let started = Instant::now();
     let progress = bar(folder.scans.len(), "features");
@@ -283,13 +324,13 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
         .enumerate()
         .map(|(k, record)| {
             let (texture, mask) = load_scan(folder, record, &map)?;
-            let f = features_of(&texture, &options.scales, options.background_scale);
+            let f = features_of(&texture, &texels.scales, texels.background_scale);
             progress.inc(1);
             Ok(sample_scan(&f, &mask, &map, options, k))
         })
         .collect::<Result<Vec<_>, BuildError>>()?;
     progress.finish_and_clear();
-    let nf = features::feature_count(&options.scales);
+    let nf = features::feature_count(&texels.scales);
     let mut samples = forest::Samples { features: nf, rows: Vec::new(), labels: Vec::new(), groups: Vec::new() };
     for (g, s) in per_scan.iter().enumerate() {
         samples.rows.extend_from_slice(&s.rows);
@@ -332,13 +373,13 @@ pub fn build_wrinkles(folder: &ScanFolder, options: &WrinkleOptions) -> Result<W
     let detector = WrinkleDetector {
         width: map.width,
         height: map.height,
-        scales: options.scales.clone(),
-        background_scale: options.background_scale,
-        features: features::feature_names(&options.scales),
+        scales: texels.scales.clone(),
+        background_scale: texels.background_scale,
+        features: features::feature_names(&texels.scales),
         trees: trained.trees,
         threshold,
-        min_segment: options.min_segment,
-        falloff: options.falloff,
+        min_segment: texels.min_segment,
+        falloff: texels.falloff,
         oob_f1: oob_f1 as f32,
     };
 
@@ -644,6 +685,18 @@ mod tests {
         assert_eq!(row[10], 1.0);
         assert!(row[11] < 1.0 && row[11] > row[12] && row[12] > row[13] && row[13] == 0.0, "{row:?}");
         assert!((row[9] - row[11]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn lengths_convert_to_texels_of_the_layout() {
+        let o = WrinkleOptions::default();
+        let at256 = o.in_texels(TUNED_CM_PER_TEXEL).expect("256²");
+        assert_eq!(at256.scales, vec![0.7, 1.0, 1.6, 3.5]);
+        assert_eq!((at256.background_scale, at256.min_segment, at256.falloff), (7.0, 3, 2.0));
+        let at1024 = o.in_texels(TUNED_CM_PER_TEXEL / 4.0).expect("1024²");
+        assert_eq!(at1024.scales, vec![2.8, 4.0, 6.4, 14.0]);
+        assert_eq!((at1024.background_scale, at1024.min_segment, at1024.falloff), (28.0, 48, 8.0));
+        assert!(o.in_texels(0.0).is_err() && o.in_texels(f32::NAN).is_err());
     }
 
     #[test]
