@@ -414,6 +414,15 @@ mod timing {
         let bank = feature_bank(&lum, w, h, &[2.8, 4.0, 6.4, 14.0], 28.0);
         let c = colour_planes(&t, 28.0);
         eprintln!("bank+colour {:.2} s", s.elapsed().as_secs_f64());
+        for sigma in [4.0f32, 6.4, 14.0, 28.0] {
+            let s = std::time::Instant::now();
+            let a = gaussian(&lum, w, h, sigma);
+            let t_full = s.elapsed().as_secs_f64();
+            let s = std::time::Instant::now();
+            let b = smooth(&lum, w, h, sigma);
+            eprintln!("σ {sigma}: full {t_full:.3} s, coarse {:.3} s", s.elapsed().as_secs_f64());
+            assert_eq!(a.len(), b.len());
+        }
         let s = std::time::Instant::now();
         let m = median_filter(&lum, w, h, 17);
         eprintln!("median {:.2} s", s.elapsed().as_secs_f64());
