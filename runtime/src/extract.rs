@@ -232,8 +232,8 @@ fn edge_fade(raster: &Raster, depth_edge: f32) -> Vec<f32> {
     distance.iter().map(|&d| (d / width).min(1.0)).collect()
 }
 
-/// Length of the diagonal of the points' axis-aligned bounding box.
-pub(crate) fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
+/// Side lengths of the points' axis-aligned bounding box (−∞ for no points).
+pub(crate) fn bounding_sides(points: &[[f32; 3]]) -> [f32; 3] {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     for p in points {
@@ -242,7 +242,13 @@ pub(crate) fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
             hi[k] = hi[k].max(p[k]);
         }
     }
-    ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()
+    std::array::from_fn(|k| hi[k] - lo[k])
+}
+
+/// Length of the diagonal of the points' axis-aligned bounding box.
+pub(crate) fn bounding_diagonal(points: &[[f32; 3]]) -> f32 {
+    let [x, y, z] = bounding_sides(points);
+    (x * x + y * y + z * z).sqrt()
 }
 
 fn normalize(v: [f32; 3]) -> [f32; 3] {

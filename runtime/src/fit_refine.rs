@@ -12,6 +12,7 @@
 //! iteration re-renders (visibility, normals, colours) at a reduced resolution.
 
 use crate::error::AgeError;
+use crate::extract::bounding_sides;
 use crate::fit::{FitOptions, LandmarkFit, Pose, JAW_WEIGHT, LANDMARK_COUNT};
 use crate::fit_photo::PhotoFit;
 use crate::model_space::fitted_positions;
@@ -469,15 +470,7 @@ pub fn refine_shape(
 
 /// Largest side of the bounding box.
 fn positions_extent(p: &[[f32; 3]]) -> f64 {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for x in p {
-        for a in 0..3 {
-            lo[a] = lo[a].min(x[a]);
-            hi[a] = hi[a].max(x[a]);
-        }
-    }
-    (0..3).map(|a| (hi[a] - lo[a]) as f64).fold(0.0, f64::max)
+    bounding_sides(p).iter().map(|&s| s as f64).fold(0.0, f64::max)
 }
 
 #[cfg(test)]
