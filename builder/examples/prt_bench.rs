@@ -5,7 +5,10 @@
 //! a MoMo-PRT bake with expressions:
 //! `prt_bench bake MODEL OUT [shape_k] [expression_k] [rays] [extent] [shapes] [checkpoint_dir]`;
 //! ray throughput of the bake traversals on a model's mean shape (e.g. the ICT neutral head):
-//! `prt_bench rays MODEL [rays] [repeats]`.
+//! `prt_bench rays MODEL [rays] [repeats]`;
+//! one new shape's MoMo-PRT shading with i16 maps (fused and via transfer vectors) against the
+//! f32 maps of format 6, interleaved, and the speed-ups over a full bake:
+//! `prt_bench shade MODEL [repeats] [full_bakes]`.
 
 use faceage_builder::phantom::head::reference_head;
 use faceage_builder::phantom::identity::identity_modes;
@@ -16,6 +19,139 @@ use faceage_builder::prt::{
 use faceage_formats::model::LinearModel;
 use obvhs::BvhBuildParams;
 use std::time::Instant;
+
+/// The MoMo-PRT transfer of format 6 (f32 maps, one row sum at a time), kept here as the
+/// baseline of `shade`.
+fn transfer_f32(prt: &faceage_formats::prt::PrtModel, maps: &[f32], theta: &[f32]) -> Vec<[f32; 9]> {
+    use rayon::prelude::*;
+    let cols = prt.map_columns();
+    let mut x = vec![0.0f32; cols];
+    x[0] = 1.0;
+    let m = prt.coefficients();
+    x[1..1 + theta.len().min(m)].copy_from_slice(&theta[..theta.len().min(m)]);
+    if prt.quadratic {
+        for i in 1..=m {
+            x[m + i] = x[i] * x[i];
+        }
+    }
+    let len = prt.map_len();
+    let dark = &prt.dark;
+    let mut out = vec![[0.0f32; 9]; prt.vertex_count as usize];
+    out.par_chunks_mut(512).enumerate().for_each(|(c, slots)| {
+        let first = c * 512;
+        let mut d = dark.partition_point(|&v| (v as usize) < first);
+        let mut m = first - d;
+        for (k, slot) in slots.iter_mut().enumerate() {
+            if dark.get(d).is_some_and(|&v| v as usize == first + k) {
+                d += 1;
+                continue;
+            }
+            let w = &maps[m * len..(m + 1) * len];
+            *slot = std::array::from_fn(|j| w[j * cols..(j + 1) * cols].iter().zip(&x).map(|(a, b)| a * b).sum());
+            m += 1;
+        }
+    });
+    out
+}
+
+/// `shade MODEL [repeats] [full_bakes]`: see the module header. Faces at 1σ along seeded
+/// random directions of the maps' shape components, the side light of eval-prt.
+fn shade_bench(args: &[String]) {
+    use faceage::prt::{shade, shade_momo, transfer_with_expression};
+    use faceage_builder::prt::eval::{random_direction, side_light};
+    use faceage_builder::prt::momo::{face_instance, transparent_vertices, LightMesh};
+    let model = faceage_formats::container::load_model(std::path::Path::new(&args[2])).expect("model");
+    let prt = model.prt.as_ref().expect("PRT section");
+    let num = |i: usize| args.get(i).and_then(|s| s.parse::<usize>().ok());
+    let (repeats, full_bakes) = (num(3).unwrap_or(200), num(4).unwrap_or(3));
+    let maps = prt.dequantised_maps();
+    let k = prt.shape_components as usize;
+    let light = side_light();
+    println!(
+        "{}: {} vertices ({} dark), {} values/vertex; maps i16 {:.2} MB, f32 {:.2} MB; {} threads",
+        args[2],
+        prt.vertex_count,
+        prt.dark.len(),
+        prt.map_len(),
+        prt.map_bytes() as f64 / 1e6,
+        maps.len() as f64 * 4e-6,
+        rayon::current_num_threads()
+    );
+    let names = ["face_instance", "f32 transfer + shade", "i16 transfer + shade", "i16 shade_momo (fused)"];
+    let mut times: Vec<Vec<f64>> = vec![Vec::new(); 4];
+    let (mut worst, mut sum2, mut count) = (0.0f32, 0.0f64, 0usize);
+    for r in 0..repeats {
+        let theta = random_direction(k, 1, r as u64, 1.0);
+        // Rotate the order so that no variant always runs right after another.
+        for v in (0..4).map(|i| (i + r) % 4) {
+            let start = Instant::now();
+            let s = match v {
+                0 => {
+                    std::hint::black_box(face_instance(&model.shape, None, &theta, &[]).expect("shape"));
+                    Vec::new()
+                }
+                1 => shade(&transfer_f32(prt, &maps, &theta), &light),
+                2 => shade(&transfer_with_expression(prt, &theta, &[]).expect("transfer"), &light),
+                _ => shade_momo(prt, &theta, &[], &light).expect("shade"),
+            };
+            times[v].push(start.elapsed().as_secs_f64());
+            std::hint::black_box(s);
+        }
+        if r < 20 {
+            // Quantisation against the f32 maps it came from, in shading (white = 0.438).
+            let a = shade(&transfer_f32(prt, &maps, &theta), &light);
+            let b = shade_momo(prt, &theta, &[], &light).expect("shade");
+            for (x, y) in a.iter().zip(&b) {
+                for c in 0..3 {
+                    worst = worst.max((x[c] - y[c]).abs());
+                    sum2 += ((x[c] - y[c]) as f64).powi(2);
+                    count += 1;
+                }
+            }
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let med: Vec<f64> = times.iter_mut().map(median).collect();
+    for (name, t) in names.iter().zip(&med) {
+        println!("{name:>24}: median {:.3} ms over {repeats}", t * 1e3);
+    }
+    println!(
+        "fused vs f32 transfer + shade: ×{:.2}; i16 transfer + shade vs f32: ×{:.2}",
+        med[1] / med[3],
+        med[1] / med[2]
+    );
+    println!(
+        "shading difference i16 fused vs f32 maps (f32 arithmetic of both): max {worst:.2e}, rms {:.2e} (side light, white 0.438)",
+        (sum2 / count.max(1) as f64).sqrt()
+    );
+    if full_bakes == 0 {
+        return;
+    }
+    // Full PRT of one new face as eval-prt times it: draw, bake at the training rays, shade.
+    let mean = faceage_builder::prt::shape_instance(&model.shape, &[]).expect("mean");
+    let light_mesh = LightMesh::new(&mean, &model.mesh.triangles, &transparent_vertices(&model.mesh)).expect("mesh");
+    let bake = BakeOptions { rays_per_vertex: prt.rays_per_vertex as usize, seed: 1 };
+    let mut full = Vec::new();
+    for f in 0..full_bakes {
+        let theta = random_direction(k, 1, f as u64, 1.0);
+        let start = Instant::now();
+        let p = face_instance(&model.shape, None, &theta, &[]).expect("shape");
+        let t = light_mesh.bake(&p, &bake, None).expect("bake");
+        std::hint::black_box(shade(&t, &light));
+        full.push(start.elapsed().as_secs_f64());
+    }
+    let f = median(&mut full);
+    println!(
+        "full bake {:.3} s (median of {full_bakes}); speed-up draw + MoMo vs full: f32 transfer + shade ×{:.0}, i16 transfer + shade ×{:.0}, fused ×{:.0}",
+        f,
+        f / (med[0] + med[1]),
+        f / (med[0] + med[2]),
+        f / (med[0] + med[3])
+    );
+}
 
 /// `eval MODEL REPORT [rays] [reference_rays] [faces_per_distance]`.
 fn eval(args: &[String]) {
@@ -51,12 +187,16 @@ fn bake(args: &[String]) {
             .expect("MoMo-PRT bake");
     let MomoOutcome::Done(prt) = out else { unreachable!("no interruption requested") };
     println!(
-        "MoMo-PRT: {} shapes baked ({} resumed) in {:.1} s, {:.2} M rays/s, {} map floats/vertex",
+        "MoMo-PRT: {} shapes baked ({} resumed) in {:.1} s, {:.2} M rays/s, {} map values/vertex ({:.2} MB as i16); \
+         largest |W| {:.4}, max quantisation error {:.3e}",
         stats.baked,
         stats.resumed,
         stats.seconds,
         stats.rays as f64 / stats.seconds.max(1e-9) / 1e6,
-        prt.map_len()
+        prt.map_len(),
+        prt.map_bytes() as f64 / 1e6,
+        stats.largest_map_value,
+        stats.max_quantisation_error
     );
     model.prt = Some(prt);
     faceage_formats::container::save_model(&model, std::path::Path::new(&args[3])).expect("save");
@@ -271,6 +411,7 @@ fn main() {
         Some("eval") => return eval(&args),
         Some("bake") => return bake(&args),
         Some("rays") => return rays(&args),
+        Some("shade") => return shade_bench(&args),
         _ => {}
     }
     let rays: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
@@ -368,12 +509,13 @@ fn main() {
         stats.rays as f64 / stats.seconds / 1e6,
         600.0 * stats.seconds / stats.baked as f64
     );
-    let bytes = prt.maps.len() * 4;
+    let bytes = prt.map_bytes();
     println!(
-        "PRT maps: {} bytes for k = {k} ({} floats/vertex); a 9×9-matrix model would be {} bytes; k = 10 would be {} bytes",
+        "PRT maps: {} bytes for k = {k} ({} i16/vertex); as f32 {} bytes; a 9×9-matrix model would be {} bytes; k = 10 would be {} bytes",
         bytes,
         prt.map_len(),
+        prt.maps.len() * 4,
         bytes * 9,
-        p.len() * 9 * 11 * 4
+        p.len() * 9 * 11 * 2
     );
 }

@@ -92,15 +92,20 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
         bake_momo_prt_with_expression(&model.shape, model.expression.as_ref(), &model.mesh.triangles, &options)?;
     match outcome {
         MomoOutcome::Done(prt) => {
+            let prt_bytes = prt.map_bytes();
             model.prt = Some(prt);
             save_model(&model, &args.out)?;
             eprintln!(
-                "faceage-build: wrote {} ({} shapes baked, {} resumed, {:.1} M rays/s, {:.0} s)",
+                "faceage-build: wrote {} ({} shapes baked, {} resumed, {:.1} M rays/s, {:.0} s; maps {:.2} MB, \
+                 largest |W| {:.4}, max i16 quantisation error {:.2e})",
                 args.out.display(),
                 stats.baked,
                 stats.resumed,
                 stats.rays as f64 / stats.seconds.max(1e-9) / 1e6,
-                stats.seconds
+                stats.seconds,
+                prt_bytes as f64 / 1e6,
+                stats.largest_map_value,
+                stats.max_quantisation_error
             );
             Ok(())
         }

@@ -970,6 +970,7 @@ mod tests {
                 }
             }
         }
+        let (quantised, map_scales) = faceage_formats::prt::quantise_maps(&maps, 3).unwrap();
         PrtModel {
             bands: 3,
             vertex_count: nv as u32,
@@ -981,7 +982,8 @@ mod tests {
             extent_sigma: 2.0,
             seed: 0,
             dark: Vec::new(),
-            maps,
+            maps: quantised,
+            map_scales,
         }
     }
 

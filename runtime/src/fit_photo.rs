@@ -555,6 +555,7 @@ mod tests {
                 maps[v * 27 + j * 3] = f * local[v][j];
             }
         }
+        let (quantised, map_scales) = faceage_formats::prt::quantise_maps(&maps, 3).unwrap();
         model.prt = Some(PrtModel {
             bands: 3,
             vertex_count: shape.len() as u32,
@@ -566,7 +567,8 @@ mod tests {
             extent_sigma: 2.0,
             seed: 0,
             dark: Vec::new(),
-            maps,
+            maps: quantised,
+            map_scales,
         });
         model
     }

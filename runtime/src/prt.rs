@@ -3,12 +3,18 @@
 //! light in the model frame, rotation of a camera-frame light into the model frame, and
 //! shadow-aware light estimation (eq 4.8–4.9).
 //!
+//! [`shade_momo`] goes from the maps straight to the shading, without transfer vectors
+//! (what a renderer needs); the transfer functions serve the light estimation. Both
+//! evaluate the maps' blocks of [`MAP_BLOCK`] vertices as vector multiply-adds (see
+//! `faceage_formats::prt`): ICT import, one new face, under load, `prt_bench shade`:
+//! format 6's f32 transfer + shade 0.87 ms, i16 transfer + shade 0.41 ms, fused 0.24 ms.
+//!
 //! Transfer vectors follow [`ShLight`]'s convention: an unoccluded vertex with normal n
 //! has `t_j = LAMBERT_BAND_FACTORS[j] · Y_j(n)`, so `shade` equals [`ShLight::shade`].
 
 use crate::error::AgeError;
 use crate::render::{sh_basis, ShLight, LAMBERT_BAND_FACTORS, SH_COEFFICIENTS};
-use faceage_formats::prt::{PrtModel, TRANSFER_LEN};
+use faceage_formats::prt::{PrtModel, MAP_BLOCK, TRANSFER_LEN};
 use nalgebra::{Matrix3, SMatrix, SVector};
 use rayon::prelude::*;
 
@@ -18,7 +24,7 @@ type Vec9 = SVector<f64, 9>;
 /// One vertex's transfer vector.
 pub type Transfer = [f32; 9];
 
-/// Vertices per parallel task of [`transfer_with_expression`].
+/// Vertices per parallel task of [`transfer_with_expression`] and [`shade_momo`].
 const VERTICES_PER_TASK: usize = 512;
 
 /// Per-vertex transfer for shape coefficients α (in standard deviations) of the
@@ -34,11 +40,48 @@ pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, A
 /// as 0, extra ones are ignored; a PRT section without expression columns gives the
 /// neutral face's transfer whatever β is.
 pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<Transfer>, AgeError> {
+    let xs = scaled_inputs(prt, shape, expression)?;
+    Ok(per_lit_block(prt, [0.0; 9], |q| {
+        let t = block_transfer(q, &xs);
+        std::array::from_fn(|l| std::array::from_fn(|j| t[j][l]))
+    }))
+}
+
+/// Shading factor (multiply by albedo) of each vertex for shape coefficients α and
+/// expression coefficients β under `light` (model frame): `shade(transfer_with_expression(…),
+/// light)` without materialising the transfer vectors (what a renderer needs).
+pub fn shade_momo(
+    prt: &PrtModel,
+    shape: &[f32],
+    expression: &[f32],
+    light: &ShLight,
+) -> Result<Vec<[f32; 3]>, AgeError> {
+    let xs = scaled_inputs(prt, shape, expression)?;
+    Ok(per_lit_block(prt, [0.0; 3], |q| {
+        let t = block_transfer(q, &xs);
+        let mut s = [[0.0f32; MAP_BLOCK]; 3];
+        for (tj, lj) in t.iter().zip(&light.coefficients) {
+            for (sk, &lk) in s.iter_mut().zip(lj) {
+                for (a, &b) in sk.iter_mut().zip(tj) {
+                    *a += b * lk;
+                }
+            }
+        }
+        std::array::from_fn(|l| std::array::from_fn(|k| s[k][l]))
+    }))
+}
+
+/// The map inputs `[1, α, β]` (or `[1, α, β, α², β²]`), each premultiplied by its
+/// (row, column) scale: `x'_jm = s_jm x_m` at `9 m + j`. Checks the section and the
+/// coefficients.
+fn scaled_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<f32>, AgeError> {
     if !prt.is_consistent() {
         return Err(AgeError::Invalid(format!(
-            "PRT section: {} map values for {} vertices × {} (bands {})",
+            "PRT section: {} map values and {} scales for {} vertices ({} dark) × {} (bands {})",
             prt.maps.len(),
+            prt.map_scales.len(),
             prt.vertex_count,
+            prt.dark.len(),
             prt.map_len(),
             prt.bands
         )));
@@ -62,26 +105,84 @@ pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32
             x[m + i] = x[i] * x[i];
         }
     }
-    let len = prt.map_len();
+    // Column-major (9 m + j), the order of a block's values.
+    Ok((0..cols * TRANSFER_LEN)
+        .map(|n| prt.map_scales[n % TRANSFER_LEN * cols + n / TRANSFER_LEN] * x[n / TRANSFER_LEN])
+        .collect())
+}
+
+/// `f(block)` for every block of maps, its lanes written to the block's lit vertices;
+/// dark vertices get `dark_value`. In parallel over chunks of vertices: a chunk's lit
+/// vertices are a range of lit indices (`dark` is ascending), so it evaluates the blocks
+/// that range overlaps (a block across two chunks is evaluated by both, each writing its
+/// own lanes: at most 2 of a chunk's ~40 blocks).
+fn per_lit_block<T, F>(prt: &PrtModel, dark_value: T, f: F) -> Vec<T>
+where
+    T: Copy + Send + Sync,
+    F: Fn(&[i16]) -> [T; MAP_BLOCK] + Sync,
+{
+    let block_len = MAP_BLOCK * prt.map_len();
     let dark = &prt.dark;
-    let mut out = vec![[0.0f32; 9]; prt.vertex_count as usize];
-    // Chunks of vertices in parallel; a chunk's first map follows the maps of the lit
-    // vertices before it (dark is ascending), and dark vertices keep zero transfer.
+    let mut out = vec![dark_value; prt.vertex_count as usize];
     out.par_chunks_mut(VERTICES_PER_TASK).enumerate().for_each(|(c, slots)| {
         let first = c * VERTICES_PER_TASK;
-        let mut d = dark.partition_point(|&v| (v as usize) < first);
-        let mut m = first - d;
-        for (k, slot) in slots.iter_mut().enumerate() {
+        let d0 = dark.partition_point(|&v| (v as usize) < first);
+        let d1 = dark.partition_point(|&v| (v as usize) < first + slots.len());
+        let (l0, l1) = (first - d0, first + slots.len() - d1);
+        let mut d = d0;
+        let mut lit = slots.iter_mut().enumerate().filter_map(|(k, slot)| {
             if dark.get(d).is_some_and(|&v| v as usize == first + k) {
                 d += 1;
-                continue;
+                None
+            } else {
+                Some(slot)
             }
-            let w = &prt.maps[m * len..(m + 1) * len];
-            *slot = std::array::from_fn(|j| w[j * cols..(j + 1) * cols].iter().zip(&x).map(|(a, b)| a * b).sum());
-            m += 1;
+        });
+        for b in l0 / MAP_BLOCK..l1.div_ceil(MAP_BLOCK) {
+            let values = f(&prt.maps[b * block_len..(b + 1) * block_len]);
+            let lanes = l0.max(b * MAP_BLOCK) - b * MAP_BLOCK..l1.min((b + 1) * MAP_BLOCK) - b * MAP_BLOCK;
+            // Values first: zip stops on them without taking another slot.
+            for (value, slot) in values[lanes].iter().zip(lit.by_ref()) {
+                *slot = *value;
+            }
         }
     });
-    Ok(out)
+    out
+}
+
+/// The transfer of a block's [`MAP_BLOCK`] vertices, `t[j][lane]`, from its maps and the
+/// scaled inputs; built for AVX2 when the CPU has it.
+fn block_transfer(q: &[i16], xs: &[f32]) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { block_transfer_avx2(q, xs) };
+    }
+    block_transfer_impl(q, xs)
+}
+
+/// [`block_transfer`] compiled for AVX2: a block's lanes are one vector instead of two
+/// SSE2 ones. No FMA, so the answers are the baseline build's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn block_transfer_avx2(q: &[i16], xs: &[f32]) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+    block_transfer_impl(q, xs)
+}
+
+/// `t_j = Σ_m q_jm x'_jm` lane by lane: per input one broadcast multiply-add into a row's
+/// lanes, column by column (the order of the block), so that the nine rows' sums proceed
+/// side by side.
+#[inline(always)]
+fn block_transfer_impl(q: &[i16], xs: &[f32]) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+    let mut t = [[0.0f32; MAP_BLOCK]; TRANSFER_LEN];
+    for (qm, xm) in q.chunks_exact(TRANSFER_LEN * MAP_BLOCK).zip(xs.chunks_exact(TRANSFER_LEN)) {
+        for ((tj, qj), &x) in t.iter_mut().zip(qm.chunks_exact(MAP_BLOCK)).zip(xm) {
+            for (a, &v) in tj.iter_mut().zip(qj) {
+                *a += v as f32 * x;
+            }
+        }
+    }
+    t
 }
 
 /// The unshadowed (local) transfer of unit normals: what [`ShLight::shade`] uses.
@@ -204,6 +305,7 @@ pub fn estimate_light_prt(samples: &[(Transfer, [f32; 3], [f32; 3])], ridge: f32
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faceage_formats::prt::quantise_maps;
     use nalgebra::Rotation3;
 
     fn normalize(a: [f32; 3]) -> [f32; 3] {
@@ -260,9 +362,20 @@ mod tests {
         assert!((light_model.coefficients[1][0] - light_cam.coefficients[1][0]).abs() > 1e-2);
     }
 
+    /// `template` with f32 `maps` quantised.
+    fn quantised(template: &PrtModel, maps: &[f32]) -> PrtModel {
+        let (maps, map_scales) = quantise_maps(maps, template.map_columns()).unwrap();
+        PrtModel { maps, map_scales, ..template.clone() }
+    }
+
+    /// Equal up to the quantisation of integer maps of at most ~90 (steps of ~0.003).
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() <= 1e-3 * b.abs().max(1.0)
+    }
+
     #[test]
     fn transfer_evaluates_the_linear_maps() {
-        let prt = PrtModel {
+        let template = PrtModel {
             bands: 3,
             vertex_count: 2,
             shape_components: 2,
@@ -273,43 +386,41 @@ mod tests {
             extent_sigma: 2.0,
             seed: 1,
             dark: Vec::new(),
-            maps: (0..54).map(|i| i as f32).collect(),
+            maps: Vec::new(),
+            map_scales: Vec::new(),
         };
+        let counting: Vec<f32> = (0..90).map(|i| i as f32).collect();
+        let prt = quantised(&template, &counting[..54]);
         let t = transfer(&prt, &[2.0, -1.0]).unwrap();
         // Vertex 1, row 4: w = [39, 40, 41] · [1, 2, −1] = 78.
-        assert_eq!(t[1][4], 39.0 + 80.0 - 41.0);
-        assert_eq!(transfer(&prt, &[]).unwrap()[0][2], 6.0);
+        assert!(close(t[1][4], 39.0 + 80.0 - 41.0), "{}", t[1][4]);
+        assert!(close(transfer(&prt, &[]).unwrap()[0][2], 6.0));
         let mut bad = prt.clone();
         bad.maps.pop();
         assert!(transfer(&bad, &[0.0]).is_err());
+        let mut bad = prt.clone();
+        bad.map_scales.pop();
+        assert!(transfer(&bad, &[0.0]).is_err());
         // Expression columns follow the shape ones; `transfer` leaves them at 0.
-        let with_expression = PrtModel {
-            shape_components: 1,
-            expression_components: 1,
-            maps: (0..54).map(|i| i as f32).collect(),
-            ..prt.clone()
-        };
+        let with_expression =
+            quantised(&PrtModel { shape_components: 1, expression_components: 1, ..template.clone() }, &counting[..54]);
         let t = transfer_with_expression(&with_expression, &[2.0, 7.0], &[-1.0]).unwrap();
-        assert_eq!(t[1][4], 39.0 + 80.0 - 41.0);
-        assert_eq!(transfer(&with_expression, &[2.0]).unwrap()[1][4], 39.0 + 80.0);
-        // Quadratic maps: [1, α, β, α², β²] with 1 + 2 + 2 = 5 columns; 90 floats.
-        let quadratic = PrtModel {
-            shape_components: 1,
-            expression_components: 1,
-            quadratic: true,
-            maps: (0..90).map(|i| i as f32).collect(),
-            ..prt.clone()
-        };
+        assert!(close(t[1][4], 39.0 + 80.0 - 41.0));
+        assert!(close(transfer(&with_expression, &[2.0]).unwrap()[1][4], 39.0 + 80.0));
+        // Quadratic maps: [1, α, β, α², β²] with 1 + 2 + 2 = 5 columns; 90 values.
+        let quadratic_template =
+            PrtModel { shape_components: 1, expression_components: 1, quadratic: true, ..template.clone() };
+        let quadratic = quantised(&quadratic_template, &counting);
         let t = transfer_with_expression(&quadratic, &[2.0], &[-3.0]).unwrap();
         // Vertex 1, row 4: w = [65, 66, 67, 68, 69] · [1, 2, −3, 4, 9].
-        assert_eq!(t[1][4], 65.0 + 132.0 - 201.0 + 272.0 + 621.0);
-        assert!(transfer(&PrtModel { maps: vec![0.0; 54], ..quadratic }, &[1.0]).is_err());
+        assert!(close(t[1][4], 65.0 + 132.0 - 201.0 + 272.0 + 621.0), "{}", t[1][4]);
+        assert!(transfer(&PrtModel { maps: vec![0; 54], ..quadratic }, &[1.0]).is_err());
         // A dark vertex has no map and zero transfer; the maps belong to the others in order.
         let with_dark = PrtModel { vertex_count: 3, dark: vec![1], ..prt.clone() };
         let t = transfer(&with_dark, &[2.0, -1.0]).unwrap();
         assert_eq!(t.len(), 3);
         assert_eq!(t[1], [0.0; 9]);
-        assert_eq!(t[2][4], 39.0 + 80.0 - 41.0);
+        assert!(close(t[2][4], 39.0 + 80.0 - 41.0));
         assert!(transfer(&PrtModel { dark: vec![2, 1], ..with_dark.clone() }, &[]).is_err());
         assert!(transfer(&PrtModel { dark: vec![3], ..with_dark }, &[]).is_err());
         // Without expression columns β is ignored.
@@ -317,6 +428,68 @@ mod tests {
             transfer_with_expression(&prt, &[2.0, -1.0], &[5.0]).unwrap(),
             transfer(&prt, &[2.0, -1.0]).unwrap()
         );
+    }
+
+    #[test]
+    fn fused_shading_equals_transfer_then_shade() {
+        // 1,500 vertices (three parallel chunks), every seventh dark, quadratic maps of
+        // 2 + 1 coefficients (7 columns, 63 values: not a whole number of lanes), seeded values.
+        let nv = 1500u32;
+        let dark: Vec<u32> = (0..nv).filter(|v| v % 7 == 3).collect();
+        let template = PrtModel {
+            bands: 3,
+            vertex_count: nv,
+            shape_components: 2,
+            expression_components: 1,
+            quadratic: true,
+            rays_per_vertex: 1,
+            training_shapes: 16,
+            extent_sigma: 1.0,
+            seed: 1,
+            dark: dark.clone(),
+            maps: Vec::new(),
+            map_scales: Vec::new(),
+        };
+        let mut state = 7u64;
+        let maps: Vec<f32> = (0..(nv as usize - dark.len()) * template.map_len())
+            .map(|i| {
+                state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) / (1 + i % 7) as f32
+            })
+            .collect();
+        let prt = quantised(&template, &maps);
+        let light = ShLight::directional(normalize([0.3, -0.5, 0.8]), [1.0, 0.7, 0.4]).add(&ShLight::ambient([0.2; 3]));
+        let (alpha, beta) = ([0.7f32, -1.3], [0.4f32]);
+        let fused = shade_momo(&prt, &alpha, &beta, &light).unwrap();
+        let transfer = transfer_with_expression(&prt, &alpha, &beta).unwrap();
+        let two_step = shade(&transfer, &light);
+        // The transfer is each lit vertex's own dequantised map times [1, α, β, α², β²].
+        let x = [1.0, alpha[0], alpha[1], beta[0], alpha[0] * alpha[0], alpha[1] * alpha[1], beta[0] * beta[0]];
+        let plain = prt.dequantised_maps();
+        let lit: Vec<usize> = (0..nv as usize).filter(|v| v % 7 != 3).collect();
+        for (w, &v) in plain.chunks_exact(63).zip(&lit) {
+            for j in 0..9 {
+                let expected: f32 = (0..7).map(|m| w[j * 7 + m] * x[m]).sum();
+                assert!(
+                    (transfer[v][j] - expected).abs() < 1e-5,
+                    "vertex {v}, row {j}: {} vs {expected}",
+                    transfer[v][j]
+                );
+            }
+        }
+        assert_eq!(fused.len(), nv as usize);
+        let largest = two_step.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(largest > 0.1, "{largest}");
+        for (v, (a, b)) in fused.iter().zip(&two_step).enumerate() {
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() <= 1e-5 * largest, "vertex {v}, channel {k}: {} vs {}", a[k], b[k]);
+            }
+        }
+        assert!(dark.iter().all(|&v| fused[v as usize] == [0.0; 3]));
+        // Another light or other coefficients change the result: the comparison has teeth.
+        let other = shade_momo(&prt, &[0.7, -1.2], &beta, &light).unwrap();
+        assert!(other.iter().zip(&fused).any(|(a, b)| (a[0] - b[0]).abs() > 1e-3 * largest));
+        assert!(shade_momo(&prt, &[f32::NAN], &[], &light).is_err());
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //!
 //! Random faces at increasing Mahalanobis distance from the mean (a random direction in
 //! the maps' shape and, optionally, expression components, scaled to the distance) are shaded three ways — local
-//! (unshadowed normals), MoMo-PRT (`W_i [1, θ]`) and full PRT (a fresh ray-traced bake
+//! (unshadowed normals), MoMo-PRT (`W_i [1, θ]`; timed as [`shade_momo`], straight from the
+//! maps to the shading) and full PRT (a fresh ray-traced bake
 //! of the instance) — under an ambient light and a strong side light with weak ambient.
 //! The error reference is baked with more rays than the training (default 4×) and
 //! another seed, so that its own Monte Carlo noise (reported, from two seeds) does not
@@ -24,7 +25,8 @@ use super::checkpoint;
 use super::momo::{face_instance, shape_instance, transparent_vertices, LightMesh};
 use crate::error::BuildError;
 use crate::phantom::fields::stream;
-use faceage::prt::{local_transfer, shade, transfer_with_expression};
+use faceage::error::AgeError;
+use faceage::prt::{local_transfer, shade, shade_momo, transfer_with_expression};
 use faceage::render::{rasterize, vertex_normals, Camera, ShLight};
 use faceage_formats::model::Model;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -262,14 +264,15 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
             let positions = face_instance(&model.shape, expression, alpha, beta)?;
             let full = cached_bake(&positions, &light, &reference, cache, &format!("face-{di}-{f}"), &bar)?;
 
-            let mut momo = Vec::new();
+            let momo_error = |e: AgeError| BuildError::Invalid(format!("eval-prt: {e}"));
+            let momo = transfer_with_expression(prt, alpha, beta).map_err(momo_error)?;
             let mut local = Vec::new();
             for _ in 0..options.timing_repeats.max(1) {
+                // What a renderer does: draw the shape, shade it from the maps (the shape is
+                // not needed for the shading, but a renderer needs it to draw).
                 let start = Instant::now();
                 let p = face_instance(&model.shape, expression, alpha, beta)?;
-                momo = transfer_with_expression(prt, alpha, beta)
-                    .map_err(|e| BuildError::Invalid(format!("eval-prt: {e}")))?;
-                let s = shade(&momo, &lights[1]);
+                let s = shade_momo(prt, alpha, beta, &lights[1]).map_err(momo_error)?;
                 t_momo.push(start.elapsed().as_secs_f64());
                 std::hint::black_box((p, s));
 

@@ -27,13 +27,19 @@
 //! them through the surfaces they cover: the transfer of those vertices jumps between ~0
 //! and open, which no smooth map fits (ICT, k = 6: 0.76 % of the frontal pixels carried
 //! 63 % of the squared ambient error).
+//!
+//! The fitted maps are stored as i16 with one scale per (row, column) ([`quantise_maps`]):
+//! on the ICT import (k = 6, quadratic, 92 shapes) the largest |W| is 0.326 and the
+//! largest quantisation error 5.0e-6, and eval-prt's errors against the f32 maps of
+//! format 6 moved by ~1e-8 of white (ambient 0.2898218 → 0.2898206 %, shadow 0.2023595 →
+//! 0.2023539 %), while the maps shrank from 7.07 to 3.54 MB.
 
 use super::bake::{bake_transfer, BakeOptions, Transfer};
 use super::checkpoint;
 use crate::error::BuildError;
 use crate::phantom::fields::{key, purpose, stream};
 use faceage_formats::model::{LinearModel, ReferenceMesh};
-use faceage_formats::prt::{PrtModel, TRANSFER_LEN};
+use faceage_formats::prt::{quantise_maps, PrtModel, TRANSFER_LEN};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::DMatrix;
 use rand::Rng;
@@ -113,6 +119,10 @@ pub struct MomoStats {
     pub resumed: usize,
     pub rays: u64,
     pub seconds: f64,
+    /// Largest |W_ijm| of the fitted maps, and the largest difference between a map value
+    /// and its i16 quantisation (a finished bake's; 0 otherwise).
+    pub largest_map_value: f32,
+    pub max_quantisation_error: f32,
 }
 
 /// The training coefficients: all `2^k` corners of the ±extent hypercube if there are
@@ -286,7 +296,9 @@ pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[
         )));
     }
     let weights: Vec<f32> = coefficients.iter().zip(&shape.std_dev).map(|(c, s)| c * s).collect();
-    let mut x = shape.mean.clone();
+    // Summed in place in the positions (one pass less than a flat copy regrouped after).
+    let mut positions: Vec<[f32; 3]> = shape.mean.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let x = positions.as_flattened_mut();
     // In parallel over vertex blocks; per value the sum runs in component order as before.
     x.par_chunks_mut(3 * 1024).enumerate().for_each(|(block, values)| {
         let offset = block * 3 * 1024;
@@ -297,7 +309,7 @@ pub fn shape_instance(shape: &LinearModel, coefficients: &[f32]) -> Result<Vec<[
             }
         }
     });
-    Ok(x.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+    Ok(positions)
 }
 
 /// `mean + Σ α_i σ_i U_i + Σ β_j σ_j E_j` as positions: the shape instance plus the
@@ -461,12 +473,14 @@ pub fn bake_momo_prt_with_expression(
     let no_ray = 0.5 * super::bake::open_transfer([0.0, 0.0, 1.0])[0] / options.bake.rays_per_vertex.max(1) as f32;
     let dark: Vec<u32> = (0..nv as u32).filter(|&v| brightest[v as usize] < no_ray).collect();
     let map_len = TRANSFER_LEN * cols;
-    let maps: Vec<f32> = acc
+    let exact: Vec<f32> = acc
         .chunks_exact(map_len)
         .zip(&brightest)
         .filter(|(_, &b)| b >= no_ray)
         .flat_map(|(w, _)| w.iter().map(|&v| v as f32))
         .collect();
+    let (maps, map_scales) =
+        quantise_maps(&exact, cols).map_err(|e| BuildError::Invalid(format!("MoMo-PRT maps: {e}")))?;
     let model = PrtModel {
         bands: 3,
         vertex_count: nv as u32,
@@ -479,7 +493,11 @@ pub fn bake_momo_prt_with_expression(
         seed: options.bake.seed,
         dark,
         maps,
+        map_scales,
     };
+    stats.largest_map_value = exact.iter().fold(0.0, |m, v| m.max(v.abs()));
+    stats.max_quantisation_error =
+        exact.iter().zip(model.dequantised_maps()).fold(0.0, |m, (a, b)| m.max((a - b).abs()));
     Ok((MomoOutcome::Done(model), stats))
 }
 
@@ -622,9 +640,10 @@ mod tests {
         assert_eq!((stats.resumed, stats.baked), (3, 5));
         let (fresh, _) = bake_momo_prt(&model, &t, &options(Some(b.path().to_path_buf()))).unwrap();
         let (MomoOutcome::Done(r), MomoOutcome::Done(f)) = (resumed, fresh) else { panic!("bake did not finish") };
+        assert_eq!(r.maps, f.maps);
         assert_eq!(
-            r.maps.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-            f.maps.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            r.map_scales.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            f.map_scales.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
         assert_eq!(r, f);
         assert!(r.is_consistent());
