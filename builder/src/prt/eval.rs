@@ -124,6 +124,8 @@ pub struct EvalReport {
     pub transparent_vertices: usize,
     /// Vertices no training ray escaped from: no map, zero transfer (see `PrtModel::dark`).
     pub dark_vertices: usize,
+    /// Bytes of the i16 maps and their scales (what shading a shape reads).
+    pub map_bytes: usize,
     pub shape_components: usize,
     /// Expression components of the maps, and whether the random faces varied them.
     pub expression_components: usize,
@@ -324,6 +326,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         triangles: triangles.len(),
         transparent_vertices: light.transparent_count(),
         dark_vertices: prt.dark.len(),
+        map_bytes: prt.map_bytes(),
         shape_components: ks,
         expression_components: prt.expression_components as usize,
         expression_varied: ke > 0,
