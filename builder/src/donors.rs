@@ -110,6 +110,7 @@ pub fn build_donors(
                 shape_coefficients: row(shape_coefficients, i),
                 texture_coefficients: texture_coefficients.map(|m| row(m, i)).unwrap_or_default(),
                 texture: full.resized(options.size, options.size),
+                confidence: vec![],
                 wrinkles,
                 wrinkle_source: wrinkle_source.into(),
             })

@@ -18,6 +18,7 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use faceage::details::fill::push_pull_fill;
 use faceage::details::skin::{skin_likelihood, SkinOptions};
 use faceage::details::transfer::feature_mask;
 use faceage::extract::{estimate_photo_light, extract_texture};
@@ -271,6 +272,19 @@ struct Sample {
     skin_shown: f32,
 }
 
+impl Sample {
+    /// Per texel, how much of it is the photo's own colour ([`trust`] of its weight).
+    fn confidence(&self) -> Vec<f32> {
+        self.weight.iter().map(|&w| trust(w)).collect()
+    }
+}
+
+/// How much a texel of extraction weight `weight` is the photo's own colour rather than
+/// fill: `min(1, weight / FULL_WEIGHT)`.
+fn trust(weight: f32) -> f32 {
+    (weight / FULL_WEIGHT).min(1.0)
+}
+
 /// Per photo in the report.
 #[derive(Debug, Clone, Serialize)]
 pub struct PhotoRecord {
@@ -470,7 +484,7 @@ pub fn build_from_photos(
     let filled = |s: &Sample| -> Vec<f32> {
         (0..3 * n_tex)
             .map(|j| {
-                let a = (s.weight[j / 3] / FULL_WEIGHT).min(1.0) * mask[j / 3];
+                let a = trust(s.weight[j / 3]) * mask[j / 3];
                 a * s.texture[j] + (1.0 - a) * fill[j]
             })
             .collect()
@@ -494,7 +508,7 @@ pub fn build_from_photos(
         TextureDirection::Trend => {
             let confidences: Vec<Vec<f32>> = train
                 .iter()
-                .map(|&i| kept[i].1.weight.iter().zip(&mask).map(|(w, m)| (w / FULL_WEIGHT).min(1.0) * m).collect())
+                .map(|&i| kept[i].1.weight.iter().zip(&mask).map(|(&w, m)| trust(w) * m).collect())
                 .collect();
             let samples: Vec<TexelSample> = train
                 .iter()
@@ -558,29 +572,36 @@ pub fn build_from_photos(
     model.meta.scan_count = train.len() as u32;
     model.texture = Some(TextureModel { width: size, height: size, linear: pca.model.clone(), coverage });
     model.age = Some(AgeModel { shape: shape_direction, texture: Some(texture_direction) });
-    // Donors: real skin detail of training photos, the texels the photo does not see
-    // filled with the training mean (smooth: it adds no detail).
+    // Donors: real skin detail of training photos. The texels a photo does not show are
+    // filled smoothly from its own colours (no step at the edge of what it shows) and
+    // marked by its confidence, so the runtime transfers nothing from them.
     let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
     let skin_shown: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
     let donors: Vec<Donor> = spread_over_age_by_quality(&train_ages, &skin_shown, options.donors, DONOR_AGE_WINDOW)
         .into_iter()
         .map(|r| {
             let (entry, sample) = &kept[train[r]];
-            let texels = (0..n_tex).map(|t| {
-                let a = (sample.weight[t] / FULL_WEIGHT).min(1.0);
-                std::array::from_fn(|k| a * sample.texture[3 * t + k] + (1.0 - a) * fill[3 * t + k])
-            });
-            Donor {
-                id: entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into()),
+            let id = entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into());
+            let confidence = sample.confidence();
+            let photo = LinearImage {
+                width: size,
+                height: size,
+                pixels: sample.texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            };
+            let texture = push_pull_fill(&photo, &confidence)
+                .map_err(|e| BuildError::Invalid(format!("donor {id} ({}): {e}", entry.image.display())))?;
+            Ok(Donor {
+                id,
                 age: entry.age,
                 shape_coefficients: sample.shape.clone(),
                 texture_coefficients: pca.coefficients.row(r).iter().map(|&c| c as f32).collect(),
-                texture: LinearImage { width: size, height: size, pixels: texels.collect() },
+                texture,
+                confidence,
                 wrinkles: vec![],
                 wrinkle_source: "none".into(),
-            }
+            })
         })
-        .collect();
+        .collect::<Result<_, BuildError>>()?;
     if !donors.is_empty() {
         let base_details = model.details.take();
         let (spots, wrinkles) = base_details.map_or((None, None), |d| (d.spots, d.wrinkles));
@@ -626,7 +647,7 @@ fn skin_shown(weight: &[f32], skin_region: &[f32]) -> f32 {
     if region_total <= 0.0 {
         return 0.0;
     }
-    let shown: f32 = skin_region.iter().zip(weight).map(|(m, w)| m * (w / FULL_WEIGHT).min(1.0)).sum();
+    let shown: f32 = skin_region.iter().zip(weight).map(|(m, &w)| m * trust(w)).sum();
     shown / region_total
 }
 
@@ -642,8 +663,7 @@ fn drop_atypical_texels(
     n_tex: usize,
     tolerance: f32,
 ) -> Result<(), BuildError> {
-    let confidences: Vec<Vec<f32>> =
-        train.iter().map(|&i| kept[i].1.weight.iter().map(|w| (w / FULL_WEIGHT).min(1.0)).collect()).collect();
+    let confidences: Vec<Vec<f32>> = train.iter().map(|&i| kept[i].1.confidence()).collect();
     let reference: Vec<Vec<f32>> =
         confidences.iter().map(|c| c.iter().zip(skin_region).map(|(c, m)| c * m).collect()).collect();
     let samples: Vec<TexelSample> = train
@@ -698,8 +718,7 @@ fn process(
     }
     let mut weight = tex.weight;
     if let Some(skin_options) = &options.skin_test {
-        let reference: Vec<f32> =
-            skin_region.iter().zip(&weight).map(|(m, w)| m * (w / FULL_WEIGHT).min(1.0)).collect();
+        let reference: Vec<f32> = skin_region.iter().zip(&weight).map(|(m, &w)| m * trust(w)).collect();
         let skin = skin_likelihood(&tex.image, &reference, skin_options);
         for ((w, m), s) in weight.iter_mut().zip(skin_region).zip(&skin) {
             *w *= 1.0 - m + m * s;

@@ -31,6 +31,12 @@ pub struct Donor {
     pub texture_coefficients: Vec<f32>,
     /// The scan's UV texture, linear RGB, at the model's texture size.
     pub texture: LinearImage,
+    /// Per texel of `texture`, how much of it is the donor's own skin, in [0, 1]: a photo
+    /// donor sees part of its face, and the rest of `texture` is a smooth fill that carries
+    /// no detail (transferring it would smooth the receiver). Empty: every texel is the
+    /// donor's own (scan donors).
+    #[serde(with = "crate::raw::f32s")]
+    pub confidence: Vec<f32>,
     /// Wrinkle detection d(x) in [0, 1], one value per texel of `texture` (the detector's
     /// soft blending mask, or the scan's label mask when the model has no detector);
     /// empty when neither exists.

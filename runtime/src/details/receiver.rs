@@ -209,7 +209,10 @@ impl Receiver {
         if let Some(method) = method.filter(|_| target_age != self.age) {
             if let Some(donor) = self.donor(model, target_age)? {
                 let size = self.size();
-                let donor_texture = self.matched_donor_texture(&donor.texture);
+                // Only the donor's own skin carries detail; its filled texels would
+                // smooth the receiver, so they give nothing (eq 5.1's mask, per donor).
+                let confidence = self.donor_confidence(donor)?;
+                let donor_texture = self.matched_donor_texture(&donor.texture, &confidence);
                 let weight: Vec<f32> = match (method, wrinkle_maps) {
                     ("wrinkles", Some(maps)) if !donor.wrinkles.is_empty() => {
                         let (dw, dh) = (donor.texture.width, donor.texture.height);
@@ -232,10 +235,13 @@ impl Receiver {
                         self.receiving.iter().map(|r| q * r).collect()
                     }
                 };
+                let weight: Vec<f32> = weight.iter().zip(&confidence).map(|(w, c)| w * c).collect();
                 let weight = match &self.options.skin {
                     // The donor's own hair, beard or glasses are not detail to pass on.
                     Some(skin) => {
-                        let donor_skin = skin_likelihood(&donor_texture, &self.mask, skin);
+                        let donor_skin_shown: Vec<f32> =
+                            self.mask.iter().zip(&confidence).map(|(m, c)| m * c).collect();
+                        let donor_skin = skin_likelihood(&donor_texture, &donor_skin_shown, skin);
                         weight.iter().zip(&donor_skin).map(|(w, s)| w * s).collect()
                     }
                     None => weight,
@@ -306,13 +312,33 @@ impl Receiver {
         Ok((Some(LinearImage { width: texture.width, height: texture.height, pixels }), report))
     }
 
+    /// The donor's [`Donor::confidence`] at the receiver's texture size, 1 where the
+    /// donor has none (a scan).
+    fn donor_confidence(&self, donor: &Donor) -> Result<Vec<f32>, AgeError> {
+        let size = self.size();
+        if donor.confidence.is_empty() {
+            return Ok(vec![1.0; size as usize * size as usize]);
+        }
+        let (w, h) = (donor.texture.width, donor.texture.height);
+        if donor.confidence.len() != w as usize * h as usize {
+            return Err(AgeError::Invalid(format!(
+                "donor {:?}: {} confidence values for its {w}×{h} texture",
+                donor.id,
+                donor.confidence.len()
+            )));
+        }
+        Ok(resample_scalar(&donor.confidence, w, h, size).into_iter().map(|c| c.clamp(0.0, 1.0)).collect())
+    }
+
     /// The donor's texture at the receiver's size, scaled per channel to the receiver's
-    /// mean skin colour: the donor gives detail, not its own skin tone or light units.
-    fn matched_donor_texture(&self, donor: &LinearImage) -> LinearImage {
+    /// mean skin colour where both show their own skin: the donor gives detail, not its
+    /// own skin tone or light units.
+    fn matched_donor_texture(&self, donor: &LinearImage, confidence: &[f32]) -> LinearImage {
         let size = self.size();
         let mut donor = donor.resized(size, size);
         let (mut sum_r, mut sum_d, mut total) = ([0.0f64; 3], [0.0f64; 3], 0.0f64);
-        for ((r, d), &w) in self.texture.pixels.iter().zip(&donor.pixels).zip(&self.receiving) {
+        let both_shown = self.receiving.iter().zip(confidence).map(|(r, c)| r * c);
+        for ((r, d), w) in self.texture.pixels.iter().zip(&donor.pixels).zip(both_shown) {
             for k in 0..3 {
                 sum_r[k] += (w * r[k]) as f64;
                 sum_d[k] += (w * d[k]) as f64;
@@ -370,4 +396,98 @@ fn texel_positions(model: &Model, shape: &[[f32; 3]], size: u32) -> Vec<[f32; 3]
 /// A per-texel scalar map resampled to `size²`.
 fn resample_scalar(values: &[f32], width: u32, height: u32, size: u32) -> Vec<f32> {
     resized_scalar(values, width, height, size, size)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::details::pyramid::tests::noise;
+    use crate::example_model;
+    use faceage_formats::details::DetailModel;
+
+    const SIZE: u32 = 256;
+
+    /// Mid-grey with per-texel noise of amplitude `fine` (0: smooth).
+    fn grain(fine: f32, seed: u64) -> LinearImage {
+        let n = noise(seed, (SIZE * SIZE) as usize);
+        let pixels = n.iter().map(|v| [0.5 + fine * (v - 0.5); 3]).collect();
+        LinearImage { width: SIZE, height: SIZE, pixels }
+    }
+
+    /// A receiver that sees and receives every texel.
+    fn receiver(texture: LinearImage, age: f32) -> Receiver {
+        let n = (SIZE * SIZE) as usize;
+        Receiver {
+            age,
+            texture,
+            seen: vec![1.0; n],
+            mask: vec![1.0; n],
+            receiving: vec![1.0; n],
+            reference_positions: vec![[f32::NAN; 3]; n],
+            shape_coefficients: vec![],
+            texture_coefficients: None,
+            options: DetailOptions { texture_size: SIZE, skin: None, luminance_only: false, ..Default::default() },
+        }
+    }
+
+    /// Mean |change| over the texel columns `columns`.
+    fn mean_change(change: &LinearImage, columns: std::ops::Range<usize>) -> f32 {
+        let mut sum = 0.0;
+        let mut count = 0;
+        for (i, p) in change.pixels.iter().enumerate() {
+            if columns.contains(&(i % SIZE as usize)) {
+                sum += p.iter().map(|v| v.abs()).sum::<f32>();
+                count += 3;
+            }
+        }
+        sum / count as f32
+    }
+
+    #[test]
+    fn donor_texels_it_does_not_show_leave_the_receivers_detail_alone() {
+        // A photo donor that shows only the right half of its face: the left half is a
+        // smooth fill, which the transfer must not take for "no wrinkles".
+        let shows_right = |i: usize| if i % SIZE as usize >= SIZE as usize / 2 { 1.0 } else { 0.0 };
+        let grainy = grain(0.2, 7);
+        let texture = LinearImage {
+            width: SIZE,
+            height: SIZE,
+            pixels: (0..(SIZE * SIZE) as usize)
+                .map(|i| if shows_right(i) > 0.0 { grainy.pixels[i] } else { [0.5; 3] })
+                .collect(),
+        };
+        let donor = |confidence: Vec<f32>| Donor {
+            id: "half".into(),
+            age: 70.0,
+            shape_coefficients: vec![],
+            texture_coefficients: vec![],
+            texture: texture.clone(),
+            confidence,
+            wrinkles: vec![],
+            wrinkle_source: "none".into(),
+        };
+        let change_with = |confidence: Vec<f32>| {
+            let mut model = example_model();
+            model.details = Some(DetailModel { donors: vec![donor(confidence)], spots: None, wrinkles: None });
+            let r = receiver(grain(0.1, 3), 30.0);
+            let (change, report) = r.texture_change(&model, 70.0, DetailMode::Transfer, false).unwrap();
+            assert_eq!(report.donor.as_deref(), Some("half"));
+            change.unwrap()
+        };
+        let far_left = 0..(SIZE as usize / 2 - 48);
+        let far_right = (SIZE as usize / 2 + 48)..SIZE as usize;
+
+        let trusted = change_with((0..(SIZE * SIZE) as usize).map(shows_right).collect());
+        let right = mean_change(&trusted, far_right.clone());
+        let left = mean_change(&trusted, far_left.clone());
+        assert!(right > 0.02, "the shown half receives the donor's grain: {right}");
+        assert!(left < 0.02 * right, "the unshown half keeps the receiver's grain: {left} vs {right}");
+
+        // Without the confidence the smooth fill wipes out the receiver's own grain.
+        let untrusted = change_with(vec![]);
+        let wiped = mean_change(&untrusted, far_left);
+        let own_grain = grain(0.1, 3).pixels.iter().map(|p| (p[0] - 0.5).abs()).sum::<f32>() / (SIZE * SIZE) as f32;
+        assert!(wiped > 0.8 * own_grain, "a donor without confidence smooths the receiver: {wiped} vs {own_grain}");
+        assert!((mean_change(&untrusted, far_right) - right).abs() < 0.01 * right);
+    }
 }

@@ -459,6 +459,7 @@ mod tests {
             shape_coefficients: shape.to_vec(),
             texture_coefficients: texture.to_vec(),
             texture: LinearImage::filled(1, 1, [0.5; 3]),
+            confidence: Vec::new(),
             wrinkles: Vec::new(),
             wrinkle_source: "none".into(),
         }
