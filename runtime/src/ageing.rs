@@ -32,7 +32,7 @@ use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
 use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
-use crate::prt::{estimate_light_prt, shade as shade_prt, transfer_with_expression, Transfer};
+use crate::prt::{estimate_light_prt, local_transfer, shade as shade_prt, transfer_with_expression, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::warp::{band_weights, extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
@@ -778,8 +778,13 @@ fn fit_light(
     estimate_light(&samples, 1e-3)
 }
 
-/// The MoMo-PRT transfer of the model's PRT section at shape coefficients θ and the
-/// fitted expression (None without PRT); a section that does not match the mesh is an error.
+/// The transfer at shape coefficients θ and expression β (None without PRT): MoMo-PRT for
+/// the coefficients its maps take, plus the unshadowed (local) transfer change of the rest,
+/// `W_i [1, θ_≤k, β_≤m] + T_local(θ, β) − T_local(θ_≤k, β_≤m)`. The maps are fitted on the
+/// leading components only (the bake's hypercube), while the fit and the age direction move
+/// all of them: without the local part their change of the surface would not shade at all
+/// (on FG-NET, PRT shading then aged faces less than local shading did). Dark vertices keep
+/// zero transfer. A section that does not match the mesh is an error.
 fn prt_transfer_at(model: &Model, coefficients: &[f32], expression: &[f32]) -> Result<Option<Vec<Transfer>>, AgeError> {
     let Some(prt) = &model.prt else { return Ok(None) };
     if prt.vertex_count != model.mesh.vertex_count {
@@ -788,7 +793,26 @@ fn prt_transfer_at(model: &Model, coefficients: &[f32], expression: &[f32]) -> R
             prt.vertex_count, model.mesh.vertex_count
         )));
     }
-    transfer_with_expression(prt, coefficients, expression).map(Some)
+    let mut transfer = transfer_with_expression(prt, coefficients, expression)?;
+    let (ks, ke) = (prt.shape_components as usize, prt.expression_components as usize);
+    if coefficients.len() > ks || expression.len() > ke {
+        let triangles = &model.mesh.triangles;
+        let local = |shape: &[f32], expression: &[f32]| {
+            local_transfer(&vertex_normals(&fitted_positions(model, shape, expression), triangles))
+        };
+        let all = local(coefficients, expression);
+        let mapped = local(&coefficients[..ks.min(coefficients.len())], &expression[..ke.min(expression.len())]);
+        let mut dark = prt.dark.iter().peekable();
+        for (v, ((t, a), m)) in transfer.iter_mut().zip(&all).zip(&mapped).enumerate() {
+            if dark.next_if(|&&d| d as usize == v).is_some() {
+                continue;
+            }
+            for j in 0..t.len() {
+                t[j] += a[j] - m[j];
+            }
+        }
+    }
+    Ok(Some(transfer))
 }
 
 /// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
@@ -854,7 +878,6 @@ fn unit_or_facing(v: [f32; 3]) -> [f32; 3] {
 mod tests {
     use super::*;
     use crate::example_model::{example_landmarks, example_model};
-    use crate::prt::local_transfer;
     use crate::render::{sh_basis, Camera};
     use faceage_formats::prt::PrtModel;
 
@@ -985,6 +1008,41 @@ mod tests {
             maps: quantised,
             map_scales,
         }
+    }
+
+    #[test]
+    fn components_the_prt_maps_do_not_take_still_shade_through_their_normals() {
+        // Maps that take no coefficient: the constant is the mean face's local transfer.
+        let mut model = example_model();
+        let nv = model.mesh.vertex_count as usize;
+        let mean_transfer = local_transfer(&vertex_normals(&positions(&model.shape.mean), &model.mesh.triangles));
+        model.prt = Some(PrtModel {
+            bands: 3,
+            vertex_count: nv as u32,
+            shape_components: 0,
+            expression_components: 0,
+            quadratic: false,
+            rays_per_vertex: 1,
+            training_shapes: 1,
+            extent_sigma: 2.0,
+            seed: 0,
+            dark: vec![0],
+            maps: mean_transfer[1..].iter().flatten().copied().collect(),
+        });
+        // The age component (the second) sags the lower face: the transfer follows the
+        // sagged normals exactly as the local model does.
+        let sagged = [0.0, 1.5];
+        let transfer = prt_transfer_at(&model, &sagged, &[]).unwrap().unwrap();
+        let expected = local_transfer(&vertex_normals(&fitted_positions(&model, &sagged, &[]), &model.mesh.triangles));
+        let mut moved = 0.0f32;
+        for v in 1..nv {
+            for j in 0..9 {
+                assert!((transfer[v][j] - expected[v][j]).abs() < 1e-5, "vertex {v} coefficient {j}");
+                moved = moved.max((expected[v][j] - mean_transfer[v][j]).abs());
+            }
+        }
+        assert!(moved > 1e-3, "the sag changes the shading (100 × the tolerance): {moved}");
+        assert_eq!(transfer[0], [0.0; 9], "a dark vertex stays dark");
     }
 
     #[test]

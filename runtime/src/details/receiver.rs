@@ -12,7 +12,7 @@ use super::fill::push_pull_fill;
 use super::skin::{skin_likelihood, SkinOptions};
 use super::spots::{add_spots, draw_count, remove_spots, spots_to_add, SpotRng, SpotSynthesis};
 use super::transfer::{
-    blend_details, choose_donor, feature_mask, luminance_change, transfer_amount, DETAIL_LEVELS,
+    add_stronger_details, blend_details, choose_donor, feature_mask, luminance_change, transfer_amount, DETAIL_LEVELS,
     MAX_AGEING_BRIGHTENING, MAX_REJUVENATING_BRIGHTENING, MIN_DETAIL_GAIN,
 };
 use super::wrinkle_growth::{blend_mask, GrowthOptions};
@@ -68,6 +68,11 @@ pub struct DetailOptions {
     /// of a moustache, which turned blue or orange on another face. Off: the thesis' RGB
     /// bands (eq 5.3). Pigment spots come from the spot model either way.
     pub luminance_only: bool,
+    /// When ageing, take a donor's detail only where it is stronger than the photo's own
+    /// (see [`add_stronger_details`]): FG-NET's older donors are often blurred prints whose
+    /// bands, swapped in by eq 5.3, smoothed the photo and made it look younger. Off: the
+    /// thesis' band replacement in both directions.
+    pub keep_own_detail_when_ageing: bool,
 }
 
 impl Default for DetailOptions {
@@ -82,6 +87,7 @@ impl Default for DetailOptions {
             remove_spots: false,
             skin: Some(SkinOptions::default()),
             luminance_only: true,
+            keep_own_detail_when_ageing: true,
         }
     }
 }
@@ -246,7 +252,11 @@ impl Receiver {
                     }
                     None => weight,
                 };
-                let blended = blend_details(&texture, &donor_texture, &weight, DETAIL_LEVELS)?;
+                let blended = if ageing && self.options.keep_own_detail_when_ageing {
+                    add_stronger_details(&texture, &donor_texture, &weight, DETAIL_LEVELS)?
+                } else {
+                    blend_details(&texture, &donor_texture, &weight, DETAIL_LEVELS)?
+                };
                 texture = if self.options.luminance_only {
                     // Ageing adds detail: the receiver may lose some of its own, but a
                     // donor's highlight or a bright gap in its texture is no age sign.
@@ -426,7 +436,14 @@ mod tests {
             reference_positions: vec![[f32::NAN; 3]; n],
             shape_coefficients: vec![],
             texture_coefficients: None,
-            options: DetailOptions { texture_size: SIZE, skin: None, luminance_only: false, ..Default::default() },
+            // Eq 5.3's band replacement, which the confidence must protect on its own.
+            options: DetailOptions {
+                texture_size: SIZE,
+                skin: None,
+                luminance_only: false,
+                keep_own_detail_when_ageing: false,
+                ..Default::default()
+            },
         }
     }
 

@@ -50,7 +50,30 @@ pub fn blend_details(
     weight: &[f32],
     fine_levels: usize,
 ) -> Result<LinearImage, AgeError> {
-    let Some(bands) = weighted_difference_bands(receiver, donor, weight, fine_levels)? else {
+    blend_bands(receiver, donor, weight, fine_levels, false)
+}
+
+/// [`blend_details`] for ageing: a band value of the donor is only taken where it is
+/// stronger (in luminance) than the receiver's at that texel and level, so ageing adds the
+/// donor's wrinkles and pores but never replaces the receiver's own detail by a smoother
+/// donor's (a blurred or lower-resolution photo would otherwise make the face look younger).
+pub fn add_stronger_details(
+    receiver: &LinearImage,
+    donor: &LinearImage,
+    weight: &[f32],
+    fine_levels: usize,
+) -> Result<LinearImage, AgeError> {
+    blend_bands(receiver, donor, weight, fine_levels, true)
+}
+
+fn blend_bands(
+    receiver: &LinearImage,
+    donor: &LinearImage,
+    weight: &[f32],
+    fine_levels: usize,
+    stronger_only: bool,
+) -> Result<LinearImage, AgeError> {
+    let Some(bands) = weighted_difference_bands(receiver, donor, weight, fine_levels, stronger_only)? else {
         return Ok(receiver.clone());
     };
     let delta = collapse(&bands);
@@ -60,12 +83,14 @@ pub fn blend_details(
 }
 
 /// `w_l · Lap(donor − receiver)_l` for the blended levels, zero for the coarser ones and
-/// the residual; `None` when nothing is blended (empty image or no level).
+/// the residual; `None` when nothing is blended (empty image or no level). With
+/// `stronger_only`, zero also where the donor's band is weaker than the receiver's.
 fn weighted_difference_bands(
     receiver: &LinearImage,
     donor: &LinearImage,
     weight: &[f32],
     fine_levels: usize,
+    stronger_only: bool,
 ) -> Result<Option<Vec<LinearImage>>, AgeError> {
     let (w, h) = (receiver.width, receiver.height);
     let n = w as usize * h as usize;
@@ -112,6 +137,18 @@ fn weighted_difference_bands(
     let mut bands = laplacian_pyramid(&difference, fine_levels + 1);
     let weights = gaussian_pyramid_scalar(weight, w, h, fine_levels + 1);
     let blended = (bands.len() - 1).min(fine_levels);
+    if stronger_only {
+        let own = laplacian_pyramid(receiver, fine_levels + 1);
+        for (band, own) in bands.iter_mut().zip(&own).take(blended) {
+            band.pixels.par_iter_mut().zip(&own.pixels).for_each(|(d, r)| {
+                // The donor's band value is the receiver's plus the difference.
+                let donor_value = luminance(&[r[0] + d[0], r[1] + d[1], r[2] + d[2]]);
+                if donor_value.abs() <= luminance(r).abs() {
+                    *d = [0.0; 3];
+                }
+            });
+        }
+    }
     for (band, wl) in bands.iter_mut().zip(&weights).take(blended) {
         band.pixels.par_iter_mut().zip(&wl.values).for_each(|(p, &a)| {
             let a = a.clamp(0.0, 1.0);
@@ -136,7 +173,6 @@ pub const MAX_REJUVENATING_BRIGHTENING: f32 = 2.0;
 /// `[min_gain, max_gain]`: the change becomes grey (the receiver's colour is kept) and
 /// bounded. Texels without light in `before` take `after`.
 pub fn luminance_change(before: &LinearImage, after: &LinearImage, min_gain: f32, max_gain: f32) -> LinearImage {
-    let luminance = |p: &[f32; 3]| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
     let pixels = before
         .pixels
         .par_iter()
@@ -151,6 +187,11 @@ pub fn luminance_change(before: &LinearImage, after: &LinearImage, min_gain: f32
         })
         .collect();
     LinearImage { width: before.width, height: before.height, pixels }
+}
+
+/// Rec. 709 luminance of linear RGB.
+fn luminance(p: &[f32; 3]) -> f32 {
+    0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]
 }
 
 /// Bilinear resampling to `width × height` (identity when the size already matches).
@@ -352,7 +393,7 @@ mod tests {
         // A weight varying across the image (a ramp), so w_l differs per level.
         let weight: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 / (w - 1) as f32).collect();
         let fine = 3;
-        let delta = weighted_difference_bands(&receiver, &donor, &weight, fine).unwrap().unwrap();
+        let delta = weighted_difference_bands(&receiver, &donor, &weight, fine, false).unwrap().unwrap();
         let (pr, pd) = (laplacian_pyramid(&receiver, fine + 1), laplacian_pyramid(&donor, fine + 1));
         let wl = gaussian_pyramid_scalar(&weight, w, h, fine + 1);
         assert_eq!(delta.len(), fine + 1);
@@ -384,6 +425,25 @@ mod tests {
             .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
             .fold(0.0, f32::max);
         assert!(err < 1e-5, "{err}");
+    }
+
+    #[test]
+    fn ageing_takes_only_the_donors_stronger_detail() {
+        let (w, h) = (128, 128);
+        let full = vec![1.0; (w * h) as usize];
+        let grainy = textured(w, h, 0.0, 0.2, 1);
+        let smooth_donor = textured(w, h, 1.0, 0.0, 2);
+        let fine_rms =
+            |image: &LinearImage| level_rms(&laplacian_pyramid(image, 2)[0], &LinearImage::filled(w, h, [0.0; 3]));
+        // A smooth donor leaves a grainy receiver as it is; eq 5.3 would smooth it.
+        let kept = add_stronger_details(&grainy, &smooth_donor, &full, DETAIL_LEVELS).unwrap();
+        let replaced = blend_details(&grainy, &smooth_donor, &full, DETAIL_LEVELS).unwrap();
+        assert!(fine_rms(&kept) > 0.95 * fine_rms(&grainy), "{} vs {}", fine_rms(&kept), fine_rms(&grainy));
+        assert!(fine_rms(&replaced) < 0.2 * fine_rms(&grainy), "{}", fine_rms(&replaced));
+        // A grainier donor still gives its detail: the finest level ends near the donor's.
+        let grainier = textured(w, h, 1.0, 0.6, 3);
+        let aged = add_stronger_details(&grainy, &grainier, &full, DETAIL_LEVELS).unwrap();
+        assert!(fine_rms(&aged) > 0.7 * fine_rms(&grainier), "{} vs {}", fine_rms(&aged), fine_rms(&grainier));
     }
 
     #[test]
