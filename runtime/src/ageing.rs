@@ -1016,6 +1016,8 @@ mod tests {
         let mut model = example_model();
         let nv = model.mesh.vertex_count as usize;
         let mean_transfer = local_transfer(&vertex_normals(&positions(&model.shape.mean), &model.mesh.triangles));
+        let constants: Vec<f32> = mean_transfer[1..].iter().flatten().copied().collect();
+        let (maps, map_scales) = faceage_formats::prt::quantise_maps(&constants, 1).unwrap();
         model.prt = Some(PrtModel {
             bands: 3,
             vertex_count: nv as u32,
@@ -1027,7 +1029,8 @@ mod tests {
             extent_sigma: 2.0,
             seed: 0,
             dark: vec![0],
-            maps: mean_transfer[1..].iter().flatten().copied().collect(),
+            maps,
+            map_scales,
         });
         // The age component (the second) sags the lower face: the transfer follows the
         // sagged normals exactly as the local model does.
@@ -1037,11 +1040,11 @@ mod tests {
         let mut moved = 0.0f32;
         for v in 1..nv {
             for j in 0..9 {
-                assert!((transfer[v][j] - expected[v][j]).abs() < 1e-5, "vertex {v} coefficient {j}");
+                assert!((transfer[v][j] - expected[v][j]).abs() < 1e-4, "vertex {v} coefficient {j}");
                 moved = moved.max((expected[v][j] - mean_transfer[v][j]).abs());
             }
         }
-        assert!(moved > 1e-3, "the sag changes the shading (100 × the tolerance): {moved}");
+        assert!(moved > 1e-3, "the sag changes the shading (10 × the tolerance): {moved}");
         assert_eq!(transfer[0], [0.0; 9], "a dark vertex stays dark");
     }
 
