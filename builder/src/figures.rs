@@ -195,6 +195,25 @@ fn texture_age_strip(model: &Model) -> Option<Result<Vec<(String, LinearImage)>,
     Some(Ok(tiles))
 }
 
+/// `count` (≥ 1) tiles of `tile_w × tile_h` in rows of [`COLUMNS`], [`SPACING`] apart on the
+/// background; `pixel(n, x, y)` is tile n's linear colour at (x, y).
+fn tile_grid(count: u32, tile_w: u32, tile_h: u32, pixel: impl Fn(usize, u32, u32) -> [f32; 3]) -> LinearImage {
+    let columns = count.clamp(1, COLUMNS);
+    let rows = count.div_ceil(columns).max(1);
+    let width = columns * tile_w + (columns - 1) * SPACING;
+    let height = rows * tile_h + (rows - 1) * SPACING;
+    let mut image = LinearImage::filled(width, height, BACKGROUND.map(srgb_to_linear));
+    for n in 0..count {
+        let (x0, y0) = ((n % columns) * (tile_w + SPACING), (n / columns) * (tile_h + SPACING));
+        for y in 0..tile_h {
+            for x in 0..tile_w {
+                image.set(x0 + x, y0 + y, pixel(n as usize, x, y));
+            }
+        }
+    }
+    image
+}
+
 /// Texture tiles (all of one size) in rows of [`COLUMNS`], scaled together so that the
 /// 99th percentile of all channels is white: albedo units display as colours.
 fn write_texture_strip(
@@ -216,21 +235,9 @@ fn write_texture_strip(
         tiles.iter().flat_map(|(_, t)| t.pixels.iter().flatten().copied()).filter(|v| v.is_finite()).collect();
     channels.sort_by(f32::total_cmp);
     let white = channels.get(channels.len() * 99 / 100).copied().unwrap_or(1.0).max(1e-6);
-    let count = tiles.len() as u32;
-    let columns = count.min(COLUMNS);
-    let rows = count.div_ceil(columns);
-    let width = columns * w + (columns - 1) * SPACING;
-    let height = rows * h + (rows - 1) * SPACING;
-    let mut image = LinearImage::filled(width, height, BACKGROUND.map(srgb_to_linear));
-    for (n, (_, tile)) in tiles.iter().enumerate() {
-        let (x0, y0) = ((n as u32 % columns) * (w + SPACING), (n as u32 / columns) * (h + SPACING));
-        for y in 0..h {
-            for x in 0..w {
-                let p = tile.pixels[(y * w + x) as usize];
-                image.set(x0 + x, y0 + y, p.map(|v| (v / white).clamp(0.0, 1.0)));
-            }
-        }
-    }
+    let image = tile_grid(tiles.len() as u32, w, h, |n, x, y| {
+        tiles[n].1.pixels[(y * w + x) as usize].map(|v| (v / white).clamp(0.0, 1.0))
+    });
     faceage::output::write_png(&dir.join(file), &image).map_err(|e| BuildError::Invalid(e.to_string()))?;
     Ok(FigureInfo {
         file: file.to_string(),
@@ -319,27 +326,16 @@ fn write_strip(
     let span = if max > min { max - min } else { 1.0 };
     let cell_px = TILE_PX.div_ceil(grid).max(1);
     let side = grid * cell_px;
-    let count = tiles.len() as u32;
-    let columns = count.min(COLUMNS);
-    let rows = count.div_ceil(columns);
-    let width = columns * side + (columns - 1) * SPACING;
-    let height = rows * side + (rows - 1) * SPACING;
-    let mut image = LinearImage::filled(width, height, BACKGROUND.map(srgb_to_linear));
-    for (n, (_, tile)) in tiles.iter().enumerate() {
-        let (x0, y0) = ((n as u32 % columns) * (side + SPACING), (n as u32 / columns) * (side + SPACING));
-        for y in 0..side {
-            for x in 0..side {
-                let colour = match tile {
-                    Some(v) => {
-                        let value = v[((y / cell_px) * grid + x / cell_px) as usize];
-                        ramp(if value.is_finite() { (value - min) / span } else { 0.0 })
-                    }
-                    None => GAP,
-                };
-                image.set(x0 + x, y0 + y, colour.map(srgb_to_linear));
+    let image = tile_grid(tiles.len() as u32, side, side, |n, x, y| {
+        let colour = match &tiles[n].1 {
+            Some(v) => {
+                let value = v[((y / cell_px) * grid + x / cell_px) as usize];
+                ramp(if value.is_finite() { (value - min) / span } else { 0.0 })
             }
-        }
-    }
+            None => GAP,
+        };
+        colour.map(srgb_to_linear)
+    });
     let path = dir.join(file);
     faceage::output::write_png(&path, &image).map_err(|e| BuildError::Invalid(e.to_string()))?;
     Ok(FigureInfo {

@@ -15,6 +15,7 @@
 //! The trend is then expressed in the texture PCA (least squares in its orthonormal
 //! basis), so the runtime ages along it exactly like along a ridge direction.
 
+use faceage::details::skin::{colour_features, robust_centre_spread};
 use faceage_formats::model::{AgeDirection, LinearModel};
 use rayon::prelude::*;
 
@@ -171,25 +172,15 @@ pub fn typical_weights(
             reference.len()
         )));
     }
-    let features = |s: &TexelSample, t: usize| -> [f32; 3] {
-        let p: [f32; 3] = std::array::from_fn(|k| s.texture[3 * t + k].max(1e-4));
-        let luminance = 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
-        [luminance.ln(), (p[0] / p[1]).ln(), (p[2] / p[1]).ln()]
-    };
+    let features =
+        |s: &TexelSample, t: usize| colour_features([s.texture[3 * t], s.texture[3 * t + 1], s.texture[3 * t + 2]]);
     // Each photo's own median skin colour.
     let centres: Vec<[f32; 3]> = samples
         .par_iter()
         .zip(reference)
         .map(|(s, r)| {
-            let inside: Vec<usize> = (0..texels).filter(|&t| r[t] >= 0.5).collect();
-            std::array::from_fn(|k| {
-                let mut v: Vec<f32> = inside.iter().map(|&t| features(s, t)[k]).collect();
-                if v.is_empty() {
-                    0.0
-                } else {
-                    median(&mut v)
-                }
-            })
+            let inside: Vec<[f32; 3]> = (0..texels).filter(|&t| r[t] >= 0.5).map(|t| features(s, t)).collect();
+            robust_centre_spread(&inside, [0.0; 3]).0
         })
         .collect();
     let tolerance = tolerance.max(1e-3);
@@ -204,18 +195,12 @@ pub fn typical_weights(
                     std::array::from_fn(|k| f[k] - c[k])
                 })
                 .collect();
-            let good: Vec<usize> = (0..samples.len()).filter(|&i| samples[i].confidence[t] >= 0.5).collect();
+            let good: Vec<[f32; 3]> =
+                (0..samples.len()).filter(|&i| samples[i].confidence[t] >= 0.5).map(|i| normalised[i]).collect();
             if good.len() < MIN_SUPPORT as usize {
                 return vec![1.0; samples.len()];
             }
-            let mut centre = [0.0f32; 3];
-            let mut spread = [0.0f32; 3];
-            for k in 0..3 {
-                let mut v: Vec<f32> = good.iter().map(|&i| normalised[i][k]).collect();
-                centre[k] = median(&mut v);
-                let mut dev: Vec<f32> = v.iter().map(|x| (x - centre[k]).abs()).collect();
-                spread[k] = (1.4826 * median(&mut dev)).max(MIN_TYPICAL_SPREAD[k]);
-            }
+            let (centre, spread) = robust_centre_spread(&good, MIN_TYPICAL_SPREAD);
             normalised
                 .iter()
                 .map(|f| {
@@ -227,13 +212,6 @@ pub fn typical_weights(
         .collect();
     // Transpose to per photo.
     Ok((0..samples.len()).map(|i| per_texel.iter().map(|w| w[i]).collect()).collect())
-}
-
-/// Median of `values` (reordered; NaN sorts last).
-fn median(values: &mut [f32]) -> f32 {
-    let mid = values.len() / 2;
-    let (_, m, _) = values.select_nth_unstable_by(mid, |a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Greater));
-    *m
 }
 
 #[cfg(test)]

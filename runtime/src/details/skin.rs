@@ -61,24 +61,14 @@ pub fn skin_likelihood(texture: &LinearImage, reference: &[f32], options: &SkinO
                 let p = texture.pixels[i];
                 (p[0], p[1], p[2])
             };
-            let floor = 1e-4;
-            let (r, g, b) = (r.max(floor), g.max(floor), b.max(floor));
-            let luminance = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-            [luminance.ln(), (r / g).ln(), (b / g).ln()]
+            colour_features([r, g, b])
         })
         .collect();
-    let inside: Vec<usize> = (0..n).filter(|&i| weight[i] >= 0.5).collect();
+    let inside: Vec<[f32; 3]> = (0..n).filter(|&i| weight[i] >= 0.5).map(|i| features[i]).collect();
     if inside.len() < 16 {
         return vec![1.0; n];
     }
-    let mut centre = [0.0f32; 3];
-    let mut spread = [0.0f32; 3];
-    for k in 0..3 {
-        let mut values: Vec<f32> = inside.iter().map(|&i| features[i][k]).collect();
-        centre[k] = median(&mut values);
-        let mut deviations: Vec<f32> = values.iter().map(|v| (v - centre[k]).abs()).collect();
-        spread[k] = (1.4826 * median(&mut deviations)).max(MIN_SPREAD[k]);
-    }
+    let (centre, spread) = robust_centre_spread(&inside, MIN_SPREAD);
     let t = options.tolerance.max(1e-3);
     features
         .iter()
@@ -90,6 +80,32 @@ pub fn skin_likelihood(texture: &LinearImage, reference: &[f32], options: &SkinO
             (2.0 - d / t).clamp(0.0, 1.0)
         })
         .collect()
+}
+
+/// The colour features the skin tests compare: log luminance and the log chroma ratios
+/// `(ln L, ln R/G, ln B/G)` of a linear RGB colour (channels floored at 1e-4), so that
+/// brightness and colour cast separate and a change is relative.
+pub fn colour_features(rgb: [f32; 3]) -> [f32; 3] {
+    let [r, g, b] = rgb.map(|c| c.max(1e-4));
+    let luminance = 0.2126 * r + 0.7152 * g + 0.0722 * b;
+    [luminance.ln(), (r / g).ln(), (b / g).ln()]
+}
+
+/// Per feature, the median and the robust standard deviation (1.4826 · median absolute
+/// deviation, at least `min_spread`) of `features`; zeros and `min_spread` when empty.
+pub fn robust_centre_spread(features: &[[f32; 3]], min_spread: [f32; 3]) -> ([f32; 3], [f32; 3]) {
+    let mut centre = [0.0f32; 3];
+    let mut spread = min_spread;
+    if features.is_empty() {
+        return (centre, spread);
+    }
+    for k in 0..3 {
+        let mut values: Vec<f32> = features.iter().map(|f| f[k]).collect();
+        centre[k] = median(&mut values);
+        let mut deviations: Vec<f32> = values.iter().map(|v| (v - centre[k]).abs()).collect();
+        spread[k] = (1.4826 * median(&mut deviations)).max(min_spread[k]);
+    }
+    (centre, spread)
 }
 
 /// Median of `values` (reordered; NaN-free input assumed, NaN sorts last).
