@@ -39,8 +39,19 @@ const ICT_MATERIALS: [(&str, usize, usize); 12] = [
     ("eyelashes", 25351, 26718),
 ];
 
-/// The ICT material of each vertex (the last group for vertices of another mesh).
+/// The ICT material of each vertex on the ICT mesh; on another mesh, the model's last
+/// region holding the vertex ("other" for none).
 fn submesh_of(model: &Model) -> (Vec<String>, Vec<usize>) {
+    let nv = model.mesh.vertex_count as usize;
+    if nv != ICT_MATERIALS[ICT_MATERIALS.len() - 1].2 + 1 {
+        let regions = &model.mesh.regions;
+        let mut of = vec![regions.len(); nv];
+        for (r, region) in regions.iter().enumerate() {
+            region.vertices.iter().filter(|&&v| (v as usize) < nv).for_each(|&v| of[v as usize] = r);
+        }
+        let names = regions.iter().map(|r| r.name.clone()).collect();
+        return (names, of);
+    }
     let names = ICT_MATERIALS.iter().map(|m| m.0.to_string()).collect();
     let of = (0..model.mesh.vertex_count as usize)
         .map(|v| ICT_MATERIALS.iter().position(|m| (m.1..=m.2).contains(&v)).unwrap_or(ICT_MATERIALS.len()))
