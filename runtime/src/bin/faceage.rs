@@ -90,6 +90,11 @@ struct AgeArgs {
     /// shows hair, a beard or a hat instead of skin.
     #[arg(long)]
     no_skin_test: bool,
+    /// Detail transfer as the thesis' eq 5.3: the donor's RGB bands replace the photo's,
+    /// also where they are weaker. By default the donor's detail is a bounded luminance
+    /// change and, when ageing, only taken where stronger than the photo's own.
+    #[arg(long)]
+    thesis_detail: bool,
     /// The donor (its id in the model; `faceage inspect` lists them) instead of the nearest
     /// face of suitable age.
     #[arg(long)]
@@ -211,6 +216,8 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
             donor: args.donor.clone(),
             remove_spots: args.remove_spots,
             skin: (!args.no_skin_test).then(SkinOptions::default),
+            luminance_only: !args.thesis_detail,
+            keep_own_detail_when_ageing: !args.thesis_detail,
             series: Some((
                 args.to.iter().copied().fold(f32::INFINITY, f32::min),
                 args.to.iter().copied().fold(f32::NEG_INFINITY, f32::max),
