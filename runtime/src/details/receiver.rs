@@ -506,5 +506,12 @@ mod tests {
         let own_grain = grain(0.1, 3).pixels.iter().map(|p| (p[0] - 0.5).abs()).sum::<f32>() / (SIZE * SIZE) as f32;
         assert!(wiped > 0.8 * own_grain, "a donor without confidence smooths the receiver: {wiped} vs {own_grain}");
         assert!((mean_change(&untrusted, far_right) - right).abs() < 0.01 * right);
+
+        // A confidence that does not cover the donor's texture is an error naming the donor.
+        let mut model = example_model();
+        model.details = Some(DetailModel { donors: vec![donor(vec![1.0; 10])], spots: None, wrinkles: None });
+        let error = receiver(grain(0.1, 3), 30.0).texture_change(&model, 70.0, DetailMode::Transfer, false).err();
+        let message = error.map(|e| e.to_string()).unwrap_or_default();
+        assert!(message.contains("\"half\"") && message.contains("10 confidence values"), "{message}");
     }
 }
