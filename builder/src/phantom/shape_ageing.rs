@@ -50,7 +50,11 @@ pub fn age_shape_per_year(head: &ReferenceHead) -> Vec<f32> {
         add(0.75 * cheeks, [0.15 * side, -1.0, 0.15]);
         let jowls = bump(xa, y, 4.3, -8.0, 1.8, 1.7);
         add(0.95 * jowls, [0.25 * side, -1.0, 0.1]);
-        // Deeper naso-labial folds: inward along the fold line.
+        // Deeper naso-labial folds: into the face (−z) along the fold line. Not along the
+        // vertex normal: on the groove's walls the normals face each other, so younger
+        // faces (the field runs backwards below the reference age) pushed the walls
+        // through each other and 58 of 150 default scans, 27 of the 28 under 30, had
+        // enclosed fold vertices. A z displacement keeps the face front a height field.
         let (p0, p1) = ([1.55f32, -4.3f32], [3.0f32, -7.9f32]);
         let seg = [p1[0] - p0[0], p1[1] - p0[1]];
         let len2 = seg[0] * seg[0] + seg[1] * seg[1];
@@ -59,7 +63,7 @@ pub fn age_shape_per_year(head: &ReferenceHead) -> Vec<f32> {
         // Wide enough (7 mm) that the photo warp stays invertible: a narrower, deeper
         // crease folds the image over itself.
         let fold = g(dist / 0.7) * (1.0 - 0.5 * (2.0 * s - 1.0).powi(2));
-        add(0.3 * fold, n.map(|c| -c));
+        add(0.3 * fold, [0.0, 0.0, -1.0]);
         // Deeper eye sockets (the rim of the orbit) and drooping upper lids.
         let socket = bump(xa, y, 3.15, 0.0, 1.8, 1.4) * (1.0 - bump(xa, y, 3.15, 0.0, 1.0, 0.5));
         add(0.25 * socket, [0.0, 0.0, -1.0]);
