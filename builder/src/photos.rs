@@ -40,7 +40,7 @@ use crate::build::uv_coverage;
 use crate::donors::spread_over_age_by_quality;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::ridge::{self, RidgeOptions};
-use crate::texel_trend::{direction_from_trend, median_slopes, typical_weights, TexelSample};
+use crate::texel_trend::{coefficient_trend, direction_from_trend, median_slopes, typical_weights, TexelSample};
 use crate::BuildError;
 
 /// Texel weight from which a photo's colour is trusted fully (cos 60° foreshortening).
@@ -110,8 +110,13 @@ pub struct PhotosArgs {
     /// Texture age direction: `trend` (default) follows the per-texel median regression of
     /// colour on age (robust to a moustache or glasses that a minority of older photos show,
     /// see `texel_trend`); `ridge` is the thesis' ridge direction (eq 3.4–3.6).
-    #[arg(long, value_enum, default_value_t = TextureDirection::Trend)]
-    pub texture_direction: TextureDirection,
+    #[arg(long, value_enum, default_value_t = DirectionKind::Trend)]
+    pub texture_direction: DirectionKind,
+    /// Shape age direction: `ridge` (default) is the thesis' ridge direction; `trend` the
+    /// median regression of each shape coefficient on age (see
+    /// `texel_trend::coefficient_trend`).
+    #[arg(long, value_enum, default_value_t = DirectionKind::Ridge)]
+    pub shape_direction: DirectionKind,
     /// Robust standard deviations from the training photos' typical colour at a skin texel
     /// within which a photo's texel is used fully (at twice this, not at all): a moustache,
     /// a beard or glasses are left out of the texture model, the age direction and donors.
@@ -122,13 +127,14 @@ pub struct PhotosArgs {
     pub no_typical_test: bool,
 }
 
-/// How the texture age direction is found.
+/// How an age direction is found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
-pub enum TextureDirection {
-    /// Median regression per texel, projected into the texture PCA.
+pub enum DirectionKind {
+    /// The population's typical change per year: median regression of each texel's colour
+    /// (texture, projected into the texture PCA) or of each coefficient (shape) on age.
     Trend,
-    /// Ridge regression of age on texture coefficients.
+    /// Ridge regression of age on the coefficients (the thesis, eq 3.4–3.6).
     Ridge,
 }
 
@@ -327,11 +333,16 @@ pub struct PhotosReport {
     pub mean_age_loo_mae_years: f64,
     pub test_mae_texture_years: Option<f64>,
     /// The texture age direction the model stores (the ridge one above, or the median trend).
-    pub texture_direction: TextureDirection,
+    pub texture_direction: DirectionKind,
     /// Test MAE of the stored direction read as a predictor, `ω·c + intercept` (for the
     /// trend: the position along the ageing path, not built to predict age).
     pub test_mae_stored_texture_direction_years: Option<f64>,
     pub test_mae_shape_years: Option<f64>,
+    /// The shape age direction the model stores.
+    pub shape_direction: DirectionKind,
+    /// Length (shape σ) of ten years' step along the ridge and the trend direction.
+    pub shape_step_per_decade_ridge: f64,
+    pub shape_step_per_decade_trend: Option<f64>,
     /// MAE on test photos of predicting the training mean age.
     pub test_mae_mean_age_years: Option<f64>,
     pub photos: Vec<PhotoRecord>,
@@ -359,6 +370,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         region: Some(args.region.clone()),
         donors: args.donors,
         texture_direction: args.texture_direction,
+        shape_direction: args.shape_direction,
         typical_tolerance: (!args.no_typical_test).then_some(args.typical_tolerance),
         progress: true,
     };
@@ -397,7 +409,8 @@ pub struct PhotosOptions {
     pub region: Option<String>,
     /// Number of training photos kept as detail donors.
     pub donors: usize,
-    pub texture_direction: TextureDirection,
+    pub texture_direction: DirectionKind,
+    pub shape_direction: DirectionKind,
     /// Robust distance from the population's colour beyond which a training photo's skin
     /// texel starts to count as unseen (see [`typical_weights`]); `None`: no such test.
     pub typical_tolerance: Option<f32>,
@@ -504,8 +517,8 @@ pub fn build_from_photos(
     let shape_fit = ridge::fit(&shape_w, &ages, &ridge_options)?;
     let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
     let texture_direction = match options.texture_direction {
-        TextureDirection::Ridge => texture_fit.direction.clone(),
-        TextureDirection::Trend => {
+        DirectionKind::Ridge => texture_fit.direction.clone(),
+        DirectionKind::Trend => {
             let confidences: Vec<Vec<f32>> = train
                 .iter()
                 .map(|&i| kept[i].1.weight.iter().zip(&mask).map(|(&w, m)| trust(w) * m).collect())
@@ -565,7 +578,17 @@ pub fn build_from_photos(
     rms.sort_by(f32::total_cmp);
     let test_subjects: BTreeSet<String> = test.iter().map(|&i| kept[i].0.subject.clone()).collect();
 
-    let mut shape_direction = shape_fit.direction.clone();
+    let shape_rows: Vec<Vec<f64>> =
+        train.iter().map(|&i| kept[i].1.shape.iter().map(|&v| v as f64).collect()).collect();
+    let shape_trend = coefficient_trend(&shape_rows, &ages);
+    let mut shape_direction = match options.shape_direction {
+        DirectionKind::Ridge => shape_fit.direction.clone(),
+        DirectionKind::Trend => shape_trend
+            .clone()
+            .ok_or_else(|| BuildError::Invalid("the training photos' shapes show no age trend".into()))?,
+    };
+    // The runtime's step per year is ω / |ω|², of length 1 / |ω|.
+    let per_decade = |d: &AgeDirection| 10.0 / d.omega.iter().map(|&w| (w as f64).powi(2)).sum::<f64>().sqrt();
     shape_direction.omega.resize(base.shape.std_dev.len(), 0.0);
     let mut model = base.clone();
     model.meta.source = format!("{} + texture/age from {} photos", base.meta.source, train.len());
@@ -633,6 +656,9 @@ pub fn build_from_photos(
         mean_age_loo_mae_years: mean_loo,
         test_mae_texture_years: mean(&err_tex),
         texture_direction: options.texture_direction,
+        shape_direction: options.shape_direction,
+        shape_step_per_decade_ridge: per_decade(&shape_fit.direction),
+        shape_step_per_decade_trend: shape_trend.as_ref().map(per_decade),
         test_mae_stored_texture_direction_years: mean(&err_trend),
         test_mae_shape_years: mean(&err_shape),
         test_mae_mean_age_years: mean(&err_mean),

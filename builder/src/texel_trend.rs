@@ -129,13 +129,46 @@ pub fn direction_from_trend(
             row.iter().zip(per_year).map(|(&u, &d)| u as f64 * d as f64).sum::<f64>() / (s as f64).max(1e-12)
         })
         .collect();
+    direction_from_step(&step, mean_coefficients, mean_age)
+        .ok_or_else(|| BuildError::Invalid("texel trend: the age trend has no component in the texture model".into()))
+}
+
+/// The age direction of the coefficients' own trend: per coefficient, the slope (σ per
+/// year) of the median regression line of the coefficient on age over `rows` (one row of
+/// coefficients per photo). Unlike the ridge direction (eq 3.4–3.6), which is the
+/// shortest step that moves the *predicted* age by a year, this is the step the photos'
+/// coefficients take on average per year: where the coefficients predict age poorly
+/// (FG-NET's landmark shapes predict it worse than the mean age does), the ridge step
+/// is the direction of whatever chance correlation the regression found, the trend still
+/// the population's typical change. `None` when the ages do not vary or nothing trends.
+pub fn coefficient_trend(rows: &[Vec<f64>], ages: &[f64]) -> Option<AgeDirection> {
+    let k = rows.first()?.len();
+    if rows.len() != ages.len() || rows.iter().any(|r| r.len() != k) {
+        return None;
+    }
+    let step: Vec<f64> = (0..k)
+        .map(|j| {
+            let points: Vec<(f64, f64, f64)> = rows.iter().zip(ages).map(|(r, &a)| (a, r[j], 1.0)).collect();
+            median_line(&points).map(|(_, slope)| slope)
+        })
+        .collect::<Option<_>>()?;
+    let mean_coefficients: Vec<f64> =
+        (0..k).map(|j| rows.iter().map(|r| r[j]).sum::<f64>() / rows.len() as f64).collect();
+    let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
+    direction_from_step(&step, &mean_coefficients, mean_age)
+}
+
+/// Stores a per-year step `Δc` as `ω = Δc / |Δc|²` (the runtime's step `α ω / |ω|²` is
+/// then exactly `α Δc`), with the intercept putting `mean_coefficients` at `mean_age`;
+/// `None` for a zero or non-finite step.
+fn direction_from_step(step: &[f64], mean_coefficients: &[f64], mean_age: f64) -> Option<AgeDirection> {
     let norm2: f64 = step.iter().map(|s| s * s).sum();
     if !(norm2 > 0.0 && norm2.is_finite()) {
-        return Err(BuildError::Invalid("texel trend: the age trend has no component in the texture model".into()));
+        return None;
     }
     let omega: Vec<f64> = step.iter().map(|s| s / norm2).collect();
     let at_mean: f64 = omega.iter().zip(mean_coefficients).map(|(w, c)| w * c).sum();
-    Ok(AgeDirection {
+    Some(AgeDirection {
         omega: omega.iter().map(|&w| w as f32).collect(),
         intercept: (mean_age - at_mean) as f32,
         lambda: f64::NAN,

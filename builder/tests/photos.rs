@@ -5,8 +5,8 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use faceage_builder::photos::{
-    build_from_photos, list_fgnet, parse_fgnet_name, split_by_subject, PhotoEntry, PhotosOptions, SplitRule,
-    TextureDirection,
+    build_from_photos, list_fgnet, parse_fgnet_name, split_by_subject, DirectionKind, PhotoEntry, PhotosOptions,
+    SplitRule,
 };
 
 fn data() -> PathBuf {
@@ -106,7 +106,8 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         fgnet_landmarks: true,
         region: Some("narrow_face".into()),
         donors: 3,
-        texture_direction: TextureDirection::Trend,
+        texture_direction: DirectionKind::Trend,
+        shape_direction: DirectionKind::Ridge,
         typical_tolerance: Some(3.0),
         progress: false,
     };

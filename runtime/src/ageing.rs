@@ -199,7 +199,7 @@ impl<'m> Ager<'m> {
         let normals = vertex_normals(&shape, &model.mesh.triangles);
         let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
         let transfer = if options.self_shadowing {
-            prt_transfer_at(model, &coefficients, &fit.expression_coefficients)?
+            prt_transfer_at(model, &coefficients, &fit.expression_coefficients, &normals)?
         } else {
             None
         };
@@ -340,8 +340,13 @@ impl<'m> Ager<'m> {
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
             let prt_shading = match transfer {
                 Some(old) => {
-                    let aged = prt_transfer_at(self.model, &aged_coefficients, &self.fit.expression_coefficients)?
-                        .unwrap_or_default();
+                    let aged = prt_transfer_at(
+                        self.model,
+                        &aged_coefficients,
+                        &self.fit.expression_coefficients,
+                        &aged_normals,
+                    )?
+                    .unwrap_or_default();
                     Some((shade_prt(old, light), shade_prt(&aged, light)))
                 }
                 None => None,
@@ -784,8 +789,14 @@ fn fit_light(
 /// leading components only (the bake's hypercube), while the fit and the age direction move
 /// all of them: without the local part their change of the surface would not shade at all
 /// (on FG-NET, PRT shading then aged faces less than local shading did). Dark vertices keep
-/// zero transfer. A section that does not match the mesh is an error.
-fn prt_transfer_at(model: &Model, coefficients: &[f32], expression: &[f32]) -> Result<Option<Vec<Transfer>>, AgeError> {
+/// zero transfer. `normals` are the vertex normals of the whole shape (θ, β), which the
+/// caller has already. A section that does not match the mesh is an error.
+fn prt_transfer_at(
+    model: &Model,
+    coefficients: &[f32],
+    expression: &[f32],
+    normals: &[[f32; 3]],
+) -> Result<Option<Vec<Transfer>>, AgeError> {
     let Some(prt) = &model.prt else { return Ok(None) };
     if prt.vertex_count != model.mesh.vertex_count {
         return Err(AgeError::Invalid(format!(
@@ -796,12 +807,13 @@ fn prt_transfer_at(model: &Model, coefficients: &[f32], expression: &[f32]) -> R
     let mut transfer = transfer_with_expression(prt, coefficients, expression)?;
     let (ks, ke) = (prt.shape_components as usize, prt.expression_components as usize);
     if coefficients.len() > ks || expression.len() > ke {
-        let triangles = &model.mesh.triangles;
-        let local = |shape: &[f32], expression: &[f32]| {
-            local_transfer(&vertex_normals(&fitted_positions(model, shape, expression), triangles))
-        };
-        let all = local(coefficients, expression);
-        let mapped = local(&coefficients[..ks.min(coefficients.len())], &expression[..ke.min(expression.len())]);
+        let all = local_transfer(normals);
+        let mapped_shape = &coefficients[..ks.min(coefficients.len())];
+        let mapped_expression = &expression[..ke.min(expression.len())];
+        let mapped = local_transfer(&vertex_normals(
+            &fitted_positions(model, mapped_shape, mapped_expression),
+            &model.mesh.triangles,
+        ));
         let mut dark = prt.dark.iter().peekable();
         for (v, ((t, a), m)) in transfer.iter_mut().zip(&all).zip(&mapped).enumerate() {
             if dark.next_if(|&&d| d as usize == v).is_some() {
@@ -1035,8 +1047,9 @@ mod tests {
         // The age component (the second) sags the lower face: the transfer follows the
         // sagged normals exactly as the local model does.
         let sagged = [0.0, 1.5];
-        let transfer = prt_transfer_at(&model, &sagged, &[]).unwrap().unwrap();
-        let expected = local_transfer(&vertex_normals(&fitted_positions(&model, &sagged, &[]), &model.mesh.triangles));
+        let sagged_normals = vertex_normals(&fitted_positions(&model, &sagged, &[]), &model.mesh.triangles);
+        let transfer = prt_transfer_at(&model, &sagged, &[], &sagged_normals).unwrap().unwrap();
+        let expected = local_transfer(&sagged_normals);
         let mut moved = 0.0f32;
         for v in 1..nv {
             for j in 0..9 {
@@ -1058,7 +1071,7 @@ mod tests {
         let camera = Camera::frontal(60.0, 2.0 * size as f32, size, size);
         let mean = positions(&local_model.shape.mean);
         let raster = rasterize(&camera.project_all(&mean), &local_model.mesh.triangles, size, size, true);
-        let t0 = prt_transfer_at(&prt_model, &[], &[]).unwrap().unwrap();
+        let t0 = prt_transfer_at(&prt_model, &[], &[], &[]).unwrap().unwrap();
         let s0 = shade_prt(&t0, &ShLight::ambient([1.0; 3]));
         let pixels = (0..raster.triangle.len())
             .map(|i| raster.interpolate(i, &local_model.mesh.triangles, &s0).map_or([0.2; 3], |s| s.map(|v| 0.5 * v)))
