@@ -28,14 +28,18 @@ pub struct PrtArgs {
     /// Rays per vertex.
     #[arg(long, default_value_t = 256)]
     pub rays: usize,
-    /// Half edge of the training hypercube in standard deviations. The thesis used 2, but
-    /// its corners lie at Mahalanobis distance 2√k, where occlusion is far from linear:
-    /// the maps' constant then carries the curvature and every face near the mean is off
-    /// (ICT, k = 6: 1.8 % ambient error at 0–2σ). ±1σ corners have the prior's second
-    /// moments (E θθᵀ = I), so they suit the faces a fit meets (ICT: 0.68 %, and below
-    /// 1 % out to 3σ); smaller extents win near the mean but extrapolate worse.
-    #[arg(long, default_value_t = 1.0)]
-    pub extent: f32,
+    /// Half edge of the training hypercube in standard deviations; by default √(6 / k) for
+    /// k map coefficients, so that the corners lie at Mahalanobis distance √6 ≈ 2.45
+    /// whatever k is. The thesis used 2, but its corners lie at 2√k, where occlusion is far
+    /// from linear: the maps' constant then carries the curvature and every face near the
+    /// mean is off (ICT, k = 6: 1.8 % ambient error at 0–2σ against 0.68 % at ±1σ, linear
+    /// maps). What counts is the corners' distance. With 32 axial replicates and 64 centres
+    /// the ICT import (k = 6) measured 0.245 % ambient within 2σ at ±1σ (corners at 2.45)
+    /// against 0.249 % at ±0.75σ, the phantom (k = 10) 0.229 % at ±0.75σ (corners at 2.37)
+    /// against 0.292 % at ±1σ (3.16); with 2 replicates and 4 centres the phantom measured
+    /// 0.320 % at ±1σ, 0.50 % at ±1.5σ and 0.78 % at ±2.5σ.
+    #[arg(long)]
+    pub extent: Option<f32>,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Folder of per-shape checkpoints: an interrupted bake resumes from it.
@@ -55,18 +59,29 @@ pub struct PrtArgs {
     #[arg(long)]
     pub linear: bool,
     /// Distance of the axial points in standard deviations (quadratic maps). 1.5σ lies
-    /// between the corners' |θ_i| = 1 and the 2σ the error summary reaches; ICT: 0.29 %
-    /// ambient with 2 replicates and 4 centres, against 0.33 % with one replicate at 2σ
-    /// and 2 centres (78 shapes; 2.5–3σ faces: 0.56 / 0.71 % against 0.52 / 0.66 %).
+    /// beyond the corners' |θ_i| (1 for k = 6) and below the 2σ the error summary reaches;
+    /// ICT: 0.29 % ambient with 2 replicates and 4 centres, against 0.33 % with one
+    /// replicate at 2σ and 2 centres (78 shapes; 2.5–3σ faces: 0.56 / 0.71 % against
+    /// 0.52 / 0.66 %); phantom (k = 10, 2 replicates, 4 centres): 0.320 % at 1.5σ, 0.329 %
+    /// at 1σ, 0.333 % at 2σ.
     #[arg(long, default_value_t = 1.5)]
     pub axial: f32,
     /// Axial points per side and coefficient (quadratic maps; replicates average the
-    /// bake noise of the θ_i² columns).
-    #[arg(long, default_value_t = 2)]
+    /// bake noise of the θ_i² columns, which only the axial and centre shapes tell apart).
+    /// Phantom model, k = 10, 600 corners, ambient error within 2σ: 0.320 % with 2
+    /// replicates and 4 centres, 0.308 % with 8 / 16, 0.301 % with 16 / 32, 0.292 % with
+    /// 32 / 64; all 1024 corners with 8 / 16: 0.319 % (more corners do not help).
+    #[arg(long, default_value_t = 32)]
     pub axial_replicates: usize,
     /// Training shapes at the mean face (quadratic maps).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 64)]
     pub centre_shapes: usize,
+}
+
+/// The default half edge of the training hypercube: √(6 / k), corners at Mahalanobis
+/// distance √6 (see [`PrtArgs::extent`]).
+fn default_extent(coefficients: usize) -> f32 {
+    (6.0 / coefficients.max(1) as f32).sqrt()
 }
 
 /// `faceage-build prt`: bakes MoMo-PRT for a model.
@@ -81,7 +96,7 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
         axial_replicates: args.axial_replicates,
         centre_shapes: args.centre_shapes,
         training_shapes: args.shapes,
-        extent_sigma: args.extent,
+        extent_sigma: args.extent.unwrap_or_else(|| default_extent(args.components + args.expression_components)),
         bake: BakeOptions { rays_per_vertex: args.rays, seed: args.seed },
         checkpoint: args.checkpoint.clone(),
         transparent: crate::prt::momo::transparent_vertices(&model.mesh),

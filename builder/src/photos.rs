@@ -109,12 +109,16 @@ pub struct PhotosArgs {
     pub region: String,
     /// Texture age direction: `trend` (default) follows the per-texel median regression of
     /// colour on age (robust to a moustache or glasses that a minority of older photos show,
-    /// see `texel_trend`); `ridge` is the thesis' ridge direction (eq 3.4–3.6).
+    /// see `texel_trend`); `ridge` is the thesis' ridge direction (eq 3.4–3.6). With the
+    /// typical-colour test on, the ridge direction's `texture_age.png` shows no moustache,
+    /// but it ages less (30-photo FG-NET subset, full variant: MAE 12.3 against 11.7 years).
     #[arg(long, value_enum, default_value_t = DirectionKind::Trend)]
     pub texture_direction: DirectionKind,
     /// Shape age direction: `ridge` (default) is the thesis' ridge direction; `trend` the
     /// median regression of each shape coefficient on age (see
-    /// `texel_trend::coefficient_trend`).
+    /// `texel_trend::coefficient_trend`). On FG-NET the trend aged faces less in the eyes of
+    /// the evaluation's age model (30-photo subset, full variant: MAE 15.3 against 11.7
+    /// years), although its step is as long (1.42 against 1.58 σ per decade).
     #[arg(long, value_enum, default_value_t = DirectionKind::Ridge)]
     pub shape_direction: DirectionKind,
     /// Robust standard deviations from the training photos' typical colour at a skin texel

@@ -23,8 +23,8 @@ use crate::BuildError;
 
 /// Reweighting rounds of the L1 fit (iteratively reweighted least squares).
 const IRLS_ROUNDS: usize = 12;
-/// Residuals below this (linear albedo) are not down-weighted further: it keeps the
-/// reweighting finite and treats differences below colour noise as equal.
+/// Residuals below this (linear albedo, or σ for shape coefficients) are not down-weighted
+/// further: it keeps the reweighting finite and treats differences below noise as equal.
 const RESIDUAL_FLOOR: f64 = 0.01;
 /// A texel needs this much photo weight in total (in fully seen photos) for a trend.
 const MIN_SUPPORT: f64 = 8.0;
@@ -338,5 +338,42 @@ mod tests {
         assert!((faceage::model_space::predicted_age(&d, &[0.0, 0.0]) - 40.0).abs() < 1e-5);
         let zero = direction_from_trend(&model, &[0.0, 0.0, 1.0], &[0.0, 0.0], 40.0);
         assert!(zero.is_err());
+    }
+
+    #[test]
+    fn coefficient_trend_steps_by_the_median_slope_of_each_coefficient() {
+        // 80 photos aged 20–59 of 3 coefficients: the first rises 0.05 σ/year, the second
+        // falls 0.02 σ/year, the third does not trend; a fifth of the photos, the older
+        // ones more often, are far off in the second (a beard the landmarks read as shape).
+        let mut state = 11u64;
+        let mut noise = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.2
+        };
+        let (mut rows, mut ages) = (Vec::new(), Vec::new());
+        for i in 0..80 {
+            let age = 20.0 + (i / 2) as f64;
+            let outlier = i % 5 == 0 && age > 35.0;
+            rows.push(vec![
+                0.05 * (age - 40.0) + noise(),
+                -0.02 * (age - 40.0) + noise() + if outlier { 2.0 } else { 0.0 },
+                0.3 + noise(),
+            ]);
+            ages.push(age);
+        }
+        let d = coefficient_trend(&rows, &ages).unwrap();
+        let step = faceage::model_space::age_step(&d, 10.0);
+        let truth = [0.5, -0.2, 0.0];
+        for (k, (s, t)) in step.iter().zip(truth).enumerate() {
+            assert!((s - t).abs() < 0.03, "coefficient {k}: 10-year step {s} against {t} ({step:?})");
+        }
+        // The mean coefficients sit at the mean age.
+        let mean: Vec<f32> = (0..3).map(|j| (rows.iter().map(|r| r[j]).sum::<f64>() / 80.0) as f32).collect();
+        let mean_age = ages.iter().sum::<f64>() / 80.0;
+        assert!((faceage::model_space::predicted_age(&d, &mean) as f64 - mean_age).abs() < 1e-3);
+        // No age spread, no trend or mismatched rows: none.
+        assert!(coefficient_trend(&rows, &[40.0; 80]).is_none());
+        assert!(coefficient_trend(&vec![vec![0.3, 0.3, 0.3]; 80], &ages).is_none());
+        assert!(coefficient_trend(&rows[1..], &ages).is_none());
     }
 }
