@@ -139,8 +139,10 @@ pub fn direction_from_trend(
 /// shortest step that moves the *predicted* age by a year, this is the step the photos'
 /// coefficients take on average per year: where the coefficients predict age poorly
 /// (FG-NET's landmark shapes predict it worse than the mean age does), the ridge step
-/// is the direction of whatever chance correlation the regression found, the trend still
-/// the population's typical change. `None` when the ages do not vary or nothing trends.
+/// may follow whatever chance correlation the regression found, the trend still the
+/// population's typical change. (On FG-NET the ridge step nevertheless aged faces more in
+/// the eyes of the evaluation's age model; see `photos --shape-direction`.) `None` when the
+/// ages do not vary or nothing trends.
 pub fn coefficient_trend(rows: &[Vec<f64>], ages: &[f64]) -> Option<AgeDirection> {
     let k = rows.first()?.len();
     if rows.len() != ages.len() || rows.iter().any(|r| r.len() != k) {
@@ -343,8 +345,9 @@ mod tests {
     #[test]
     fn coefficient_trend_steps_by_the_median_slope_of_each_coefficient() {
         // 80 photos aged 20–59 of 3 coefficients: the first rises 0.05 σ/year, the second
-        // falls 0.02 σ/year, the third does not trend; a fifth of the photos, the older
-        // ones more often, are far off in the second (a beard the landmarks read as shape).
+        // falls 0.02 σ/year, the third does not trend; every fifth photo older than 35 is
+        // far off in the second (a beard the landmarks read as shape), which would tilt a
+        // least-squares line by 0.013 σ/year (0.13 per decade, above the 0.03 tolerance).
         let mut state = 11u64;
         let mut noise = move || {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
