@@ -591,8 +591,10 @@ pub fn build_from_photos(
             .clone()
             .ok_or_else(|| BuildError::Invalid("the training photos' shapes show no age trend".into()))?,
     };
-    // The runtime's step per year is ω / |ω|², of length 1 / |ω|.
-    let per_decade = |d: &AgeDirection| 10.0 / d.omega.iter().map(|&w| (w as f64).powi(2)).sum::<f64>().sqrt();
+    // The length of the step the runtime takes for ten years.
+    let per_decade = |d: &AgeDirection| {
+        faceage::model_space::age_step(d, 10.0).iter().map(|&s| (s as f64).powi(2)).sum::<f64>().sqrt()
+    };
     shape_direction.omega.resize(base.shape.std_dev.len(), 0.0);
     let mut model = base.clone();
     model.meta.source = format!("{} + texture/age from {} photos", base.meta.source, train.len());

@@ -807,6 +807,13 @@ fn prt_transfer_at(
     let mut transfer = transfer_with_expression(prt, coefficients, expression)?;
     let (ks, ke) = (prt.shape_components as usize, prt.expression_components as usize);
     if coefficients.len() > ks || expression.len() > ke {
+        if normals.len() != transfer.len() {
+            return Err(AgeError::Invalid(format!(
+                "PRT transfer: {} vertex normals for {} vertices",
+                normals.len(),
+                transfer.len()
+            )));
+        }
         let all = local_transfer(normals);
         let mapped_shape = &coefficients[..ks.min(coefficients.len())];
         let mapped_expression = &expression[..ke.min(expression.len())];
@@ -1050,6 +1057,8 @@ mod tests {
         let sagged_normals = vertex_normals(&fitted_positions(&model, &sagged, &[]), &model.mesh.triangles);
         let transfer = prt_transfer_at(&model, &sagged, &[], &sagged_normals).unwrap().unwrap();
         let expected = local_transfer(&sagged_normals);
+        // Normals that do not cover the mesh cannot carry the unmapped components' change.
+        assert!(prt_transfer_at(&model, &sagged, &[], &sagged_normals[1..]).is_err());
         let mut moved = 0.0f32;
         for v in 1..nv {
             for j in 0..9 {
