@@ -15,10 +15,13 @@
 //! step, `s_jm / 2` (ICT import: largest |W| 0.326, largest error 5.0e-6; eval-prt's
 //! shading errors moved by ~1e-8 of white, see `builder/src/prt/momo.rs`).
 //!
-//! The maps of [`MAP_BLOCK`] consecutive lit vertices are interleaved (value by value, the
-//! block's vertices side by side, column by column), so that the runtime evaluates a
-//! block's maps as `9 × columns` vector multiply-adds of one input each, reading memory in
-//! order, with no sums across a vector.
+//! The maps of [`MAP_BLOCK`] consecutive lit vertices are interleaved: column pair by
+//! column pair, row by row, the block's vertices side by side and each vertex's two
+//! values of the pair next to each other (the last pair of an odd column count padded
+//! with zeros). The runtime then evaluates a block as `9 × pairs` integer pair
+//! multiply-adds (AVX2 `vpmaddwd`: 8 vertices × 2 columns per instruction), reading memory
+//! in order, with no sums across a vector (format 8; format 7 stored single columns and
+//! needed a conversion and a float multiply-add per value).
 
 use serde::{Deserialize, Serialize};
 
@@ -63,9 +66,10 @@ pub struct PrtModel {
     /// transfer vector is `W_i · [1, α_1, …, α_k, β_1, …, β_m]` (linear), or
     /// `W_i · [1, α, β, α_1², …, α_k², β_1², …, β_m²]` (quadratic), shape α and
     /// expression β in standard deviations. Stored in blocks of [`MAP_BLOCK`] lit vertices
-    /// (the last padded with zero maps), column-major within a block: `q_ijm` of lit
-    /// vertex `i = MAP_BLOCK · b + l` is `maps[(b · map_len() + 9 m + j) · MAP_BLOCK + l]`
-    /// ([`PrtModel::map_index`]).
+    /// (the last padded with zero maps), in column pairs within a block: `q_ijm` of lit
+    /// vertex `i = MAP_BLOCK · b + l` is
+    /// `maps[((b · pairs + m / 2) · 9 + j) · 2 MAP_BLOCK + 2 l + m % 2]` with
+    /// `pairs = ⌈map_columns() / 2⌉` ([`PrtModel::map_index`]).
     #[serde(with = "crate::raw::i16s")]
     pub maps: Vec<i16>,
     /// `9 × map_columns()` row-major scales of the quantised maps, shared by all vertices.
@@ -95,7 +99,7 @@ pub fn quantise_maps(maps: &[f32], columns: usize) -> Result<(Vec<i16>, Vec<f32>
     scales.iter_mut().for_each(|s| *s /= QUANT_MAX);
     let inverse: Vec<f32> = scales.iter().map(|&s| if s > 0.0 { 1.0 / s } else { 0.0 }).collect();
     let lit = maps.len() / len;
-    let mut values = vec![0i16; lit.div_ceil(MAP_BLOCK) * MAP_BLOCK * len];
+    let mut values = vec![0i16; lit.div_ceil(MAP_BLOCK) * MAP_BLOCK * TRANSFER_LEN * stored_columns(columns)];
     for (i, w) in maps.chunks_exact(len).enumerate() {
         for (n, (v, r)) in w.iter().zip(&inverse).enumerate() {
             values[block_index(columns, i, n)] = (v * r).round().clamp(-QUANT_MAX, QUANT_MAX) as i16;
@@ -104,10 +108,16 @@ pub fn quantise_maps(maps: &[f32], columns: usize) -> Result<(Vec<i16>, Vec<f32>
     Ok((values, scales))
 }
 
+/// Columns of a map as stored: the columns rounded up to whole pairs.
+fn stored_columns(columns: usize) -> usize {
+    columns.div_ceil(2) * 2
+}
+
 /// Index in [`PrtModel::maps`] of value `n = j · columns + m` of lit vertex `i`'s map.
 fn block_index(columns: usize, i: usize, n: usize) -> usize {
     let (j, m) = (n / columns, n % columns);
-    ((i / MAP_BLOCK * columns + m) * TRANSFER_LEN + j) * MAP_BLOCK + i % MAP_BLOCK
+    let pairs = columns.div_ceil(2);
+    ((i / MAP_BLOCK * pairs + m / 2) * TRANSFER_LEN + j) * 2 * MAP_BLOCK + i % MAP_BLOCK * 2 + m % 2
 }
 
 impl PrtModel {
@@ -125,6 +135,12 @@ impl PrtModel {
     /// Values per vertex (and scales in all).
     pub fn map_len(&self) -> usize {
         TRANSFER_LEN * self.map_columns()
+    }
+
+    /// Values per vertex in `maps`: [`PrtModel::map_len`] with the columns rounded up to
+    /// whole pairs.
+    pub fn stored_map_len(&self) -> usize {
+        TRANSFER_LEN * stored_columns(self.map_columns())
     }
 
     /// Bytes of the maps and their scales in memory.
@@ -165,7 +181,11 @@ impl PrtModel {
         let blocks = self.lit_count().div_ceil(MAP_BLOCK);
         let scales =
             self.map_scales.len() == self.map_len() && self.map_scales.iter().all(|s| s.is_finite() && *s >= 0.0);
-        self.bands == 3 && ascending && in_range && scales && self.maps.len() == blocks * MAP_BLOCK * self.map_len()
+        self.bands == 3
+            && ascending
+            && in_range
+            && scales
+            && self.maps.len() == blocks * MAP_BLOCK * self.stored_map_len()
     }
 }
 
@@ -187,7 +207,8 @@ mod tests {
         let maps: Vec<f32> =
             (0..203 * 9 * columns).map(|i| next() * magnitude[i % columns] * (1 + i / 27 % 9) as f32).collect();
         let (q, scales) = quantise_maps(&maps, columns).unwrap();
-        assert_eq!((q.len(), scales.len()), (208 * 27, 27));
+        // Three columns are stored as two pairs: 36 values per vertex.
+        assert_eq!((q.len(), scales.len()), (208 * 36, 27));
         let prt = PrtModel {
             bands: 3,
             vertex_count: 203,
@@ -203,17 +224,28 @@ mod tests {
             map_scales: scales.clone(),
         };
         assert!(prt.is_consistent());
-        assert_eq!(prt.map_bytes(), 208 * 27 * 2 + 27 * 4);
+        assert_eq!(prt.map_bytes(), 208 * 36 * 2 + 27 * 4);
         let back = prt.dequantised_maps();
         assert_eq!(back.len(), maps.len());
-        // Vertex 202 is lane 2 of block 25, whose lanes 3 to 7 are padding.
+        // Vertex 202 is lane 2 of block 25, whose lanes 3 to 7 are padding; column 2 is
+        // the first of block 25's second pair, whose other half is padding.
         for n in 0..27 {
             let (j, m) = (n / 3, n % 3);
-            assert_eq!(prt.map_index(202, j, m), ((25 * 3 + m) * 9 + j) * MAP_BLOCK + 2);
+            assert_eq!(prt.map_index(202, j, m), ((25 * 2 + m / 2) * 9 + j) * 2 * MAP_BLOCK + 2 * 2 + m % 2);
             let at = |l: usize| prt.maps[prt.map_index(200 + l, j, m)];
             assert!((at(2) as f32 * scales[n] - maps[202 * 27 + n]).abs() <= scales[n]);
             assert!((3..MAP_BLOCK).all(|l| at(l) == 0));
+            assert_eq!(prt.maps[prt.map_index(202, j, 2) + 1], 0);
         }
+        // Every stored value is a map value or padding: the indices cover each value once.
+        let mut seen = vec![0u8; prt.maps.len()];
+        for i in 0..208 {
+            for n in 0..27 {
+                seen[block_index(3, i, n)] += 1;
+            }
+        }
+        assert_eq!(seen.iter().filter(|&&c| c == 1).count(), 208 * 27);
+        assert!(seen.iter().all(|&c| c <= 1));
         // Per (row, column): the error is at most half a step of that column's own scale,
         // which is 1/65534 of the column's largest value (a scale shared by all columns
         // would leave the small column almost nothing).

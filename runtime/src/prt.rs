@@ -14,7 +14,7 @@
 
 use crate::error::AgeError;
 use crate::render::{sh_basis, ShLight, LAMBERT_BAND_FACTORS, SH_COEFFICIENTS};
-use faceage_formats::prt::{PrtModel, MAP_BLOCK, TRANSFER_LEN};
+use faceage_formats::prt::{PrtModel, MAP_BLOCK, QUANT_MAX, TRANSFER_LEN};
 use nalgebra::{Matrix3, SMatrix, SVector};
 use rayon::prelude::*;
 
@@ -40,7 +40,7 @@ pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, A
 /// as 0, extra ones are ignored; a PRT section without expression columns gives the
 /// neutral face's transfer whatever β is.
 pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<Transfer>, AgeError> {
-    let xs = scaled_inputs(prt, shape, expression)?;
+    let xs = quantised_inputs(prt, shape, expression)?;
     Ok(per_lit_block(prt, [0.0; 9], |q| {
         let t = block_transfer(q, &xs);
         std::array::from_fn(|l| std::array::from_fn(|j| t[j][l]))
@@ -56,7 +56,7 @@ pub fn shade_momo(
     expression: &[f32],
     light: &ShLight,
 ) -> Result<Vec<[f32; 3]>, AgeError> {
-    let xs = scaled_inputs(prt, shape, expression)?;
+    let xs = quantised_inputs(prt, shape, expression)?;
     Ok(per_lit_block(prt, [0.0; 3], |q| {
         let t = block_transfer(q, &xs);
         let mut s = [[0.0f32; MAP_BLOCK]; 3];
@@ -72,9 +72,28 @@ pub fn shade_momo(
 }
 
 /// The map inputs `[1, α, β]` (or `[1, α, β, α², β²]`), each premultiplied by its
-/// (row, column) scale: `x'_jm = s_jm x_m` at `9 m + j`. Checks the section and the
-/// coefficients.
-fn scaled_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<f32>, AgeError> {
+/// (row, column) scale, `x'_jm = s_jm x_m`, and quantised for an exact integer dot
+/// product with the i16 maps: `x'_jm ≈ r_j · xq_jm` with one scale `r_j` per row.
+struct QuantisedInputs {
+    /// Per column pair p and row j (the order of a block's values, `9 p + j`), the pair
+    /// `(xq_{j,2p}, xq_{j,2p+1})` as one i32, the first in the low half.
+    pairs: Vec<i32>,
+    /// `r_j`.
+    row_scales: [f32; TRANSFER_LEN],
+}
+
+/// Largest `Σ_m |xq_jm|` of a row with `columns` columns: with `|q| ≤ 32767` a row's
+/// integer sum stays within i32 (`32767 · (budget + columns / 2) < 2^31`, the half being
+/// the rounding), and so does each pair of products.
+fn input_budget(columns: usize) -> f32 {
+    (65536 - columns) as f32
+}
+
+/// The quantised map inputs (see [`QuantisedInputs`]). Each row's scale is the smallest
+/// that keeps its integer sum within i32 and each input within i16, so the error of a
+/// transfer value is at most `Σ_m |q_jm| r_j / 2`, about `max_m |x'_jm| / 65534` per
+/// column: the same as the maps' own quantisation. Checks the section and the coefficients.
+fn quantised_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<QuantisedInputs, AgeError> {
     if !prt.is_consistent() {
         return Err(AgeError::Invalid(format!(
             "PRT section: {} map values and {} scales for {} vertices ({} dark) × {} (bands {})",
@@ -105,10 +124,26 @@ fn scaled_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Ve
             x[m + i] = x[i] * x[i];
         }
     }
-    // Column-major (9 m + j), the order of a block's values.
-    Ok((0..cols * TRANSFER_LEN)
-        .map(|n| prt.map_scales[n % TRANSFER_LEN * cols + n / TRANSFER_LEN] * x[n / TRANSFER_LEN])
-        .collect())
+    let pairs = cols.div_ceil(2);
+    let mut quantised = vec![0i32; pairs * TRANSFER_LEN];
+    let mut row_scales = [0.0f32; TRANSFER_LEN];
+    for (j, scale) in row_scales.iter_mut().enumerate() {
+        let scaled: Vec<f32> = (0..cols).map(|m| prt.map_scales[j * cols + m] * x[m]).collect();
+        let sum: f32 = scaled.iter().map(|v| v.abs()).sum();
+        let largest = scaled.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+        *scale = (sum / input_budget(cols)).max(largest / QUANT_MAX);
+        if *scale == 0.0 || !scale.is_finite() {
+            // An all-zero row (or coefficients so large that the row overflows f32: its
+            // transfer would not be finite either) contributes nothing.
+            *scale = 0.0;
+            continue;
+        }
+        for (m, v) in scaled.iter().enumerate() {
+            let q = (v / *scale).round().clamp(-QUANT_MAX, QUANT_MAX) as i16;
+            quantised[m / 2 * TRANSFER_LEN + j] |= if m % 2 == 0 { q as u16 as i32 } else { (q as i32) << 16 };
+        }
+    }
+    Ok(QuantisedInputs { pairs: quantised, row_scales })
 }
 
 /// `f(block)` for every block of maps, its lanes written to the block's lit vertices;
@@ -121,7 +156,7 @@ where
     T: Copy + Send + Sync,
     F: Fn(&[i16]) -> [T; MAP_BLOCK] + Sync,
 {
-    let block_len = MAP_BLOCK * prt.map_len();
+    let block_len = MAP_BLOCK * prt.stored_map_len();
     let dark = &prt.dark;
     let mut out = vec![dark_value; prt.vertex_count as usize];
     out.par_chunks_mut(VERTICES_PER_TASK).enumerate().for_each(|(c, slots)| {
@@ -151,38 +186,53 @@ where
 }
 
 /// The transfer of a block's [`MAP_BLOCK`] vertices, `t[j][lane]`, from its maps and the
-/// scaled inputs; built for AVX2 when the CPU has it.
-fn block_transfer(q: &[i16], xs: &[f32]) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+/// quantised inputs: AVX2 pair multiply-adds when the CPU has them, else the same integer
+/// sums lane by lane. The sums are exact, so both give the same bits.
+fn block_transfer(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked just above).
         return unsafe { block_transfer_avx2(q, xs) };
     }
-    block_transfer_impl(q, xs)
+    block_transfer_portable(q, xs)
 }
 
-/// [`block_transfer`] compiled for AVX2: a block's lanes are one vector instead of two
-/// SSE2 ones. No FMA, so the answers are the baseline build's.
+/// [`block_transfer`] with AVX2: per column pair and row one `vpmaddwd` (8 lanes × 2
+/// columns, the pair's products summed in i32) and one add.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn block_transfer_avx2(q: &[i16], xs: &[f32]) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
-    block_transfer_impl(q, xs)
+unsafe fn block_transfer_avx2(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+    use std::arch::x86_64::*;
+    const PAIR_ROW: usize = 2 * MAP_BLOCK;
+    let mut sums = [_mm256_setzero_si256(); TRANSFER_LEN];
+    for (qp, xp) in q.chunks_exact(TRANSFER_LEN * PAIR_ROW).zip(xs.pairs.chunks_exact(TRANSFER_LEN)) {
+        for ((sum, qj), &x) in sums.iter_mut().zip(qp.chunks_exact(PAIR_ROW)).zip(xp) {
+            // SAFETY: `qj` holds 16 i16 = 32 bytes; unaligned load.
+            let values = unsafe { _mm256_loadu_si256(qj.as_ptr() as *const __m256i) };
+            *sum = _mm256_add_epi32(*sum, _mm256_madd_epi16(values, _mm256_set1_epi32(x)));
+        }
+    }
+    let mut t = [[0.0f32; MAP_BLOCK]; TRANSFER_LEN];
+    for ((tj, sum), &r) in t.iter_mut().zip(&sums).zip(&xs.row_scales) {
+        let v = _mm256_mul_ps(_mm256_cvtepi32_ps(*sum), _mm256_set1_ps(r));
+        // SAFETY: `tj` holds 8 f32 = 32 bytes; unaligned store.
+        unsafe { _mm256_storeu_ps(tj.as_mut_ptr(), v) };
+    }
+    t
 }
 
-/// `t_j = Σ_m q_jm x'_jm` lane by lane: per input one broadcast multiply-add into a row's
-/// lanes, column by column (the order of the block), so that the nine rows' sums proceed
-/// side by side.
-#[inline(always)]
-fn block_transfer_impl(q: &[i16], xs: &[f32]) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
-    let mut t = [[0.0f32; MAP_BLOCK]; TRANSFER_LEN];
-    for (qm, xm) in q.chunks_exact(TRANSFER_LEN * MAP_BLOCK).zip(xs.chunks_exact(TRANSFER_LEN)) {
-        for ((tj, qj), &x) in t.iter_mut().zip(qm.chunks_exact(MAP_BLOCK)).zip(xm) {
-            for (a, &v) in tj.iter_mut().zip(qj) {
-                *a += v as f32 * x;
+/// [`block_transfer`] without SIMD intrinsics: `t_j = r_j Σ_m q_jm xq_jm` per lane in i32.
+fn block_transfer_portable(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+    let mut sums = [[0i32; MAP_BLOCK]; TRANSFER_LEN];
+    for (qp, xp) in q.chunks_exact(TRANSFER_LEN * 2 * MAP_BLOCK).zip(xs.pairs.chunks_exact(TRANSFER_LEN)) {
+        for ((sum, qj), &x) in sums.iter_mut().zip(qp.chunks_exact(2 * MAP_BLOCK)).zip(xp) {
+            let (first, second) = (x as i16 as i32, x >> 16);
+            for (s, v) in sum.iter_mut().zip(qj.chunks_exact(2)) {
+                *s += v[0] as i32 * first + v[1] as i32 * second;
             }
         }
     }
-    t
+    std::array::from_fn(|j| std::array::from_fn(|l| sums[j][l] as f32 * xs.row_scales[j]))
 }
 
 /// The unshadowed (local) transfer of unit normals: what [`ShLight::shade`] uses.
@@ -467,16 +517,28 @@ mod tests {
         let x = [1.0, alpha[0], alpha[1], beta[0], alpha[0] * alpha[0], alpha[1] * alpha[1], beta[0] * beta[0]];
         let plain = prt.dequantised_maps();
         let lit: Vec<usize> = (0..nv as usize).filter(|v| v % 7 != 3).collect();
-        for (w, &v) in plain.chunks_exact(63).zip(&lit) {
+        // Up to the inputs' quantisation: per row a step r_j (the documented rule), at most
+        // half a step per unit of Σ_m |q_jm|.
+        let step: Vec<f32> = (0..9)
+            .map(|j| {
+                let scaled: Vec<f32> = (0..7).map(|m| prt.map_scales[j * 7 + m] * x[m]).collect();
+                let sum: f32 = scaled.iter().map(|v| v.abs()).sum();
+                (sum / (65536.0 - 7.0)).max(scaled.iter().fold(0.0f32, |a, v| a.max(v.abs())) / 32767.0)
+            })
+            .collect();
+        let mut worst_relative = 0.0f32;
+        for (i, (w, &v)) in plain.chunks_exact(63).zip(&lit).enumerate() {
             for j in 0..9 {
                 let expected: f32 = (0..7).map(|m| w[j * 7 + m] * x[m]).sum();
-                assert!(
-                    (transfer[v][j] - expected).abs() < 1e-5,
-                    "vertex {v}, row {j}: {} vs {expected}",
-                    transfer[v][j]
-                );
+                let q: f32 = (0..7).map(|m| prt.maps[prt.map_index(i, j, m)].unsigned_abs() as f32).sum();
+                let bound = q * step[j] / 2.0 + 1e-6 * expected.abs().max(1e-3);
+                let error = (transfer[v][j] - expected).abs();
+                worst_relative = worst_relative.max(error / bound);
+                assert!(error <= bound, "vertex {v}, row {j}: {} vs {expected} (bound {bound})", transfer[v][j]);
             }
         }
+        // The bound is not slack: some value comes within a factor 10 of it.
+        assert!(worst_relative > 0.1, "{worst_relative}");
         assert_eq!(fused.len(), nv as usize);
         let largest = two_step.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
         assert!(largest > 0.1, "{largest}");
@@ -490,6 +552,57 @@ mod tests {
         let other = shade_momo(&prt, &[0.7, -1.2], &beta, &light).unwrap();
         assert!(other.iter().zip(&fused).any(|(a, b)| (a[0] - b[0]).abs() > 1e-3 * largest));
         assert!(shade_momo(&prt, &[f32::NAN], &[], &light).is_err());
+    }
+
+    #[test]
+    fn integer_kernels_agree_with_exact_sums_at_the_extremes() {
+        // Maps at ±32767 in every column (the quantised extremes) and inputs whose scaled
+        // values are all equal, so every row uses its whole i32 budget: both kernels must
+        // give the i64 sum times the row scale, bit for bit with each other.
+        let template = PrtModel {
+            bands: 3,
+            vertex_count: 16,
+            shape_components: 12,
+            expression_components: 0,
+            quadratic: false,
+            rays_per_vertex: 1,
+            training_shapes: 13,
+            extent_sigma: 1.0,
+            seed: 1,
+            dark: Vec::new(),
+            maps: Vec::new(),
+            map_scales: Vec::new(),
+        };
+        // Vertex 0 all positive (its sums reach the budget), the others mixed.
+        let len = template.map_len();
+        let sign = |i: usize| if i >= len && (i * 7 + i / 13).is_multiple_of(3) { -1.0 } else { 1.0 };
+        let maps: Vec<f32> = (0..16 * len).map(|i| sign(i) * (1 + i % 13) as f32).collect();
+        let prt = quantised(&template, &maps);
+        assert!(prt.maps.iter().all(|q| q.unsigned_abs() == 32767 || *q == 0));
+        // x_m = 1 / s_jm of row 0, so x'_0m are all 1 (columns 1…12).
+        let shape: Vec<f32> = (1..13).map(|m| 1.0 / (prt.map_scales[m] * 32767.0)).collect();
+        let xs = quantised_inputs(&prt, &shape, &[]).unwrap();
+        let block_len = MAP_BLOCK * prt.stored_map_len();
+        for b in 0..2 {
+            let q = &prt.maps[b * block_len..(b + 1) * block_len];
+            let portable = block_transfer_portable(q, &xs);
+            assert_eq!(block_transfer(q, &xs), portable);
+            for (j, row) in portable.iter().enumerate() {
+                for (l, &t) in row.iter().enumerate() {
+                    let exact: i64 = (0..13)
+                        .map(|m| {
+                            let x = xs.pairs[m / 2 * 9 + j];
+                            let x = if m % 2 == 0 { x as i16 as i64 } else { (x >> 16) as i64 };
+                            prt.maps[prt.map_index(8 * b + l, j, m)] as i64 * x
+                        })
+                        .sum();
+                    if b == 0 && l == 0 {
+                        assert!(exact > 2_000_000_000, "row {j}: {exact} should fill the budget");
+                    }
+                    assert_eq!(t, exact as f32 * xs.row_scales[j], "block {b}, row {j}, lane {l}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -573,7 +573,7 @@ mod tests {
         let MomoOutcome::Done(prt) = bake_momo_prt(&model, &t, &options).unwrap().0 else { panic!("interrupted") };
         assert_eq!(prt.dark, (8..16).collect::<Vec<u32>>());
         assert!(prt.is_consistent());
-        assert_eq!(prt.maps.len(), 8 * prt.map_len());
+        assert_eq!(prt.maps.len(), 8 * prt.stored_map_len());
         let transfer = faceage::prt::transfer(&prt, &[0.5]).unwrap();
         assert!(transfer[8..].iter().all(|t| *t == [0.0; 9]));
         // The outer cube's corners face outwards into the open: lit.
