@@ -6,7 +6,7 @@
 //! `prt_bench bake MODEL OUT [shape_k] [expression_k] [rays] [extent] [shapes] [checkpoint_dir]`;
 //! ray throughput of the bake traversals on a model's mean shape (e.g. the ICT neutral head):
 //! `prt_bench rays MODEL [rays] [repeats]`;
-//! one new shape's MoMo-PRT shading with i16 maps (fused and via transfer vectors) against the
+//! one new shape's MoMo-PRT shading with the quantised maps (fused and via transfer vectors) against the
 //! f32 maps of format 6, interleaved, and the speed-ups over a full bake:
 //! `prt_bench shade MODEL [repeats] [full_bakes]`.
 
@@ -68,7 +68,7 @@ fn shade_bench(args: &[String]) {
     let k = prt.shape_components as usize;
     let light = side_light();
     println!(
-        "{}: {} vertices ({} dark), {} values/vertex; maps i16 {:.2} MB, f32 {:.2} MB; {} threads",
+        "{}: {} vertices ({} dark), {} values/vertex; maps (i16 constant, i8 coefficients) {:.2} MB, f32 {:.2} MB; {} threads",
         args[2],
         prt.vertex_count,
         prt.dark.len(),
@@ -77,7 +77,7 @@ fn shade_bench(args: &[String]) {
         maps.len() as f64 * 4e-6,
         rayon::current_num_threads()
     );
-    let names = ["face_instance", "f32 transfer + shade", "i16 transfer + shade", "i16 shade_momo (fused)"];
+    let names = ["face_instance", "f32 transfer + shade", "integer transfer + shade", "integer shade_momo (fused)"];
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); 4];
     let (mut worst, mut sum2, mut count) = (0.0f32, 0.0f64, 0usize);
     for r in 0..repeats {
@@ -119,12 +119,12 @@ fn shade_bench(args: &[String]) {
         println!("{name:>24}: median {:.3} ms over {repeats}", t * 1e3);
     }
     println!(
-        "fused vs f32 transfer + shade: ×{:.2}; i16 transfer + shade vs f32: ×{:.2}",
+        "fused vs f32 transfer + shade: ×{:.2}; integer transfer + shade vs f32: ×{:.2}",
         med[1] / med[3],
         med[1] / med[2]
     );
     println!(
-        "shading difference i16 fused vs f32 maps (f32 arithmetic of both): max {worst:.2e}, rms {:.2e} (side light, white 0.438)",
+        "shading difference integer fused vs f32 maps (f32 arithmetic of both): max {worst:.2e}, rms {:.2e} (side light, white 0.438)",
         (sum2 / count.max(1) as f64).sqrt()
     );
     if full_bakes == 0 {
@@ -145,7 +145,7 @@ fn shade_bench(args: &[String]) {
     }
     let f = median(&mut full);
     println!(
-        "full bake {:.3} s (median of {full_bakes}); speed-up draw + MoMo vs full: f32 transfer + shade ×{:.0}, i16 transfer + shade ×{:.0}, fused ×{:.0}",
+        "full bake {:.3} s (median of {full_bakes}); speed-up draw + MoMo vs full: f32 transfer + shade ×{:.0}, integer transfer + shade ×{:.0}, fused ×{:.0}",
         f,
         f / (med[0] + med[1]),
         f / (med[0] + med[2]),
@@ -187,7 +187,7 @@ fn bake(args: &[String]) {
             .expect("MoMo-PRT bake");
     let MomoOutcome::Done(prt) = out else { unreachable!("no interruption requested") };
     println!(
-        "MoMo-PRT: {} shapes baked ({} resumed) in {:.1} s, {:.2} M rays/s, {} map values/vertex ({:.2} MB as i16); \
+        "MoMo-PRT: {} shapes baked ({} resumed) in {:.1} s, {:.2} M rays/s, {} map values/vertex ({:.2} MB quantised); \
          largest |W| {:.4}, max quantisation error {:.3e}",
         stats.baked,
         stats.resumed,
@@ -511,11 +511,10 @@ fn main() {
     );
     let bytes = prt.map_bytes();
     println!(
-        "PRT maps: {} bytes for k = {k} ({} i16/vertex); as f32 {} bytes; a 9×9-matrix model would be {} bytes; k = 10 would be {} bytes",
+        "PRT maps: {} bytes for k = {k} ({} values/vertex); as f32 {} bytes; a 9×9-matrix model would be {} bytes",
         bytes,
         prt.map_len(),
-        prt.maps.len() * 4,
+        prt.lit_count() * prt.map_len() * 4,
         bytes * 9,
-        p.len() * 9 * 11 * 2
     );
 }

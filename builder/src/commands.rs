@@ -112,7 +112,7 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
             save_model(&model, &args.out)?;
             eprintln!(
                 "faceage-build: wrote {} ({} shapes baked, {} resumed, {:.1} M rays/s, {:.0} s; maps {:.2} MB, \
-                 largest |W| {:.4}, max i16 quantisation error {:.2e})",
+                 largest |W| {:.4}, max quantisation error {:.2e})",
                 args.out.display(),
                 stats.baked,
                 stats.resumed,

@@ -68,6 +68,8 @@ macro_rules! raw_vec {
 
 raw_vec!(f32s, f32, 4);
 raw_vec!(i16s, i16, 2);
+raw_vec!(i8s, i8, 1);
+raw_vec!(u8s, u8, 1);
 
 #[cfg(test)]
 mod tests {

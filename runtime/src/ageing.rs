@@ -1012,7 +1012,7 @@ mod tests {
                 }
             }
         }
-        let (quantised, map_scales) = faceage_formats::prt::quantise_maps(&maps, 3).unwrap();
+        let quantised = faceage_formats::prt::quantise_maps(&maps, 3).unwrap();
         PrtModel {
             bands: 3,
             vertex_count: nv as u32,
@@ -1025,7 +1025,6 @@ mod tests {
             seed: 0,
             dark: Vec::new(),
             maps: quantised,
-            map_scales,
         }
     }
 
@@ -1036,7 +1035,7 @@ mod tests {
         let nv = model.mesh.vertex_count as usize;
         let mean_transfer = local_transfer(&vertex_normals(&positions(&model.shape.mean), &model.mesh.triangles));
         let constants: Vec<f32> = mean_transfer[1..].iter().flatten().copied().collect();
-        let (maps, map_scales) = faceage_formats::prt::quantise_maps(&constants, 1).unwrap();
+        let maps = faceage_formats::prt::quantise_maps(&constants, 1).unwrap();
         model.prt = Some(PrtModel {
             bands: 3,
             vertex_count: nv as u32,
@@ -1049,7 +1048,6 @@ mod tests {
             seed: 0,
             dark: vec![0],
             maps,
-            map_scales,
         });
         // The age component (the second) sags the lower face: the transfer follows the
         // sagged normals exactly as the local model does.

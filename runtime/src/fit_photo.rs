@@ -555,7 +555,7 @@ mod tests {
                 maps[v * 27 + j * 3] = f * local[v][j];
             }
         }
-        let (quantised, map_scales) = faceage_formats::prt::quantise_maps(&maps, 3).unwrap();
+        let quantised = faceage_formats::prt::quantise_maps(&maps, 3).unwrap();
         model.prt = Some(PrtModel {
             bands: 3,
             vertex_count: shape.len() as u32,
@@ -568,7 +568,6 @@ mod tests {
             seed: 0,
             dark: Vec::new(),
             maps: quantised,
-            map_scales,
         });
         model
     }

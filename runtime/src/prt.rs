@@ -5,16 +5,18 @@
 //!
 //! [`shade_momo`] goes from the maps straight to the shading, without transfer vectors
 //! (what a renderer needs); the transfer functions serve the light estimation. Both
-//! evaluate the maps' blocks of [`MAP_BLOCK`] vertices as vector multiply-adds (see
-//! `faceage_formats::prt`): ICT import, one new face, under load, `prt_bench shade`:
-//! format 6's f32 transfer + shade 0.87 ms, i16 transfer + shade 0.41 ms, fused 0.24 ms.
+//! evaluate the maps' blocks of [`MAP_BLOCK`] vertices as exact integer sums (AVX2 pair
+//! multiply-adds of the i16 constants and the shifted i8 coefficients with inputs quantised
+//! per row, see `faceage_formats::prt`), then one float multiply per row. Phantom model
+//! (k = 10, quadratic, 25 346 vertices), one new face, `prt_bench shade`, same run: f32
+//! maps 2.32 ms, fused 0.40 ms; format 7's i16 float multiply-adds 0.52–0.58 ms.
 //!
 //! Transfer vectors follow [`ShLight`]'s convention: an unoccluded vertex with normal n
 //! has `t_j = LAMBERT_BAND_FACTORS[j] · Y_j(n)`, so `shade` equals [`ShLight::shade`].
 
 use crate::error::AgeError;
 use crate::render::{sh_basis, ShLight, LAMBERT_BAND_FACTORS, SH_COEFFICIENTS};
-use faceage_formats::prt::{PrtModel, MAP_BLOCK, QUANT_MAX, TRANSFER_LEN};
+use faceage_formats::prt::{coefficient_pairs, PrtModel, MAP_BLOCK, QUANT_MAX, TRANSFER_LEN};
 use nalgebra::{Matrix3, SMatrix, SVector};
 use rayon::prelude::*;
 
@@ -41,8 +43,8 @@ pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, A
 /// neutral face's transfer whatever β is.
 pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<Transfer>, AgeError> {
     let xs = quantised_inputs(prt, shape, expression)?;
-    Ok(per_lit_block(prt, [0.0; 9], |q| {
-        let t = block_transfer(q, &xs);
+    Ok(per_lit_block(prt, [0.0; 9], |block| {
+        let t = block_transfer(block, &xs);
         std::array::from_fn(|l| std::array::from_fn(|j| t[j][l]))
     }))
 }
@@ -57,8 +59,8 @@ pub fn shade_momo(
     light: &ShLight,
 ) -> Result<Vec<[f32; 3]>, AgeError> {
     let xs = quantised_inputs(prt, shape, expression)?;
-    Ok(per_lit_block(prt, [0.0; 3], |q| {
-        let t = block_transfer(q, &xs);
+    Ok(per_lit_block(prt, [0.0; 3], |block| {
+        let t = block_transfer(block, &xs);
         let mut s = [[0.0f32; MAP_BLOCK]; 3];
         for (tj, lj) in t.iter().zip(&light.coefficients) {
             for (sk, &lk) in s.iter_mut().zip(lj) {
@@ -73,16 +75,19 @@ pub fn shade_momo(
 
 /// The map inputs `[1, α, β]` (or `[1, α, β, α², β²]`), each premultiplied by its
 /// (row, column) scale, `x'_jm = s_jm x_m`, and quantised for an exact integer dot
-/// product with the i16 maps: `x'_jm ≈ r_j · xq_jm` with one scale `r_j` per row.
+/// product with the maps' integer values `u`: `x'_jm ≈ r_j · xq_jm` with one scale `r_j`
+/// per row.
 struct QuantisedInputs {
-    /// Per column pair p and row j (the order of a block's values, `9 p + j`), the pair
-    /// `(xq_{j,2p}, xq_{j,2p+1})` as one i32, the first in the low half.
+    /// Per row j, `xq_j0` in the low half (the high half 0).
+    constant: [i32; TRANSFER_LEN],
+    /// Per coefficient column pair p and row j (the order of a block's values, `9 p + j`),
+    /// the pair `(xq_{j,1+2p}, xq_{j,2+2p})` as one i32, the first in the low half.
     pairs: Vec<i32>,
     /// `r_j`.
     row_scales: [f32; TRANSFER_LEN],
 }
 
-/// Largest `Σ_m |xq_jm|` of a row with `columns` columns: with `|q| ≤ 32767` a row's
+/// Largest `Σ_m |xq_jm|` of a row with `columns` columns: with `|u| ≤ 32767` a row's
 /// integer sum stays within i32 (`32767 · (budget + columns / 2) < 2^31`, the half being
 /// the rounding), and so does each pair of products.
 fn input_budget(columns: usize) -> f32 {
@@ -91,17 +96,21 @@ fn input_budget(columns: usize) -> f32 {
 
 /// The quantised map inputs (see [`QuantisedInputs`]). Each row's scale is the smallest
 /// that keeps its integer sum within i32 and each input within i16, so the error of a
-/// transfer value is at most `Σ_m |q_jm| r_j / 2`, about `max_m |x'_jm| / 65534` per
-/// column: the same as the maps' own quantisation. Checks the section and the coefficients.
+/// transfer value is at most `Σ_m |u_jm| r_j / 2`, about `max_m |x'_jm| / 65534` per
+/// column: the size of the constant's own quantisation. Checks the section and the
+/// coefficients.
 fn quantised_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<QuantisedInputs, AgeError> {
     if !prt.is_consistent() {
         return Err(AgeError::Invalid(format!(
-            "PRT section: {} map values and {} scales for {} vertices ({} dark) × {} (bands {})",
-            prt.maps.len(),
-            prt.map_scales.len(),
+            "PRT section: {} constants, {} coefficient values, {} shifts and {} scales of {}-column maps for {} vertices ({} dark), header {} columns (bands {})",
+            prt.maps.constants.len(),
+            prt.maps.coefficients.len(),
+            prt.maps.shifts.len(),
+            prt.maps.scales.len(),
+            prt.maps.columns,
             prt.vertex_count,
             prt.dark.len(),
-            prt.map_len(),
+            prt.map_columns(),
             prt.bands
         )));
     }
@@ -124,39 +133,41 @@ fn quantised_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result
             x[m + i] = x[i] * x[i];
         }
     }
-    let pairs = cols.div_ceil(2);
-    let mut quantised = vec![0i32; pairs * TRANSFER_LEN];
-    let mut row_scales = [0.0f32; TRANSFER_LEN];
-    for (j, scale) in row_scales.iter_mut().enumerate() {
-        let scaled: Vec<f32> = (0..cols).map(|m| prt.map_scales[j * cols + m] * x[m]).collect();
+    let mut inputs = QuantisedInputs {
+        constant: [0; TRANSFER_LEN],
+        pairs: vec![0; coefficient_pairs(cols) * TRANSFER_LEN],
+        row_scales: [0.0; TRANSFER_LEN],
+    };
+    for j in 0..TRANSFER_LEN {
+        let scaled: Vec<f32> = (0..cols).map(|m| prt.maps.scales[j * cols + m] * x[m]).collect();
         let sum: f32 = scaled.iter().map(|v| v.abs()).sum();
         let largest = scaled.iter().fold(0.0f32, |a, v| a.max(v.abs()));
-        *scale = (sum / input_budget(cols)).max(largest / QUANT_MAX);
-        if *scale == 0.0 || !scale.is_finite() {
+        let scale = (sum / input_budget(cols)).max(largest / QUANT_MAX);
+        if scale == 0.0 || !scale.is_finite() {
             // An all-zero row (or coefficients so large that the row overflows f32: its
             // transfer would not be finite either) contributes nothing.
-            *scale = 0.0;
             continue;
         }
-        for (m, v) in scaled.iter().enumerate() {
-            let q = (v / *scale).round().clamp(-QUANT_MAX, QUANT_MAX) as i16;
-            quantised[m / 2 * TRANSFER_LEN + j] |= if m % 2 == 0 { q as u16 as i32 } else { (q as i32) << 16 };
+        inputs.row_scales[j] = scale;
+        let q = |v: f32| (v / scale).round().clamp(-QUANT_MAX, QUANT_MAX) as i16;
+        inputs.constant[j] = q(scaled[0]) as u16 as i32;
+        for (c, &v) in scaled[1..].iter().enumerate() {
+            inputs.pairs[c / 2 * TRANSFER_LEN + j] |= if c % 2 == 0 { q(v) as u16 as i32 } else { (q(v) as i32) << 16 };
         }
     }
-    Ok(QuantisedInputs { pairs: quantised, row_scales })
+    Ok(inputs)
 }
 
 /// `f(block)` for every block of maps, its lanes written to the block's lit vertices;
 /// dark vertices get `dark_value`. In parallel over chunks of vertices: a chunk's lit
 /// vertices are a range of lit indices (`dark` is ascending), so it evaluates the blocks
 /// that range overlaps (a block across two chunks is evaluated by both, each writing its
-/// own lanes: at most 2 of a chunk's ~40 blocks).
+/// own lanes: at most 2 of a chunk's ~64 blocks).
 fn per_lit_block<T, F>(prt: &PrtModel, dark_value: T, f: F) -> Vec<T>
 where
     T: Copy + Send + Sync,
-    F: Fn(&[i16]) -> [T; MAP_BLOCK] + Sync,
+    F: Fn(Block) -> [T; MAP_BLOCK] + Sync,
 {
-    let block_len = MAP_BLOCK * prt.stored_map_len();
     let dark = &prt.dark;
     let mut out = vec![dark_value; prt.vertex_count as usize];
     out.par_chunks_mut(VERTICES_PER_TASK).enumerate().for_each(|(c, slots)| {
@@ -174,7 +185,7 @@ where
             }
         });
         for b in l0 / MAP_BLOCK..l1.div_ceil(MAP_BLOCK) {
-            let values = f(&prt.maps[b * block_len..(b + 1) * block_len]);
+            let values = f(Block::of(prt, b));
             let lanes = l0.max(b * MAP_BLOCK) - b * MAP_BLOCK..l1.min((b + 1) * MAP_BLOCK) - b * MAP_BLOCK;
             // Values first: zip stops on them without taking another slot.
             for (value, slot) in values[lanes].iter().zip(lit.by_ref()) {
@@ -185,30 +196,61 @@ where
     out
 }
 
+/// One block's stored maps (see [`faceage_formats::prt::QuantisedMaps`]).
+#[derive(Clone, Copy)]
+struct Block<'a> {
+    constants: &'a [i16],
+    coefficients: &'a [i8],
+    shifts: &'a [u8],
+}
+
+impl<'a> Block<'a> {
+    fn of(prt: &'a PrtModel, b: usize) -> Self {
+        let (constants, coefficients, shifts) = prt.maps.block(b);
+        Block { constants, coefficients, shifts }
+    }
+}
+
+/// Per coefficient column pair, the pair `(2^h_even, 2^h_odd)` as one i32 (the
+/// multipliers that turn the block's i8 values into `u`).
+fn pair_multipliers(shifts: &[u8]) -> impl Iterator<Item = i32> + '_ {
+    shifts.chunks_exact(2).map(|h| (1i32 << h[0]) | ((1i32 << h[1]) << 16))
+}
+
 /// The transfer of a block's [`MAP_BLOCK`] vertices, `t[j][lane]`, from its maps and the
 /// quantised inputs: AVX2 pair multiply-adds when the CPU has them, else the same integer
 /// sums lane by lane. The sums are exact, so both give the same bits.
-fn block_transfer(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+fn block_transfer(block: Block, xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked just above).
-        return unsafe { block_transfer_avx2(q, xs) };
+        return unsafe { block_transfer_avx2(block, xs) };
     }
-    block_transfer_portable(q, xs)
+    block_transfer_portable(block, xs)
 }
 
-/// [`block_transfer`] with AVX2: per column pair and row one `vpmaddwd` (8 lanes × 2
-/// columns, the pair's products summed in i32) and one add.
+/// [`block_transfer`] with AVX2. Per row: the constant's 8 i16, widened to i32, times
+/// `xq_j0` (`vpmaddwd` against a zero high half); per coefficient pair and row: 16 i8
+/// widened to i16, times their `2^h` (`vpmullw`, at most 127 · 256, no overflow), then one
+/// `vpmaddwd` (8 lanes × 2 columns, the pair's products summed in i32) and one add.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn block_transfer_avx2(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+unsafe fn block_transfer_avx2(block: Block, xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
     use std::arch::x86_64::*;
     const PAIR_ROW: usize = 2 * MAP_BLOCK;
     let mut sums = [_mm256_setzero_si256(); TRANSFER_LEN];
-    for (qp, xp) in q.chunks_exact(TRANSFER_LEN * PAIR_ROW).zip(xs.pairs.chunks_exact(TRANSFER_LEN)) {
+    for ((sum, cj), &x) in sums.iter_mut().zip(block.constants.chunks_exact(MAP_BLOCK)).zip(&xs.constant) {
+        // SAFETY: `cj` holds 8 i16 = 16 bytes; unaligned load.
+        let values = _mm256_cvtepi16_epi32(unsafe { _mm_loadu_si128(cj.as_ptr() as *const __m128i) });
+        *sum = _mm256_madd_epi16(values, _mm256_set1_epi32(x));
+    }
+    let pairs = block.coefficients.chunks_exact(TRANSFER_LEN * PAIR_ROW).zip(xs.pairs.chunks_exact(TRANSFER_LEN));
+    for ((qp, xp), multiplier) in pairs.zip(pair_multipliers(block.shifts)) {
+        let multiplier = _mm256_set1_epi32(multiplier);
         for ((sum, qj), &x) in sums.iter_mut().zip(qp.chunks_exact(PAIR_ROW)).zip(xp) {
-            // SAFETY: `qj` holds 16 i16 = 32 bytes; unaligned load.
-            let values = unsafe { _mm256_loadu_si256(qj.as_ptr() as *const __m256i) };
+            // SAFETY: `qj` holds 16 i8 = 16 bytes; unaligned load.
+            let values = _mm256_cvtepi8_epi16(unsafe { _mm_loadu_si128(qj.as_ptr() as *const __m128i) });
+            let values = _mm256_mullo_epi16(values, multiplier);
             *sum = _mm256_add_epi32(*sum, _mm256_madd_epi16(values, _mm256_set1_epi32(x)));
         }
     }
@@ -221,14 +263,20 @@ unsafe fn block_transfer_avx2(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLO
     t
 }
 
-/// [`block_transfer`] without SIMD intrinsics: `t_j = r_j Σ_m q_jm xq_jm` per lane in i32.
-fn block_transfer_portable(q: &[i16], xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
+/// [`block_transfer`] without SIMD intrinsics: `t_j = r_j Σ_m u_jm xq_jm` per lane in i32.
+fn block_transfer_portable(block: Block, xs: &QuantisedInputs) -> [[f32; MAP_BLOCK]; TRANSFER_LEN] {
     let mut sums = [[0i32; MAP_BLOCK]; TRANSFER_LEN];
-    for (qp, xp) in q.chunks_exact(TRANSFER_LEN * 2 * MAP_BLOCK).zip(xs.pairs.chunks_exact(TRANSFER_LEN)) {
+    for ((sum, cj), &x) in sums.iter_mut().zip(block.constants.chunks_exact(MAP_BLOCK)).zip(&xs.constant) {
+        for (s, &u) in sum.iter_mut().zip(cj) {
+            *s = u as i32 * (x as i16 as i32);
+        }
+    }
+    let pairs = block.coefficients.chunks_exact(TRANSFER_LEN * 2 * MAP_BLOCK).zip(xs.pairs.chunks_exact(TRANSFER_LEN));
+    for ((qp, xp), h) in pairs.zip(block.shifts.chunks_exact(2)) {
         for ((sum, qj), &x) in sums.iter_mut().zip(qp.chunks_exact(2 * MAP_BLOCK)).zip(xp) {
             let (first, second) = (x as i16 as i32, x >> 16);
             for (s, v) in sum.iter_mut().zip(qj.chunks_exact(2)) {
-                *s += v[0] as i32 * first + v[1] as i32 * second;
+                *s += ((v[0] as i32) << h[0]) * first + ((v[1] as i32) << h[1]) * second;
             }
         }
     }
@@ -355,7 +403,7 @@ pub fn estimate_light_prt(samples: &[(Transfer, [f32; 3], [f32; 3])], ridge: f32
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faceage_formats::prt::quantise_maps;
+    use faceage_formats::prt::{quantise_maps, QuantisedMaps};
     use nalgebra::Rotation3;
 
     fn normalize(a: [f32; 3]) -> [f32; 3] {
@@ -414,13 +462,14 @@ mod tests {
 
     /// `template` with f32 `maps` quantised.
     fn quantised(template: &PrtModel, maps: &[f32]) -> PrtModel {
-        let (maps, map_scales) = quantise_maps(maps, template.map_columns()).unwrap();
-        PrtModel { maps, map_scales, ..template.clone() }
+        PrtModel { maps: quantise_maps(maps, template.map_columns()).unwrap(), ..template.clone() }
     }
 
-    /// Equal up to the quantisation of integer maps of at most ~90 (steps of ~0.003).
+    /// Equal up to the quantisation of integer maps of at most ~90: coefficient columns
+    /// keep 8 bits per block (steps of up to ~0.7 here); a swapped column would be off by
+    /// whole units times a coefficient.
     fn close(a: f32, b: f32) -> bool {
-        (a - b).abs() <= 1e-3 * b.abs().max(1.0)
+        (a - b).abs() <= 1e-2 * b.abs().max(1.0)
     }
 
     #[test]
@@ -436,8 +485,7 @@ mod tests {
             extent_sigma: 2.0,
             seed: 1,
             dark: Vec::new(),
-            maps: Vec::new(),
-            map_scales: Vec::new(),
+            maps: QuantisedMaps::default(),
         };
         let counting: Vec<f32> = (0..90).map(|i| i as f32).collect();
         let prt = quantised(&template, &counting[..54]);
@@ -446,10 +494,10 @@ mod tests {
         assert!(close(t[1][4], 39.0 + 80.0 - 41.0), "{}", t[1][4]);
         assert!(close(transfer(&prt, &[]).unwrap()[0][2], 6.0));
         let mut bad = prt.clone();
-        bad.maps.pop();
+        bad.maps.coefficients.pop();
         assert!(transfer(&bad, &[0.0]).is_err());
         let mut bad = prt.clone();
-        bad.map_scales.pop();
+        bad.maps.scales.pop();
         assert!(transfer(&bad, &[0.0]).is_err());
         // Expression columns follow the shape ones; `transfer` leaves them at 0.
         let with_expression =
@@ -464,7 +512,7 @@ mod tests {
         let t = transfer_with_expression(&quadratic, &[2.0], &[-3.0]).unwrap();
         // Vertex 1, row 4: w = [65, 66, 67, 68, 69] · [1, 2, −3, 4, 9].
         assert!(close(t[1][4], 65.0 + 132.0 - 201.0 + 272.0 + 621.0), "{}", t[1][4]);
-        assert!(transfer(&PrtModel { maps: vec![0; 54], ..quadratic }, &[1.0]).is_err());
+        assert!(transfer(&PrtModel { maps: prt.maps.clone(), ..quadratic }, &[1.0]).is_err());
         // A dark vertex has no map and zero transfer; the maps belong to the others in order.
         let with_dark = PrtModel { vertex_count: 3, dark: vec![1], ..prt.clone() };
         let t = transfer(&with_dark, &[2.0, -1.0]).unwrap();
@@ -497,8 +545,7 @@ mod tests {
             extent_sigma: 1.0,
             seed: 1,
             dark: dark.clone(),
-            maps: Vec::new(),
-            map_scales: Vec::new(),
+            maps: QuantisedMaps::default(),
         };
         let mut state = 7u64;
         let maps: Vec<f32> = (0..(nv as usize - dark.len()) * template.map_len())
@@ -518,10 +565,10 @@ mod tests {
         let plain = prt.dequantised_maps();
         let lit: Vec<usize> = (0..nv as usize).filter(|v| v % 7 != 3).collect();
         // Up to the inputs' quantisation: per row a step r_j (the documented rule), at most
-        // half a step per unit of Σ_m |q_jm|.
+        // half a step per unit of Σ_m |u_jm|.
         let step: Vec<f32> = (0..9)
             .map(|j| {
-                let scaled: Vec<f32> = (0..7).map(|m| prt.map_scales[j * 7 + m] * x[m]).collect();
+                let scaled: Vec<f32> = (0..7).map(|m| prt.maps.scales[j * 7 + m] * x[m]).collect();
                 let sum: f32 = scaled.iter().map(|v| v.abs()).sum();
                 (sum / (65536.0 - 7.0)).max(scaled.iter().fold(0.0f32, |a, v| a.max(v.abs())) / 32767.0)
             })
@@ -530,7 +577,7 @@ mod tests {
         for (i, (w, &v)) in plain.chunks_exact(63).zip(&lit).enumerate() {
             for j in 0..9 {
                 let expected: f32 = (0..7).map(|m| w[j * 7 + m] * x[m]).sum();
-                let q: f32 = (0..7).map(|m| prt.maps[prt.map_index(i, j, m)].unsigned_abs() as f32).sum();
+                let q: f32 = (0..7).map(|m| prt.maps.integer(i, j, m).unwrap().unsigned_abs() as f32).sum();
                 let bound = q * step[j] / 2.0 + 1e-6 * expected.abs().max(1e-3);
                 let error = (transfer[v][j] - expected).abs();
                 worst_relative = worst_relative.max(error / bound);
@@ -570,30 +617,38 @@ mod tests {
             extent_sigma: 1.0,
             seed: 1,
             dark: Vec::new(),
-            maps: Vec::new(),
-            map_scales: Vec::new(),
+            maps: QuantisedMaps::default(),
         };
         // Vertex 0 all positive (its sums reach the budget), the others mixed.
         let len = template.map_len();
         let sign = |i: usize| if i >= len && (i * 7 + i / 13).is_multiple_of(3) { -1.0 } else { 1.0 };
         let maps: Vec<f32> = (0..16 * len).map(|i| sign(i) * (1 + i % 13) as f32).collect();
         let prt = quantised(&template, &maps);
-        assert!(prt.maps.iter().all(|q| q.unsigned_abs() == 32767 || *q == 0));
-        // x_m = 1 / s_jm of row 0, so x'_0m are all 1 (columns 1…12).
-        let shape: Vec<f32> = (1..13).map(|m| 1.0 / (prt.map_scales[m] * 32767.0)).collect();
+        // The constants at ±32767, the coefficients at ±127 · 2^8.
+        for i in 0..16 {
+            for j in 0..9 {
+                assert_eq!(prt.maps.integer(i, j, 0).unwrap().abs(), 32767);
+                assert!((1..13).all(|m| prt.maps.integer(i, j, m).unwrap().abs() == 32512));
+            }
+        }
+        // x_m = 1 / (32767 s_0m), so x'_0m = 1 / 32767 for every column (the constant's
+        // scale is 1 / 32767 too).
+        let shape: Vec<f32> = (1..13).map(|m| 1.0 / (prt.maps.scales[m] * 32767.0)).collect();
         let xs = quantised_inputs(&prt, &shape, &[]).unwrap();
-        let block_len = MAP_BLOCK * prt.stored_map_len();
         for b in 0..2 {
-            let q = &prt.maps[b * block_len..(b + 1) * block_len];
-            let portable = block_transfer_portable(q, &xs);
-            assert_eq!(block_transfer(q, &xs), portable);
+            let block = Block::of(&prt, b);
+            let portable = block_transfer_portable(block, &xs);
+            assert_eq!(block_transfer(block, &xs), portable);
             for (j, row) in portable.iter().enumerate() {
                 for (l, &t) in row.iter().enumerate() {
                     let exact: i64 = (0..13)
                         .map(|m| {
-                            let x = xs.pairs[m / 2 * 9 + j];
-                            let x = if m % 2 == 0 { x as i16 as i64 } else { (x >> 16) as i64 };
-                            prt.maps[prt.map_index(8 * b + l, j, m)] as i64 * x
+                            let x = match m {
+                                0 => xs.constant[j] as i16 as i64,
+                                m if m % 2 == 1 => xs.pairs[(m - 1) / 2 * 9 + j] as i16 as i64,
+                                m => (xs.pairs[(m - 1) / 2 * 9 + j] >> 16) as i64,
+                            };
+                            prt.maps.integer(8 * b + l, j, m).unwrap() as i64 * x
                         })
                         .sum();
                     if b == 0 && l == 0 {

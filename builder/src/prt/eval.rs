@@ -166,6 +166,11 @@ pub struct EvalReport {
     pub seconds_full: f64,
     pub speedup_momo_vs_full: f64,
     pub speedup_local_vs_full: f64,
+    /// Median seconds of the MoMo-PRT shading alone (`shade_momo`: the maps need the
+    /// coefficients, not the drawn shape), and its speed-up over the full bake; the
+    /// figures above include drawing the shape, which a renderer does anyway.
+    pub seconds_momo_shading_only: f64,
+    pub speedup_momo_shading_only_vs_full: f64,
     /// Ray throughput of the timed bakes.
     pub rays_per_second: f64,
     pub total_seconds: f64,
@@ -180,9 +185,9 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         .ok_or_else(|| BuildError::Invalid("eval-prt: the model has no PRT section (run `prt` first)".into()))?;
     if !prt.is_consistent() || prt.vertex_count as usize * 3 != model.shape.dim as usize {
         return Err(BuildError::Invalid(format!(
-            "eval-prt: the PRT section ({} vertices, {} map values) does not fit the shape model ({} vertices)",
+            "eval-prt: the PRT section ({} vertices, {} map bytes) does not fit the shape model ({} vertices)",
             prt.vertex_count,
-            prt.maps.len(),
+            prt.map_bytes(),
             model.shape.dim / 3
         )));
     }
@@ -242,6 +247,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     let mut curves = Vec::new();
     let mut vertex_curves = Vec::new();
     let (mut t_local, mut t_momo, mut t_full) = (Vec::new(), Vec::new(), Vec::new());
+    let mut t_momo_shading = Vec::new();
     let (mut rays, mut bake_seconds) = (0u64, 0.0f64);
     for (di, &distance) in options.distances.iter().enumerate() {
         let mut row = ErrorRow { distance, ..ErrorRow::default() };
@@ -274,8 +280,10 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
                 // not needed for the shading, but a renderer needs it to draw).
                 let start = Instant::now();
                 let p = face_instance(&model.shape, expression, alpha, beta)?;
+                let drawn = Instant::now();
                 let s = shade_momo(prt, alpha, beta, &lights[1]).map_err(momo_error)?;
                 t_momo.push(start.elapsed().as_secs_f64());
+                t_momo_shading.push(drawn.elapsed().as_secs_f64());
                 std::hint::black_box((p, s));
 
                 let start = Instant::now();
@@ -314,6 +322,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     let summary = summarise(&curves);
     let per_vertex = summarise(&vertex_curves);
     let (s_local, s_momo, s_full) = (median(&mut t_local), median(&mut t_momo), median(&mut t_full));
+    let s_momo_shading = median(&mut t_momo_shading);
     Ok(EvalReport {
         error_measure: "pixel-wise RMS of RGB shading differences against full PRT on a frontal render of a \
                         white face, divided by the brightest unoccluded white shading of the light"
@@ -354,6 +363,8 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
         seconds_full: s_full,
         speedup_momo_vs_full: s_full / s_momo.max(1e-12),
         speedup_local_vs_full: s_full / s_local.max(1e-12),
+        seconds_momo_shading_only: s_momo_shading,
+        speedup_momo_shading_only_vs_full: s_full / s_momo_shading.max(1e-12),
         rays_per_second: rays as f64 / bake_seconds.max(1e-12),
         total_seconds: clock.elapsed().as_secs_f64(),
     })

@@ -28,11 +28,12 @@
 //! and open, which no smooth map fits (ICT, k = 6: 0.76 % of the frontal pixels carried
 //! 63 % of the squared ambient error).
 //!
-//! The fitted maps are stored as i16 with one scale per (row, column) ([`quantise_maps`]):
-//! on the ICT import (k = 6, quadratic, 92 shapes) the largest |W| is 0.326 and the
-//! largest quantisation error 5.0e-6, and eval-prt's errors against the f32 maps of
-//! format 6 moved by ~1e-8 of white (ambient 0.2898218 → 0.2898206 %, shadow 0.2023595 →
-//! 0.2023539 %), while the maps shrank from 7.07 to 3.54 MB.
+//! The fitted maps are quantised ([`quantise_maps`]: the constant column as i16, the
+//! coefficient columns as i8 with a shift per block of 8 vertices). On the phantom model
+//! (k = 10, quadratic, 1304 shapes) the largest |W| is 0.326 and the largest quantisation
+//! error 5.1e-4 (5.0e-6 with format 7's i16 everywhere), and eval-prt's errors moved by
+//! at most 1.5e-6 of white (ambient 0.23240 → 0.23245 %, shadow 0.22839 → 0.22854 %), while the
+//! maps shrank from 9.58 to 5.08 MB.
 
 use super::bake::{bake_transfer, BakeOptions, Transfer};
 use super::checkpoint;
@@ -479,8 +480,7 @@ pub fn bake_momo_prt_with_expression(
         .filter(|(_, &b)| b >= no_ray)
         .flat_map(|(w, _)| w.iter().map(|&v| v as f32))
         .collect();
-    let (maps, map_scales) =
-        quantise_maps(&exact, cols).map_err(|e| BuildError::Invalid(format!("MoMo-PRT maps: {e}")))?;
+    let maps = quantise_maps(&exact, cols).map_err(|e| BuildError::Invalid(format!("MoMo-PRT maps: {e}")))?;
     let model = PrtModel {
         bands: 3,
         vertex_count: nv as u32,
@@ -493,7 +493,6 @@ pub fn bake_momo_prt_with_expression(
         seed: options.bake.seed,
         dark,
         maps,
-        map_scales,
     };
     stats.largest_map_value = exact.iter().fold(0.0, |m, v| m.max(v.abs()));
     stats.max_quantisation_error =
@@ -573,7 +572,7 @@ mod tests {
         let MomoOutcome::Done(prt) = bake_momo_prt(&model, &t, &options).unwrap().0 else { panic!("interrupted") };
         assert_eq!(prt.dark, (8..16).collect::<Vec<u32>>());
         assert!(prt.is_consistent());
-        assert_eq!(prt.maps.len(), 8 * prt.stored_map_len());
+        assert_eq!(prt.maps.blocks(), 1);
         let transfer = faceage::prt::transfer(&prt, &[0.5]).unwrap();
         assert!(transfer[8..].iter().all(|t| *t == [0.0; 9]));
         // The outer cube's corners face outwards into the open: lit.
@@ -642,8 +641,8 @@ mod tests {
         let (MomoOutcome::Done(r), MomoOutcome::Done(f)) = (resumed, fresh) else { panic!("bake did not finish") };
         assert_eq!(r.maps, f.maps);
         assert_eq!(
-            r.map_scales.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-            f.map_scales.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            r.maps.scales.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            f.maps.scales.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
         assert_eq!(r, f);
         assert!(r.is_consistent());
