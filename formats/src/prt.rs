@@ -104,12 +104,13 @@ pub fn quantise_maps(maps: &[f32], columns: usize) -> Result<QuantisedMaps, Stri
     let inverse: Vec<f32> = scales.iter().map(|&s| if s > 0.0 { 1.0 / s } else { 0.0 }).collect();
     let lit = maps.len() / len;
     let blocks = lit.div_ceil(MAP_BLOCK);
+    let (nc, nq, ns) = block_lens(columns);
     let mut out = QuantisedMaps {
         columns: columns as u32,
         scales,
-        constants: vec![0; blocks * TRANSFER_LEN * MAP_BLOCK],
-        coefficients: vec![0; blocks * TRANSFER_LEN * MAP_BLOCK * 2 * coefficient_pairs(columns)],
-        shifts: vec![0; blocks * 2 * coefficient_pairs(columns)],
+        constants: vec![0; blocks * nc],
+        coefficients: vec![0; blocks * nq],
+        shifts: vec![0; blocks * ns],
     };
     let u = |i: usize, n: usize| maps[i * len + n] * inverse[n];
     for b in 0..blocks {
@@ -147,6 +148,13 @@ pub fn coefficient_pairs(columns: usize) -> usize {
     columns.saturating_sub(1).div_ceil(2)
 }
 
+/// Per block of `columns`-column maps: the number of constants, coefficient values and
+/// shifts it stores.
+fn block_lens(columns: usize) -> (usize, usize, usize) {
+    let pairs = coefficient_pairs(columns);
+    (TRANSFER_LEN * MAP_BLOCK, TRANSFER_LEN * MAP_BLOCK * 2 * pairs, 2 * pairs)
+}
+
 impl QuantisedMaps {
     /// Where value (row j, column m) of lit vertex `i` is stored.
     pub fn index(&self, i: usize, j: usize, m: usize) -> MapIndex {
@@ -173,13 +181,12 @@ impl QuantisedMaps {
 
     /// Number of blocks.
     pub fn blocks(&self) -> usize {
-        self.constants.len() / (TRANSFER_LEN * MAP_BLOCK)
+        self.constants.len() / block_lens(self.columns as usize).0
     }
 
     /// Block `b`'s constants, coefficients and shifts (see the layout above).
     pub fn block(&self, b: usize) -> (&[i16], &[i8], &[u8]) {
-        let pairs = coefficient_pairs(self.columns as usize);
-        let (nc, nq, ns) = (TRANSFER_LEN * MAP_BLOCK, TRANSFER_LEN * MAP_BLOCK * 2 * pairs, 2 * pairs);
+        let (nc, nq, ns) = block_lens(self.columns as usize);
         (
             &self.constants[b * nc..(b + 1) * nc],
             &self.coefficients[b * nq..(b + 1) * nq],
@@ -199,13 +206,13 @@ impl QuantisedMaps {
     /// every shift is at most 8 and the scales are finite and ≥ 0.
     pub fn is_consistent(&self, lit: usize, columns: usize) -> bool {
         let blocks = lit.div_ceil(MAP_BLOCK);
-        let pairs = coefficient_pairs(columns);
+        let (nc, nq, ns) = block_lens(columns);
         self.columns as usize == columns
             && self.scales.len() == TRANSFER_LEN * columns
             && self.scales.iter().all(|s| s.is_finite() && *s >= 0.0)
-            && self.constants.len() == blocks * TRANSFER_LEN * MAP_BLOCK
-            && self.coefficients.len() == blocks * TRANSFER_LEN * MAP_BLOCK * 2 * pairs
-            && self.shifts.len() == blocks * 2 * pairs
+            && self.constants.len() == blocks * nc
+            && self.coefficients.len() == blocks * nq
+            && self.shifts.len() == blocks * ns
             // A max rather than `all`: it vectorises, and this runs on every shading.
             && self.shifts.iter().fold(0, |m, &h| m.max(h)) <= MAX_SHIFT
     }
