@@ -29,10 +29,8 @@ fn transfer_f32(prt: &faceage_formats::prt::PrtModel, maps: &[f32], theta: &[f32
     x[0] = 1.0;
     let m = prt.coefficients();
     x[1..1 + theta.len().min(m)].copy_from_slice(&theta[..theta.len().min(m)]);
-    if prt.quadratic {
-        for i in 1..=m {
-            x[m + i] = x[i] * x[i];
-        }
+    for (i, &c) in prt.squared.iter().enumerate() {
+        x[1 + m + i] = x[1 + c as usize] * x[1 + c as usize];
     }
     let len = prt.map_len();
     let dark = &prt.dark;

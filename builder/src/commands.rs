@@ -76,6 +76,11 @@ pub struct PrtArgs {
     /// Training shapes at the mean face (quadratic maps).
     #[arg(long, default_value_t = 64)]
     pub centre_shapes: usize,
+    /// Quadratic maps keep the square of a coefficient whose column's RMS is at least
+    /// this share of the largest square column's (0 keeps every square). Each dropped
+    /// square saves 9 bytes per vertex that every shading reads.
+    #[arg(long, default_value_t = 0.1)]
+    pub min_curvature: f32,
 }
 
 /// The default half edge of the training hypercube: √(6 / k), corners at Mahalanobis
@@ -95,6 +100,7 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
         axial_sigma: args.axial,
         axial_replicates: args.axial_replicates,
         centre_shapes: args.centre_shapes,
+        min_curvature: args.min_curvature,
         training_shapes: args.shapes,
         extent_sigma: args.extent.unwrap_or_else(|| default_extent(args.components + args.expression_components)),
         bake: BakeOptions { rays_per_vertex: args.rays, seed: args.seed },
@@ -108,11 +114,12 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
     match outcome {
         MomoOutcome::Done(prt) => {
             let prt_bytes = prt.map_bytes();
+            let squared: Vec<u32> = prt.squared.iter().map(|c| c + 1).collect();
             model.prt = Some(prt);
             save_model(&model, &args.out)?;
             eprintln!(
                 "faceage-build: wrote {} ({} shapes baked, {} resumed, {:.1} M rays/s, {:.0} s; maps {:.2} MB, \
-                 largest |W| {:.4}, max quantisation error {:.2e})",
+                 squares of coefficients {squared:?}, largest |W| {:.4}, max quantisation error {:.2e})",
                 args.out.display(),
                 stats.baked,
                 stats.resumed,

@@ -5,7 +5,7 @@
 //! ```text
 //! offset  size  field
 //!      0     8  magic: b"FACEAGE\0" (model) or b"FAGTRUTH" (phantom truth)
-//!      8     4  format version (u32), currently FORMAT_VERSION = 8
+//!      8     4  format version (u32), currently FORMAT_VERSION = 9
 //!     12     4  header length H (u32): bytes from offset 0 to the payload
 //!     16     8  payload length P (u64)
 //!     24     4  CRC32 of the payload (u32)
@@ -38,7 +38,7 @@ use crate::truth::PhantomTruth;
 
 /// Version of the container layout and of the section encodings. A reader accepts
 /// exactly this version; any change that an older reader would misread bumps it.
-pub const FORMAT_VERSION: u32 = 8;
+pub const FORMAT_VERSION: u32 = 9;
 
 /// Oldest truth-file version this build reads. The truth payload has not changed since
 /// version 2 (versions 3 to 5 changed model sections only), so a phantom folder need

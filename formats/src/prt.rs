@@ -230,9 +230,11 @@ pub struct PrtModel {
     /// Number of leading expression coefficients the maps take after the shape ones
     /// (0: the maps know the neutral face only).
     pub expression_components: u32,
-    /// The maps also take every coefficient's square (after the linear columns): the
-    /// transfer's curvature, which linear maps fold into their constant.
-    pub quadratic: bool,
+    /// Coefficients (indices into `[α, β]`, ascending) whose squares the maps also take,
+    /// after the linear columns: the transfer's curvature, which linear maps fold into
+    /// their constant. Empty: linear maps. The builder keeps the squares that bend the
+    /// transfer most (phantom, k = 10: four of them carry most of the curvature).
+    pub squared: Vec<u32>,
     /// Rays per vertex of the bake.
     pub rays_per_vertex: u32,
     /// Number of ray-traced training shapes.
@@ -247,7 +249,7 @@ pub struct PrtModel {
     pub dark: Vec<u32>,
     /// Per vertex not in `dark`, in vertex order, a `9 × map_columns()` map `W_i`: the
     /// transfer vector is `W_i · [1, α_1, …, α_k, β_1, …, β_m]` (linear), or
-    /// `W_i · [1, α, β, α_1², …, α_k², β_1², …, β_m²]` (quadratic), shape α and
+    /// `W_i · [1, α, β, θ_{s_1}², …]` with `s = squared` and `θ = [α, β]`, shape α and
     /// expression β in standard deviations; quantised ([`QuantisedMaps`]).
     pub maps: QuantisedMaps,
 }
@@ -258,10 +260,9 @@ impl PrtModel {
         self.shape_components as usize + self.expression_components as usize
     }
 
-    /// Columns of one map: the constant, the coefficients and, if quadratic, their
-    /// squares.
+    /// Columns of one map: the constant, the coefficients and the squared ones.
     pub fn map_columns(&self) -> usize {
-        1 + self.coefficients() * if self.quadratic { 2 } else { 1 }
+        1 + self.coefficients() + self.squared.len()
     }
 
     /// Values per vertex (and scales in all).
@@ -295,11 +296,19 @@ impl PrtModel {
     }
 
     /// True if the maps (whole blocks) and scales have the sizes the header promises, the scales are
-    /// finite and ≥ 0, and `dark` lists distinct vertices in ascending order.
+    /// finite and ≥ 0, `dark` lists distinct vertices in ascending order and `squared`
+    /// distinct coefficients in ascending order.
     pub fn is_consistent(&self) -> bool {
         let ascending = self.dark.windows(2).all(|w| w[0] < w[1]);
         let in_range = self.dark.last().is_none_or(|&v| v < self.vertex_count);
-        self.bands == 3 && ascending && in_range && self.maps.is_consistent(self.lit_count(), self.map_columns())
+        let squares_ascending = self.squared.windows(2).all(|w| w[0] < w[1]);
+        let squares_in_range = self.squared.last().is_none_or(|&c| (c as usize) < self.coefficients());
+        self.bands == 3
+            && ascending
+            && in_range
+            && squares_ascending
+            && squares_in_range
+            && self.maps.is_consistent(self.lit_count(), self.map_columns())
     }
 }
 
@@ -337,7 +346,7 @@ mod tests {
             vertex_count: 203,
             shape_components: 3,
             expression_components: 0,
-            quadratic: false,
+            squared: Vec::new(),
             rays_per_vertex: 1,
             training_shapes: 3,
             extent_sigma: 1.0,
@@ -405,6 +414,12 @@ mod tests {
         let mut bad = prt.clone();
         bad.maps.coefficients.pop();
         assert!(!bad.is_consistent());
+        // A square of a coefficient the maps do not take, or squares out of order.
+        let squared = |s: Vec<u32>| PrtModel { squared: s, shape_components: 2, ..prt.clone() };
+        assert!(squared(vec![1]).is_consistent());
+        assert!(!squared(vec![2]).is_consistent());
+        let squared = |s: Vec<u32>| PrtModel { squared: s, shape_components: 1, ..prt.clone() };
+        assert!(!squared(vec![0, 0]).is_consistent());
         assert!(quantise_maps(&maps[1..], columns).is_err());
         assert!(quantise_maps(&[f32::INFINITY; 36], columns).is_err());
     }

@@ -561,7 +561,7 @@ mod tests {
             vertex_count: shape.len() as u32,
             shape_components: 2,
             expression_components: 0,
-            quadratic: false,
+            squared: Vec::new(),
             rays_per_vertex: 1,
             training_shapes: 4,
             extent_sigma: 2.0,

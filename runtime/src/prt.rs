@@ -8,7 +8,7 @@
 //! evaluate the maps' blocks of [`MAP_BLOCK`] vertices as exact integer sums (AVX2 pair
 //! multiply-adds of the i16 constants and the shifted i8 coefficients with inputs quantised
 //! per row, see `faceage_formats::prt`), then one float multiply per row. Phantom model
-//! (k = 10, quadratic, 25 346 vertices), one new face, `prt_bench shade`, same run: f32
+//! (k = 10, all squared, 25 346 vertices), one new face, `prt_bench shade`, same run: f32
 //! maps 2.32 ms, fused 0.40 ms; format 7's i16 float multiply-adds 0.52–0.58 ms.
 //!
 //! Transfer vectors follow [`ShLight`]'s convention: an unoccluded vertex with normal n
@@ -37,8 +37,8 @@ pub fn transfer(prt: &PrtModel, coefficients: &[f32]) -> Result<Vec<Transfer>, A
 }
 
 /// Per-vertex transfer for shape coefficients α and expression coefficients β (both in
-/// standard deviations): `W_i [1, α, β]`, or `W_i [1, α, β, α², β²]` for quadratic maps
-/// (squares taken element-wise). Missing trailing coefficients of either count
+/// standard deviations): `W_i [1, α, β]`, plus the squares of the coefficients the maps
+/// square (`prt.squared`). Missing trailing coefficients of either count
 /// as 0, extra ones are ignored; a PRT section without expression columns gives the
 /// neutral face's transfer whatever β is.
 pub fn transfer_with_expression(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result<Vec<Transfer>, AgeError> {
@@ -128,10 +128,9 @@ fn quantised_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result
     for (a, &c) in x[1 + ks..1 + m].iter_mut().zip(expression) {
         *a = c;
     }
-    if prt.quadratic {
-        for i in 1..=m {
-            x[m + i] = x[i] * x[i];
-        }
+    for (i, &c) in prt.squared.iter().enumerate() {
+        // In range: the callers checked `is_consistent`.
+        x[1 + m + i] = x[1 + c as usize] * x[1 + c as usize];
     }
     let mut inputs = QuantisedInputs {
         constant: [0; TRANSFER_LEN],
@@ -479,7 +478,7 @@ mod tests {
             vertex_count: 2,
             shape_components: 2,
             expression_components: 0,
-            quadratic: false,
+            squared: Vec::new(),
             rays_per_vertex: 1,
             training_shapes: 4,
             extent_sigma: 2.0,
@@ -505,14 +504,18 @@ mod tests {
         let t = transfer_with_expression(&with_expression, &[2.0, 7.0], &[-1.0]).unwrap();
         assert!(close(t[1][4], 39.0 + 80.0 - 41.0));
         assert!(close(transfer(&with_expression, &[2.0]).unwrap()[1][4], 39.0 + 80.0));
-        // Quadratic maps: [1, α, β, α², β²] with 1 + 2 + 2 = 5 columns; 90 values.
+        // Both squared: [1, α, β, α², β²] with 1 + 2 + 2 = 5 columns; 90 values.
         let quadratic_template =
-            PrtModel { shape_components: 1, expression_components: 1, quadratic: true, ..template.clone() };
+            PrtModel { shape_components: 1, expression_components: 1, squared: vec![0, 1], ..template.clone() };
         let quadratic = quantised(&quadratic_template, &counting);
         let t = transfer_with_expression(&quadratic, &[2.0], &[-3.0]).unwrap();
         // Vertex 1, row 4: w = [65, 66, 67, 68, 69] · [1, 2, −3, 4, 9].
         assert!(close(t[1][4], 65.0 + 132.0 - 201.0 + 272.0 + 621.0), "{}", t[1][4]);
         assert!(transfer(&PrtModel { maps: prt.maps.clone(), ..quadratic }, &[1.0]).is_err());
+        // Only β squared: [1, α, β, β²], 4 columns; vertex 1, row 4: [52, 53, 54, 55] · [1, 2, −3, 9].
+        let beta_squared = quantised(&PrtModel { squared: vec![1], ..quadratic_template.clone() }, &counting[..72]);
+        let t = transfer_with_expression(&beta_squared, &[2.0], &[-3.0]).unwrap();
+        assert!(close(t[1][4], 52.0 + 106.0 - 162.0 + 495.0), "{}", t[1][4]);
         // A dark vertex has no map and zero transfer; the maps belong to the others in order.
         let with_dark = PrtModel { vertex_count: 3, dark: vec![1], ..prt.clone() };
         let t = transfer(&with_dark, &[2.0, -1.0]).unwrap();
@@ -530,8 +533,9 @@ mod tests {
 
     #[test]
     fn fused_shading_equals_transfer_then_shade() {
-        // 1,500 vertices (three parallel chunks), every seventh dark, quadratic maps of
-        // 2 + 1 coefficients (7 columns, 63 values: not a whole number of lanes), seeded values.
+        // 1,500 vertices (three parallel chunks), every seventh dark, maps of 2 + 1
+        // coefficients with the first and the third squared (6 columns, 54 values: not a
+        // whole number of lanes), seeded values.
         let nv = 1500u32;
         let dark: Vec<u32> = (0..nv).filter(|v| v % 7 == 3).collect();
         let template = PrtModel {
@@ -539,7 +543,7 @@ mod tests {
             vertex_count: nv,
             shape_components: 2,
             expression_components: 1,
-            quadratic: true,
+            squared: vec![0, 2],
             rays_per_vertex: 1,
             training_shapes: 16,
             extent_sigma: 1.0,
@@ -560,24 +564,24 @@ mod tests {
         let fused = shade_momo(&prt, &alpha, &beta, &light).unwrap();
         let transfer = transfer_with_expression(&prt, &alpha, &beta).unwrap();
         let two_step = shade(&transfer, &light);
-        // The transfer is each lit vertex's own dequantised map times [1, α, β, α², β²].
-        let x = [1.0, alpha[0], alpha[1], beta[0], alpha[0] * alpha[0], alpha[1] * alpha[1], beta[0] * beta[0]];
+        // The transfer is each lit vertex's own dequantised map times [1, α, β, α_1², β²].
+        let x = [1.0, alpha[0], alpha[1], beta[0], alpha[0] * alpha[0], beta[0] * beta[0]];
         let plain = prt.dequantised_maps();
         let lit: Vec<usize> = (0..nv as usize).filter(|v| v % 7 != 3).collect();
         // Up to the inputs' quantisation: per row a step r_j (the documented rule), at most
         // half a step per unit of Σ_m |u_jm|.
         let step: Vec<f32> = (0..9)
             .map(|j| {
-                let scaled: Vec<f32> = (0..7).map(|m| prt.maps.scales[j * 7 + m] * x[m]).collect();
+                let scaled: Vec<f32> = (0..6).map(|m| prt.maps.scales[j * 6 + m] * x[m]).collect();
                 let sum: f32 = scaled.iter().map(|v| v.abs()).sum();
-                (sum / (65536.0 - 7.0)).max(scaled.iter().fold(0.0f32, |a, v| a.max(v.abs())) / 32767.0)
+                (sum / (65536.0 - 6.0)).max(scaled.iter().fold(0.0f32, |a, v| a.max(v.abs())) / 32767.0)
             })
             .collect();
         let mut worst_relative = 0.0f32;
-        for (i, (w, &v)) in plain.chunks_exact(63).zip(&lit).enumerate() {
+        for (i, (w, &v)) in plain.chunks_exact(54).zip(&lit).enumerate() {
             for j in 0..9 {
-                let expected: f32 = (0..7).map(|m| w[j * 7 + m] * x[m]).sum();
-                let q: f32 = (0..7).map(|m| prt.maps.integer(i, j, m).unwrap().unsigned_abs() as f32).sum();
+                let expected: f32 = (0..6).map(|m| w[j * 6 + m] * x[m]).sum();
+                let q: f32 = (0..6).map(|m| prt.maps.integer(i, j, m).unwrap().unsigned_abs() as f32).sum();
                 let bound = q * step[j] / 2.0 + 1e-6 * expected.abs().max(1e-3);
                 let error = (transfer[v][j] - expected).abs();
                 worst_relative = worst_relative.max(error / bound);
@@ -611,7 +615,7 @@ mod tests {
             vertex_count: 16,
             shape_components: 12,
             expression_components: 0,
-            quadratic: false,
+            squared: Vec::new(),
             rays_per_vertex: 1,
             training_shapes: 13,
             extent_sigma: 1.0,

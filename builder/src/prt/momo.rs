@@ -10,7 +10,12 @@
 //! Quadratic maps (`quadratic`) add a θ_i² column per coefficient, so the constant is the
 //! mean face's transfer and the curvature has its own columns. On corners every θ_i² is
 //! the same, so the design adds ±`axial_sigma` points along each coefficient and
-//! `centre_shapes` mean faces (a central composite design), after the corners.
+//! `centre_shapes` mean faces (a central composite design), after the corners. The maps
+//! keep only the squares that bend the transfer (`min_curvature`), refitted without the
+//! others: on the phantom (k = 10) four squares carry most of the curvature, and dropping
+//! the other six shrinks the maps from 5.08 to 3.70 MB (ambient error within 2σ 0.232 →
+//! 0.234 %, shading ~15 % faster). The bakes are accumulated as `Xᵀ T`, so any subset of
+//! columns is solved after the bake without reading the shapes again.
 //!
 //! Every training shape is baked with its own seed (derived from the bake seed and the
 //! shape index), so the regression averages the Monte Carlo noise over the shapes. With
@@ -79,6 +84,9 @@ pub struct MomoOptions {
     pub axial_replicates: usize,
     /// Training shapes at the mean face (replicates with their own seeds).
     pub centre_shapes: usize,
+    /// Quadratic maps keep the square of a coefficient whose column's RMS is at least
+    /// this share of the largest square column's (0: every square).
+    pub min_curvature: f32,
     /// Vertices of meshes that are drawn but let light through (see [`LightMesh`]).
     pub transparent: Vec<u32>,
     /// Show a progress bar.
@@ -100,6 +108,7 @@ impl Default for MomoOptions {
             axial_sigma: 2.0,
             axial_replicates: 1,
             centre_shapes: 2,
+            min_curvature: 0.0,
             transparent: Vec::new(),
             progress: true,
         }
@@ -386,7 +395,9 @@ pub fn bake_momo_prt_with_expression(
     let nv = shape.dim as usize / 3;
     let cols = if options.quadratic { 1 + 2 * k } else { 1 + k };
 
-    // Shared design matrix: W_i = T_i · pinv(X)ᵀ, accumulated shape by shape.
+    // Shared design matrix. The bakes are accumulated as Xᵀ T_i (per vertex and row), so
+    // the least-squares maps of any subset S of the columns follow after the bake:
+    // W_i,S = (X_Sᵀ X_S)⁻¹ (Xᵀ T_i)_S.
     let x = DMatrix::<f64>::from_fn(n, cols, |s, c| match c {
         0 => 1.0,
         c if c <= k => thetas[s][c - 1] as f64,
@@ -404,10 +415,7 @@ pub fn bake_momo_prt_with_expression(
             }
         )));
     }
-    let pinv = x
-        .clone()
-        .pseudo_inverse(1e-12)
-        .map_err(|e| BuildError::Numerical { stage: "MoMo-PRT regression", message: e.to_string() })?;
+    let gram = x.transpose() * &x;
 
     if let Some(dir) = &options.checkpoint {
         std::fs::create_dir_all(dir).map_err(|e| BuildError::io(dir, e))?;
@@ -459,7 +467,7 @@ pub fn bake_momo_prt_with_expression(
         };
         light.fill(&mut transfer);
         brightest.par_iter_mut().zip(&transfer).for_each(|(b, t)| *b = b.max(t[0]));
-        let w: Vec<f64> = (0..cols).map(|c| pinv[(c, s)]).collect();
+        let w: Vec<f64> = (0..cols).map(|c| x[(s, c)]).collect();
         acc.par_chunks_mut(TRANSFER_LEN * cols).zip(transfer.par_iter()).for_each(|(a, t)| {
             for j in 0..TRANSFER_LEN {
                 for c in 0..cols {
@@ -473,20 +481,27 @@ pub fn bake_momo_prt_with_expression(
     // Half a ray's worth of band 0: below it, no ray of any training bake escaped.
     let no_ray = 0.5 * super::bake::open_transfer([0.0, 0.0, 1.0])[0] / options.bake.rays_per_vertex.max(1) as f32;
     let dark: Vec<u32> = (0..nv as u32).filter(|&v| brightest[v as usize] < no_ray).collect();
-    let map_len = TRANSFER_LEN * cols;
-    let exact: Vec<f32> = acc
-        .chunks_exact(map_len)
+    let lit_xt: Vec<f64> = acc
+        .chunks_exact(TRANSFER_LEN * cols)
         .zip(&brightest)
         .filter(|(_, &b)| b >= no_ray)
-        .flat_map(|(w, _)| w.iter().map(|&v| v as f32))
+        .flat_map(|(a, _)| a.iter().copied())
         .collect();
+    let all: Vec<usize> = (0..cols).collect();
+    let mut exact = solve_maps(&gram, &lit_xt, cols, &all)?;
+    let squared = if options.quadratic { kept_squares(&exact, cols, k, options.min_curvature) } else { Vec::new() };
+    let columns: Vec<usize> = (0..=k).chain(squared.iter().map(|&c| 1 + k + c as usize)).collect();
+    if columns.len() < cols {
+        exact = solve_maps(&gram, &lit_xt, cols, &columns)?;
+    }
+    let cols = columns.len();
     let maps = quantise_maps(&exact, cols).map_err(|e| BuildError::Invalid(format!("MoMo-PRT maps: {e}")))?;
     let model = PrtModel {
         bands: 3,
         vertex_count: nv as u32,
         shape_components: ks as u32,
         expression_components: ke as u32,
-        quadratic: options.quadratic,
+        squared,
         rays_per_vertex: options.bake.rays_per_vertex as u32,
         training_shapes: n as u32,
         extent_sigma: options.extent_sigma,
@@ -498,6 +513,39 @@ pub fn bake_momo_prt_with_expression(
     stats.max_quantisation_error =
         exact.iter().zip(model.dequantised_maps()).fold(0.0, |m, (a, b)| m.max((a - b).abs()));
     Ok((MomoOutcome::Done(model), stats))
+}
+
+/// The least-squares maps of the columns `subset` of the design from the accumulated
+/// `Xᵀ T_i` (`xt`: per lit vertex, `9 × cols` row-major): per vertex and row
+/// `w = (X_Sᵀ X_S)⁻¹ (Xᵀ t)_S`, as f32 `9 × |S|` maps one vertex after the other.
+fn solve_maps(gram: &DMatrix<f64>, xt: &[f64], cols: usize, subset: &[usize]) -> Result<Vec<f32>, BuildError> {
+    let q = subset.len();
+    let inverse = DMatrix::<f64>::from_fn(q, q, |a, b| gram[(subset[a], subset[b])])
+        .try_inverse()
+        .ok_or(BuildError::Numerical { stage: "MoMo-PRT regression", message: "singular design".into() })?;
+    let mut maps = vec![0.0f32; xt.len() / cols * q];
+    maps.par_chunks_mut(q).zip(xt.par_chunks(cols)).for_each(|(w, b)| {
+        for (a, wa) in w.iter_mut().enumerate() {
+            *wa = subset.iter().enumerate().map(|(c, &s)| inverse[(a, c)] * b[s]).sum::<f64>() as f32;
+        }
+    });
+    Ok(maps)
+}
+
+/// The coefficients (ascending) whose square columns of the full quadratic `maps`
+/// (`9 × cols` per vertex, squares after the `k` linear columns) have an RMS over the
+/// vertices and rows of at least `min_curvature` times the largest one's: the squares
+/// that bend the transfer visibly. Phantom (k = 10): four squares carry RMS 0.0035–0.0083,
+/// the other six 0.0003–0.0022.
+fn kept_squares(maps: &[f32], cols: usize, k: usize, min_curvature: f32) -> Vec<u32> {
+    let mut sum2 = vec![0.0f64; k];
+    for row in maps.chunks_exact(cols) {
+        for (s, &w) in sum2.iter_mut().zip(&row[1 + k..]) {
+            *s += (w as f64).powi(2);
+        }
+    }
+    let largest = sum2.iter().fold(0.0f64, |m, &s| m.max(s));
+    (0..k as u32).filter(|&c| sum2[c as usize] >= (min_curvature as f64).powi(2) * largest).collect()
 }
 
 #[cfg(test)]
@@ -701,6 +749,48 @@ mod tests {
         // Without axial points every θ_i² column is the same: an error, not a silent fit.
         let corners_only = MomoOptions { axial_replicates: 0, centre_shapes: 1, ..quad };
         assert!(bake_momo_prt(&model, &t, &corners_only).is_err());
+    }
+
+    #[test]
+    fn squares_that_barely_bend_the_transfer_are_dropped_and_the_rest_refitted() {
+        // Two coefficients on a central composite design; transfers exactly
+        // [1, θ1, θ2, θ1², θ2²] · w with a strong θ1² column, θ2² zero in one vertex and
+        // tiny in the other.
+        let design: Vec<[f64; 2]> = [[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]]
+            .into_iter()
+            .chain([[-1.5, 0.0], [1.5, 0.0], [0.0, -1.5], [0.0, 1.5], [0.0, 0.0], [0.0, 0.0]])
+            .collect();
+        let x = DMatrix::<f64>::from_fn(design.len(), 5, |s, c| match c {
+            0 => 1.0,
+            1 | 2 => design[s][c - 1],
+            _ => design[s][c - 3].powi(2),
+        });
+        let truth = |v: usize, j: usize| [0.5 + 0.01 * j as f64, 0.03, -0.02 * v as f64, 0.04, 1e-3 * v as f64];
+        let mut xt = Vec::new();
+        for v in 0..2 {
+            for j in 0..TRANSFER_LEN {
+                let w = truth(v, j);
+                let t: Vec<f64> = (0..design.len()).map(|s| (0..5).map(|c| x[(s, c)] * w[c]).sum()).collect();
+                xt.extend((0..5).map(|c| (0..design.len()).map(|s| x[(s, c)] * t[s]).sum::<f64>()));
+            }
+        }
+        let gram = x.transpose() * &x;
+        let full = solve_maps(&gram, &xt, 5, &[0, 1, 2, 3, 4]).unwrap();
+        for (n, w) in full.iter().enumerate() {
+            let expected = truth(n / 45, n / 5 % 9)[n % 5] as f32;
+            assert!((w - expected).abs() < 1e-6, "value {n}: {w} vs {expected}");
+        }
+        // θ2²'s RMS is 1/57 of θ1²'s: kept at a share of 1 %, dropped at 10 %.
+        assert_eq!(kept_squares(&full, 5, 2, 0.01), vec![0, 1]);
+        assert_eq!(kept_squares(&full, 5, 2, 0.1), vec![0]);
+        // Refitted without θ2²: vertex 0 exactly, vertex 1's columns absorb its 1e-3.
+        let kept = solve_maps(&gram, &xt, 5, &[0, 1, 2, 3]).unwrap();
+        for (n, w) in kept.iter().enumerate() {
+            let expected = truth(n / 36, n / 4 % 9)[n % 4] as f32;
+            let tolerance = if n < 36 { 1e-6 } else { 2e-3 };
+            assert!((w - expected).abs() < tolerance, "value {n}: {w} vs {expected}");
+        }
+        assert!((kept[36] - truth(1, 0)[0] as f32).abs() > 1e-5, "the refit moved the constant");
     }
 
     #[test]
