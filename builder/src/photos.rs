@@ -28,7 +28,7 @@ use faceage::read_photo;
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
 use faceage_formats::details::{DetailModel, Donor};
-use faceage_formats::image::LinearImage;
+use faceage_formats::image::{resized_scalar, LinearImage};
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -103,6 +103,11 @@ pub struct PhotosArgs {
     /// more donors let the runtime find a similar face (sex, build) near every target age.
     #[arg(long, default_value_t = 24)]
     pub donors: usize,
+    /// Side of the donors' textures, extracted again from their photos at this size
+    /// (0: the texture size). Detail lives at the photo's resolution: an FG-NET face is
+    /// ~270 px wide, about 150 texels of a 256² texture, so a 256² donor keeps half of it.
+    #[arg(long, default_value_t = 512)]
+    pub donor_size: u32,
     /// Mesh region whose texture may vary (elsewhere the model keeps the mean texture, so
     /// hair, neck and clothing do not enter the PCA); falls back to "face", "skin", all.
     #[arg(long, default_value = "narrow_face")]
@@ -373,6 +378,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         fgnet_landmarks: args.fgnet && args.manifest.is_none(),
         region: Some(args.region.clone()),
         donors: args.donors,
+        donor_size: args.donor_size,
         texture_direction: args.texture_direction,
         shape_direction: args.shape_direction,
         typical_tolerance: (!args.no_typical_test).then_some(args.typical_tolerance),
@@ -413,6 +419,8 @@ pub struct PhotosOptions {
     pub region: Option<String>,
     /// Number of training photos kept as detail donors.
     pub donors: usize,
+    /// Side of the donor textures (0: `texture_size`).
+    pub donor_size: u32,
     pub texture_direction: DirectionKind,
     pub shape_direction: DirectionKind,
     /// Robust distance from the population's colour beyond which a training photo's skin
@@ -606,19 +614,35 @@ pub fn build_from_photos(
     // marked by its confidence, so the runtime transfers nothing from them.
     let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
     let skin_shown: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
-    let donors: Vec<Donor> = spread_over_age_by_quality(&train_ages, &skin_shown, options.donors, DONOR_AGE_WINDOW)
-        .into_iter()
+    let donor_size = if options.donor_size == 0 { size } else { options.donor_size };
+    let donor_skin_region =
+        if donor_size == size { skin_region.clone() } else { feature_mask(base, donor_size, donor_size, 1.0) };
+    let chosen = spread_over_age_by_quality(&train_ages, &skin_shown, options.donors, DONOR_AGE_WINDOW);
+    let bar = progress(options.progress && donor_size != size, chosen.len(), "donors");
+    let donors: Vec<Donor> = chosen
+        .into_par_iter()
         .map(|r| {
             let (entry, sample) = &kept[train[r]];
             let id = entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into());
-            let confidence = sample.confidence();
-            let photo = LinearImage {
-                width: size,
-                height: size,
-                pixels: sample.texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            let failed = |e: String| BuildError::Invalid(format!("donor {id} ({}): {e}", entry.image.display()));
+            let (texture, confidence) = if donor_size == size {
+                (sample.texture.clone(), sample.confidence())
+            } else {
+                // The same fit, extracted finer. Detail only where both sizes see skin:
+                // the model-size confidence also holds the typical-colour test.
+                let fine =
+                    process(base, entry, &fit_options, donor_size, &donor_skin_region, options).map_err(failed)?;
+                let coarse = resized_scalar(&sample.confidence(), size, size, donor_size, donor_size);
+                let confidence = fine.confidence().iter().zip(&coarse).map(|(a, b)| a.min(*b)).collect();
+                (fine.texture, confidence)
             };
-            let texture = push_pull_fill(&photo, &confidence)
-                .map_err(|e| BuildError::Invalid(format!("donor {id} ({}): {e}", entry.image.display())))?;
+            let photo = LinearImage {
+                width: donor_size,
+                height: donor_size,
+                pixels: texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            };
+            let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
+            bar.inc(1);
             Ok(Donor {
                 id,
                 age: entry.age,
@@ -631,6 +655,7 @@ pub fn build_from_photos(
             })
         })
         .collect::<Result<_, BuildError>>()?;
+    bar.finish_and_clear();
     if !donors.is_empty() {
         let base_details = model.details.take();
         let (spots, wrinkles) = base_details.map_or((None, None), |d| (d.spots, d.wrinkles));

@@ -106,6 +106,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         fgnet_landmarks: true,
         region: Some("narrow_face".into()),
         donors: 3,
+        donor_size: 96,
         texture_direction: DirectionKind::Trend,
         shape_direction: DirectionKind::Ridge,
         typical_tolerance: Some(3.0),
@@ -140,7 +141,11 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
     for d in donors {
         let photo = report.photos.iter().find(|p| p.image.contains(&d.id)).expect("donor is a kept photo");
         assert!(!photo.test, "test photo {} became a donor", d.id);
-        assert_eq!((d.texture.width, d.texture.height), (64, 64));
+        // Extracted again at the donor size, not the texture model's 64².
+        assert_eq!((d.texture.width, d.texture.height), (96, 96));
+        assert_eq!(d.confidence.len(), 96 * 96);
+        assert!(d.confidence.iter().all(|c| (0.0..=1.0).contains(c)));
+        assert!(d.confidence.iter().filter(|&&c| c > 0.5).count() > 96 * 96 / 20, "donor {} shows no skin", d.id);
         assert_eq!(d.texture_coefficients.len(), texture.linear.std_dev.len());
     }
     // The mean texture is skin-like: delit by an albedo-1 light, its face texels sit near 1.
