@@ -99,8 +99,9 @@ pub struct PhotosArgs {
     #[arg(long, default_value_t = 4.0)]
     pub skin_tolerance: f32,
     /// Training photos kept as detail donors, spread over the training ages (0: none).
-    /// Test subjects are never donors. Each donor costs 3·size²·4 bytes (0.8 MB at 256²);
-    /// more donors let the runtime find a similar face (sex, build) near every target age.
+    /// Test subjects are never donors. Each donor costs 16 bytes per texel of --donor-size
+    /// (colour and confidence: 4.2 MB at 512²); more donors let the runtime find a similar
+    /// face (sex, build) near every target age.
     #[arg(long, default_value_t = 24)]
     pub donors: usize,
     /// Side of the donors' textures, extracted again from their photos at this size

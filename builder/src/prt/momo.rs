@@ -85,7 +85,8 @@ pub struct MomoOptions {
     /// Training shapes at the mean face (replicates with their own seeds).
     pub centre_shapes: usize,
     /// Quadratic maps keep the square of a coefficient whose column's RMS is at least
-    /// this share of the largest square column's (0: every square).
+    /// this share of the largest square column's (0, the default here: every square;
+    /// `faceage-build prt` uses 0.1).
     pub min_curvature: f32,
     /// Vertices of meshes that are drawn but let light through (see [`LightMesh`]).
     pub transparent: Vec<u32>,
@@ -535,8 +536,8 @@ fn solve_maps(gram: &DMatrix<f64>, xt: &[f64], cols: usize, subset: &[usize]) ->
 /// The coefficients (ascending) whose square columns of the full quadratic `maps`
 /// (`9 × cols` per vertex, squares after the `k` linear columns) have an RMS over the
 /// vertices and rows of at least `min_curvature` times the largest one's: the squares
-/// that bend the transfer visibly. Phantom (k = 10): four squares carry RMS 0.0035–0.0083,
-/// the other six 0.0003–0.0022.
+/// that bend the transfer visibly. Phantom (k = 10): four squares have RMS 0.0022–0.0083,
+/// the other six 0.0003–0.0006.
 fn kept_squares(maps: &[f32], cols: usize, k: usize, min_curvature: f32) -> Vec<u32> {
     let mut sum2 = vec![0.0f64; k];
     for row in maps.chunks_exact(cols) {
