@@ -25,13 +25,7 @@ use std::time::Instant;
 fn transfer_f32(prt: &faceage_formats::prt::PrtModel, maps: &[f32], theta: &[f32]) -> Vec<[f32; 9]> {
     use rayon::prelude::*;
     let cols = prt.map_columns();
-    let mut x = vec![0.0f32; cols];
-    x[0] = 1.0;
-    let m = prt.coefficients();
-    x[1..1 + theta.len().min(m)].copy_from_slice(&theta[..theta.len().min(m)]);
-    for (i, &c) in prt.squared.iter().enumerate() {
-        x[1 + m + i] = x[1 + c as usize] * x[1 + c as usize];
-    }
+    let x = prt.map_inputs(theta, &[]);
     let len = prt.map_len();
     let dark = &prt.dark;
     let mut out = vec![[0.0f32; 9]; prt.vertex_count as usize];

@@ -265,6 +265,27 @@ impl PrtModel {
         1 + self.coefficients() + self.squared.len()
     }
 
+    /// The map input `x = [1, α, β, θ_{s_1}², …]` (`θ = [α, β]`, `s = squared`) for shape
+    /// coefficients α and expression coefficients β: missing trailing coefficients of either
+    /// count as 0, extra ones are ignored, and so are squares of coefficients the maps do not
+    /// take (an inconsistent section; see [`Self::is_consistent`]).
+    pub fn map_inputs(&self, shape: &[f32], expression: &[f32]) -> Vec<f32> {
+        let (ks, m) = (self.shape_components as usize, self.coefficients());
+        let mut x = vec![0.0f32; self.map_columns()];
+        x[0] = 1.0;
+        for (a, &c) in x[1..1 + ks].iter_mut().zip(shape) {
+            *a = c;
+        }
+        for (a, &c) in x[1 + ks..1 + m].iter_mut().zip(expression) {
+            *a = c;
+        }
+        for (i, &c) in self.squared.iter().enumerate() {
+            let value = x.get(1 + c as usize).filter(|_| (c as usize) < m).copied().unwrap_or(0.0);
+            x[1 + m + i] = value * value;
+        }
+        x
+    }
+
     /// Values per vertex (and scales in all).
     pub fn map_len(&self) -> usize {
         TRANSFER_LEN * self.map_columns()
@@ -420,6 +441,13 @@ mod tests {
         assert!(!squared(vec![2]).is_consistent());
         let squared = |s: Vec<u32>| PrtModel { squared: s, shape_components: 1, ..prt.clone() };
         assert!(!squared(vec![0, 0]).is_consistent());
+        // Inputs: [1, α, β, squares]; missing coefficients 0, extra ones ignored, a square of a
+        // coefficient the maps do not take 0 rather than a panic.
+        let inputs = PrtModel { shape_components: 2, expression_components: 1, squared: vec![0, 2], ..prt.clone() };
+        assert_eq!(inputs.map_inputs(&[3.0, -2.0, 9.0], &[0.5]), vec![1.0, 3.0, -2.0, 0.5, 9.0, 0.25]);
+        assert_eq!(inputs.map_inputs(&[3.0], &[]), vec![1.0, 3.0, 0.0, 0.0, 9.0, 0.0]);
+        let outside = PrtModel { squared: vec![7], ..inputs };
+        assert_eq!(outside.map_inputs(&[3.0, -2.0], &[0.5]), vec![1.0, 3.0, -2.0, 0.5, 0.0]);
         assert!(quantise_maps(&maps[1..], columns).is_err());
         assert!(quantise_maps(&[f32::INFINITY; 36], columns).is_err());
     }

@@ -118,20 +118,7 @@ fn quantised_inputs(prt: &PrtModel, shape: &[f32], expression: &[f32]) -> Result
         return Err(AgeError::Invalid("PRT transfer: a shape or expression coefficient is not finite".into()));
     }
     let cols = prt.map_columns();
-    let ks = prt.shape_components as usize;
-    let mut x = vec![0.0f32; cols];
-    x[0] = 1.0;
-    for (a, &c) in x[1..1 + ks].iter_mut().zip(shape) {
-        *a = c;
-    }
-    let m = prt.coefficients();
-    for (a, &c) in x[1 + ks..1 + m].iter_mut().zip(expression) {
-        *a = c;
-    }
-    for (i, &c) in prt.squared.iter().enumerate() {
-        // In range: the callers checked `is_consistent`.
-        x[1 + m + i] = x[1 + c as usize] * x[1 + c as usize];
-    }
+    let x = prt.map_inputs(shape, expression);
     let mut inputs = QuantisedInputs {
         constant: [0; TRANSFER_LEN],
         pairs: vec![0; coefficient_pairs(cols) * TRANSFER_LEN],
