@@ -12,6 +12,7 @@ pub mod ict;
 pub mod pca;
 pub mod phantom;
 pub mod photos;
+pub mod print_pattern;
 pub mod prt;
 pub mod ridge;
 pub mod spots;

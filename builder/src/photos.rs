@@ -39,6 +39,7 @@ use serde::Serialize;
 use crate::build::uv_coverage;
 use crate::donors::spread_over_age_by_quality;
 use crate::pca::{self, DataMatrix, PcaOptions};
+use crate::print_pattern::lattice_share;
 use crate::ridge::{self, RidgeOptions};
 use crate::texel_trend::{coefficient_trend, direction_from_trend, median_slopes, typical_weights, TexelSample};
 use crate::BuildError;
@@ -135,6 +136,11 @@ pub struct PhotosArgs {
     /// Keep atypical skin texels (see --typical-tolerance).
     #[arg(long)]
     pub no_typical_test: bool,
+    /// Photos whose print lattice (textured paper, halftone screen; see
+    /// `print_pattern`) holds more than this share of the fine detail's power are not
+    /// chosen as donors while a clean photo is near their age (1: no test).
+    #[arg(long, default_value_t = crate::print_pattern::DEFAULT_LIMIT)]
+    pub print_lattice_limit: f32,
 }
 
 /// How an age direction is found.
@@ -286,6 +292,8 @@ struct Sample {
     /// Share of the model's skin (outside eyes, brows and lips) the photo shows as skin,
     /// fully weighted: how much detail it can give as a donor.
     skin_shown: f32,
+    /// Share of the face patch's fine detail in a print lattice ([`crate::print_pattern`]).
+    print_lattice: Option<f32>,
 }
 
 impl Sample {
@@ -311,6 +319,9 @@ pub struct PhotoRecord {
     pub rms_px: f32,
     /// Fraction of the UV layout's texels seen (weight > 0).
     pub seen_fraction: f32,
+    /// Share of the face patch's fine detail in a print lattice (see `print_pattern`;
+    /// `None`: photo smaller than the patch).
+    pub print_lattice: Option<f32>,
     /// Test photos: the age predicted from texture coefficients, and from shape coefficients.
     pub predicted_age_texture: Option<f32>,
     pub predicted_age_shape: Option<f32>,
@@ -383,6 +394,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         texture_direction: args.texture_direction,
         shape_direction: args.shape_direction,
         typical_tolerance: (!args.no_typical_test).then_some(args.typical_tolerance),
+        print_lattice_limit: args.print_lattice_limit,
         progress: true,
     };
     let (model, mut report) = build_from_photos(&base, &entries, &options)?;
@@ -427,6 +439,9 @@ pub struct PhotosOptions {
     /// Robust distance from the population's colour beyond which a training photo's skin
     /// texel starts to count as unseen (see [`typical_weights`]); `None`: no such test.
     pub typical_tolerance: Option<f32>,
+    /// Donor candidates with a larger print-lattice share lose to clean ones (see
+    /// [`crate::print_pattern`]).
+    pub print_lattice_limit: f32,
     pub progress: bool,
 }
 
@@ -563,6 +578,7 @@ pub fn build_from_photos(
             rms_px: s.rms_px,
             seen_fraction: s.weight.iter().filter(|&&w| w > 0.0).count() as f32
                 / coverage.iter().filter(|&&c| c > 0).count().max(1) as f32,
+            print_lattice: s.print_lattice,
             predicted_age_texture: None,
             predicted_age_shape: None,
         })
@@ -614,11 +630,20 @@ pub fn build_from_photos(
     // filled smoothly from its own colours (no step at the edge of what it shows) and
     // marked by its confidence, so the runtime transfers nothing from them.
     let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
-    let skin_shown: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
+    // A printed lattice would be transferred as skin detail: such photos lose to any clean
+    // one near their age (and keep their order among themselves).
+    let is_printed = |s: &Sample| s.print_lattice.is_some_and(|l| l > options.print_lattice_limit);
+    let donor_quality: Vec<f32> = train
+        .iter()
+        .map(|&i| {
+            let s = &kept[i].1;
+            s.skin_shown - if is_printed(s) { 1.0 } else { 0.0 }
+        })
+        .collect();
     let donor_size = if options.donor_size == 0 { size } else { options.donor_size };
     let donor_skin_region =
         if donor_size == size { skin_region.clone() } else { feature_mask(base, donor_size, donor_size, 1.0) };
-    let chosen = spread_over_age_by_quality(&train_ages, &skin_shown, options.donors, DONOR_AGE_WINDOW);
+    let chosen = spread_over_age_by_quality(&train_ages, &donor_quality, options.donors, DONOR_AGE_WINDOW);
     let bar = progress(options.progress && donor_size != size, chosen.len(), "donors");
     let donors: Vec<Donor> = chosen
         .into_par_iter()
@@ -783,7 +808,16 @@ fn process(
         }
     }
     let skin_shown = skin_shown(&weight, skin_region);
-    Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight, skin_shown })
+    let print_lattice = print_lattice(&photo, &landmarks);
+    Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight, skin_shown, print_lattice })
+}
+
+/// [`lattice_share`] of the photo's luminance around the landmarks' centre.
+fn print_lattice(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<f32> {
+    let n = landmarks.len().max(1) as f32;
+    let centre = landmarks.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0] / n, y + p[1] / n));
+    let luma: Vec<f32> = photo.pixels.iter().map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]).collect();
+    lattice_share(&luma, photo.width as usize, photo.height as usize, centre)
 }
 
 /// Per texel, how much it belongs to the region (interpolated vertex membership), and the

@@ -110,6 +110,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         texture_direction: DirectionKind::Trend,
         shape_direction: DirectionKind::Ridge,
         typical_tolerance: Some(3.0),
+        print_lattice_limit: faceage_builder::print_pattern::DEFAULT_LIMIT,
         progress: false,
     };
     let (model, report) = build_from_photos(&base, &few, &options).unwrap();
@@ -123,6 +124,16 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
     assert_eq!(report.training_photos + report.test_photos, report.photos.len());
     assert_eq!(model.meta.scan_count as usize, report.training_photos);
     assert!(report.median_rms_px < 10.0, "median landmark rms {} px", report.median_rms_px);
+    // 006A28 is a scan of textured paper (its dot lattice is plain to see), 001A29 is not;
+    // no donor is a printed photo.
+    let lattice = |name: &str| report.photos.iter().find(|p| p.image.ends_with(name)).and_then(|p| p.print_lattice);
+    let limit = faceage_builder::print_pattern::DEFAULT_LIMIT;
+    assert!(lattice("006A28.JPG").is_some_and(|l| l > limit), "006A28: {:?}", lattice("006A28.JPG"));
+    assert!(lattice("001A29.JPG").is_some_and(|l| l < limit), "001A29: {:?}", lattice("001A29.JPG"));
+    for d in &model.details.as_ref().expect("donors").donors {
+        let l = lattice(&format!("{}.JPG", d.id));
+        assert!(l.is_some_and(|l| l <= limit), "donor {} has a print lattice share {l:?}", d.id);
+    }
     let texture = model.texture.as_ref().unwrap();
     assert_eq!((texture.width, texture.linear.dim), (64, 64 * 64 * 3));
     let age = model.age.as_ref().unwrap();

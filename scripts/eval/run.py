@@ -3,7 +3,9 @@
 
 Data: adults (age >= 18, from the file name NNNAyy[x].JPG) of ../shared/data/fgnet, TEST
 SUBJECTS ONLY: subjects with an odd id (001, 003, ...). Even ids are reserved for learning
-a model from photos; the phantom model learns from no FG-NET subject at all.
+a model from photos; the phantom model learns from no FG-NET subject at all. (--subjects
+train measures the even ids instead: how a photo model responds on its own training
+subjects; never a test result.)
 
 Each photo is aged to its own age + each offset of --targets in four variants. Targets
 outside --min-target..--max-target (default 18..90: the adult range the test set and the
@@ -82,8 +84,9 @@ class Fail(Exception):
 # data
 
 
-def test_photos(data: Path):
-    """Adult photos of odd-id subjects: list of dicts, round-robin over subjects (so a
+def test_photos(data: Path, parity: int = 1):
+    """Adult photos of odd-id subjects (`parity` 1; 0: the even-id training subjects): list
+    of dicts, round-robin over subjects (so a
     --limit spreads over many people), each subject's median-age photo first and then
     outward (so a limited run sees ages to rejuvenate from, not only 18-year-olds); and
     per subject its photos by age."""
@@ -93,7 +96,7 @@ def test_photos(data: Path):
         if not m:
             continue
         subject, age = int(m[1]), int(m[2])
-        if age < 18 or subject % 2 == 0:
+        if age < 18 or subject % 2 != parity:
             continue
         pts = data / "points" / f"{m[1]}a{m[2]}{m[3]}.pts"
         if not pts.exists():
@@ -321,6 +324,9 @@ def main():
     ap.add_argument("--faceage", type=Path, default=ROOT / "target" / "release" / "faceage")
     ap.add_argument("--converter", type=Path, default=ROOT / "target" / "release" / "examples" / "fgnet_to_pts")
     ap.add_argument("--limit", type=int, default=0, help="at most N test photos (0: all 171)")
+    ap.add_argument("--subjects", choices=["test", "train"], default="test",
+                    help="test: odd subject ids (default); train: the even ids a photo model learns from "
+                         "(to measure its response on its own training subjects, e.g. for a calibration)")
     ap.add_argument("--targets", default="-20,-10,-5,5,10,20,30",
                     help="target offsets in years around each photo's own age (default %(default)s)")
     ap.add_argument("--min-target", type=float, default=18.0, help="drop younger target ages (default %(default)s)")
@@ -351,7 +357,7 @@ def main():
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     clock = time.perf_counter()
 
-    order, by_subject = test_photos(args.data)
+    order, by_subject = test_photos(args.data, 1 if args.subjects == "test" else 0)
     photos = order[: args.limit] if args.limit > 0 else order
     pairs = [(v[0], v[-1]) for _, v in sorted(by_subject.items()) if len(v) > 1 and v[-1]["age"] > v[0]["age"]]
     if args.longitudinal >= 0:
@@ -361,7 +367,7 @@ def main():
         needed.setdefault(a["name"], a)
         needed.setdefault(b["name"], b)
     convert_landmarks(args.converter, list(needed.values()), args.out / "pts")
-    log(f"eval: {len(photos)} test photos of {len({p['subject'] for p in photos})} subjects, "
+    log(f"eval: {len(photos)} {args.subjects} photos of {len({p['subject'] for p in photos})} subjects, "
         f"offsets {offsets}, variants {variants}, {len(pairs)} longitudinal pairs")
 
     judges = Judges()
@@ -431,7 +437,8 @@ def main():
             "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
             "model": str(args.model),
             "data": str(args.data),
-            "split": "test subjects = odd FG-NET subject ids; adults (age >= 18) only",
+            "split": ("test subjects = odd FG-NET subject ids" if args.subjects == "test"
+                      else "TRAINING subjects = even FG-NET subject ids") + "; adults (age >= 18) only",
             "offsets": offsets,
             "target_range": [args.min_target, args.max_target],
             "band": f"background = pixels farther than {args.band_iod} x outer-eye-corner distance from the landmark hull",
