@@ -447,8 +447,9 @@ impl Ager<'_> {
     }
 
     /// Where shading and colour may change: the rendered face, fading out over
-    /// `feather_px` at its silhouette, and not on the eyes (the eyeballs of a photo do
-    /// not age like skin, and a fitted mesh rarely matches the eye openings exactly).
+    /// `feather_px` at its silhouette, not on the eyes (the eyeballs of a photo do
+    /// not age like skin, and a fitted mesh rarely matches the eye openings exactly) and
+    /// fading out over `feather_px` around the mouth's inside ([`MOUTH_INTERIOR`]).
     fn change_weight(&self, raster: &Raster) -> Vec<f32> {
         let mut weight = feather(raster, self.options.feather_px);
         for (i, wt) in weight.iter_mut().enumerate() {
@@ -456,21 +457,85 @@ impl Ager<'_> {
                 *wt *= f;
             }
         }
-        if let Some(eyes) = self.model.mesh.regions.iter().find(|r| r.name == "eyes") {
-            let mut per_vertex = vec![[0.0f32]; self.model.mesh.vertex_count as usize];
-            for &v in &eyes.vertices {
-                if let Some(x) = per_vertex.get_mut(v as usize) {
-                    *x = [1.0];
-                }
-            }
+        let triangles = &self.model.mesh.triangles;
+        if let Some(eyes) = region_indicator(self.model, &["eyes"]) {
             for (i, wt) in weight.iter_mut().enumerate() {
-                if let Some([e]) = raster.interpolate(i, &self.model.mesh.triangles, &per_vertex) {
+                if let Some([e]) = raster.interpolate(i, triangles, &eyes) {
                     *wt *= 1.0 - e;
                 }
             }
         }
+        if let Some(mouth) = region_indicator(self.model, &MOUTH_INTERIOR) {
+            let inside: Vec<bool> = (0..weight.len())
+                .map(|i| raster.interpolate(i, triangles, &mouth).is_some_and(|[m]| m > 0.5))
+                .collect();
+            let (w, h) = (raster.width as usize, raster.height as usize);
+            for (i, near) in soft_cover(&inside, w, h, self.options.feather_px as usize) {
+                weight[i] *= 1.0 - near;
+            }
+        }
         weight
     }
+}
+
+/// Mesh regions of the mouth's inside (the ICT import's teeth, gums, tongue and mouth
+/// socket). Where the fitted lips part differently from the photo's, the lips' colour
+/// and shading change would reach into the gaps between the model's teeth and tint the
+/// photo's teeth in their outline; the change fades out over `feather_px` around them.
+const MOUTH_INTERIOR: [&str; 3] = ["teeth", "gums_tongue", "mouth_socket"];
+
+/// Per vertex 1 in any of the named regions, else 0; `None` when the model has none of them.
+fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
+    let regions: Vec<_> = model.mesh.regions.iter().filter(|r| names.contains(&r.name.as_str())).collect();
+    if regions.is_empty() {
+        return None;
+    }
+    let mut per_vertex = vec![[0.0f32]; model.mesh.vertex_count as usize];
+    for &v in regions.iter().flat_map(|r| &r.vertices) {
+        if let Some(x) = per_vertex.get_mut(v as usize) {
+            *x = [1.0];
+        }
+    }
+    Some(per_vertex)
+}
+
+/// The pixels near the set pixels of `mask` (`w × h`) with how near: `min(1, 2 m)` for
+/// the share `m` of set pixels in the `(2 radius + 1)²` square around each. Inside and
+/// along the edge of a region wider than the square that is about 1, falling to 0 at
+/// `radius` from it; a thin or small set counts in proportion to its share. Computed over
+/// the set pixels' bounding box only, with separable box sums.
+fn soft_cover(mask: &[bool], w: usize, h: usize, radius: usize) -> Vec<(usize, f32)> {
+    let set = mask.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| (i % w, i / w));
+    let Some((x0, y0, x1, y1)) = set.fold(None, |b: Option<(usize, usize, usize, usize)>, (x, y)| {
+        Some(b.map_or((x, y, x, y), |(a, b, c, d)| (a.min(x), b.min(y), c.max(x), d.max(y))))
+    }) else {
+        return vec![];
+    };
+    let (bx0, by0) = (x0.saturating_sub(radius), y0.saturating_sub(radius));
+    let (bw, bh) = ((x1 + radius).min(w - 1) - bx0 + 1, (y1 + radius).min(h - 1) - by0 + 1);
+    let window_sums = |line: &[f32]| -> Vec<f32> {
+        let mut prefix = vec![0.0f32; line.len() + 1];
+        for (k, &v) in line.iter().enumerate() {
+            prefix[k + 1] = prefix[k] + v;
+        }
+        (0..line.len()).map(|k| prefix[(k + radius + 1).min(line.len())] - prefix[k.saturating_sub(radius)]).collect()
+    };
+    let mut rows = vec![0.0f32; bw * bh];
+    for y in 0..bh {
+        let line: Vec<f32> = (0..bw).map(|x| mask[(by0 + y) * w + bx0 + x] as u8 as f32).collect();
+        rows[y * bw..(y + 1) * bw].copy_from_slice(&window_sums(&line));
+    }
+    let area = ((2 * radius + 1) * (2 * radius + 1)) as f32;
+    let mut out = Vec::new();
+    for x in 0..bw {
+        let column: Vec<f32> = (0..bh).map(|y| rows[y * bw + x]).collect();
+        for (y, sum) in window_sums(&column).into_iter().enumerate() {
+            if sum > 0.0 {
+                out.push(((by0 + y) * w + bx0 + x, (2.0 * sum / area).min(1.0)));
+            }
+        }
+    }
+    out
 }
 
 /// Mesh-neighbour averaging passes that soften the face region's edge (each pass
@@ -1136,5 +1201,28 @@ mod tests {
         smooth.dy.iter_mut().enumerate().for_each(|(i, d)| *d = (i / w as usize) as f32 * 0.3);
         let mut all = vec![true; (w * h) as usize];
         assert_eq!(release_folds(&smooth, &mut all), 0);
+    }
+
+    #[test]
+    fn soft_cover_is_one_inside_and_fades_to_zero_at_the_radius() {
+        let (w, h, r) = (100usize, 80usize, 6usize);
+        // A 40 × 20 block at x 30..70, y 30..50.
+        let mask: Vec<bool> = (0..w * h).map(|i| (30..70).contains(&(i % w)) && (30..50).contains(&(i / w))).collect();
+        let mut near = vec![0.0f32; w * h];
+        for (i, v) in soft_cover(&mask, w, h, r) {
+            near[i] = v;
+        }
+        let at = |x: usize, y: usize| near[y * w + x];
+        assert_eq!(at(50, 40), 1.0);
+        assert!(at(70, 40) > 0.8, "next to the edge: {}", at(70, 40));
+        // Along a row leaving the block: non-increasing, zero beyond the radius.
+        let row: Vec<f32> = (69..80).map(|x| at(x, 40)).collect();
+        assert!(row.windows(2).all(|p| p[1] <= p[0]), "{row:?}");
+        assert!(at(69 + r + 1, 40) == 0.0 && at(69 + r, 40) > 0.0, "{row:?}");
+        assert!(near.iter().enumerate().all(|(i, &v)| v == 0.0 || {
+            let (x, y) = (i % w, i / w);
+            (30 - r..70 + r).contains(&x) && (30 - r..50 + r).contains(&y)
+        }));
+        assert!(soft_cover(&vec![false; w * h], w, h, r).is_empty());
     }
 }
