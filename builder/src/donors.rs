@@ -35,7 +35,7 @@ impl Default for DonorOptions {
 /// Indices of `count` scans spread over the age range: for each of `count` target ages
 /// evenly spaced from the youngest to the oldest age, the not yet chosen scan nearest to it.
 pub fn spread_over_age(ages: &[f32], count: usize) -> Vec<usize> {
-    spread_over_age_by_quality(ages, &vec![1.0; ages.len()], count, 0.0)
+    spread_over_age_by_quality(ages, &vec![1.0; ages.len()], &vec![false; ages.len()], count, 0.0)
 }
 
 /// Like [`spread_over_age`], but among the not yet chosen candidates within `window`
@@ -43,9 +43,20 @@ pub fn spread_over_age(ages: &[f32], count: usize) -> Vec<usize> {
 /// `quality` wins (ties: nearer the target). Photos differ far more than scans in how much
 /// skin they show; a donor whose forehead is under hair or whose face is turned away
 /// gives little detail.
-pub fn spread_over_age_by_quality(ages: &[f32], quality: &[f32], count: usize, window: f32) -> Vec<usize> {
+///
+/// `flawed` candidates (a print lattice, glasses) lose to every clean one, and one is
+/// not taken at all while a clean donor already chosen is within `window` years of its
+/// age: that target age is left without a donor of its own, and the runtime takes the
+/// clean one.
+pub fn spread_over_age_by_quality(
+    ages: &[f32],
+    quality: &[f32],
+    flawed: &[bool],
+    count: usize,
+    window: f32,
+) -> Vec<usize> {
     let count = count.min(ages.len());
-    if count == 0 || quality.len() != ages.len() {
+    if count == 0 || quality.len() != ages.len() || flawed.len() != ages.len() {
         return vec![];
     }
     let (lo, hi) = ages.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &a| (lo.min(a), hi.max(a)));
@@ -55,11 +66,13 @@ pub fn spread_over_age_by_quality(ages: &[f32], quality: &[f32], count: usize, w
         let gap = |i: usize| (ages[i] - target).abs();
         let free: Vec<usize> = (0..ages.len()).filter(|i| !chosen.contains(i)).collect();
         let nearest = free.iter().map(|&i| gap(i)).fold(f32::INFINITY, f32::min);
-        let best = free
-            .into_iter()
-            .filter(|&i| gap(i) <= window.max(nearest))
-            .max_by(|&a, &b| quality[a].total_cmp(&quality[b]).then(gap(b).total_cmp(&gap(a))));
-        chosen.extend(best);
+        let best = free.into_iter().filter(|&i| gap(i) <= window.max(nearest)).max_by(|&a, &b| {
+            flawed[b].cmp(&flawed[a]).then(quality[a].total_cmp(&quality[b])).then(gap(b).total_cmp(&gap(a)))
+        });
+        let clean_donor_near = |b: usize| chosen.iter().any(|&c| !flawed[c] && (ages[c] - ages[b]).abs() <= window);
+        if let Some(best) = best.filter(|&b| !(flawed[b] && clean_donor_near(b))) {
+            chosen.push(best);
+        }
     }
     chosen
 }
@@ -147,11 +160,33 @@ mod tests {
         // and without a window the nearest wins as before.
         let ages = [20.0, 21.0, 39.0, 41.0, 59.0, 60.0];
         let quality = [0.2, 0.9, 0.8, 0.1, 0.3, 0.7];
-        let mut chosen = spread_over_age_by_quality(&ages, &quality, 3, 2.5);
+        let clean = [false; 6];
+        let mut chosen = spread_over_age_by_quality(&ages, &quality, &clean, 3, 2.5);
         chosen.sort();
         assert_eq!(chosen, vec![1, 2, 5]);
-        let mut nearest = spread_over_age_by_quality(&ages, &quality, 3, 0.0);
+        let mut nearest = spread_over_age_by_quality(&ages, &quality, &clean, 3, 0.0);
         nearest.sort();
         assert_eq!(nearest, vec![0, 2, 5]);
+    }
+
+    #[test]
+    fn flawed_candidates_lose_and_are_skipped_near_a_clean_donor() {
+        // Targets 20, 30, 40 (window 3): the flawed 21 has the best quality near 20 but
+        // loses to the clean 20.
+        let ages = [20.0, 21.0, 24.0, 40.0];
+        let quality = [0.2, 0.9, 0.3, 0.5];
+        let mut chosen = spread_over_age_by_quality(&ages, &quality, &[false, true, false, false], 3, 3.0);
+        chosen.sort();
+        assert_eq!(chosen, vec![0, 2, 3]);
+        // Targets 20, 30, 40: the flawed 25 is the only candidate near 30 and no clean
+        // donor is within 3 years of it, so it is taken.
+        let chosen = spread_over_age_by_quality(&[20.0, 25.0, 40.0], &[0.5; 3], &[false, true, false], 3, 3.0);
+        assert!(chosen.contains(&1), "{chosen:?}");
+        // Five targets from 20 to 30: the flawed 21 is never taken, being a year from the
+        // clean donor 20; those targets share 20 and 30.
+        let mut chosen =
+            spread_over_age_by_quality(&[20.0, 21.0, 30.0], &[0.5, 0.9, 0.5], &[false, true, false], 5, 3.0);
+        chosen.sort();
+        assert_eq!(chosen, vec![0, 2]);
     }
 }

@@ -8,6 +8,7 @@ pub mod donors;
 pub mod error;
 pub mod figures;
 pub mod fit_eval;
+pub mod glasses;
 pub mod ict;
 pub mod pca;
 pub mod phantom;

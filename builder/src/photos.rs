@@ -38,6 +38,7 @@ use serde::Serialize;
 
 use crate::build::uv_coverage;
 use crate::donors::spread_over_age_by_quality;
+use crate::glasses::frame_measure;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::print_pattern::lattice_share;
 use crate::ridge::{self, RidgeOptions};
@@ -99,7 +100,8 @@ pub struct PhotosArgs {
     /// still counts fully as skin (the runtime's detail test uses 4).
     #[arg(long, default_value_t = 4.0)]
     pub skin_tolerance: f32,
-    /// Training photos kept as detail donors, spread over the training ages (0: none).
+    /// Training photos kept as detail donors, spread over the training ages (0: none; fewer
+    /// when a print or glasses would be the only candidate next to a clean donor).
     /// Test subjects are never donors. Each donor costs 16 bytes per texel of --donor-size
     /// (colour and confidence: 4.2 MB at 512²); more donors let the runtime find a similar
     /// face (sex, build) near every target age.
@@ -141,6 +143,10 @@ pub struct PhotosArgs {
     /// chosen as donors while a clean photo is near their age (1: no test).
     #[arg(long, default_value_t = crate::print_pattern::DEFAULT_LIMIT)]
     pub print_lattice_limit: f32,
+    /// Photos whose glasses-frame measure (see `glasses`) exceeds this are not chosen as
+    /// donors while a photo without glasses is near their age (a large value: no test).
+    #[arg(long, default_value_t = crate::glasses::DEFAULT_LIMIT)]
+    pub glasses_limit: f32,
 }
 
 /// How an age direction is found.
@@ -294,6 +300,8 @@ struct Sample {
     skin_shown: f32,
     /// Share of the face patch's fine detail in a print lattice ([`crate::print_pattern`]).
     print_lattice: Option<f32>,
+    /// How much the eyes' surround shows glasses frames ([`crate::glasses`]).
+    glasses: Option<f32>,
 }
 
 impl Sample {
@@ -322,6 +330,8 @@ pub struct PhotoRecord {
     /// Share of the face patch's fine detail in a print lattice (see `print_pattern`;
     /// `None`: photo smaller than the patch).
     pub print_lattice: Option<f32>,
+    /// Glasses-frame measure (see `glasses`; `None`: no 68 landmarks or a tiny face).
+    pub glasses: Option<f32>,
     /// Test photos: the age predicted from texture coefficients, and from shape coefficients.
     pub predicted_age_texture: Option<f32>,
     pub predicted_age_shape: Option<f32>,
@@ -395,6 +405,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         shape_direction: args.shape_direction,
         typical_tolerance: (!args.no_typical_test).then_some(args.typical_tolerance),
         print_lattice_limit: args.print_lattice_limit,
+        glasses_limit: args.glasses_limit,
         progress: true,
     };
     let (model, mut report) = build_from_photos(&base, &entries, &options)?;
@@ -442,6 +453,9 @@ pub struct PhotosOptions {
     /// Donor candidates with a larger print-lattice share lose to clean ones (see
     /// [`crate::print_pattern`]).
     pub print_lattice_limit: f32,
+    /// Donor candidates with a larger glasses-frame measure lose to ones without glasses
+    /// (see [`crate::glasses`]).
+    pub glasses_limit: f32,
     pub progress: bool,
 }
 
@@ -579,6 +593,7 @@ pub fn build_from_photos(
             seen_fraction: s.weight.iter().filter(|&&w| w > 0.0).count() as f32
                 / coverage.iter().filter(|&&c| c > 0).count().max(1) as f32,
             print_lattice: s.print_lattice,
+            glasses: s.glasses,
             predicted_age_texture: None,
             predicted_age_shape: None,
         })
@@ -630,20 +645,19 @@ pub fn build_from_photos(
     // filled smoothly from its own colours (no step at the edge of what it shows) and
     // marked by its confidence, so the runtime transfers nothing from them.
     let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
-    // A printed lattice would be transferred as skin detail: such photos lose to any clean
-    // one near their age (and keep their order among themselves).
-    let is_printed = |s: &Sample| s.print_lattice.is_some_and(|l| l > options.print_lattice_limit);
-    let donor_quality: Vec<f32> = train
-        .iter()
-        .map(|&i| {
-            let s = &kept[i].1;
-            s.skin_shown - if is_printed(s) { 1.0 } else { 0.0 }
-        })
-        .collect();
+    // A printed lattice or glasses frames would be transferred as skin detail: such photos
+    // lose to any clean one near their age and are left out next to a clean donor.
+    let is_flawed = |s: &Sample| {
+        s.print_lattice.is_some_and(|l| l > options.print_lattice_limit)
+            || s.glasses.is_some_and(|g| g > options.glasses_limit)
+    };
+    let donor_quality: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
+    let donor_flawed: Vec<bool> = train.iter().map(|&i| is_flawed(&kept[i].1)).collect();
     let donor_size = if options.donor_size == 0 { size } else { options.donor_size };
     let donor_skin_region =
         if donor_size == size { skin_region.clone() } else { feature_mask(base, donor_size, donor_size, 1.0) };
-    let chosen = spread_over_age_by_quality(&train_ages, &donor_quality, options.donors, DONOR_AGE_WINDOW);
+    let chosen =
+        spread_over_age_by_quality(&train_ages, &donor_quality, &donor_flawed, options.donors, DONOR_AGE_WINDOW);
     let bar = progress(options.progress && donor_size != size, chosen.len(), "donors");
     let donors: Vec<Donor> = chosen
         .into_par_iter()
@@ -808,16 +822,22 @@ fn process(
         }
     }
     let skin_shown = skin_shown(&weight, skin_region);
-    let print_lattice = print_lattice(&photo, &landmarks);
-    Ok(Sample { rms_px: fit.rms_px, shape: fit.shape_coefficients, texture, weight, skin_shown, print_lattice })
-}
-
-/// [`lattice_share`] of the photo's luminance around the landmarks' centre.
-fn print_lattice(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<f32> {
+    // Flaws a donor would pass on, measured on the photo itself.
+    let luma: Vec<f32> = photo.pixels.iter().map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]).collect();
+    let (width, height) = (photo.width as usize, photo.height as usize);
     let n = landmarks.len().max(1) as f32;
     let centre = landmarks.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0] / n, y + p[1] / n));
-    let luma: Vec<f32> = photo.pixels.iter().map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]).collect();
-    lattice_share(&luma, photo.width as usize, photo.height as usize, centre)
+    let print_lattice = lattice_share(&luma, width, height, centre);
+    let glasses = frame_measure(&luma, width, height, &landmarks);
+    Ok(Sample {
+        rms_px: fit.rms_px,
+        shape: fit.shape_coefficients,
+        texture,
+        weight,
+        skin_shown,
+        print_lattice,
+        glasses,
+    })
 }
 
 /// Per texel, how much it belongs to the region (interpolated vertex membership), and the

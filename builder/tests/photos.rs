@@ -111,6 +111,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         shape_direction: DirectionKind::Ridge,
         typical_tolerance: Some(3.0),
         print_lattice_limit: faceage_builder::print_pattern::DEFAULT_LIMIT,
+        glasses_limit: faceage_builder::glasses::DEFAULT_LIMIT,
         progress: false,
     };
     let (model, report) = build_from_photos(&base, &few, &options).unwrap();
@@ -133,6 +134,20 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
     for d in &model.details.as_ref().expect("donors").donors {
         let l = lattice(&format!("{}.JPG", d.id));
         assert!(l.is_some_and(|l| l <= limit), "donor {} has a print lattice share {l:?}", d.id);
+    }
+    // 004A62 and 001A43a wear glasses with metal frames, 006A69 and 001A29 wear none; no
+    // donor wears glasses while a training photo without them is near its age.
+    let glasses = |name: &str| report.photos.iter().find(|p| p.image.ends_with(name)).and_then(|p| p.glasses);
+    let limit = faceage_builder::glasses::DEFAULT_LIMIT;
+    for name in ["004A62.JPG", "001A43a.JPG"] {
+        assert!(glasses(name).is_some_and(|g| g > limit), "{name}: {:?}", glasses(name));
+    }
+    for name in ["006A69.JPG", "001A29.JPG"] {
+        assert!(glasses(name).is_some_and(|g| g < limit), "{name}: {:?}", glasses(name));
+    }
+    for d in &model.details.as_ref().expect("donors").donors {
+        let g = glasses(&format!("{}.JPG", d.id));
+        assert!(g.is_some_and(|g| g <= limit), "donor {} wears glasses: {g:?}", d.id);
     }
     let texture = model.texture.as_ref().unwrap();
     assert_eq!((texture.width, texture.linear.dim), (64, 64 * 64 * 3));
