@@ -280,7 +280,8 @@ impl PrtModel {
             *a = c;
         }
         for (i, &c) in self.squared.iter().enumerate() {
-            let value = x.get(1 + c as usize).filter(|_| (c as usize) < m).copied().unwrap_or(0.0);
+            let c = c as usize;
+            let value = if c < m { x[1 + c] } else { 0.0 };
             x[1 + m + i] = value * value;
         }
         x

@@ -451,27 +451,24 @@ impl Ager<'_> {
     /// not age like skin, and a fitted mesh rarely matches the eye openings exactly) and
     /// fading out over `feather_px` around the mouth's inside ([`MOUTH_INTERIOR`]).
     fn change_weight(&self, raster: &Raster) -> Vec<f32> {
-        let mut weight = feather(raster, self.options.feather_px);
+        let triangles = &self.model.mesh.triangles;
+        let pixels = raster.width as usize * raster.height as usize;
+        // The mouth's inside counts as outside the face, so the change fades out towards it.
+        let mouth = region_indicator(self.model, &MOUTH_INTERIOR);
+        let in_mouth =
+            |i: usize| mouth.as_ref().is_some_and(|m| raster.interpolate(i, triangles, m).is_some_and(|[m]| m > 0.5));
+        let changeable: Vec<bool> = (0..pixels).map(|i| raster.covered(i) && !in_mouth(i)).collect();
+        let mut weight = feather(changeable, raster.width as usize, self.options.feather_px);
         for (i, wt) in weight.iter_mut().enumerate() {
-            if let Some([f]) = raster.interpolate(i, &self.model.mesh.triangles, &self.face) {
+            if let Some([f]) = raster.interpolate(i, triangles, &self.face) {
                 *wt *= f;
             }
         }
-        let triangles = &self.model.mesh.triangles;
         if let Some(eyes) = region_indicator(self.model, &["eyes"]) {
             for (i, wt) in weight.iter_mut().enumerate() {
                 if let Some([e]) = raster.interpolate(i, triangles, &eyes) {
                     *wt *= 1.0 - e;
                 }
-            }
-        }
-        if let Some(mouth) = region_indicator(self.model, &MOUTH_INTERIOR) {
-            let inside: Vec<bool> = (0..weight.len())
-                .map(|i| raster.interpolate(i, triangles, &mouth).is_some_and(|[m]| m > 0.5))
-                .collect();
-            let (w, h) = (raster.width as usize, raster.height as usize);
-            for (i, near) in soft_cover(&inside, w, h, self.options.feather_px as usize) {
-                weight[i] *= 1.0 - near;
             }
         }
         weight
@@ -497,45 +494,6 @@ fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
         }
     }
     Some(per_vertex)
-}
-
-/// The pixels near the set pixels of `mask` (`w × h`) with how near: `min(1, 2 m)` for
-/// the share `m` of set pixels in the `(2 radius + 1)²` square around each. Inside and
-/// along the edge of a region wider than the square that is about 1, falling to 0 at
-/// `radius` from it; a thin or small set counts in proportion to its share. Computed over
-/// the set pixels' bounding box only, with separable box sums.
-fn soft_cover(mask: &[bool], w: usize, h: usize, radius: usize) -> Vec<(usize, f32)> {
-    let set = mask.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| (i % w, i / w));
-    let Some((x0, y0, x1, y1)) = set.fold(None, |b: Option<(usize, usize, usize, usize)>, (x, y)| {
-        Some(b.map_or((x, y, x, y), |(a, b, c, d)| (a.min(x), b.min(y), c.max(x), d.max(y))))
-    }) else {
-        return vec![];
-    };
-    let (bx0, by0) = (x0.saturating_sub(radius), y0.saturating_sub(radius));
-    let (bw, bh) = ((x1 + radius).min(w - 1) - bx0 + 1, (y1 + radius).min(h - 1) - by0 + 1);
-    let window_sums = |line: &[f32]| -> Vec<f32> {
-        let mut prefix = vec![0.0f32; line.len() + 1];
-        for (k, &v) in line.iter().enumerate() {
-            prefix[k + 1] = prefix[k] + v;
-        }
-        (0..line.len()).map(|k| prefix[(k + radius + 1).min(line.len())] - prefix[k.saturating_sub(radius)]).collect()
-    };
-    let mut rows = vec![0.0f32; bw * bh];
-    for y in 0..bh {
-        let line: Vec<f32> = (0..bw).map(|x| mask[(by0 + y) * w + bx0 + x] as u8 as f32).collect();
-        rows[y * bw..(y + 1) * bw].copy_from_slice(&window_sums(&line));
-    }
-    let area = ((2 * radius + 1) * (2 * radius + 1)) as f32;
-    let mut out = Vec::new();
-    for x in 0..bw {
-        let column: Vec<f32> = (0..bh).map(|y| rows[y * bw + x]).collect();
-        for (y, sum) in window_sums(&column).into_iter().enumerate() {
-            if sum > 0.0 {
-                out.push(((by0 + y) * w + bx0 + x, (2.0 * sum / area).min(1.0)));
-            }
-        }
-    }
-    out
 }
 
 /// Mesh-neighbour averaging passes that soften the face region's edge (each pass
@@ -908,11 +866,11 @@ fn shading_ratio(new: f32, old: f32) -> f32 {
     }
 }
 
-/// Per pixel, 1 deep inside the rendered face, falling to 0 at its silhouette over
-/// `width` pixels (distance by repeated erosion, cheap and exact enough at this scale).
-fn feather(raster: &Raster, width: u32) -> Vec<f32> {
-    let (w, h) = (raster.width as usize, raster.height as usize);
-    let mut inside: Vec<bool> = (0..w * h).map(|i| raster.covered(i)).collect();
+/// Per pixel of the row-major mask `inside` (`w` wide), 1 deep inside it, falling to 0 at
+/// its edge over `width` pixels (distance by repeated erosion, cheap and exact enough at
+/// this scale); 0 outside.
+fn feather(mut inside: Vec<bool>, w: usize, width: u32) -> Vec<f32> {
+    let h = inside.len() / w.max(1);
     let mut weight: Vec<f32> = inside.iter().map(|&c| if c { 1.0 } else { 0.0 }).collect();
     if width == 0 {
         return weight;
@@ -1204,25 +1162,21 @@ mod tests {
     }
 
     #[test]
-    fn soft_cover_is_one_inside_and_fades_to_zero_at_the_radius() {
-        let (w, h, r) = (100usize, 80usize, 6usize);
-        // A 40 × 20 block at x 30..70, y 30..50.
-        let mask: Vec<bool> = (0..w * h).map(|i| (30..70).contains(&(i % w)) && (30..50).contains(&(i / w))).collect();
-        let mut near = vec![0.0f32; w * h];
-        for (i, v) in soft_cover(&mask, w, h, r) {
-            near[i] = v;
-        }
-        let at = |x: usize, y: usize| near[y * w + x];
-        assert_eq!(at(50, 40), 1.0);
-        assert!(at(70, 40) > 0.8, "next to the edge: {}", at(70, 40));
-        // Along a row leaving the block: non-increasing, zero beyond the radius.
-        let row: Vec<f32> = (69..80).map(|x| at(x, 40)).collect();
-        assert!(row.windows(2).all(|p| p[1] <= p[0]), "{row:?}");
-        assert!(at(69 + r + 1, 40) == 0.0 && at(69 + r, 40) > 0.0, "{row:?}");
-        assert!(near.iter().enumerate().all(|(i, &v)| v == 0.0 || {
-            let (x, y) = (i % w, i / w);
-            (30 - r..70 + r).contains(&x) && (30 - r..50 + r).contains(&y)
-        }));
-        assert!(soft_cover(&vec![false; w * h], w, h, r).is_empty());
+    fn feather_is_zero_in_a_hole_and_rises_to_one_away_from_every_edge() {
+        let (w, h, r) = (100usize, 80usize, 6u32);
+        // The face: x 10..90, y 10..70, with a mouth hole at x 40..60, y 50..56.
+        let hole = |x: usize, y: usize| (40..60).contains(&x) && (50..56).contains(&y);
+        let face = |x: usize, y: usize| (10..90).contains(&x) && (10..70).contains(&y);
+        let mask: Vec<bool> = (0..w * h).map(|i| face(i % w, i / w) && !hole(i % w, i / w)).collect();
+        let weight = feather(mask, w, r);
+        let at = |x: usize, y: usize| weight[y * w + x];
+        assert_eq!(at(50, 52), 0.0, "in the hole");
+        assert_eq!(at(5, 5), 0.0, "outside the face");
+        assert_eq!(at(50, 30), 1.0, "far from every edge");
+        // Upwards from the hole's edge: rising, 1 from `r` pixels away on.
+        let column: Vec<f32> = (40..50).rev().map(|y| at(50, y)).collect();
+        assert!(column.windows(2).all(|p| p[1] >= p[0]), "{column:?}");
+        assert!(column[0] > 0.0 && column[0] < 0.5 && column[r as usize] == 1.0, "{column:?}");
+        assert_eq!(feather(vec![true; w * h], w, 0), vec![1.0; w * h]);
     }
 }
