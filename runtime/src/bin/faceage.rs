@@ -95,8 +95,8 @@ struct AgeArgs {
     /// change and, when ageing, only taken where stronger than the photo's own.
     #[arg(long)]
     thesis_detail: bool,
-    /// The donor (its id in the model; `faceage inspect` lists them) instead of the nearest
-    /// face of suitable age.
+    /// The donor (its id in the model, e.g. `006A69`; an unknown id lists them) instead of
+    /// the nearest face of suitable age.
     #[arg(long)]
     donor: Option<String>,
     /// Seed of the spot synthesis (same seed, same bytes).
