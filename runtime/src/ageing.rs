@@ -12,7 +12,8 @@
 //! changes in detail: its UV texture is extracted once, and per target age wrinkles grow
 //! from a donor along the model's propagation maps (ageing) or the donor's fine detail is
 //! transferred (rejuvenation), pigment spots are added or removed; the UV-space change
-//! is rendered into the photo through the fitted camera, unsmoothed.
+//! (a per-texel gain) is rendered into the photo through the fitted camera, unsmoothed,
+//! and multiplies the pixel like the other ratios.
 //!
 //! With a PRT section (thesis §8.1, ch. 4) the shading is self-shadowed: the light is
 //! estimated shadow-aware from the MoMo-PRT transfer at the fitted coefficients, and the
@@ -351,8 +352,8 @@ impl<'m> Ager<'m> {
                 }
                 None => None,
             };
-            // The detail change is sharp: added after the smoothing, per pixel.
-            let mut detail_offset = vec![[0.0f32; 3]; if detail_change.is_some() { image.pixels.len() } else { 0 }];
+            // The detail change is sharp: applied after the smoothing, per pixel.
+            let mut detail_gain = vec![[1.0f32; 3]; if detail_change.is_some() { image.pixels.len() } else { 0 }];
             let n = image.pixels.len();
             // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
             // computed on the face and then low-passed: the model predicts smooth changes,
@@ -382,8 +383,8 @@ impl<'m> Ager<'m> {
                 };
                 if let Some(change) = &detail_change {
                     if let Some(uv) = uv_at(self.model, &aged_raster, i) {
-                        let d = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
-                        detail_offset[i] = std::array::from_fn(|k| d[k] * s_new[k].max(0.0));
+                        detail_gain[i] =
+                            change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
                     }
                 }
                 if parts.shading {
@@ -407,9 +408,10 @@ impl<'m> Ager<'m> {
             image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
-                    let detail = detail_offset.get(i).copied().unwrap_or([0.0; 3]);
+                    let detail = detail_gain.get(i).copied().unwrap_or([1.0; 3]);
                     for k in 0..3 {
-                        pixel[k] = (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) + wt * detail[k]).max(0.0);
+                        pixel[k] =
+                            (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) * (1.0 + wt * (detail[k] - 1.0))).max(0.0);
                     }
                 }
             });

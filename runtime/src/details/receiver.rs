@@ -1,7 +1,8 @@
 //! The photo's face as a detail receiver (thesis ch. 8): its UV texture, extracted once
 //! from the fitted photo, and for every target age the texture change the combined model
 //! asks for — wrinkle growth or full detail transfer from a donor, new pigment spots, or
-//! spot removal — as a UV-space difference that `crate::ageing` renders into the photo.
+//! spot removal — as a UV-space gain (new / old texel colour) that `crate::ageing`
+//! renders into the photo.
 
 use faceage_formats::details::Donor;
 use faceage_formats::image::{resized_scalar, LinearImage};
@@ -192,8 +193,12 @@ impl Receiver {
         Ok(choose_donor(donors, &self.shape_coefficients, self.texture_coefficients.as_deref(), choice_age, self.age))
     }
 
-    /// The UV texture change (albedo units of the receiver) at `target_age`, `None` when
-    /// nothing changes.
+    /// The UV texture change at `target_age` as a per-texel, per-channel gain (new / old
+    /// colour; 1 where nothing changes or the photo does not see the texel), `None` when
+    /// nothing changes. A gain, not a difference: the photo's pixel is not exactly the
+    /// extracted texel (resampling, delighting, fill), and a difference computed on a
+    /// greyer texel added to a red pixel turned lifted shadows orange and darkened skin
+    /// green; a gain changes the pixel's brightness in its own colour.
     pub fn texture_change(
         &self,
         model: &Model,
@@ -317,7 +322,7 @@ impl Receiver {
             .par_iter()
             .zip(&self.texture.pixels)
             .zip(&self.seen)
-            .map(|((new, old), &s)| [s * (new[0] - old[0]), s * (new[1] - old[1]), s * (new[2] - old[2])])
+            .map(|((new, old), &s)| std::array::from_fn(|k| 1.0 + s * (texel_gain(new[k], old[k]) - 1.0)))
             .collect();
         Ok((Some(LinearImage { width: texture.width, height: texture.height, pixels }), report))
     }
@@ -365,6 +370,19 @@ impl Receiver {
             }
         }
         donor
+    }
+}
+
+/// Bounds of a texel's detail gain: a texel near black has no colour to scale.
+const MIN_TEXEL: f32 = 1e-4;
+const MAX_TEXEL_GAIN: f32 = 4.0;
+
+/// `new / old`, 1 for a texel without light, at most [`MAX_TEXEL_GAIN`].
+fn texel_gain(new: f32, old: f32) -> f32 {
+    if old <= MIN_TEXEL {
+        1.0
+    } else {
+        (new.max(0.0) / old).min(MAX_TEXEL_GAIN)
     }
 }
 
@@ -447,17 +465,50 @@ mod tests {
         }
     }
 
-    /// Mean |change| over the texel columns `columns`.
-    fn mean_change(change: &LinearImage, columns: std::ops::Range<usize>) -> f32 {
+    /// Mean |change of colour| over the texel columns `columns`, from the gain applied to
+    /// the receiver texture `before`.
+    fn mean_change(gain: &LinearImage, before: &LinearImage, columns: std::ops::Range<usize>) -> f32 {
         let mut sum = 0.0;
         let mut count = 0;
-        for (i, p) in change.pixels.iter().enumerate() {
+        for (i, (g, b)) in gain.pixels.iter().zip(&before.pixels).enumerate() {
             if columns.contains(&(i % SIZE as usize)) {
-                sum += p.iter().map(|v| v.abs()).sum::<f32>();
+                sum += (0..3).map(|k| (b[k] * (g[k] - 1.0)).abs()).sum::<f32>();
                 count += 3;
             }
         }
         sum / count as f32
+    }
+
+    #[test]
+    fn a_luminance_transfer_is_one_gain_for_all_channels_and_bounded() {
+        // A red receiver (a reddish photo) rejuvenated from a grey, grainy donor: every
+        // texel's change must be one gain for R, G and B, so the pixel keeps its colour,
+        // within the detail bounds.
+        let n = (SIZE * SIZE) as usize;
+        let red = LinearImage { width: SIZE, height: SIZE, pixels: vec![[0.6, 0.1, 0.07]; n] };
+        let mut r = receiver(red, 50.0);
+        r.options.luminance_only = true;
+        let donor = Donor {
+            id: "grey".into(),
+            age: 20.0,
+            shape_coefficients: vec![],
+            texture_coefficients: vec![],
+            texture: grain(0.8, 5),
+            confidence: vec![],
+            wrinkles: vec![],
+            wrinkle_source: "none".into(),
+        };
+        let mut model = example_model();
+        model.details = Some(DetailModel { donors: vec![donor], spots: None, wrinkles: None });
+        let (gain, _) = r.texture_change(&model, 20.0, DetailMode::Transfer, false).unwrap();
+        let gain = gain.expect("the donor's grain changes the receiver");
+        let mut changed = 0;
+        for g in &gain.pixels {
+            assert!((g[0] - g[1]).abs() < 1e-4 && (g[0] - g[2]).abs() < 1e-4, "one gain per texel: {g:?}");
+            assert!((MIN_DETAIL_GAIN - 1e-4..=MAX_REJUVENATING_BRIGHTENING + 1e-4).contains(&g[0]), "bounded: {g:?}");
+            changed += usize::from((g[0] - 1.0).abs() > 0.05);
+        }
+        assert!(changed > n / 10, "only {changed} of {n} texels changed");
     }
 
     #[test]
@@ -495,17 +546,18 @@ mod tests {
         let far_right = (SIZE as usize / 2 + 48)..SIZE as usize;
 
         let trusted = change_with((0..(SIZE * SIZE) as usize).map(shows_right).collect());
-        let right = mean_change(&trusted, far_right.clone());
-        let left = mean_change(&trusted, far_left.clone());
+        let before = grain(0.1, 3);
+        let right = mean_change(&trusted, &before, far_right.clone());
+        let left = mean_change(&trusted, &before, far_left.clone());
         assert!(right > 0.02, "the shown half receives the donor's grain: {right}");
         assert!(left < 0.02 * right, "the unshown half keeps the receiver's grain: {left} vs {right}");
 
         // Without the confidence the smooth fill wipes out the receiver's own grain.
         let untrusted = change_with(vec![]);
-        let wiped = mean_change(&untrusted, far_left);
+        let wiped = mean_change(&untrusted, &before, far_left);
         let own_grain = grain(0.1, 3).pixels.iter().map(|p| (p[0] - 0.5).abs()).sum::<f32>() / (SIZE * SIZE) as f32;
         assert!(wiped > 0.8 * own_grain, "a donor without confidence smooths the receiver: {wiped} vs {own_grain}");
-        assert!((mean_change(&untrusted, far_right) - right).abs() < 0.01 * right);
+        assert!((mean_change(&untrusted, &before, far_right) - right).abs() < 0.01 * right);
 
         // A confidence that does not cover the donor's texture is an error naming the donor.
         let mut model = example_model();

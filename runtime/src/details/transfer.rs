@@ -166,8 +166,11 @@ fn weighted_difference_bands(
 pub const MIN_DETAIL_GAIN: f32 = 0.5;
 /// Strongest brightening when ageing: where the donor lacks a dark detail of the receiver.
 pub const MAX_AGEING_BRIGHTENING: f32 = 1.15;
-/// Strongest brightening when rejuvenating: the receiver's wrinkles and spots lift.
-pub const MAX_REJUVENATING_BRIGHTENING: f32 = 2.0;
+/// Strongest brightening when rejuvenating: the receiver's wrinkles and spots lift. At 2
+/// a young donor's bright skin lifted the dark corners of FG-NET mouths into an orange
+/// glow; 1.4 keeps the apparent rejuvenation (80 photos, −20…−5 years: MAE 5.64 → 5.60)
+/// and brings the identity distance p50 from 0.364 to 0.342.
+pub const MAX_REJUVENATING_BRIGHTENING: f32 = 1.4;
 
 /// `before` scaled per texel by the luminance gain from `before` to `after`, clamped to
 /// `[min_gain, max_gain]`: the change becomes grey (the receiver's colour is kept) and
