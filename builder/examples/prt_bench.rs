@@ -51,7 +51,7 @@ fn transfer_f32(prt: &faceage_formats::prt::PrtModel, maps: &[f32], theta: &[f32
 fn shade_bench(args: &[String]) {
     use faceage::prt::{shade, shade_momo, transfer_with_expression};
     use faceage_builder::prt::eval::{random_direction, side_light};
-    use faceage_builder::prt::momo::{face_instance, transparent_vertices, LightMesh};
+    use faceage_builder::prt::momo::{face_instance, LightMesh};
     let model = faceage_formats::container::load_model(std::path::Path::new(&args[2])).expect("model");
     let prt = model.prt.as_ref().expect("PRT section");
     let num = |i: usize| args.get(i).and_then(|s| s.parse::<usize>().ok());
@@ -124,7 +124,7 @@ fn shade_bench(args: &[String]) {
     }
     // Full PRT of one new face as eval-prt times it: draw, bake at the training rays, shade.
     let mean = faceage_builder::prt::shape_instance(&model.shape, &[]).expect("mean");
-    let light_mesh = LightMesh::new(&mean, &model.mesh.triangles, &transparent_vertices(&model.mesh)).expect("mesh");
+    let light_mesh = LightMesh::new(&mean, &model.mesh.triangles, &model.mesh.transparent_vertices()).expect("mesh");
     let bake = BakeOptions { rays_per_vertex: prt.rays_per_vertex as usize, seed: 1 };
     let mut full = Vec::new();
     for f in 0..full_bakes {

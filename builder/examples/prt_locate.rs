@@ -12,7 +12,7 @@ use faceage::prt::{shade, transfer};
 use faceage::render::{rasterize, ShLight};
 use faceage_builder::prt::checkpoint;
 use faceage_builder::prt::eval::{framing_camera, random_direction, side_light, white};
-use faceage_builder::prt::momo::{transparent_vertices, LightMesh};
+use faceage_builder::prt::momo::LightMesh;
 use faceage_builder::prt::{face_instance, shape_instance, BakeOptions};
 use faceage_formats::model::Model;
 use std::path::Path;
@@ -72,7 +72,7 @@ fn locate(args: &[String]) {
     let whites = lights.map(|l| white(&l));
     let mean = shape_instance(&model.shape, &[]).expect("mean");
     let camera = framing_camera(&mean, 256, 0.0);
-    let light = LightMesh::new(&mean, tri, &transparent_vertices(&model.mesh)).expect("light mesh");
+    let light = LightMesh::new(&mean, tri, &model.mesh.transparent_vertices()).expect("light mesh");
     let reference = BakeOptions { rays_per_vertex: 1024, seed: 1 ^ REFERENCE_SEED };
     // Per light: squared error per region (pixels), pixel counts per region, per-vertex
     // summed squared error, per-vertex pixel weight.
@@ -200,7 +200,7 @@ fn sweep(args: &[String]) {
     let tri = &model.mesh.triangles;
     let ambient = ShLight::ambient([1.0; 3]);
     let mean = shape_instance(&model.shape, &[]).expect("mean");
-    let light = LightMesh::new(&mean, tri, &transparent_vertices(&model.mesh)).expect("light mesh");
+    let light = LightMesh::new(&mean, tri, &model.mesh.transparent_vertices()).expect("light mesh");
     println!("theta, then per vertex {vs:?}: full PRT ambient, MoMo ambient");
     for s in 0..=steps {
         let t = -half + 2.0 * half * s as f32 / steps as f32;
@@ -226,7 +226,7 @@ fn check(args: &[String]) {
     let model = load(&args[2]);
     let tri = &model.mesh.triangles;
     let mean = shape_instance(&model.shape, &[]).expect("mean");
-    let light = LightMesh::new(&mean, tri, &transparent_vertices(&model.mesh)).expect("light mesh");
+    let light = LightMesh::new(&mean, tri, &model.mesh.transparent_vertices()).expect("light mesh");
     let o = BakeOptions { rays_per_vertex: 1024, seed: 1 ^ REFERENCE_SEED };
     let fp = checkpoint::fingerprint(&mean, light.occluders(), o.rays_per_vertex, o.seed);
     let path = Path::new(&args[3]).join("noise-reference-a.prtck");

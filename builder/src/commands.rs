@@ -105,7 +105,7 @@ pub fn run_prt(args: &PrtArgs) -> Result<(), BuildError> {
         extent_sigma: args.extent.unwrap_or_else(|| default_extent(args.components + args.expression_components)),
         bake: BakeOptions { rays_per_vertex: args.rays, seed: args.seed },
         checkpoint: args.checkpoint.clone(),
-        transparent: crate::prt::momo::transparent_vertices(&model.mesh),
+        transparent: model.mesh.transparent_vertices(),
         progress: true,
         ..MomoOptions::default()
     };

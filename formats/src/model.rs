@@ -71,6 +71,17 @@ pub struct Region {
     pub vertices: Vec<u32>,
 }
 
+/// The region of meshes that are drawn but let light through (the ICT import's eye
+/// overlays): the PRT bake lets rays pass, and the runtime sees the skin behind them.
+pub const TRANSPARENT_REGION: &str = "transparent";
+
+impl ReferenceMesh {
+    /// The vertices of the [`TRANSPARENT_REGION`] (none if the mesh has no such region).
+    pub fn transparent_vertices(&self) -> Vec<u32> {
+        self.regions.iter().filter(|r| r.name == TRANSPARENT_REGION).flat_map(|r| r.vertices.iter().copied()).collect()
+    }
+}
+
 /// A PCA model: mean, orthonormal components, standard deviations.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LinearModel {

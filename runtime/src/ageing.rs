@@ -23,7 +23,7 @@
 use std::time::Instant;
 
 use faceage_formats::image::LinearImage;
-use faceage_formats::model::{Model, TextureModel};
+use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
@@ -164,6 +164,8 @@ pub struct Ager<'m> {
     receiver: Option<Receiver>,
     /// Per vertex 1 on the face, 0 elsewhere (see [`face_indicator`]).
     face: Vec<[f32; 1]>,
+    /// Vertices of [`THIN_MESHES`], hidden where the change is computed and applied.
+    thin: Vec<u32>,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -245,6 +247,7 @@ impl<'m> Ager<'m> {
             transfer,
             receiver,
             face: face_indicator(model),
+            thin: region_vertices(model, &THIN_MESHES),
             options,
             fit_seconds,
         })
@@ -336,7 +339,7 @@ impl<'m> Ager<'m> {
             _ => None,
         };
         if parts.shading || colour_change.is_some() || detail_change.is_some() {
-            let aged_raster = rasterize(&aged_screen, triangles, w, h, true);
+            let aged_raster = rasterize(&without(&aged_screen, &self.thin), triangles, w, h, true);
             let weight = self.change_weight(&aged_raster);
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
             let prt_shading = match transfer {
@@ -448,29 +451,20 @@ impl Ager<'_> {
         band_weights(known, w, h, inner * size, outer * size)
     }
 
-    /// Where shading and colour may change: the rendered face, fading out over
-    /// `feather_px` at its silhouette, not on the eyes (the eyeballs of a photo do
-    /// not age like skin, and a fitted mesh rarely matches the eye openings exactly) and
-    /// fading out over `feather_px` around the mouth's inside ([`MOUTH_INTERIOR`]).
+    /// Where shading and colour may change: the rendered face outside [`NOT_SKIN`], fading
+    /// out over `feather_px` at its silhouette and towards the eyes and the mouth's inside.
     fn change_weight(&self, raster: &Raster) -> Vec<f32> {
         let triangles = &self.model.mesh.triangles;
         let pixels = raster.width as usize * raster.height as usize;
-        // The mouth's inside counts as outside the face, so the change fades out towards it.
-        let mouth = region_indicator(self.model, &MOUTH_INTERIOR);
-        let in_mouth =
-            |i: usize| mouth.as_ref().is_some_and(|m| raster.interpolate(i, triangles, m).is_some_and(|[m]| m > 0.5));
-        let changeable: Vec<bool> = (0..pixels).map(|i| raster.covered(i) && !in_mouth(i)).collect();
+        // What is not skin counts as outside the face, so the change fades out towards it.
+        let not_skin = region_indicator(self.model, &NOT_SKIN);
+        let on_skin =
+            |i: usize| not_skin.as_ref().is_none_or(|r| raster.interpolate(i, triangles, r).is_none_or(|[r]| r <= 0.5));
+        let changeable: Vec<bool> = (0..pixels).map(|i| raster.covered(i) && on_skin(i)).collect();
         let mut weight = feather(changeable, raster.width as usize, self.options.feather_px);
         for (i, wt) in weight.iter_mut().enumerate() {
             if let Some([f]) = raster.interpolate(i, triangles, &self.face) {
                 *wt *= f;
-            }
-        }
-        if let Some(eyes) = region_indicator(self.model, &["eyes"]) {
-            for (i, wt) in weight.iter_mut().enumerate() {
-                if let Some([e]) = raster.interpolate(i, triangles, &eyes) {
-                    *wt *= 1.0 - e;
-                }
             }
         }
         weight
@@ -482,6 +476,39 @@ impl Ager<'_> {
 /// and shading change would reach into the gaps between the model's teeth and tint the
 /// photo's teeth in their outline; the change fades out over `feather_px` around them.
 const MOUTH_INTERIOR: [&str; 3] = ["teeth", "gums_tongue", "mouth_socket"];
+
+/// Mesh regions whose change is not skin's: the eyes (a photo's eyeballs do not age like
+/// skin) and the mouth's inside.
+const NOT_SKIN: [&str; 4] = ["eyes", MOUTH_INTERIOR[0], MOUTH_INTERIOR[1], MOUTH_INTERIOR[2]];
+
+/// Meshes that are see-through or thin in a photo: the ICT import's eye overlays (tear
+/// film, eye blend, occlusion shadow; [`TRANSPARENT_REGION`]) and its eyelashes (in
+/// "eye_extras"). Rasterized as surfaces, the lower lashes hid up to 11 px of skin under
+/// each eye from the change, which stopped at their edge and left a sharp, unchanged
+/// crescent there.
+const THIN_MESHES: [&str; 2] = [TRANSPARENT_REGION, "eye_extras"];
+
+/// The vertices of the named regions.
+fn region_vertices(model: &Model, names: &[&str]) -> Vec<u32> {
+    model
+        .mesh
+        .regions
+        .iter()
+        .filter(|r| names.contains(&r.name.as_str()))
+        .flat_map(|r| r.vertices.iter().copied())
+        .collect()
+}
+
+/// `screen` with the `hidden` vertices moved off screen.
+fn without(screen: &[[f32; 3]], hidden: &[u32]) -> Vec<[f32; 3]> {
+    let mut screen = screen.to_vec();
+    for &v in hidden {
+        if let Some(p) = screen.get_mut(v as usize) {
+            *p = [-1e6, -1e6, 1.0];
+        }
+    }
+    screen
+}
 
 /// Per vertex 1 in any of the named regions, else 0; `None` when the model has none of them.
 fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
@@ -1161,6 +1188,28 @@ mod tests {
         smooth.dy.iter_mut().enumerate().for_each(|(i, d)| *d = (i / w as usize) as f32 * 0.3);
         let mut all = vec![true; (w * h) as usize];
         assert_eq!(release_folds(&smooth, &mut all), 0);
+    }
+
+    #[test]
+    fn hidden_thin_meshes_leave_the_skin_behind_them_to_the_change() {
+        // A skin quad at depth 10 and, in front of it, a small lash card (vertices 4–6).
+        let screen = vec![
+            [0.0, 0.0, 10.0],
+            [40.0, 0.0, 10.0],
+            [40.0, 40.0, 10.0],
+            [0.0, 40.0, 10.0],
+            [10.0, 10.0, 5.0],
+            [30.0, 10.0, 5.0],
+            [20.0, 30.0, 5.0],
+        ];
+        let triangles = vec![[0, 2, 1], [0, 3, 2], [4, 6, 5]];
+        let at_centre = |screen: &[[f32; 3]]| {
+            let raster = rasterize(screen, &triangles, 40, 40, false);
+            raster.triangle[18 * 40 + 20]
+        };
+        assert_eq!(at_centre(&screen), 2, "the card covers the skin");
+        let shown = at_centre(&without(&screen, &[4, 5, 6]));
+        assert!(shown == 0 || shown == 1, "the skin behind the hidden card: triangle {shown}");
     }
 
     #[test]

@@ -22,7 +22,7 @@
 
 use super::bake::{bake_transfer, BakeOptions, Transfer};
 use super::checkpoint;
-use super::momo::{face_instance, shape_instance, transparent_vertices, LightMesh};
+use super::momo::{face_instance, shape_instance, LightMesh};
 use crate::error::BuildError;
 use crate::phantom::fields::stream;
 use faceage::error::AgeError;
@@ -212,7 +212,7 @@ pub fn eval_prt(model: &Model, options: &EvalOptions) -> Result<EvalReport, Buil
     let mean = shape_instance(&model.shape, &[])?;
     // Full PRT as the bake sees light: transparent meshes are drawn (and measured) with
     // their sources' transfer but block nothing.
-    let light = LightMesh::new(&mean, triangles, &transparent_vertices(&model.mesh))?;
+    let light = LightMesh::new(&mean, triangles, &model.mesh.transparent_vertices())?;
     let camera = framing_camera(&mean, options.image_size, 0.0);
     let nv = mean.len();
     let total_faces = options.faces_per_distance * options.distances.len();

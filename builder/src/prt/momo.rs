@@ -44,7 +44,7 @@ use super::bake::{bake_transfer, BakeOptions, Transfer};
 use super::checkpoint;
 use crate::error::BuildError;
 use crate::phantom::fields::{key, purpose, stream};
-use faceage_formats::model::{LinearModel, ReferenceMesh};
+use faceage_formats::model::LinearModel;
 use faceage_formats::prt::{quantise_maps, PrtModel, TRANSFER_LEN};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::DMatrix;
@@ -195,13 +195,7 @@ pub fn axial_and_centre_points(k: usize, options: &MomoOptions) -> Result<Vec<Ve
     Ok(points)
 }
 
-/// The model region of meshes that are drawn but let light through.
-pub const TRANSPARENT_REGION: &str = "transparent";
-
-/// The vertices of the mesh's [`TRANSPARENT_REGION`] (none if it has no such region).
-pub fn transparent_vertices(mesh: &ReferenceMesh) -> Vec<u32> {
-    mesh.regions.iter().filter(|r| r.name == TRANSPARENT_REGION).flat_map(|r| r.vertices.iter().copied()).collect()
-}
+pub use faceage_formats::model::TRANSPARENT_REGION;
 
 /// The mesh as light sees it: the triangles that block light (none with a transparent
 /// vertex), and for each transparent vertex the opaque vertex whose transfer it takes
