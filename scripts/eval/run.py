@@ -36,6 +36,11 @@ Measures (per output, then summarised per variant):
 Longitudinal check: for every test subject with several adult photos, the youngest adult
 photo is aged to the age of the oldest adult photo; reported: identity distance to that real
 older photo and |apparent(aged) - apparent(real older)| (unchanged = the real young photo).
+
+Reference, real ageing ("real photos of one subject", keys real_pairs*): every ordered pair
+of evaluated input photos of one subject whose age difference lies within the offsets,
+scored like an output: apparent(older) - apparent(younger) against the true difference. It
+tells what a perfect ageing could reach with this judge (camera, pose and light change too).
 """
 
 from __future__ import annotations
@@ -250,6 +255,30 @@ def finite_or_none(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def mean_of(rows, key):
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(values)) if values else None
+
+
+def real_pairs(inputs, descriptors, offsets):
+    """The age model on real ageing: every ordered pair of input photos of one subject whose
+    age difference lies within the requested offsets, scored like an aged output (the older
+    photo's apparent age change against the true change). What a perfect ageing would score
+    with this judge, pose, light and camera changes included."""
+    lo, hi = min(offsets), max(offsets)
+    rows = []
+    for a in inputs:
+        for b in inputs:
+            change = b["age"] - a["age"]
+            if a["photo"][:3] != b["photo"][:3] or change == 0 or not lo <= change <= hi:
+                continue
+            rows.append({"photo": a["photo"], "other": b["photo"], "requested_change": change,
+                         "apparent_change": b["apparent_age"] - a["apparent_age"],
+                         "identity_distance": float(np.linalg.norm(descriptors[b["photo"]] - descriptors[a["photo"]])),
+                         "recognised": a["recognised"] or b["recognised"]})
+    return rows
+
+
 def summarise(rows):
     if not rows:
         return {}
@@ -270,9 +299,9 @@ def summarise(rows):
         "age_change_slope": finite_or_none(float(np.polyfit(req, got, 1)[0])) if np.ptp(req) > 0 else None,
         "identity_distance_p50": float(np.median(ident)),
         "identity_same_person_rate": float(np.mean(ident < SAME_PERSON)),
-        "background_mae": float(np.mean([r["background_mae"] for r in rows])),
-        "background_mae_2band": float(np.mean([r["background_mae_2band"] for r in rows])),
-        "face_mae": float(np.mean([r["face_mae"] for r in rows])),
+        "background_mae": mean_of(rows, "background_mae"),
+        "background_mae_2band": mean_of(rows, "background_mae_2band"),
+        "face_mae": mean_of(rows, "face_mae"),
         "seconds_per_image": float(np.mean(secs)) if secs else 0.0,
         "seconds_per_target": float(np.mean(per_target)) if per_target else 0.0,
         "wall_seconds_per_image": float(np.mean(walls)) if walls else 0.0,
@@ -432,6 +461,7 @@ def main():
     def write_report():
         recognised = {i["photo"]: i["recognised"] for i in inputs}
         in_err = np.array([i["apparent_age"] - i["age"] for i in inputs]) if inputs else np.zeros(0)
+        real = real_pairs(inputs, {name: c["descriptor"] for name, c in cache.items()}, offsets)
         report = {
             "date": started,
             "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
@@ -451,6 +481,8 @@ def main():
             "recognised_inputs": sum(i["recognised"] for i in inputs),
             "variants_unrecognised_inputs": {
                 v: summarise([o for o in rows[v] if not recognised.get(o["photo"], False)]) for v in variants},
+            "real_pairs": summarise(real),
+            "real_pairs_unrecognised": summarise([p for p in real if not p["recognised"]]),
             "longitudinal": {v: long_summary(longitudinal[v]) for v in variants},
             "failures": failures,
             "elapsed_seconds": time.perf_counter() - clock,
@@ -548,11 +580,18 @@ def format_table(r):
                 f"{fmt(s['seconds_per_target'])} |")
 
     header = lines[-2:]
-    rows_of(r["variants"])
+    real_row = "real photos of one subject (reference)"
+    rows_of({**r["variants"], **({real_row: r["real_pairs"]} if r.get("real_pairs") else {})})
     if "variants_unrecognised_inputs" in r:
         lines += ["", f"The age model returns the FG-NET label (±{RECOGNISED_YEARS} y, also mirrored) for "
                   f"{r['recognised_inputs']} of {r['photos']} inputs; without those:", ""] + header
-        rows_of(r["variants_unrecognised_inputs"])
+        unrecognised = r.get("real_pairs_unrecognised")
+        rows_of({**r["variants_unrecognised_inputs"], **({real_row: unrecognised} if unrecognised else {})})
+    if r.get("real_pairs"):
+        lines += ["", f"The reference row scores the age model on real ageing: {r['real_pairs']['outputs']} ordered "
+                  "pairs of input photos of one subject whose age difference lies within the offsets (the older "
+                  "photo's apparent-age change against the true change), what a perfect ageing would reach "
+                  "with this judge; it has no background or speed."]
     if any(r["longitudinal"].values()):
         lines += ["", "Longitudinal (youngest adult photo aged to the oldest adult photo's age, same subject):", "",
                   "| variant | pairs | identity distance to real older p50 | same person rate | "
