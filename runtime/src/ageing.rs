@@ -166,6 +166,8 @@ pub struct Ager<'m> {
     face: Vec<[f32; 1]>,
     /// Vertices of [`THIN_MESHES`], hidden where the change is computed and applied.
     thin: Vec<u32>,
+    /// How much of the change's colour the photo takes (see [`colour_share`]).
+    colour_share: f32,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -232,6 +234,8 @@ impl<'m> Ager<'m> {
         } else {
             None
         };
+        let face = face_indicator(model);
+        let colour_share = colour_share(&photo, &raster, &model.mesh.triangles, &face);
         let fit_seconds = clock.elapsed().as_secs_f64();
         Ok(Self {
             model,
@@ -246,8 +250,9 @@ impl<'m> Ager<'m> {
             local_light,
             transfer,
             receiver,
-            face: face_indicator(model),
+            face,
             thin: region_vertices(model, &THIN_MESHES),
+            colour_share,
             options,
             fit_seconds,
         })
@@ -267,6 +272,12 @@ impl<'m> Ager<'m> {
     /// The estimated light (linear RGB SH coefficients, model frame).
     pub fn light(&self) -> &ShLight {
         &self.light
+    }
+
+    /// How much of the change's colour, as against its brightness, the photo takes: 0 for
+    /// a black-and-white photo, which stays black and white, up to 1 for a colour photo.
+    pub fn colour_share(&self) -> f32 {
+        self.colour_share
     }
 
     /// True if shading uses the model's self-shadowing (MoMo-PRT).
@@ -408,13 +419,16 @@ impl<'m> Ager<'m> {
             for channel in ratio.iter_mut() {
                 blur.apply(channel);
             }
+            let share = self.colour_share;
             image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
                     let detail = detail_gain.get(i).copied().unwrap_or([1.0; 3]);
+                    let gain =
+                        std::array::from_fn(|k| (1.0 + wt * (ratio[k][i] - 1.0)) * (1.0 + wt * (detail[k] - 1.0)));
+                    let gain = with_colour_share(*pixel, gain, share);
                     for k in 0..3 {
-                        pixel[k] =
-                            (pixel[k] * (1.0 + wt * (ratio[k][i] - 1.0)) * (1.0 + wt * (detail[k] - 1.0))).max(0.0);
+                        pixel[k] = (pixel[k] * gain[k]).max(0.0);
                     }
                 }
             });
@@ -523,6 +537,54 @@ fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
         }
     }
     Some(per_vertex)
+}
+
+/// Median HSV saturation (linear RGB) at which a photo counts as fully in colour: FG-NET's
+/// colour photos have 0.3–0.8 on the face, its black-and-white ones 0.
+const FULL_COLOUR_SATURATION: f32 = 0.25;
+
+/// How much of the change's colour the photo takes, from the median saturation of the
+/// photo's face pixels (`face` > ½ where `raster` covers): saturation /
+/// [`FULL_COLOUR_SATURATION`], at most 1. A black-and-white photo (24 of FG-NET's 171 test
+/// photos) takes none: the texture model's colour change and a coloured light's shading
+/// ratio would tint it; a faded print takes part.
+fn colour_share(photo: &LinearImage, raster: &Raster, triangles: &[[u32; 3]], face: &[[f32; 1]]) -> f32 {
+    let mut saturation: Vec<f32> = (0..photo.pixels.len())
+        .filter(|&i| raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5))
+        .filter_map(|i| {
+            let p = photo.pixels[i];
+            let max = p[0].max(p[1]).max(p[2]);
+            (max > 1e-3).then(|| (max - p[0].min(p[1]).min(p[2])) / max)
+        })
+        .collect();
+    if saturation.is_empty() {
+        return 1.0;
+    }
+    let middle = saturation.len() / 2;
+    let (_, median, _) = saturation.select_nth_unstable_by(middle, f32::total_cmp);
+    (*median / FULL_COLOUR_SATURATION).clamp(0.0, 1.0)
+}
+
+/// `gain` (per channel, for `pixel`) with its colour reduced to `share`: the brightness
+/// change (luminance of the changed pixel over the pixel's) stays, the channels' deviation
+/// from it is raised to the power `share` (0: every channel takes the brightness change, so a
+/// grey pixel stays grey; 1: `gain` unchanged).
+fn with_colour_share(pixel: [f32; 3], gain: [f32; 3], share: f32) -> [f32; 3] {
+    if share >= 1.0 {
+        return gain;
+    }
+    let before = luminance(pixel);
+    let brightness =
+        if before > 1e-6 { luminance(std::array::from_fn(|k| pixel[k] * gain[k])) / before } else { luminance(gain) };
+    if brightness <= 1e-6 {
+        return gain;
+    }
+    gain.map(|g| brightness * (g.max(1e-6) / brightness).powf(share))
+}
+
+/// Rec. 709 luminance of linear RGB.
+fn luminance(p: [f32; 3]) -> f32 {
+    0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]
 }
 
 /// Mesh-neighbour averaging passes that soften the face region's edge (each pass
@@ -1210,6 +1272,22 @@ mod tests {
         assert_eq!(at_centre(&screen), 2, "the card covers the skin");
         let shown = at_centre(&without(&screen, &[4, 5, 6]));
         assert!(shown == 0 || shown == 1, "the skin behind the hidden card: triangle {shown}");
+    }
+
+    #[test]
+    fn colour_share_keeps_the_brightness_change_and_scales_the_tint() {
+        let (pixel, gain) = ([0.6, 0.4, 0.3], [0.8, 1.1, 1.3]);
+        assert_eq!(with_colour_share(pixel, gain, 1.0), gain);
+        let brightness = |g: [f32; 3]| luminance(std::array::from_fn(|k| pixel[k] * g[k])) / luminance(pixel);
+        let grey = with_colour_share(pixel, gain, 0.0);
+        assert!(grey.iter().all(|&g| (g - grey[0]).abs() < 1e-6), "share 0 left a tint: {grey:?}");
+        assert!((brightness(grey) - brightness(gain)).abs() < 1e-5);
+        // Half the share: each channel's deviation from the brightness change is halved in log.
+        let half = with_colour_share(pixel, gain, 0.5);
+        for k in 0..3 {
+            let (b, g, h) = (brightness(gain).ln(), gain[k].ln(), half[k].ln());
+            assert!((h - b - 0.5 * (g - b)).abs() < 1e-5, "channel {k}: {half:?}");
+        }
     }
 
     #[test]

@@ -287,6 +287,51 @@ fn the_combined_model_adds_detail_on_the_face_only_and_is_deterministic() {
     }
 }
 
+/// Largest difference between a pixel's channels (0 for grey).
+fn chroma(p: [f32; 3]) -> f32 {
+    p[0].max(p[1]).max(p[2]) - p[0].min(p[1]).min(p[2])
+}
+
+#[test]
+fn a_black_and_white_photo_ages_in_black_and_white() {
+    let f = fixture();
+    let (image, pts, current) = demo_files(&f.root);
+    let colour = faceage::read_photo(&image).unwrap();
+    let landmarks = faceage::read_pts(&pts).unwrap();
+    let grey = faceage::LinearImage {
+        pixels: colour.pixels.iter().map(|p| [0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]; 3]).collect(),
+        ..colour.clone()
+    };
+    let target = current + 30.0;
+    let aged_colour = Ager::new(&f.model, colour.clone(), &landmarks, current, AgeOptions::default()).unwrap();
+    assert_eq!(aged_colour.colour_share(), 1.0, "the colour portrait counts as black and white");
+    let aged_colour = aged_colour.age_to(target).unwrap();
+    let aged_grey = Ager::new(&f.model, grey.clone(), &landmarks, current, AgeOptions::default()).unwrap();
+    assert_eq!(aged_grey.colour_share(), 0.0, "the black-and-white portrait counts as colour");
+    let aged_grey = aged_grey.age_to(target).unwrap();
+    // The model's change tints a colour photo (so the test below can fail)…
+    let tint = aged_colour
+        .image
+        .pixels
+        .iter()
+        .zip(&colour.pixels)
+        .map(|(a, b)| {
+            let (la, lb) = (a[0] + a[1] + a[2], b[0] + b[1] + b[2]);
+            if la > 1e-3 && lb > 1e-3 {
+                (0..3).map(|k| (a[k] / la - b[k] / lb).abs()).fold(0.0, f32::max)
+            } else {
+                0.0
+            }
+        })
+        .fold(0.0, f32::max);
+    assert!(tint > 0.01, "ageing changed no colour photo pixel's hue (largest {tint})");
+    // …and leaves a black-and-white one grey, while it still ages it.
+    let worst = aged_grey.image.pixels.iter().map(|&p| chroma(p)).fold(0.0, f32::max);
+    assert!(worst < 1e-4, "the aged black-and-white photo has a pixel with chroma {worst}");
+    let changed = aged_grey.image.pixels.iter().zip(&grey.pixels).filter(|(a, b)| (a[0] - b[0]).abs() > 0.01).count();
+    assert!(changed > 200, "ageing changed only {changed} pixels of the black-and-white photo");
+}
+
 /// Gaussian low-pass of one channel (σ in pixels), clamped borders.
 fn low_pass(image: &faceage::LinearImage, sigma: f32) -> Vec<[f32; 3]> {
     let (w, h) = (image.width as i64, image.height as i64);
