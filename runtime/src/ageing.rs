@@ -402,8 +402,13 @@ impl<'m> Ager<'m> {
                     }
                 }
                 if parts.shading {
-                    for k in 0..3 {
-                        ratio[k][i] = shading_ratio(s_new[k], s_old[k]);
+                    // A change of brightness: the light's colour per direction, estimated
+                    // from one photo, is too uncertain to divide by channel — where one
+                    // channel's old shading was small its ratio ran away and tinted
+                    // newly shaded cheeks green.
+                    let r = shading_ratio(luminance(s_new), luminance(s_old));
+                    for channel in ratio.iter_mut() {
+                        channel[i] = r;
                     }
                 }
                 if let Some(change) = &colour_change {

@@ -332,6 +332,42 @@ fn a_black_and_white_photo_ages_in_black_and_white() {
     assert!(changed > 200, "ageing changed only {changed} pixels of the black-and-white photo");
 }
 
+#[test]
+fn the_shading_change_is_a_change_of_brightness() {
+    let f = fixture();
+    let (image, pts, current) = demo_files(&f.root);
+    let photo = faceage::read_photo(&image).unwrap();
+    // A warm photo: the light estimated from it differs by channel.
+    let warm = faceage::LinearImage {
+        pixels: photo.pixels.iter().map(|p| [p[0] * 1.3, p[1], p[2] * 0.6]).collect(),
+        ..photo.clone()
+    };
+    let landmarks = faceage::read_pts(&pts).unwrap();
+    let ager = Ager::new(&f.model, warm, &landmarks, current, AgeOptions::default()).unwrap();
+    let off = faceage::details::receiver::DetailMode::Off;
+    let warp_only = faceage::Components {
+        shading: false,
+        colour: false,
+        details: off,
+        spots: false,
+        ..AgeOptions::default().components()
+    };
+    let shaded = faceage::Components { shading: true, ..warp_only.clone() };
+    let target = current + 40.0;
+    let (a, b) = (ager.age_to_with(target, &warp_only).unwrap(), ager.age_to_with(target, &shaded).unwrap());
+    let mut darkened = 0;
+    for (w, s) in a.image.pixels.iter().zip(&b.image.pixels) {
+        if w.iter().any(|&c| c < 0.02) {
+            continue;
+        }
+        let gain: [f32; 3] = std::array::from_fn(|k| s[k] / w[k]);
+        darkened += usize::from(gain[1] < 0.97);
+        let spread = gain.iter().fold(0.0f32, |m, g| m.max((g - gain[1]).abs()));
+        assert!(spread < 1e-3, "the shading change tints a pixel: gain {gain:?}");
+    }
+    assert!(darkened > 100, "the shading darkened only {darkened} pixels");
+}
+
 /// Gaussian low-pass of one channel (σ in pixels), clamped borders.
 fn low_pass(image: &faceage::LinearImage, sigma: f32) -> Vec<[f32; 3]> {
     let (w, h) = (image.width as i64, image.height as i64);
