@@ -352,7 +352,7 @@ fn the_shading_change_is_a_change_of_brightness() {
         spots: false,
         ..AgeOptions::default().components()
     };
-    let shaded = faceage::Components { shading: true, ..warp_only.clone() };
+    let shaded = faceage::Components { shading: true, ..warp_only };
     let target = current + 40.0;
     let (a, b) = (ager.age_to_with(target, &warp_only).unwrap(), ager.age_to_with(target, &shaded).unwrap());
     let mut darkened = 0;
