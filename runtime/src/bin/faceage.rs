@@ -91,8 +91,9 @@ struct AgeArgs {
     #[arg(long)]
     no_skin_test: bool,
     /// Detail transfer as the thesis' eq 5.3: the donor's RGB bands replace the photo's,
-    /// also where they are weaker. By default the donor's detail is a bounded luminance
-    /// change and, when ageing, only taken where stronger than the photo's own.
+    /// also where they are weaker (ageing) or stronger (rejuvenating). By default the
+    /// donor's detail is a bounded luminance change, taken when ageing only where stronger
+    /// than the photo's own and when rejuvenating only where weaker.
     #[arg(long)]
     thesis_detail: bool,
     /// The donor (its id in the model, e.g. `006A69`; an unknown id lists them) instead of
@@ -217,7 +218,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
             remove_spots: args.remove_spots,
             skin: (!args.no_skin_test).then(SkinOptions::default),
             luminance_only: !args.thesis_detail,
-            keep_own_detail_when_ageing: !args.thesis_detail,
+            one_way_detail: !args.thesis_detail,
             series: Some((
                 args.to.iter().copied().fold(f32::INFINITY, f32::min),
                 args.to.iter().copied().fold(f32::NEG_INFINITY, f32::max),

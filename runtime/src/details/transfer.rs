@@ -50,7 +50,7 @@ pub fn blend_details(
     weight: &[f32],
     fine_levels: usize,
 ) -> Result<LinearImage, AgeError> {
-    blend_bands(receiver, donor, weight, fine_levels, false)
+    blend_bands(receiver, donor, weight, fine_levels, BandChoice::All)
 }
 
 /// [`blend_details`] for ageing: a band value of the donor is only taken where it is
@@ -63,7 +63,31 @@ pub fn add_stronger_details(
     weight: &[f32],
     fine_levels: usize,
 ) -> Result<LinearImage, AgeError> {
-    blend_bands(receiver, donor, weight, fine_levels, true)
+    blend_bands(receiver, donor, weight, fine_levels, BandChoice::Stronger)
+}
+
+/// [`blend_details`] for rejuvenation: a band value of the donor is only taken where it is
+/// weaker (in luminance) than the receiver's, so rejuvenation smooths the receiver's
+/// wrinkles towards the young donor's skin but never adds what the donor's photo shows
+/// and the receiver's does not — on photo donors their own shadows and highlights, which
+/// left dark patches and bright rims on FG-NET faces.
+pub fn take_weaker_details(
+    receiver: &LinearImage,
+    donor: &LinearImage,
+    weight: &[f32],
+    fine_levels: usize,
+) -> Result<LinearImage, AgeError> {
+    blend_bands(receiver, donor, weight, fine_levels, BandChoice::Weaker)
+}
+
+/// Which of the donor's band values a blend takes.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum BandChoice {
+    All,
+    /// Where the donor's band is stronger than the receiver's.
+    Stronger,
+    /// Where the donor's band is weaker than the receiver's.
+    Weaker,
 }
 
 fn blend_bands(
@@ -71,9 +95,9 @@ fn blend_bands(
     donor: &LinearImage,
     weight: &[f32],
     fine_levels: usize,
-    stronger_only: bool,
+    choice: BandChoice,
 ) -> Result<LinearImage, AgeError> {
-    let Some(bands) = weighted_difference_bands(receiver, donor, weight, fine_levels, stronger_only)? else {
+    let Some(bands) = weighted_difference_bands(receiver, donor, weight, fine_levels, choice)? else {
         return Ok(receiver.clone());
     };
     let delta = collapse(&bands);
@@ -83,14 +107,14 @@ fn blend_bands(
 }
 
 /// `w_l · Lap(donor − receiver)_l` for the blended levels, zero for the coarser ones and
-/// the residual; `None` when nothing is blended (empty image or no level). With
-/// `stronger_only`, zero also where the donor's band is weaker than the receiver's.
+/// the residual; `None` when nothing is blended (empty image or no level). Zero also
+/// where `choice` does not take the donor's band value.
 fn weighted_difference_bands(
     receiver: &LinearImage,
     donor: &LinearImage,
     weight: &[f32],
     fine_levels: usize,
-    stronger_only: bool,
+    choice: BandChoice,
 ) -> Result<Option<Vec<LinearImage>>, AgeError> {
     let (w, h) = (receiver.width, receiver.height);
     let n = w as usize * h as usize;
@@ -137,13 +161,14 @@ fn weighted_difference_bands(
     let mut bands = laplacian_pyramid(&difference, fine_levels + 1);
     let weights = gaussian_pyramid_scalar(weight, w, h, fine_levels + 1);
     let blended = (bands.len() - 1).min(fine_levels);
-    if stronger_only {
+    if choice != BandChoice::All {
         let own = laplacian_pyramid(receiver, fine_levels + 1);
         for (band, own) in bands.iter_mut().zip(&own).take(blended) {
             band.pixels.par_iter_mut().zip(&own.pixels).for_each(|(d, r)| {
                 // The donor's band value is the receiver's plus the difference.
                 let donor_value = luminance(&[r[0] + d[0], r[1] + d[1], r[2] + d[2]]);
-                if donor_value.abs() <= luminance(r).abs() {
+                let stronger = donor_value.abs() > luminance(r).abs();
+                if stronger != (choice == BandChoice::Stronger) {
                     *d = [0.0; 3];
                 }
             });
@@ -396,7 +421,7 @@ mod tests {
         // A weight varying across the image (a ramp), so w_l differs per level.
         let weight: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 / (w - 1) as f32).collect();
         let fine = 3;
-        let delta = weighted_difference_bands(&receiver, &donor, &weight, fine, false).unwrap().unwrap();
+        let delta = weighted_difference_bands(&receiver, &donor, &weight, fine, BandChoice::All).unwrap().unwrap();
         let (pr, pd) = (laplacian_pyramid(&receiver, fine + 1), laplacian_pyramid(&donor, fine + 1));
         let wl = gaussian_pyramid_scalar(&weight, w, h, fine + 1);
         assert_eq!(delta.len(), fine + 1);
@@ -447,6 +472,27 @@ mod tests {
         let grainier = textured(w, h, 1.0, 0.6, 3);
         let aged = add_stronger_details(&grainy, &grainier, &full, DETAIL_LEVELS).unwrap();
         assert!(fine_rms(&aged) > 0.7 * fine_rms(&grainier), "{} vs {}", fine_rms(&aged), fine_rms(&grainier));
+    }
+
+    #[test]
+    fn rejuvenation_takes_only_the_donors_weaker_detail() {
+        let (w, h) = (128, 128);
+        let full = vec![1.0; (w * h) as usize];
+        let grainy = textured(w, h, 0.0, 0.2, 1);
+        let fine_rms =
+            |image: &LinearImage| level_rms(&laplacian_pyramid(image, 2)[0], &LinearImage::filled(w, h, [0.0; 3]));
+        // A smooth donor smooths a grainy receiver, as eq 5.3 does.
+        let smooth_donor = textured(w, h, 1.0, 0.0, 2);
+        let smoothed = take_weaker_details(&grainy, &smooth_donor, &full, DETAIL_LEVELS).unwrap();
+        assert!(fine_rms(&smoothed) < 0.2 * fine_rms(&grainy), "{} vs {}", fine_rms(&smoothed), fine_rms(&grainy));
+        // A grainier donor gives little of its stronger detail (the choice is made on
+        // luminance, so single channels of weaker-luminance values still add some grain);
+        // eq 5.3 takes it all, three times the receiver's.
+        let grainier = textured(w, h, 1.0, 0.6, 3);
+        let kept = take_weaker_details(&grainy, &grainier, &full, DETAIL_LEVELS).unwrap();
+        let replaced = blend_details(&grainy, &grainier, &full, DETAIL_LEVELS).unwrap();
+        assert!(fine_rms(&kept) < 1.5 * fine_rms(&grainy), "{} vs {}", fine_rms(&kept), fine_rms(&grainy));
+        assert!(fine_rms(&replaced) > 2.0 * fine_rms(&grainy), "{}", fine_rms(&replaced));
     }
 
     #[test]
