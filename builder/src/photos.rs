@@ -28,7 +28,7 @@ use faceage::read_photo;
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
 use faceage_formats::details::{DetailModel, Donor};
-use faceage_formats::image::{resized_scalar, LinearImage};
+use faceage_formats::image::{luminance, resized_scalar, LinearImage};
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -823,7 +823,7 @@ fn process(
     }
     let skin_shown = skin_shown(&weight, skin_region);
     // Flaws a donor would pass on, measured on the photo itself.
-    let luma: Vec<f32> = photo.pixels.iter().map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]).collect();
+    let luma: Vec<f32> = photo.pixels.iter().map(|&p| luminance(p)).collect();
     let (width, height) = (photo.width as usize, photo.height as usize);
     let n = landmarks.len().max(1) as f32;
     let centre = landmarks.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0] / n, y + p[1] / n));

@@ -95,6 +95,12 @@ impl LinearImage {
     }
 }
 
+/// Rec. 709 luminance of linear RGB.
+#[inline]
+pub fn luminance(p: [f32; 3]) -> f32 {
+    0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]
+}
+
 /// sRGB transfer function, decoding: encoded value in [0, 1] → linear.
 #[inline]
 pub fn srgb_to_linear(v: f32) -> f32 {

@@ -22,7 +22,7 @@
 
 use std::time::Instant;
 
-use faceage_formats::image::LinearImage;
+use faceage_formats::image::{luminance, LinearImage};
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
@@ -585,11 +585,6 @@ fn with_colour_share(pixel: [f32; 3], gain: [f32; 3], share: f32) -> [f32; 3] {
         return gain;
     }
     gain.map(|g| brightness * (g.max(1e-6) / brightness).powf(share))
-}
-
-/// Rec. 709 luminance of linear RGB.
-fn luminance(p: [f32; 3]) -> f32 {
-    0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]
 }
 
 /// Mesh-neighbour averaging passes that soften the face region's edge (each pass

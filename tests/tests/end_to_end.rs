@@ -123,18 +123,19 @@ fn thirty_years_in_model_space_match_the_generator() {
     assert!(worst < 0.35, "+30-year model-space ageing is off by {:.1}% of the true change", 100.0 * worst);
 }
 
-fn demo_files(root: &Path) -> (PathBuf, PathBuf, f32) {
+/// The phantom's demo portrait: photo, landmarks and the age it shows.
+fn demo_inputs(root: &Path) -> (faceage::LinearImage, Vec<[f32; 2]>, f32) {
     let demo = root.join("demo");
     let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(demo.join("portrait.json")).unwrap()).unwrap();
-    (demo.join("portrait.png"), demo.join("portrait.pts"), meta["age"].as_f64().unwrap() as f32)
+    let photo = faceage::read_photo(&demo.join("portrait.png")).unwrap();
+    let landmarks = faceage::read_pts(&demo.join("portrait.pts")).unwrap();
+    (photo, landmarks, meta["age"].as_f64().unwrap() as f32)
 }
 
 #[test]
 fn the_demo_portrait_ages_and_the_current_age_is_the_identity() {
     let f = fixture();
-    let (image, pts, current) = demo_files(&f.root);
-    let photo = faceage::read_photo(&image).unwrap();
-    let landmarks = faceage::read_pts(&pts).unwrap();
+    let (photo, landmarks, current) = demo_inputs(&f.root);
     let ager = Ager::new(&f.model, photo.clone(), &landmarks, current, AgeOptions::default()).unwrap();
     assert!(ager.fit().rms_px < 0.01 * photo.width as f32, "landmark fit rms {} px", ager.fit().rms_px);
 
@@ -172,9 +173,7 @@ fn the_demo_portrait_ages_and_the_current_age_is_the_identity() {
 #[test]
 fn ages_outside_0_to_120_are_refused() {
     let f = fixture();
-    let (image, pts, current) = demo_files(&f.root);
-    let photo = faceage::read_photo(&image).unwrap();
-    let landmarks = faceage::read_pts(&pts).unwrap();
+    let (photo, landmarks, current) = demo_inputs(&f.root);
     let ager = Ager::new(&f.model, photo, &landmarks, current, AgeOptions::default()).unwrap();
     for bad in [-1.0f32, 121.0, f32::NAN] {
         let err = ager.age_to(bad).unwrap_err().to_string();
@@ -215,9 +214,7 @@ fn the_same_seed_writes_the_same_bytes_and_another_seed_other_faces() {
 
 /// The demo portrait's fit, shared by the combined-model tests.
 fn demo_ager(f: &Fixture, options: AgeOptions) -> (Ager<'_>, faceage::LinearImage, Vec<[f32; 2]>, f32) {
-    let (image, pts, current) = demo_files(&f.root);
-    let photo = faceage::read_photo(&image).unwrap();
-    let landmarks = faceage::read_pts(&pts).unwrap();
+    let (photo, landmarks, current) = demo_inputs(&f.root);
     let ager = Ager::new(&f.model, photo.clone(), &landmarks, current, options).unwrap();
     (ager, photo, landmarks, current)
 }
@@ -295,9 +292,7 @@ fn chroma(p: [f32; 3]) -> f32 {
 #[test]
 fn a_black_and_white_photo_ages_in_black_and_white() {
     let f = fixture();
-    let (image, pts, current) = demo_files(&f.root);
-    let colour = faceage::read_photo(&image).unwrap();
-    let landmarks = faceage::read_pts(&pts).unwrap();
+    let (colour, landmarks, current) = demo_inputs(&f.root);
     let grey = faceage::LinearImage {
         pixels: colour.pixels.iter().map(|p| [0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]; 3]).collect(),
         ..colour.clone()
@@ -335,14 +330,12 @@ fn a_black_and_white_photo_ages_in_black_and_white() {
 #[test]
 fn the_shading_change_is_a_change_of_brightness() {
     let f = fixture();
-    let (image, pts, current) = demo_files(&f.root);
-    let photo = faceage::read_photo(&image).unwrap();
+    let (photo, landmarks, current) = demo_inputs(&f.root);
     // A warm photo: the light estimated from it differs by channel.
     let warm = faceage::LinearImage {
         pixels: photo.pixels.iter().map(|p| [p[0] * 1.3, p[1], p[2] * 0.6]).collect(),
         ..photo.clone()
     };
-    let landmarks = faceage::read_pts(&pts).unwrap();
     let ager = Ager::new(&f.model, warm, &landmarks, current, AgeOptions::default()).unwrap();
     let off = faceage::details::receiver::DetailMode::Off;
     let warp_only = faceage::Components {

@@ -3,7 +3,7 @@
 //! donor's wrinkles and pores but keeps its own colour and low-frequency shading.
 
 use faceage_formats::details::Donor;
-use faceage_formats::image::LinearImage;
+use faceage_formats::image::{luminance, LinearImage};
 use faceage_formats::model::Model;
 use rayon::prelude::*;
 
@@ -166,8 +166,8 @@ fn weighted_difference_bands(
         for (band, own) in bands.iter_mut().zip(&own).take(blended) {
             band.pixels.par_iter_mut().zip(&own.pixels).for_each(|(d, r)| {
                 // The donor's band value is the receiver's plus the difference.
-                let donor_value = luminance(&[r[0] + d[0], r[1] + d[1], r[2] + d[2]]);
-                let stronger = donor_value.abs() > luminance(r).abs();
+                let donor_value = luminance([r[0] + d[0], r[1] + d[1], r[2] + d[2]]);
+                let stronger = donor_value.abs() > luminance(*r).abs();
                 if stronger != (choice == BandChoice::Stronger) {
                     *d = [0.0; 3];
                 }
@@ -206,20 +206,15 @@ pub fn luminance_change(before: &LinearImage, after: &LinearImage, min_gain: f32
         .par_iter()
         .zip(&after.pixels)
         .map(|(b, a)| {
-            let l0 = luminance(b);
+            let l0 = luminance(*b);
             if l0 <= 1e-6 {
                 return *a;
             }
-            let gain = (luminance(a) / l0).clamp(min_gain, max_gain);
+            let gain = (luminance(*a) / l0).clamp(min_gain, max_gain);
             b.map(|c| c * gain)
         })
         .collect();
     LinearImage { width: before.width, height: before.height, pixels }
-}
-
-/// Rec. 709 luminance of linear RGB.
-fn luminance(p: &[f32; 3]) -> f32 {
-    0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]
 }
 
 /// Bilinear resampling to `width × height` (identity when the size already matches).
