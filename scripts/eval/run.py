@@ -41,6 +41,8 @@ Reference, real ageing ("real photos of one subject", keys real_pairs*): every o
 of evaluated input photos of one subject whose age difference lies within the offsets,
 scored like an output: apparent(older) - apparent(younger) against the true difference. It
 tells what a perfect ageing could reach with this judge (camera, pose and light change too).
+The table ends with the mean measured change per requested change (response_by_offset), the
+real pairs counted at the offset nearest their age difference.
 """
 
 from __future__ import annotations
@@ -279,6 +281,16 @@ def real_pairs(inputs, descriptors, offsets):
     return rows
 
 
+def response_by_offset(rows, offsets):
+    """Mean measured change per requested change, each row counted at the offset nearest its
+    requested change (the real pairs' changes fall between the offsets); keys "+5", "-10"."""
+    by = {}
+    for r in rows:
+        nearest = min(offsets, key=lambda o: abs(o - r["requested_change"]))
+        by.setdefault(nearest, []).append(r["apparent_change"])
+    return {f"{o:+g}": float(np.mean(v)) for o, v in sorted(by.items())}
+
+
 def summarise(rows):
     if not rows:
         return {}
@@ -481,6 +493,8 @@ def main():
             "recognised_inputs": sum(i["recognised"] for i in inputs),
             "variants_unrecognised_inputs": {
                 v: summarise([o for o in rows[v] if not recognised.get(o["photo"], False)]) for v in variants},
+            "response_by_offset": {**{v: response_by_offset(rows[v], offsets) for v in variants},
+                                   "real photos of one subject (nearest offset)": response_by_offset(real, offsets)},
             "real_pairs": summarise(real),
             "real_pairs_unrecognised": summarise([p for p in real if not p["recognised"]]),
             "longitudinal": {v: long_summary(longitudinal[v]) for v in variants},
@@ -587,6 +601,13 @@ def format_table(r):
                   f"{r['recognised_inputs']} of {r['photos']} inputs; without those:", ""] + header
         unrecognised = r.get("real_pairs_unrecognised")
         rows_of({**r["variants_unrecognised_inputs"], **({real_row: unrecognised} if unrecognised else {})})
+    response = {v: x for v, x in r.get("response_by_offset", {}).items() if x}
+    if response:
+        offsets = sorted({o for x in response.values() for o in x}, key=float)
+        lines += ["", "Mean measured change per requested change:", "",
+                  "| variant | " + " | ".join(offsets) + " |", "|---|" + "---|" * len(offsets)]
+        for v, x in response.items():
+            lines.append(f"| {v} | " + " | ".join(fmt(x.get(o), 1) for o in offsets) + " |")
     if r.get("real_pairs"):
         lines += ["", f"The reference row scores the age model on real ageing: {r['real_pairs']['outputs']} ordered "
                   "pairs of input photos of one subject whose age difference lies within the offsets (the older "
