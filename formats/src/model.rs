@@ -76,9 +76,18 @@ pub struct Region {
 pub const TRANSPARENT_REGION: &str = "transparent";
 
 impl ReferenceMesh {
+    /// The vertices of the regions named `names` (none for names the mesh lacks).
+    pub fn vertices_of(&self, names: &[&str]) -> Vec<u32> {
+        self.regions
+            .iter()
+            .filter(|r| names.contains(&r.name.as_str()))
+            .flat_map(|r| r.vertices.iter().copied())
+            .collect()
+    }
+
     /// The vertices of the [`TRANSPARENT_REGION`] (none if the mesh has no such region).
     pub fn transparent_vertices(&self) -> Vec<u32> {
-        self.regions.iter().filter(|r| r.name == TRANSPARENT_REGION).flat_map(|r| r.vertices.iter().copied()).collect()
+        self.vertices_of(&[TRANSPARENT_REGION])
     }
 }
 

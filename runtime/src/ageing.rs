@@ -251,7 +251,7 @@ impl<'m> Ager<'m> {
             transfer,
             receiver,
             face,
-            thin: region_vertices(model, &THIN_MESHES),
+            thin: model.mesh.vertices_of(&THIN_MESHES),
             colour_share,
             options,
             fit_seconds,
@@ -507,17 +507,6 @@ const NOT_SKIN: [&str; 4] = ["eyes", MOUTH_INTERIOR[0], MOUTH_INTERIOR[1], MOUTH
 /// crescent there.
 const THIN_MESHES: [&str; 2] = [TRANSPARENT_REGION, "eye_extras"];
 
-/// The vertices of the named regions.
-fn region_vertices(model: &Model, names: &[&str]) -> Vec<u32> {
-    model
-        .mesh
-        .regions
-        .iter()
-        .filter(|r| names.contains(&r.name.as_str()))
-        .flat_map(|r| r.vertices.iter().copied())
-        .collect()
-}
-
 /// `screen` with the `hidden` vertices moved off screen.
 fn without(screen: &[[f32; 3]], hidden: &[u32]) -> Vec<[f32; 3]> {
     let mut screen = screen.to_vec();
@@ -529,14 +518,14 @@ fn without(screen: &[[f32; 3]], hidden: &[u32]) -> Vec<[f32; 3]> {
     screen
 }
 
-/// Per vertex 1 in any of the named regions, else 0; `None` when the model has none of them.
+/// Per vertex 1 in any of the named regions, else 0; `None` when they hold no vertex.
 fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
-    let regions: Vec<_> = model.mesh.regions.iter().filter(|r| names.contains(&r.name.as_str())).collect();
-    if regions.is_empty() {
+    let vertices = model.mesh.vertices_of(names);
+    if vertices.is_empty() {
         return None;
     }
     let mut per_vertex = vec![[0.0f32]; model.mesh.vertex_count as usize];
-    for &v in regions.iter().flat_map(|r| &r.vertices) {
+    for &v in &vertices {
         if let Some(x) = per_vertex.get_mut(v as usize) {
             *x = [1.0];
         }
