@@ -28,7 +28,7 @@ use faceage::read_photo;
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
 use faceage_formats::details::{DetailModel, Donor};
-use faceage_formats::image::{luminance, resized_scalar, LinearImage};
+use faceage_formats::image::{colour_share, luminance, resized_scalar, LinearImage};
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -42,7 +42,9 @@ use crate::glasses::frame_measure;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::print_pattern::lattice_share;
 use crate::ridge::{self, RidgeOptions};
-use crate::texel_trend::{coefficient_trend, direction_from_trend, median_slopes, typical_weights, TexelSample};
+use crate::texel_trend::{
+    coefficient_trend, direction_from_trend, median_slopes, share_in_model, typical_weights, TexelSample,
+};
 use crate::BuildError;
 
 /// Texel weight from which a photo's colour is trusted fully (cos 60° foreshortening).
@@ -138,6 +140,12 @@ pub struct PhotosArgs {
     /// Keep atypical skin texels (see --typical-tolerance).
     #[arg(long)]
     pub no_typical_test: bool,
+    /// Keep black-and-white and faded photos' own (missing) colour in the texture model.
+    /// By default their chroma counts as unseen: it is the colour photos' typical chroma
+    /// under their own luminance, so that the colour age direction does not learn that
+    /// older photos are more often in colour (FG-NET's young adults are often prints).
+    #[arg(long)]
+    pub keep_grey_chroma: bool,
     /// Photos whose print lattice (textured paper, halftone screen; see
     /// `print_pattern`) holds more than this share of the fine detail's power are not
     /// chosen as donors while a clean photo is near their age (1: no test).
@@ -302,6 +310,9 @@ struct Sample {
     print_lattice: Option<f32>,
     /// How much the eyes' surround shows glasses frames ([`crate::glasses`]).
     glasses: Option<f32>,
+    /// How much colour the photo's face has (0 black and white, 1 colour; see
+    /// [`colour_share`]).
+    colour_share: f32,
 }
 
 impl Sample {
@@ -332,6 +343,8 @@ pub struct PhotoRecord {
     pub print_lattice: Option<f32>,
     /// Glasses-frame measure (see `glasses`; `None`: no 68 landmarks or a tiny face).
     pub glasses: Option<f32>,
+    /// How much colour the face has: 0 black and white, 1 colour (median saturation / 0.25).
+    pub colour_share: f32,
     /// Test photos: the age predicted from texture coefficients, and from shape coefficients.
     pub predicted_age_texture: Option<f32>,
     pub predicted_age_shape: Option<f32>,
@@ -347,6 +360,9 @@ pub struct PhotosReport {
     pub test_subjects: Vec<String>,
     pub training_photos: usize,
     pub test_photos: usize,
+    /// Photos (training and test) with less than full colour whose missing chroma was
+    /// completed from the colour photos' (see `--keep-grey-chroma`).
+    pub chroma_completed_photos: usize,
     pub skipped: Vec<(String, String)>,
     pub median_rms_px: f32,
     pub delit: bool,
@@ -368,6 +384,9 @@ pub struct PhotosReport {
     /// Test MAE of the stored direction read as a predictor, `ω·c + intercept` (for the
     /// trend: the position along the ageing path, not built to predict age).
     pub test_mae_stored_texture_direction_years: Option<f64>,
+    /// Trend direction: the share of the per-texel trend's length the texture PCA keeps
+    /// (the rest, mostly fine lines, the runtime's colour change cannot carry).
+    pub texture_trend_in_model: Option<f64>,
     pub test_mae_shape_years: Option<f64>,
     /// The shape age direction the model stores.
     pub shape_direction: DirectionKind,
@@ -404,6 +423,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         texture_direction: args.texture_direction,
         shape_direction: args.shape_direction,
         typical_tolerance: (!args.no_typical_test).then_some(args.typical_tolerance),
+        grey_chroma_unseen: !args.keep_grey_chroma,
         print_lattice_limit: args.print_lattice_limit,
         glasses_limit: args.glasses_limit,
         progress: true,
@@ -450,6 +470,9 @@ pub struct PhotosOptions {
     /// Robust distance from the population's colour beyond which a training photo's skin
     /// texel starts to count as unseen (see [`typical_weights`]); `None`: no such test.
     pub typical_tolerance: Option<f32>,
+    /// A photo's missing colour (black and white, faded) counts as unseen chroma (see
+    /// [`complete_missing_chroma`]).
+    pub grey_chroma_unseen: bool,
     /// Donor candidates with a larger print-lattice share lose to clean ones (see
     /// [`crate::print_pattern`]).
     pub print_lattice_limit: f32,
@@ -504,6 +527,8 @@ pub fn build_from_photos(
         return Err(BuildError::Invalid(format!("only {} usable training photos; at least 3 needed", train.len())));
     }
     let n_tex = size as usize * size as usize;
+    let chroma_completed =
+        if options.grey_chroma_unseen { complete_missing_chroma(&mut kept, &train, n_tex) } else { 0 };
     if let Some(tolerance) = options.typical_tolerance {
         drop_atypical_texels(&mut kept, &train, &skin_region, n_tex, tolerance)?;
     }
@@ -558,6 +583,7 @@ pub fn build_from_photos(
     let shape_w = DMatrix::from_fn(train.len(), k_shape, |r, c| kept[train[r]].1.shape[c] as f64);
     let shape_fit = ridge::fit(&shape_w, &ages, &ridge_options)?;
     let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
+    let mut texture_trend_in_model = None;
     let texture_direction = match options.texture_direction {
         DirectionKind::Ridge => texture_fit.direction.clone(),
         DirectionKind::Trend => {
@@ -572,6 +598,7 @@ pub fn build_from_photos(
                 .collect();
             let per_year = median_slopes(&samples, n_tex)?;
             let mean_coefficients: Vec<f64> = pca.coefficients.column_iter().map(|c| c.mean()).collect();
+            texture_trend_in_model = Some(share_in_model(&pca.model, &per_year));
             direction_from_trend(&pca.model, &per_year, &mean_coefficients, mean_age)?
         }
     };
@@ -594,6 +621,7 @@ pub fn build_from_photos(
                 / coverage.iter().filter(|&&c| c > 0).count().max(1) as f32,
             print_lattice: s.print_lattice,
             glasses: s.glasses,
+            colour_share: s.colour_share,
             predicted_age_texture: None,
             predicted_age_shape: None,
         })
@@ -710,6 +738,7 @@ pub fn build_from_photos(
         test_subjects: test_subjects.into_iter().collect(),
         training_photos: train.len(),
         test_photos: test.len(),
+        chroma_completed_photos: chroma_completed,
         skipped,
         median_rms_px: rms.get(rms.len() / 2).copied().unwrap_or(f32::NAN),
         delit: options.delight,
@@ -731,6 +760,7 @@ pub fn build_from_photos(
         shape_step_per_decade_ridge: per_decade(&shape_fit.direction),
         shape_step_per_decade_trend: shape_trend.as_ref().map(per_decade),
         test_mae_stored_texture_direction_years: mean(&err_trend),
+        texture_trend_in_model,
         test_mae_shape_years: mean(&err_shape),
         test_mae_mean_age_years: mean(&err_mean),
         photos,
@@ -829,6 +859,7 @@ fn process(
     let centre = landmarks.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0] / n, y + p[1] / n));
     let print_lattice = lattice_share(&luma, width, height, centre);
     let glasses = frame_measure(&luma, width, height, &landmarks);
+    let colour_share = colour_share(inner_face_pixels(&photo, &landmarks));
     Ok(Sample {
         rms_px: fit.rms_px,
         shape: fit.shape_coefficients,
@@ -837,7 +868,68 @@ fn process(
         skin_shown,
         print_lattice,
         glasses,
+        colour_share,
     })
+}
+
+/// The photo's pixels in the bounding box of the landmarks from the eyes down (iBUG 36–67:
+/// eyes, nose, mouth, the cheeks between them), or of all landmarks when there are fewer:
+/// mostly skin, without hair or background.
+fn inner_face_pixels<'a>(photo: &'a LinearImage, landmarks: &[[f32; 2]]) -> impl Iterator<Item = [f32; 3]> + 'a {
+    let inner = if landmarks.len() == 68 { &landmarks[36..] } else { landmarks };
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for p in inner {
+        (x0, y0, x1, y1) = (x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1]));
+    }
+    let width = photo.width as usize;
+    let clamp = |v: f32, len: u32| (v.max(0.0) as usize).min(len as usize);
+    let (xs, ys) =
+        (clamp(x0, photo.width)..clamp(x1 + 1.0, photo.width), clamp(y0, photo.height)..clamp(y1 + 1.0, photo.height));
+    ys.flat_map(move |y| xs.clone().map(move |x| photo.pixels[y * width + x]))
+}
+
+/// Completes the colour that black-and-white and faded photos do not show. Chroma (colour
+/// over luminance) is unseen in a photo of colour share `s` < 1 the way a hidden texel is:
+/// each texel becomes `s·own + (1 − s)·luminance·typical chroma`, the typical chroma being
+/// the training colour photos' (weighted by trust × colour share). Without it the
+/// per-texel age trend learns that older photos are more often in colour (more chroma
+/// contrast: redder lips and cheeks, greener elsewhere) and paints that onto every aged
+/// face. Returns how many photos changed; none when no training photo has colour.
+fn complete_missing_chroma(kept: &mut [(PhotoEntry, Sample)], train: &[usize], n_tex: usize) -> usize {
+    let mut colour = vec![0.0f64; 3 * n_tex];
+    let mut brightness = vec![0.0f64; n_tex];
+    for &i in train {
+        let s = &kept[i].1;
+        for t in 0..n_tex {
+            let w = (trust(s.weight[t]) * s.colour_share) as f64;
+            let p = &s.texture[3 * t..3 * t + 3];
+            brightness[t] += w * luminance([p[0], p[1], p[2]]) as f64;
+            for k in 0..3 {
+                colour[3 * t + k] += w * p[k] as f64;
+            }
+        }
+    }
+    let total: f64 = brightness.iter().sum();
+    if total <= 0.0 {
+        return 0;
+    }
+    let global: Vec<f64> = (0..3).map(|k| (0..n_tex).map(|t| colour[3 * t + k]).sum::<f64>() / total).collect();
+    // Per texel, the typical colour per unit luminance (the global one where no colour photo looks).
+    let chroma: Vec<f32> = (0..3 * n_tex)
+        .map(|j| if brightness[j / 3] > 1e-9 { colour[j] / brightness[j / 3] } else { global[j % 3] } as f32)
+        .collect();
+    let mut completed = 0;
+    for (_, s) in kept.iter_mut().filter(|(_, s)| s.colour_share < 1.0) {
+        let share = s.colour_share;
+        for (t, p) in s.texture.chunks_exact_mut(3).enumerate() {
+            let l = luminance([p[0], p[1], p[2]]);
+            for k in 0..3 {
+                p[k] = share * p[k] + (1.0 - share) * l * chroma[3 * t + k];
+            }
+        }
+        completed += 1;
+    }
+    completed
 }
 
 /// Per texel, how much it belongs to the region (interpolated vertex membership), and the
@@ -877,4 +969,77 @@ fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
     }
     bar.set_message(message);
     bar
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(texture: Vec<f32>, colour_share: f32) -> (PhotoEntry, Sample) {
+        let texels = texture.len() / 3;
+        let entry = PhotoEntry {
+            image: "x.png".into(),
+            landmarks: "x.pts".into(),
+            subject: "s".into(),
+            subject_id: None,
+            age: 30.0,
+        };
+        let sample = Sample {
+            rms_px: 1.0,
+            shape: vec![],
+            texture,
+            weight: vec![FULL_WEIGHT; texels],
+            skin_shown: 1.0,
+            print_lattice: None,
+            glasses: None,
+            colour_share,
+        };
+        (entry, sample)
+    }
+
+    #[test]
+    fn missing_chroma_takes_the_colour_photos_chroma_under_its_own_luminance() {
+        // Two texels; colour photos: lips-red texel 0, skin texel 1. A black-and-white photo
+        // and a half-faded one, both with their own brightness.
+        let red = [0.9f32, 0.3, 0.3];
+        let skin = [0.8f32, 0.6, 0.5];
+        let colour = |scale: f32| red.iter().chain(&skin).map(|v| v * scale).collect::<Vec<f32>>();
+        let grey: Vec<f32> = vec![0.4, 0.4, 0.4, 0.7, 0.7, 0.7];
+        let faded: Vec<f32> = vec![0.6, 0.4, 0.4, 0.7, 0.65, 0.6];
+        let mut kept = vec![
+            sample(colour(1.0), 1.0),
+            sample(colour(0.5), 1.0),
+            sample(grey.clone(), 0.0),
+            sample(faded.clone(), 0.5),
+        ];
+        // The faded photo is a test photo: completed, but not part of the typical chroma.
+        let completed = complete_missing_chroma(&mut kept, &[0, 1, 2], 2);
+        assert_eq!(completed, 2);
+        assert_eq!(kept[0].1.texture, colour(1.0), "colour photos keep their colour");
+        let chroma = |p: &[f32]| -> Vec<f32> { p.iter().map(|v| v / luminance([p[0], p[1], p[2]])).collect() };
+        for (t, typical) in [red, skin].iter().enumerate() {
+            let done = &kept[2].1.texture[3 * t..3 * t + 3];
+            let l = luminance([done[0], done[1], done[2]]);
+            assert!((l - grey[3 * t]).abs() < 1e-5, "texel {t}: luminance {l} changed");
+            for (a, b) in chroma(done).iter().zip(chroma(typical)) {
+                assert!(
+                    (a - b).abs() < 1e-4,
+                    "texel {t}: chroma {:?} against the colour photos' {:?}",
+                    chroma(done),
+                    chroma(typical)
+                );
+            }
+            // Half faded: half its own colour, half the typical chroma at its luminance.
+            let own = &faded[3 * t..3 * t + 3];
+            let l = luminance([own[0], own[1], own[2]]);
+            let typical_chroma = chroma(typical);
+            for ((done, own), typical) in kept[3].1.texture[3 * t..3 * t + 3].iter().zip(own).zip(typical_chroma) {
+                assert!((done - (0.5 * own + 0.5 * l * typical)).abs() < 1e-5);
+            }
+        }
+        // No colour photo among the training photos: nothing to complete from.
+        let mut grey_only = vec![sample(grey.clone(), 0.0), sample(grey, 0.0)];
+        assert_eq!(complete_missing_chroma(&mut grey_only, &[0, 1], 2), 0);
+        assert_eq!(grey_only[0].1.texture[0], 0.4);
+    }
 }

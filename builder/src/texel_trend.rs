@@ -133,6 +133,23 @@ pub fn direction_from_trend(
         .ok_or_else(|| BuildError::Invalid("texel trend: the age trend has no component in the texture model".into()))
 }
 
+/// The share of `per_year`'s length that lies in the model's span: |U Uᵀ d| / |d| for the
+/// model's orthonormal components U. Below 1 the runtime's colour change is only the
+/// model's smooth part of the photos' trend (fine lines fall outside a PCA of few photos).
+pub fn share_in_model(model: &LinearModel, per_year: &[f32]) -> f64 {
+    let dim = model.dim as usize;
+    let total: f64 = per_year.iter().map(|&d| (d as f64).powi(2)).sum();
+    if total <= 0.0 || per_year.len() != dim {
+        return 0.0;
+    }
+    let kept: f64 = model
+        .components
+        .chunks_exact(dim)
+        .map(|row| row.iter().zip(per_year).map(|(&u, &d)| u as f64 * d as f64).sum::<f64>().powi(2))
+        .sum();
+    (kept / total).sqrt()
+}
+
 /// The age direction of the coefficients' own trend: per coefficient, the slope (σ per
 /// year) of the median regression line of the coefficient on age over `rows` (one row of
 /// coefficients per photo). Unlike the ridge direction (eq 3.4–3.6), which is the
@@ -340,6 +357,10 @@ mod tests {
         assert!((faceage::model_space::predicted_age(&d, &[0.0, 0.0]) - 40.0).abs() < 1e-5);
         let zero = direction_from_trend(&model, &[0.0, 0.0, 1.0], &[0.0, 0.0], 40.0);
         assert!(zero.is_err());
+        // |(0.02, −0.01, 0)| / |(0.02, −0.01, 0.5)|: the model keeps 4.5 % of that trend.
+        let share = share_in_model(&model, &per_year);
+        assert!((share - (0.0005f64 / 0.2505).sqrt()).abs() < 1e-6, "share {share}");
+        assert_eq!(share_in_model(&model, &[0.0, 0.0, 1.0]), 0.0);
     }
 
     #[test]

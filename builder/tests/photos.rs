@@ -110,6 +110,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         texture_direction: DirectionKind::Trend,
         shape_direction: DirectionKind::Ridge,
         typical_tolerance: Some(3.0),
+        grey_chroma_unseen: true,
         print_lattice_limit: faceage_builder::print_pattern::DEFAULT_LIMIT,
         glasses_limit: faceage_builder::glasses::DEFAULT_LIMIT,
         progress: false,

@@ -101,6 +101,28 @@ pub fn luminance(p: [f32; 3]) -> f32 {
     0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2]
 }
 
+/// Median HSV saturation (linear RGB) at which a photo counts as fully in colour: FG-NET's
+/// colour photos have 0.3–0.8 on the face, its black-and-white ones 0.
+pub const FULL_COLOUR_SATURATION: f32 = 0.25;
+
+/// How much colour a photo has, from the median HSV saturation of `pixels` (its face):
+/// saturation / [`FULL_COLOUR_SATURATION`], in [0, 1]. 0 is a black-and-white photo, 1 a
+/// colour photo, between a faded print. 1 when no pixel is brighter than black.
+pub fn colour_share(pixels: impl Iterator<Item = [f32; 3]>) -> f32 {
+    let mut saturation: Vec<f32> = pixels
+        .filter_map(|p| {
+            let max = p[0].max(p[1]).max(p[2]);
+            (max > 1e-3).then(|| (max - p[0].min(p[1]).min(p[2])) / max)
+        })
+        .collect();
+    if saturation.is_empty() {
+        return 1.0;
+    }
+    let middle = saturation.len() / 2;
+    let (_, median, _) = saturation.select_nth_unstable_by(middle, f32::total_cmp);
+    (*median / FULL_COLOUR_SATURATION).clamp(0.0, 1.0)
+}
+
 /// sRGB transfer function, decoding: encoded value in [0, 1] → linear.
 #[inline]
 pub fn srgb_to_linear(v: f32) -> f32 {

@@ -22,7 +22,7 @@
 
 use std::time::Instant;
 
-use faceage_formats::image::{luminance, LinearImage};
+use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, LinearImage};
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
@@ -533,30 +533,16 @@ fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
     Some(per_vertex)
 }
 
-/// Median HSV saturation (linear RGB) at which a photo counts as fully in colour: FG-NET's
-/// colour photos have 0.3–0.8 on the face, its black-and-white ones 0.
-const FULL_COLOUR_SATURATION: f32 = 0.25;
-
-/// How much of the change's colour the photo takes, from the median saturation of the
-/// photo's face pixels (`face` > ½ where `raster` covers): saturation /
-/// [`FULL_COLOUR_SATURATION`], at most 1. A black-and-white photo (24 of FG-NET's 171 test
-/// photos) takes none: the texture model's colour change and a coloured light's shading
-/// ratio would tint it; a faded print takes part.
+/// How much of the change's colour the photo takes: [`colour_share_of_pixels`] of the
+/// photo's face pixels (`face` > ½ where `raster` covers). A black-and-white photo (24 of
+/// FG-NET's 171 test photos) takes none: the texture model's colour change and a coloured
+/// light's shading ratio would tint it; a faded print takes part.
 fn colour_share(photo: &LinearImage, raster: &Raster, triangles: &[[u32; 3]], face: &[[f32; 1]]) -> f32 {
-    let mut saturation: Vec<f32> = (0..photo.pixels.len())
-        .filter(|&i| raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5))
-        .filter_map(|i| {
-            let p = photo.pixels[i];
-            let max = p[0].max(p[1]).max(p[2]);
-            (max > 1e-3).then(|| (max - p[0].min(p[1]).min(p[2])) / max)
-        })
-        .collect();
-    if saturation.is_empty() {
-        return 1.0;
-    }
-    let middle = saturation.len() / 2;
-    let (_, median, _) = saturation.select_nth_unstable_by(middle, f32::total_cmp);
-    (*median / FULL_COLOUR_SATURATION).clamp(0.0, 1.0)
+    colour_share_of_pixels(
+        (0..photo.pixels.len())
+            .filter(|&i| raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5))
+            .map(|i| photo.pixels[i]),
+    )
 }
 
 /// `gain` (per channel, for `pixel`) with its colour reduced to `share`: the brightness
