@@ -118,18 +118,21 @@ pub struct PhotosArgs {
     /// hair, neck and clothing do not enter the PCA); falls back to "face", "skin", all.
     #[arg(long, default_value = "narrow_face")]
     pub region: String,
-    /// Texture age direction: `trend` (default) follows the per-texel median regression of
-    /// colour on age (robust to a moustache or glasses that a minority of older photos show,
-    /// see `texel_trend`); `ridge` is the thesis' ridge direction (eq 3.4–3.6). With the
-    /// typical-colour test on, the ridge direction's `texture_age.png` shows no moustache,
-    /// but it ages less (30-photo FG-NET subset, full variant: MAE 12.3 against 11.7 years).
-    #[arg(long, value_enum, default_value_t = DirectionKind::Trend)]
+    /// Texture age direction: `subject-trend` (default) is the per-texel median regression
+    /// of colour on age within subjects (how each person's photos change; see
+    /// `texel_trend::median_slopes`); `trend` the same across photos (robust to a moustache
+    /// or glasses that a minority of older photos show, but where most older photos show
+    /// stubble or a moustache it darkens every aged upper lip); `ridge` the thesis' ridge
+    /// direction (eq 3.4–3.6), which ages least. 30-photo FG-NET subset, full variant, −10…+30:
+    /// MAE 11.36 (subject-trend), 11.89 (trend); earlier 12.3 (ridge) against 11.7 (trend).
+    #[arg(long, value_enum, default_value_t = DirectionKind::SubjectTrend)]
     pub texture_direction: DirectionKind,
     /// Shape age direction: `ridge` (default) is the thesis' ridge direction; `trend` the
     /// median regression of each shape coefficient on age (see
     /// `texel_trend::coefficient_trend`). On FG-NET the trend aged faces less in the eyes of
     /// the evaluation's age model (30-photo subset, full variant: MAE 15.3 against 11.7
-    /// years), although its step is as long (1.42 against 1.58 σ per decade).
+    /// years), although its step is as long (1.42 against 1.58 σ per decade); the trend within
+    /// subjects even less (MAE 14.57 against 11.36).
     #[arg(long, value_enum, default_value_t = DirectionKind::Ridge)]
     pub shape_direction: DirectionKind,
     /// Robust standard deviations from the training photos' typical colour at a skin texel
@@ -159,11 +162,15 @@ pub struct PhotosArgs {
 
 /// How an age direction is found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum DirectionKind {
     /// The population's typical change per year: median regression of each texel's colour
     /// (texture, projected into the texture PCA) or of each coefficient (shape) on age.
     Trend,
+    /// The trend within subjects: how each person's photos change over the years (median
+    /// regression of values relative to the subject's own; see `texel_trend::median_slopes`).
+    /// Needs subjects photographed at several ages, as in FG-NET.
+    SubjectTrend,
     /// Ridge regression of age on the coefficients (the thesis, eq 3.4–3.6).
     Ridge,
 }
@@ -583,10 +590,16 @@ pub fn build_from_photos(
     let shape_w = DMatrix::from_fn(train.len(), k_shape, |r, c| kept[train[r]].1.shape[c] as f64);
     let shape_fit = ridge::fit(&shape_w, &ages, &ridge_options)?;
     let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
+    // Subject index of each training photo, for trends within subjects.
+    let train_subjects: Vec<usize> = {
+        let names: BTreeSet<&str> = train.iter().map(|&i| kept[i].0.subject.as_str()).collect();
+        let index = |name: &str| names.iter().position(|&n| n == name).unwrap_or(0);
+        train.iter().map(|&i| index(&kept[i].0.subject)).collect()
+    };
     let mut texture_trend_in_model = None;
     let texture_direction = match options.texture_direction {
         DirectionKind::Ridge => texture_fit.direction.clone(),
-        DirectionKind::Trend => {
+        DirectionKind::Trend | DirectionKind::SubjectTrend => {
             let confidences: Vec<Vec<f32>> = train
                 .iter()
                 .map(|&i| kept[i].1.weight.iter().zip(&mask).map(|(&w, m)| trust(w) * m).collect())
@@ -596,7 +609,8 @@ pub fn build_from_photos(
                 .zip(&confidences)
                 .map(|(&i, c)| TexelSample { texture: &kept[i].1.texture, confidence: c, age: kept[i].0.age as f64 })
                 .collect();
-            let per_year = median_slopes(&samples, n_tex)?;
+            let within = (options.texture_direction == DirectionKind::SubjectTrend).then_some(&train_subjects[..]);
+            let per_year = median_slopes(&samples, n_tex, within)?;
             let mean_coefficients: Vec<f64> = pca.coefficients.column_iter().map(|c| c.mean()).collect();
             texture_trend_in_model = Some(share_in_model(&pca.model, &per_year));
             direction_from_trend(&pca.model, &per_year, &mean_coefficients, mean_age)?
@@ -652,13 +666,13 @@ pub fn build_from_photos(
 
     let shape_rows: Vec<Vec<f64>> =
         train.iter().map(|&i| kept[i].1.shape.iter().map(|&v| v as f64).collect()).collect();
-    let shape_trend = coefficient_trend(&shape_rows, &ages);
+    let shape_trend = coefficient_trend(&shape_rows, &ages, None);
     let mut shape_direction = match options.shape_direction {
-        DirectionKind::Ridge => shape_fit.direction.clone(),
-        DirectionKind::Trend => shape_trend
-            .clone()
-            .ok_or_else(|| BuildError::Invalid("the training photos' shapes show no age trend".into()))?,
-    };
+        DirectionKind::Ridge => Some(shape_fit.direction.clone()),
+        DirectionKind::Trend => shape_trend.clone(),
+        DirectionKind::SubjectTrend => coefficient_trend(&shape_rows, &ages, Some(&train_subjects)),
+    }
+    .ok_or_else(|| BuildError::Invalid("the training photos' shapes show no age trend".into()))?;
     // The length of the step the runtime takes for ten years.
     let per_decade = |d: &AgeDirection| {
         faceage::model_space::age_step(d, 10.0).iter().map(|&s| (s as f64).powi(2)).sum::<f64>().sqrt()

@@ -39,7 +39,18 @@ pub struct TexelSample<'a> {
 /// Per texel and channel, the slope (albedo per year) of the confidence-weighted median
 /// regression of colour on age; 0 where fewer than [`MIN_SUPPORT`] photos' worth of
 /// weight sees the texel.
-pub fn median_slopes(samples: &[TexelSample], texels: usize) -> Result<Vec<f32>, BuildError> {
+///
+/// With `subjects` (a subject index per photo) the regression is within subjects: each
+/// photo's age and colour are taken relative to its subject's (see
+/// [`within_subject_points`]), so only how each person changes over the years counts, not
+/// who the older photos show. Across photos, the older FG-NET photos show more men with
+/// a moustache or stubble, and the trend darkens every aged upper lip; a woman's own photos
+/// do not.
+pub fn median_slopes(
+    samples: &[TexelSample],
+    texels: usize,
+    subjects: Option<&[usize]>,
+) -> Result<Vec<f32>, BuildError> {
     if let Some(bad) = samples.iter().position(|s| s.texture.len() != 3 * texels || s.confidence.len() != texels) {
         return Err(BuildError::Invalid(format!(
             "texel trend: photo {bad} has {} colour values and {} confidences for {texels} texels",
@@ -47,23 +58,57 @@ pub fn median_slopes(samples: &[TexelSample], texels: usize) -> Result<Vec<f32>,
             samples[bad].confidence.len()
         )));
     }
+    if subjects.is_some_and(|s| s.len() != samples.len()) {
+        return Err(BuildError::Invalid(format!(
+            "texel trend: {} subject indices for {} photos",
+            subjects.map_or(0, <[usize]>::len),
+            samples.len()
+        )));
+    }
     let mut slopes = vec![0.0f32; 3 * texels];
     slopes.par_chunks_mut(3).enumerate().for_each(|(t, out)| {
-        let weights: Vec<f64> = samples.iter().map(|s| s.confidence[t].clamp(0.0, 1.0) as f64).collect();
-        if weights.iter().sum::<f64>() < MIN_SUPPORT {
-            return;
-        }
         for (k, o) in out.iter_mut().enumerate() {
             let points: Vec<(f64, f64, f64)> = samples
                 .iter()
-                .zip(&weights)
-                .filter(|(_, &w)| w > 0.0)
-                .map(|(s, &w)| (s.age, s.texture[3 * t + k] as f64, w))
+                .map(|s| (s.age, s.texture[3 * t + k] as f64, s.confidence[t].clamp(0.0, 1.0) as f64))
                 .collect();
+            let points = match subjects {
+                Some(subjects) => within_subject_points(&points, subjects),
+                None => points,
+            };
+            let points: Vec<(f64, f64, f64)> = points.into_iter().filter(|p| p.2 > 0.0).collect();
+            if points.iter().map(|p| p.2).sum::<f64>() < MIN_SUPPORT {
+                return;
+            }
             *o = median_line(&points).map_or(0.0, |(_, slope)| slope as f32);
         }
     });
     Ok(slopes)
+}
+
+/// `(x, y, weight)` points relative to their subject (`subjects[i]` of point i): the
+/// subject's weighted mean x and y are subtracted, and each weight `c` becomes
+/// `c·(1 − c/S)` with `S` the subject's total weight: the share of the point the subject's
+/// other points can compare with. A subject seen once adds nothing; two fully seen photos
+/// add ½ each.
+fn within_subject_points(points: &[(f64, f64, f64)], subjects: &[usize]) -> Vec<(f64, f64, f64)> {
+    let count = subjects.iter().max().map_or(0, |m| m + 1);
+    let mut sums = vec![(0.0f64, 0.0f64, 0.0f64); count];
+    for (&(x, y, w), &s) in points.iter().zip(subjects) {
+        let sum = &mut sums[s];
+        *sum = (sum.0 + w, sum.1 + w * x, sum.2 + w * y);
+    }
+    points
+        .iter()
+        .zip(subjects)
+        .map(|(&(x, y, w), &s)| {
+            let (total, sx, sy) = sums[s];
+            if total <= 0.0 {
+                return (0.0, 0.0, 0.0);
+            }
+            (x - sx / total, y - sy / total, w * (1.0 - w / total))
+        })
+        .collect()
 }
 
 /// (intercept, slope) of the weighted L1 line through `(x, y, weight)` by iteratively
@@ -160,14 +205,22 @@ pub fn share_in_model(model: &LinearModel, per_year: &[f32]) -> f64 {
 /// population's typical change. (On FG-NET the ridge step nevertheless aged faces more in
 /// the eyes of the evaluation's age model; see `photos --shape-direction`.) `None` when the
 /// ages do not vary or nothing trends.
-pub fn coefficient_trend(rows: &[Vec<f64>], ages: &[f64]) -> Option<AgeDirection> {
+///
+/// With `subjects` (a subject index per row) the regression is within subjects, as in
+/// [`median_slopes`].
+pub fn coefficient_trend(rows: &[Vec<f64>], ages: &[f64], subjects: Option<&[usize]>) -> Option<AgeDirection> {
     let k = rows.first()?.len();
-    if rows.len() != ages.len() || rows.iter().any(|r| r.len() != k) {
+    if rows.len() != ages.len() || rows.iter().any(|r| r.len() != k) || subjects.is_some_and(|s| s.len() != rows.len())
+    {
         return None;
     }
     let step: Vec<f64> = (0..k)
         .map(|j| {
             let points: Vec<(f64, f64, f64)> = rows.iter().zip(ages).map(|(r, &a)| (a, r[j], 1.0)).collect();
+            let points = match subjects {
+                Some(subjects) => within_subject_points(&points, subjects),
+                None => points,
+            };
             median_line(&points).map(|(_, slope)| slope)
         })
         .collect::<Option<_>>()?;
@@ -307,7 +360,7 @@ mod tests {
     fn median_slopes_follow_the_majority_not_a_minority_feature() {
         let (textures, confidences, ages) = photos();
         let samples = as_samples(&textures, &confidences, &ages);
-        let slopes = median_slopes(&samples, 4).unwrap();
+        let slopes = median_slopes(&samples, 4, None).unwrap();
         assert!((slopes[0] + 0.002).abs() < 0.0003, "true darkening −0.002/y, got {}", slopes[0]);
         // The mean trend of texel 1 is strongly negative (the minority grows with age).
         let mean_slope = {
@@ -318,6 +371,43 @@ mod tests {
         assert!(slopes[3].abs() < 0.0006, "median trend of the minority texel should be ~0, got {}", slopes[3]);
         assert_eq!(slopes[6], 0.0, "a texel seen by 5 photos has no trend");
         assert!((slopes[9] - 0.001).abs() < 0.001, "noisy texel: true 0.001/y, got {}", slopes[9]);
+    }
+
+    #[test]
+    fn within_subjects_a_feature_of_the_older_subjects_does_not_trend() {
+        // 20 subjects first photographed at 20, 22, …, 58, again 5 and 10 years later; each
+        // person's texel 0 darkens 0.002/year. Texel 1 never changes within a person, but
+        // the 12 subjects first seen at 36 or later wear a moustache there (−0.3): most
+        // photos past 46 show one, so the median line across photos falls steeply.
+        let (mut textures, mut confidences, mut ages, mut subjects) = (vec![], vec![], vec![], vec![]);
+        for s in 0..20usize {
+            let first = 20.0 + 2.0 * s as f64;
+            let moustache = first >= 36.0;
+            for later in [0.0, 5.0, 10.0] {
+                let age = first + later;
+                let t0 = 0.6 - 0.002 * (age - 20.0) + 0.01 * (s % 3) as f64;
+                let t1 = if moustache { 0.25 } else { 0.55 };
+                textures.push([t0, t1].iter().flat_map(|&v| [v as f32; 3]).collect::<Vec<f32>>());
+                confidences.push(vec![1.0, 1.0]);
+                ages.push(age);
+                subjects.push(s);
+            }
+        }
+        let samples = as_samples(&textures, &confidences, &ages);
+        let across = median_slopes(&samples, 2, None).unwrap();
+        assert!(across[3] < -0.003, "the test's moustache must tilt the line across photos, got {}", across[3]);
+        let within = median_slopes(&samples, 2, Some(&subjects)).unwrap();
+        assert!((within[0] + 0.002).abs() < 1e-4, "true darkening −0.002/y, got {}", within[0]);
+        assert!(within[3].abs() < 1e-4, "no person's upper lip changes, got {}", within[3]);
+        // The same for coefficient rows.
+        let rows: Vec<Vec<f64>> = textures.iter().map(|t| vec![t[0] as f64, t[3] as f64]).collect();
+        let step = |d: AgeDirection| faceage::model_space::age_step(&d, 1.0);
+        let within = step(coefficient_trend(&rows, &ages, Some(&subjects)).unwrap());
+        assert!((within[0] + 0.002).abs() < 1e-4 && within[1].abs() < 1e-4, "within subjects {within:?}");
+        assert!(median_slopes(&samples, 2, Some(&subjects[1..])).is_err());
+        // A subject seen once adds nothing.
+        let single = median_slopes(&samples[..1], 2, Some(&[0])).unwrap();
+        assert_eq!(single, vec![0.0; 6]);
     }
 
     #[test]
@@ -385,7 +475,7 @@ mod tests {
             ]);
             ages.push(age);
         }
-        let d = coefficient_trend(&rows, &ages).unwrap();
+        let d = coefficient_trend(&rows, &ages, None).unwrap();
         let step = faceage::model_space::age_step(&d, 10.0);
         let truth = [0.5, -0.2, 0.0];
         for (k, (s, t)) in step.iter().zip(truth).enumerate() {
@@ -396,8 +486,8 @@ mod tests {
         let mean_age = ages.iter().sum::<f64>() / 80.0;
         assert!((faceage::model_space::predicted_age(&d, &mean) as f64 - mean_age).abs() < 1e-3);
         // No age spread, no trend or mismatched rows: none.
-        assert!(coefficient_trend(&rows, &[40.0; 80]).is_none());
-        assert!(coefficient_trend(&vec![vec![0.3, 0.3, 0.3]; 80], &ages).is_none());
-        assert!(coefficient_trend(&rows[1..], &ages).is_none());
+        assert!(coefficient_trend(&rows, &[40.0; 80], None).is_none());
+        assert!(coefficient_trend(&vec![vec![0.3, 0.3, 0.3]; 80], &ages, None).is_none());
+        assert!(coefficient_trend(&rows[1..], &ages, None).is_none());
     }
 }

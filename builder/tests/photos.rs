@@ -107,7 +107,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         region: Some("narrow_face".into()),
         donors: 3,
         donor_size: 96,
-        texture_direction: DirectionKind::Trend,
+        texture_direction: DirectionKind::SubjectTrend,
         shape_direction: DirectionKind::Ridge,
         typical_tolerance: Some(3.0),
         grey_chroma_unseen: true,
