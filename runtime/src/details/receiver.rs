@@ -15,6 +15,7 @@ use super::spots::{add_spots, draw_count, remove_spots, spots_to_add, SpotRng, S
 use super::transfer::{
     add_stronger_details, blend_details, choose_donor, feature_mask, luminance_change, take_weaker_details,
     transfer_amount, DETAIL_LEVELS, MAX_AGEING_BRIGHTENING, MAX_REJUVENATING_BRIGHTENING, MIN_DETAIL_GAIN,
+    MIN_REJUVENATING_GAIN,
 };
 use super::wrinkle_growth::{blend_mask, GrowthOptions};
 use crate::extract::extract_texture;
@@ -269,8 +270,12 @@ impl Receiver {
                 texture = if self.options.luminance_only {
                     // Ageing adds detail: the receiver may lose some of its own, but a
                     // donor's highlight or a bright gap in its texture is no age sign.
-                    let brightest = if ageing { MAX_AGEING_BRIGHTENING } else { MAX_REJUVENATING_BRIGHTENING };
-                    luminance_change(&texture, &blended, MIN_DETAIL_GAIN, brightest)
+                    let (darkest, brightest) = if ageing {
+                        (MIN_DETAIL_GAIN, MAX_AGEING_BRIGHTENING)
+                    } else {
+                        (MIN_REJUVENATING_GAIN, MAX_REJUVENATING_BRIGHTENING)
+                    };
+                    luminance_change(&texture, &blended, darkest, brightest)
                 } else {
                     blended
                 };
@@ -509,10 +514,14 @@ mod tests {
         let mut changed = 0;
         for g in &gain.pixels {
             assert!((g[0] - g[1]).abs() < 1e-4 && (g[0] - g[2]).abs() < 1e-4, "one gain per texel: {g:?}");
-            assert!((MIN_DETAIL_GAIN - 1e-4..=MAX_REJUVENATING_BRIGHTENING + 1e-4).contains(&g[0]), "bounded: {g:?}");
+            // Rejuvenation darkens at most to MIN_REJUVENATING_GAIN (a flattened light is no youth).
+            let bounds = MIN_REJUVENATING_GAIN - 1e-4..=MAX_REJUVENATING_BRIGHTENING + 1e-4;
+            assert!(bounds.contains(&g[0]), "bounded: {g:?}");
             changed += usize::from((g[0] - 1.0).abs() > 0.05);
         }
         assert!(changed > n / 10, "only {changed} of {n} texels changed");
+        let darkest = gain.pixels.iter().map(|g| g[0]).fold(f32::INFINITY, f32::min);
+        assert!(darkest < MIN_REJUVENATING_GAIN + 0.02, "the grain reaches the darkening bound: {darkest}");
     }
 
     #[test]

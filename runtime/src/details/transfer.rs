@@ -197,6 +197,13 @@ pub const MAX_AGEING_BRIGHTENING: f32 = 1.15;
 /// and brings the identity distance p50 from 0.364 to 0.342.
 pub const MAX_REJUVENATING_BRIGHTENING: f32 = 1.4;
 
+/// Deepest darkening a rejuvenating detail transfer may cause. A young donor's weaker band
+/// at the coarse levels flattens the photo's own light where the delighting left it: on
+/// side-lit faces (045A32) the lit cheek fell to 0.6 of its brightness, a flat grey patch.
+/// Young skin is smoother, not darker; at 0.9 rejuvenation measures the same (80 photos,
+/// −20…−5 years: MAE 5.20 → 5.23) and the identity distance p50 falls from 0.274 to 0.249.
+pub const MIN_REJUVENATING_GAIN: f32 = 0.9;
+
 /// `before` scaled per texel by the luminance gain from `before` to `after`, clamped to
 /// `[min_gain, max_gain]`: the change becomes grey (the receiver's colour is kept) and
 /// bounded. Texels without light in `before` take `after`.
