@@ -314,9 +314,10 @@ def summarise(rows):
         "background_mae": mean_of(rows, "background_mae"),
         "background_mae_2band": mean_of(rows, "background_mae_2band"),
         "face_mae": mean_of(rows, "face_mae"),
-        "seconds_per_image": float(np.mean(secs)) if secs else 0.0,
-        "seconds_per_target": float(np.mean(per_target)) if per_target else 0.0,
-        "wall_seconds_per_image": float(np.mean(walls)) if walls else 0.0,
+        # None (a dash in the table) where nothing ran: the unchanged photo, real pairs
+        "seconds_per_image": float(np.mean(secs)) if secs else None,
+        "seconds_per_target": float(np.mean(per_target)) if per_target else None,
+        "wall_seconds_per_image": float(np.mean(walls)) if walls else None,
     }
 
 
@@ -526,7 +527,7 @@ def main():
             try:
                 if VARIANTS[variant] is None:
                     files = {t: photo["image"] for t in targets}
-                    timing = {"seconds_per_image": 0.0, "seconds_per_target": 0.0, "wall_seconds_per_image": 0.0}
+                    timing = {}
                 else:
                     files, timing = age_series(args, photo, variant, targets, args.out / "aged" / photo["name"] / variant)
                 for t in targets:

@@ -40,8 +40,9 @@ for v in ["unchanged", "model-only", "shading", "full"]:
         bad.append(f"{v}: expected 4 outputs, found {s.get('outputs')}")
     for k in keys:
         x = s.get(k)
-        # spearman is undefined for the unchanged photo (no measured change varies with the request)
-        if x is None and (v, k) == ("unchanged", "age_change_spearman"):
+        # spearman is undefined for the unchanged photo (no measured change varies with the
+        # request), and nothing ran to time
+        if x is None and (v, k) in [("unchanged", "age_change_spearman"), ("unchanged", "seconds_per_image")]:
             continue
         if not isinstance(x, (int, float)) or not math.isfinite(x):
             bad.append(f"{v}.{k} = {x!r}")
