@@ -392,7 +392,8 @@ pub struct PhotosReport {
     /// trend: the position along the ageing path, not built to predict age).
     pub test_mae_stored_texture_direction_years: Option<f64>,
     /// Trend direction: the share of the per-texel trend's length the texture PCA keeps
-    /// (the rest, mostly fine lines, the runtime's colour change cannot carry).
+    /// (the rest the runtime's colour change cannot carry; on FG-NET it is per-texel noise:
+    /// 162 components instead of 143 keep 0.809 instead of 0.805).
     pub texture_trend_in_model: Option<f64>,
     pub test_mae_shape_years: Option<f64>,
     /// The shape age direction the model stores.

@@ -179,8 +179,9 @@ pub fn direction_from_trend(
 }
 
 /// The share of `per_year`'s length that lies in the model's span: |U Uᵀ d| / |d| for the
-/// model's orthonormal components U. Below 1 the runtime's colour change is only the
-/// model's smooth part of the photos' trend (fine lines fall outside a PCA of few photos).
+/// model's orthonormal components U. Below 1 the runtime's colour change is only the part
+/// of the photos' trend that the photos' own variation spans; the rest is mostly the
+/// per-texel noise of the median lines.
 pub fn share_in_model(model: &LinearModel, per_year: &[f32]) -> f64 {
     let dim = model.dim as usize;
     let total: f64 = per_year.iter().map(|&d| (d as f64).powi(2)).sum();

@@ -143,3 +143,21 @@ pub fn linear_to_srgb(v: f32) -> f32 {
         1.055 * v.powf(1.0 / 2.4) - 0.055
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn colour_share_is_the_median_saturation_over_the_full_colour_level() {
+        let grey = [[0.4f32, 0.4, 0.4]; 9];
+        assert_eq!(colour_share(grey.into_iter()), 0.0);
+        // Saturation (max − min) / max = 0.125 on most pixels: half of full colour.
+        let faded: Vec<[f32; 3]> =
+            (0..9).map(|i| if i < 7 { [0.8, 0.75, 0.7] } else { [0.9, 0.1, 0.1] }).collect();
+        assert!((colour_share(faded.into_iter()) - 0.5).abs() < 1e-5);
+        assert_eq!(colour_share([[0.8f32, 0.4, 0.3]; 5].into_iter()), 1.0);
+        // Black pixels carry no colour information.
+        assert_eq!(colour_share([[0.0f32; 3]; 4].into_iter()), 1.0);
+    }
+}
