@@ -153,8 +153,7 @@ mod tests {
         let grey = [[0.4f32, 0.4, 0.4]; 9];
         assert_eq!(colour_share(grey.into_iter()), 0.0);
         // Saturation (max − min) / max = 0.125 on most pixels: half of full colour.
-        let faded: Vec<[f32; 3]> =
-            (0..9).map(|i| if i < 7 { [0.8, 0.75, 0.7] } else { [0.9, 0.1, 0.1] }).collect();
+        let faded: Vec<[f32; 3]> = (0..9).map(|i| if i < 7 { [0.8, 0.75, 0.7] } else { [0.9, 0.1, 0.1] }).collect();
         assert!((colour_share(faded.into_iter()) - 0.5).abs() < 1e-5);
         assert_eq!(colour_share([[0.8f32, 0.4, 0.3]; 5].into_iter()), 1.0);
         // Black pixels carry no colour information.

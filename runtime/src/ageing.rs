@@ -425,16 +425,21 @@ impl<'m> Ager<'m> {
                 blur.apply(channel);
             }
             let share = self.colour_share;
+            // The smooth change (shading, colour) scales the pixel; the detail change then
+            // lifts or darkens it, a lift adding light of the surrounding skin's colour.
+            let skin_colour = detail_change.as_ref().map(|_| surrounding_colour(&image, &weight, w as usize));
             image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
                     let detail = detail_gain.get(i).copied().unwrap_or([1.0; 3]);
-                    let gain =
-                        std::array::from_fn(|k| (1.0 + wt * (ratio[k][i] - 1.0)) * (1.0 + wt * (detail[k] - 1.0)));
+                    let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k][i] - 1.0));
                     let gain = with_colour_share(*pixel, gain, share);
-                    for k in 0..3 {
-                        pixel[k] = (pixel[k] * gain[k]).max(0.0);
-                    }
+                    let smooth: [f32; 3] = std::array::from_fn(|k| (pixel[k] * gain[k]).max(0.0));
+                    let detail = with_colour_share(smooth, detail.map(|d| 1.0 + wt * (d - 1.0)), share);
+                    *pixel = match &skin_colour {
+                        Some(colour) => with_detail_gain(smooth, detail, colour[i], share),
+                        None => smooth,
+                    };
                 }
             });
         }
@@ -560,6 +565,54 @@ fn with_colour_share(pixel: [f32; 3], gain: [f32; 3], share: f32) -> [f32; 3] {
         return gain;
     }
     gain.map(|g| brightness * (g.max(1e-6) / brightness).powf(share))
+}
+
+/// Gaussian width of [`surrounding_colour`] as a share of the face's size (the square
+/// root of its pixel count): about 13 px on a 270-px-wide FG-NET face, wider than a nose's
+/// cast shadow.
+const SURROUNDING_COLOUR_SIGMA: f32 = 0.05;
+
+/// The chromaticity (colour over its luminance) of the face around each pixel: the
+/// photo's colour low-passed over the pixels the change reaches.
+fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<[f32; 3]> {
+    let face_px = weight.iter().filter(|&&w| w > 0.0).count() as f32;
+    let sigma = (SURROUNDING_COLOUR_SIGMA * face_px.sqrt()).max(1.0);
+    let blur = MaskedBlur::new(weight, width, image.pixels.len() / width.max(1), sigma);
+    let mut channels: Vec<Vec<f32>> = (0..3).map(|k| image.pixels.iter().map(|p| p[k]).collect()).collect();
+    for channel in channels.iter_mut() {
+        blur.apply(channel);
+    }
+    (0..image.pixels.len())
+        .map(|i| {
+            let colour = [channels[0][i], channels[1][i], channels[2][i]];
+            let l = luminance(colour);
+            if l > 1e-6 {
+                colour.map(|c| c / l)
+            } else {
+                [1.0; 3]
+            }
+        })
+        .collect()
+}
+
+/// `pixel` times the detail change `gain`, where a brightening adds light of the
+/// surrounding skin's chromaticity `surrounding` (scaled to `share` of its colour) instead
+/// of the pixel's own: lifting a shadow must not scale up the shadow's saturated colour
+/// (skin in shadow is redder; a lifted nose shadow turned into an orange streak).
+/// A darkening stays a plain gain.
+fn with_detail_gain(pixel: [f32; 3], gain: [f32; 3], surrounding: [f32; 3], share: f32) -> [f32; 3] {
+    let before = luminance(pixel);
+    let gained: [f32; 3] = std::array::from_fn(|k| pixel[k] * gain[k]);
+    let added = luminance(gained) - before;
+    if added <= 0.0 || before <= 1e-6 {
+        return gained.map(|c| c.max(0.0));
+    }
+    // The gain's own colour (its deviation from a brightness change) stays.
+    let brightness = 1.0 + added / before;
+    std::array::from_fn(|k| {
+        let tint = 1.0 + share * (surrounding[k] - 1.0);
+        (gained[k] - added * pixel[k] / before * (gain[k] / brightness) + added * tint * gain[k] / brightness).max(0.0)
+    })
 }
 
 /// Mesh-neighbour averaging passes that soften the face region's edge (each pass
@@ -1263,6 +1316,29 @@ mod tests {
             let (b, g, h) = (brightness(gain).ln(), gain[k].ln(), half[k].ln());
             assert!((h - b - 0.5 * (g - b)).abs() < 1e-5, "channel {k}: {half:?}");
         }
+    }
+
+    #[test]
+    fn a_lifted_shadow_takes_the_surrounding_skin_colour_and_a_darkening_keeps_its_own() {
+        // A reddish shadow pixel on paler skin (chromaticity of luminance 1).
+        let shadow = [0.20f32, 0.09, 0.06];
+        let skin: [f32; 3] = {
+            let lit = [0.60f32, 0.42, 0.35];
+            lit.map(|c| c / luminance(lit))
+        };
+        let saturation = |p: [f32; 3]| (p[0] - p[2]) / p[0];
+        let lifted = with_detail_gain(shadow, [1.4; 3], skin, 1.0);
+        assert!((luminance(lifted) - 1.4 * luminance(shadow)).abs() < 1e-6, "the brightening is kept");
+        let plain = shadow.map(|c| c * 1.4);
+        assert!(saturation(lifted) < saturation(plain) - 0.05, "{lifted:?} is as red as {plain:?}");
+        // Exactly the shadow plus 0.4 of its luminance in the skin's colour.
+        for k in 0..3 {
+            assert!((lifted[k] - (shadow[k] + 0.4 * luminance(shadow) * skin[k])).abs() < 1e-6);
+        }
+        // A black-and-white photo: the added light is grey.
+        let grey = with_detail_gain([0.1; 3], [1.4; 3], skin, 0.0);
+        assert!(grey.iter().all(|&c| (c - 0.14).abs() < 1e-6), "{grey:?}");
+        assert_eq!(with_detail_gain(shadow, [0.7; 3], skin, 1.0), shadow.map(|c| c * 0.7));
     }
 
     #[test]
