@@ -573,20 +573,52 @@ fn with_colour_share(pixel: [f32; 3], gain: [f32; 3], share: f32) -> [f32; 3] {
 const SURROUNDING_COLOUR_SIGMA: f32 = 0.05;
 
 /// The chromaticity (colour over its luminance) of the face around each pixel: the
-/// photo's colour low-passed over the pixels the change reaches.
+/// photo's colour low-passed over the pixels the change reaches (weighted by `weight`).
+/// Blurred on a grid of cells a third of σ wide (the result is smooth at σ, and the full
+/// resolution blur cost 0.1 s per target age), then read bilinearly.
 fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<[f32; 3]> {
+    let height = image.pixels.len() / width.max(1);
     let face_px = weight.iter().filter(|&&w| w > 0.0).count() as f32;
     let sigma = (SURROUNDING_COLOUR_SIGMA * face_px.sqrt()).max(1.0);
-    let blur = MaskedBlur::new(weight, width, image.pixels.len() / width.max(1), sigma);
-    let mut channels: Vec<Vec<f32>> = (0..3).map(|k| image.pixels.iter().map(|p| p[k]).collect()).collect();
-    for channel in channels.iter_mut() {
-        blur.apply(channel);
+    let cell = ((sigma / 3.0) as usize).max(1);
+    let (cells_x, cells_y) = (width.div_ceil(cell), height.div_ceil(cell));
+    let cell_of = |i: usize| (i / width / cell) * cells_x + (i % width) / cell;
+    let mut cell_weight = vec![0.0f32; cells_x * cells_y];
+    let mut cell_colour = vec![vec![0.0f32; cells_x * cells_y]; 3];
+    for (i, (p, &w)) in image.pixels.iter().zip(weight).enumerate() {
+        if w > 0.0 {
+            let c = cell_of(i);
+            cell_weight[c] += w;
+            for k in 0..3 {
+                cell_colour[k][c] += w * p[k];
+            }
+        }
     }
+    // G*(w·colour) and G*w, divided after the bilinear read so that cells outside the
+    // face do not darken its edge.
+    let blur = MaskedBlur::new(&cell_weight, cells_x, cells_y, sigma / cell as f32);
+    let smoothed: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve(c)).collect();
+    let norm = blur.convolve(&cell_weight);
+    let read = |values: &[f32], x: f32, y: f32| -> f32 {
+        let (x, y) = (x.clamp(0.0, (cells_x - 1) as f32), y.clamp(0.0, (cells_y - 1) as f32));
+        let (x0, y0) = (x as usize, y as usize);
+        let (x1, y1) = ((x0 + 1).min(cells_x - 1), (y0 + 1).min(cells_y - 1));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let at = |xx: usize, yy: usize| values[yy * cells_x + xx];
+        (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x1, y0)) + fy * ((1.0 - fx) * at(x0, y1) + fx * at(x1, y1))
+    };
     (0..image.pixels.len())
+        .into_par_iter()
         .map(|i| {
-            let colour = [channels[0][i], channels[1][i], channels[2][i]];
+            if weight[i] <= 0.0 {
+                return [1.0; 3];
+            }
+            let x = ((i % width) as f32 + 0.5) / cell as f32 - 0.5;
+            let y = ((i / width) as f32 + 0.5) / cell as f32 - 0.5;
+            let n = read(&norm, x, y);
+            let colour: [f32; 3] = std::array::from_fn(|k| read(&smoothed[k], x, y) / n.max(1e-12));
             let l = luminance(colour);
-            if l > 1e-6 {
+            if n > 1e-12 && l > 1e-6 {
                 colour.map(|c| c / l)
             } else {
                 [1.0; 3]
@@ -1316,6 +1348,34 @@ mod tests {
             let (b, g, h) = (brightness(gain).ln(), gain[k].ln(), half[k].ln());
             assert!((h - b - 0.5 * (g - b)).abs() < 1e-5, "channel {k}: {half:?}");
         }
+    }
+
+    #[test]
+    fn the_surrounding_colour_is_the_faces_and_does_not_take_the_background() {
+        // 280 × 220 face pixels: σ ≈ 12 px, blurred on cells of 4 px.
+        let (w, h) = (400usize, 300usize);
+        let face = |x: usize, y: usize| (60..340).contains(&x) && (40..260).contains(&y);
+        // Skin on the face, a saturated blue background next to it.
+        let skin = [0.5f32, 0.3, 0.2];
+        let pixels: Vec<[f32; 3]> =
+            (0..w * h).map(|i| if face(i % w, i / w) { skin } else { [0.05, 0.1, 0.9] }).collect();
+        let weight: Vec<f32> = (0..w * h).map(|i| if face(i % w, i / w) { 1.0 } else { 0.0 }).collect();
+        let image = LinearImage { width: w as u32, height: h as u32, pixels };
+        let colour = surrounding_colour(&image, &weight, w);
+        let expected = skin.map(|c| c / luminance(skin));
+        for (i, c) in colour.iter().enumerate() {
+            if weight[i] > 0.0 {
+                for k in 0..3 {
+                    assert!((c[k] - expected[k]).abs() < 1e-4, "pixel {i}: {c:?} against {expected:?}");
+                }
+            }
+        }
+        // A face half skin, half a paler skin: the left edge takes the left half's colour.
+        let pale = [0.6f32, 0.5, 0.45];
+        let half: Vec<[f32; 3]> = (0..w * h).map(|i| if i % w < 200 { skin } else { pale }).collect();
+        let colour = surrounding_colour(&LinearImage { width: w as u32, height: h as u32, pixels: half }, &weight, w);
+        let left = colour[150 * w + 61];
+        assert!((left[0] - expected[0]).abs() < 0.05 * expected[0], "{left:?} against {expected:?}");
     }
 
     #[test]
