@@ -598,7 +598,7 @@ fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<
     // face do not darken its edge.
     let blur = MaskedBlur::new(&cell_weight, cells_x, cells_y, sigma / cell as f32);
     let smoothed: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve(c)).collect();
-    let norm = blur.convolve(&cell_weight);
+    let norm = &blur.norm;
     let read = |values: &[f32], x: f32, y: f32| -> f32 {
         let (x, y) = (x.clamp(0.0, (cells_x - 1) as f32), y.clamp(0.0, (cells_y - 1) as f32));
         let (x0, y0) = (x as usize, y as usize);
@@ -615,7 +615,7 @@ fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<
             }
             let x = ((i % width) as f32 + 0.5) / cell as f32 - 0.5;
             let y = ((i / width) as f32 + 0.5) / cell as f32 - 0.5;
-            let n = read(&norm, x, y);
+            let n = read(norm, x, y);
             let colour: [f32; 3] = std::array::from_fn(|k| read(&smoothed[k], x, y) / n.max(1e-12));
             let l = luminance(colour);
             if n > 1e-12 && l > 1e-6 {
