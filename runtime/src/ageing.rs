@@ -431,13 +431,14 @@ impl<'m> Ager<'m> {
             image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
-                    let detail = detail_gain.get(i).copied().unwrap_or([1.0; 3]);
                     let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k][i] - 1.0));
                     let gain = with_colour_share(*pixel, gain, share);
                     let smooth: [f32; 3] = std::array::from_fn(|k| (pixel[k] * gain[k]).max(0.0));
-                    let detail = with_colour_share(smooth, detail.map(|d| 1.0 + wt * (d - 1.0)), share);
                     *pixel = match &skin_colour {
-                        Some(colour) => with_detail_gain(smooth, detail, colour[i], share),
+                        Some(colour) => {
+                            let detail = detail_gain[i].map(|d| 1.0 + wt * (d - 1.0));
+                            with_detail_gain(smooth, with_colour_share(smooth, detail, share), colour[i], share)
+                        }
                         None => smooth,
                     };
                 }
@@ -597,26 +598,25 @@ fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<
     // G*(w·colour) and G*w, divided after the bilinear read so that cells outside the
     // face do not darken its edge.
     let blur = MaskedBlur::new(&cell_weight, cells_x, cells_y, sigma / cell as f32);
-    let smoothed: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve(c)).collect();
-    let norm = &blur.norm;
-    let read = |values: &[f32], x: f32, y: f32| -> f32 {
-        let (x, y) = (x.clamp(0.0, (cells_x - 1) as f32), y.clamp(0.0, (cells_y - 1) as f32));
-        let (x0, y0) = (x as usize, y as usize);
-        let (x1, y1) = ((x0 + 1).min(cells_x - 1), (y0 + 1).min(cells_y - 1));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let at = |xx: usize, yy: usize| values[yy * cells_x + xx];
-        (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x1, y0)) + fy * ((1.0 - fx) * at(x0, y1) + fx * at(x1, y1))
+    let channels: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve(c)).collect();
+    let (width_cells, height_cells) = (cells_x as u32, cells_y as u32);
+    let smoothed = LinearImage {
+        width: width_cells,
+        height: height_cells,
+        pixels: (0..cells_x * cells_y).map(|c| [channels[0][c], channels[1][c], channels[2][c]]).collect(),
     };
+    let norm =
+        LinearImage { width: width_cells, height: height_cells, pixels: blur.norm.iter().map(|&n| [n; 3]).collect() };
     (0..image.pixels.len())
         .into_par_iter()
         .map(|i| {
             if weight[i] <= 0.0 {
                 return [1.0; 3];
             }
-            let x = ((i % width) as f32 + 0.5) / cell as f32 - 0.5;
-            let y = ((i / width) as f32 + 0.5) / cell as f32 - 0.5;
-            let n = read(norm, x, y);
-            let colour: [f32; 3] = std::array::from_fn(|k| read(&smoothed[k], x, y) / n.max(1e-12));
+            let x = ((i % width) as f32 + 0.5) / cell as f32;
+            let y = ((i / width) as f32 + 0.5) / cell as f32;
+            let n = norm.sample_bilinear(x, y)[0];
+            let colour = smoothed.sample_bilinear(x, y).map(|c| c / n.max(1e-12));
             let l = luminance(colour);
             if n > 1e-12 && l > 1e-6 {
                 colour.map(|c| c / l)
@@ -639,11 +639,12 @@ fn with_detail_gain(pixel: [f32; 3], gain: [f32; 3], surrounding: [f32; 3], shar
     if added <= 0.0 || before <= 1e-6 {
         return gained.map(|c| c.max(0.0));
     }
-    // The gain's own colour (its deviation from a brightness change) stays.
+    // The added light's colour moves from the pixel's own to the surrounding skin's; the
+    // gain's own colour (its deviation from a brightness change) stays.
     let brightness = 1.0 + added / before;
     std::array::from_fn(|k| {
         let tint = 1.0 + share * (surrounding[k] - 1.0);
-        (gained[k] - added * pixel[k] / before * (gain[k] / brightness) + added * tint * gain[k] / brightness).max(0.0)
+        (gained[k] + added * gain[k] / brightness * (tint - pixel[k] / before)).max(0.0)
     })
 }
 

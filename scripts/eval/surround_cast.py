@@ -13,16 +13,15 @@ import glob
 import os
 import re
 import sys
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from run import read_pts  # noqa: E402  (the eval's own .pts reader)
+
 DATA = sys.argv[1] if len(sys.argv) > 1 else os.path.join(os.path.dirname(__file__), "../../../shared/data/fgnet")
-
-
-def landmarks(path):
-    body = open(path).read().split("{")[1].split("}")[0]
-    return np.array([[float(v) for v in line.split()] for line in body.strip().splitlines()])
 
 
 def linear(image):
@@ -45,7 +44,7 @@ def measure(image_path):
     points_path = os.path.join(DATA, "points", name.lower() + ".pts")
     if not match or int(match.group(2)) < 18 or not os.path.exists(points_path):
         return None
-    pts = landmarks(points_path)
+    pts = read_pts(Path(points_path))
     rgb = linear(np.asarray(Image.open(image_path).convert("RGB")).astype(np.float64) / 255)
     h, w = rgb.shape[:2]
     (x0, y0), (x1, y1) = pts.min(0), pts.max(0)
