@@ -21,7 +21,7 @@ const RING_FACTOR: f64 = 50.0;
 /// … and the bins at the same angle 0.8× and 1.25× as far out this many times.
 const RADIAL_FACTOR: f64 = 4.0;
 /// Photos whose lattice share exceeds this are not used as donors (FG-NET: the clearly
-/// textured scans measure 0.10–0.25, clean ones below 0.09; see the README).
+/// textured scans measure 0.10–0.25, clean ones below 0.09; see docs/measurement-log.md).
 pub const DEFAULT_LIMIT: f32 = 0.09;
 
 /// Share of the fine band's power in lattice peaks (0: none; see the module doc) of the
