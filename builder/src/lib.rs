@@ -6,6 +6,7 @@ pub mod build;
 pub mod commands;
 pub mod donors;
 pub mod error;
+pub mod facial_hair;
 pub mod figures;
 pub mod fit_eval;
 pub mod glasses;

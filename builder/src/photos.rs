@@ -38,6 +38,7 @@ use serde::Serialize;
 
 use crate::build::uv_coverage;
 use crate::donors::spread_over_age_by_quality;
+use crate::facial_hair::{greyness, MIN_COLOUR_SHARE};
 use crate::glasses::frame_measure;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::print_pattern::lattice_share;
@@ -158,6 +159,11 @@ pub struct PhotosArgs {
     /// donors while a photo without glasses is near their age (a large value: no test).
     #[arg(long, default_value_t = crate::glasses::DEFAULT_LIMIT)]
     pub glasses_limit: f32,
+    /// Donors whose beard zone (chin and upper lip) is greyer than their cheeks by more
+    /// than this red share (stubble, a grey moustache; see `facial_hair`) give no detail
+    /// there (a large value: no test).
+    #[arg(long, default_value_t = crate::facial_hair::DEFAULT_LIMIT)]
+    pub facial_hair_limit: f32,
 }
 
 /// How an age direction is found.
@@ -357,6 +363,18 @@ pub struct PhotoRecord {
     pub predicted_age_shape: Option<f32>,
 }
 
+/// Per detail donor in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct DonorRecord {
+    pub id: String,
+    pub age: f32,
+    /// How much greyer the beard zone is than the cheeks (see `facial_hair`; `None`: a
+    /// black-and-white photo or too little of either zone seen).
+    pub grey_facial_hair: Option<f32>,
+    /// The donor gives no detail in its beard zone.
+    pub beard_zone_dropped: bool,
+}
+
 /// The JSON report.
 #[derive(Debug, Clone, Serialize)]
 pub struct PhotosReport {
@@ -403,6 +421,7 @@ pub struct PhotosReport {
     pub shape_step_per_decade_trend: Option<f64>,
     /// MAE on test photos of predicting the training mean age.
     pub test_mae_mean_age_years: Option<f64>,
+    pub donors: Vec<DonorRecord>,
     pub photos: Vec<PhotoRecord>,
 }
 
@@ -434,6 +453,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         grey_chroma_unseen: !args.keep_grey_chroma,
         print_lattice_limit: args.print_lattice_limit,
         glasses_limit: args.glasses_limit,
+        facial_hair_limit: args.facial_hair_limit,
         progress: true,
     };
     let (model, mut report) = build_from_photos(&base, &entries, &options)?;
@@ -487,6 +507,9 @@ pub struct PhotosOptions {
     /// Donor candidates with a larger glasses-frame measure lose to ones without glasses
     /// (see [`crate::glasses`]).
     pub glasses_limit: f32,
+    /// Donors whose beard zone is greyer than their cheeks by more than this give no
+    /// detail there (see [`crate::facial_hair`]).
+    pub facial_hair_limit: f32,
     pub progress: bool,
 }
 
@@ -701,8 +724,9 @@ pub fn build_from_photos(
         if donor_size == size { skin_region.clone() } else { feature_mask(base, donor_size, donor_size, 1.0) };
     let chosen =
         spread_over_age_by_quality(&train_ages, &donor_quality, &donor_flawed, options.donors, DONOR_AGE_WINDOW);
+    let hair_zones = crate::facial_hair::zones(base, donor_size);
     let bar = progress(options.progress && donor_size != size, chosen.len(), "donors");
-    let donors: Vec<Donor> = chosen
+    let donors: Vec<(Donor, DonorRecord)> = chosen
         .into_par_iter()
         .map(|r| {
             let (entry, sample) = &kept[train[r]];
@@ -725,8 +749,19 @@ pub fn build_from_photos(
                 pixels: texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
             };
             let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
+            let mut confidence = confidence;
+            let grey_facial_hair =
+                hair_zones.as_ref().filter(|_| sample.colour_share >= MIN_COLOUR_SHARE).and_then(|z| {
+                    let shown: Vec<f32> = confidence.iter().zip(&donor_skin_region).map(|(c, m)| c * m).collect();
+                    greyness(&photo, &shown, z)
+                });
+            let beard_zone_dropped = grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit);
+            if let (true, Some(z)) = (beard_zone_dropped, &hair_zones) {
+                confidence.iter_mut().zip(&z.beard_soft).for_each(|(c, b)| *c *= 1.0 - b);
+            }
             bar.inc(1);
-            Ok(Donor {
+            let record = DonorRecord { id: id.clone(), age: entry.age, grey_facial_hair, beard_zone_dropped };
+            let donor = Donor {
                 id,
                 age: entry.age,
                 shape_coefficients: sample.shape.clone(),
@@ -735,10 +770,12 @@ pub fn build_from_photos(
                 confidence,
                 wrinkles: vec![],
                 wrinkle_source: "none".into(),
-            })
+            };
+            Ok((donor, record))
         })
         .collect::<Result<_, BuildError>>()?;
     bar.finish_and_clear();
+    let (donors, donor_records): (Vec<Donor>, Vec<DonorRecord>) = donors.into_iter().unzip();
     if !donors.is_empty() {
         let base_details = model.details.take();
         let (spots, wrinkles) = base_details.map_or((None, None), |d| (d.spots, d.wrinkles));
@@ -778,6 +815,7 @@ pub fn build_from_photos(
         texture_trend_in_model,
         test_mae_shape_years: mean(&err_shape),
         test_mae_mean_age_years: mean(&err_mean),
+        donors: donor_records,
         photos,
     };
     Ok((model, report))

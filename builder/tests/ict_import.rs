@@ -361,3 +361,29 @@ fn render_the_mean_head() {
     }
     faceage::write_png(Path::new("/tmp/ict.png"), &image).unwrap();
 }
+
+/// The beard zone of `facial_hair` lies on the ICT layout where a face has one: below the
+/// cheeks and between them, clear of both.
+#[test]
+fn facial_hair_zones_sit_on_the_ict_layout() {
+    let Some(m) = model() else { return };
+    let size = 256;
+    let zones = faceage_builder::facial_hair::zones(m, size).expect("ICT has 68 landmarks with UVs");
+    let centre = |mask: &[bool], keep: &dyn Fn(usize) -> bool| {
+        let texels: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] && keep(i)).collect();
+        let n = texels.len() as f32;
+        let c = texels.iter().fold([0.0, 0.0], |c, &i| [c[0] + (i % 256) as f32 / n, c[1] + (i / 256) as f32 / n]);
+        (texels.len(), c)
+    };
+    let (beard_texels, beard) = centre(&zones.beard, &|_| true);
+    let (left_texels, left) = centre(&zones.cheeks, &|i| ((i % 256) as f32) < beard[0]);
+    let (right_texels, right) = centre(&zones.cheeks, &|i| ((i % 256) as f32) >= beard[0]);
+    assert!(
+        beard_texels > 500 && left_texels > 200 && right_texels > 200,
+        "{beard_texels} {left_texels} {right_texels}"
+    );
+    assert!(zones.beard.iter().zip(&zones.cheeks).all(|(b, c)| !(*b && *c)), "the zones overlap");
+    assert!(beard[1] > left[1] + 10.0 && beard[1] > right[1] + 10.0, "beard {beard:?} cheeks {left:?} {right:?}");
+    assert!(left[0] < beard[0] - 20.0 && right[0] > beard[0] + 20.0, "beard {beard:?} cheeks {left:?} {right:?}");
+    assert!(zones.beard_soft.iter().zip(&zones.beard).all(|(s, b)| !*b || *s == 1.0));
+}

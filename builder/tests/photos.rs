@@ -113,6 +113,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         grey_chroma_unseen: true,
         print_lattice_limit: faceage_builder::print_pattern::DEFAULT_LIMIT,
         glasses_limit: faceage_builder::glasses::DEFAULT_LIMIT,
+        facial_hair_limit: faceage_builder::facial_hair::DEFAULT_LIMIT,
         progress: false,
     };
     let (model, report) = build_from_photos(&base, &few, &options).unwrap();
@@ -174,7 +175,16 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         assert!(d.confidence.iter().all(|c| (0.0..=1.0).contains(c)));
         assert!(d.confidence.iter().filter(|&&c| c > 0.5).count() > 96 * 96 / 20, "donor {} shows no skin", d.id);
         assert_eq!(d.texture_coefficients.len(), texture.linear.std_dev.len());
+        // A donor greyer round the mouth than on its cheeks gives nothing there.
+        let record = report.donors.iter().find(|r| r.id == d.id).expect("donor in the report");
+        let limit = faceage_builder::facial_hair::DEFAULT_LIMIT;
+        assert_eq!(record.beard_zone_dropped, record.grey_facial_hair.is_some_and(|g| g > limit), "{}", d.id);
+        if record.beard_zone_dropped {
+            let zones = faceage_builder::facial_hair::zones(&base, 96).expect("zones");
+            assert!(zones.beard.iter().zip(&d.confidence).all(|(b, c)| !*b || *c == 0.0), "{}", d.id);
+        }
     }
+    assert_eq!(report.donors.len(), donors.len());
     // The mean texture is skin-like: delit by an albedo-1 light, its face texels sit near 1.
     let face: Vec<f32> =
         texture.linear.mean.chunks_exact(3).zip(&texture.coverage).filter(|(_, &c)| c > 0).map(|(m, _)| m[0]).collect();

@@ -299,7 +299,7 @@ pub fn feature_mask(model: &Model, width: u32, height: u32, soft_texels: f32) ->
 }
 
 /// Separable Gaussian blur (σ in texels, ±3σ support, zero outside the image).
-pub(crate) fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+pub fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
     let radius = (3.0 * sigma).ceil() as isize;
     let kernel: Vec<f32> = (-radius..=radius).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
     let sum: f32 = kernel.iter().sum();
