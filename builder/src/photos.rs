@@ -732,7 +732,7 @@ pub fn build_from_photos(
             let (entry, sample) = &kept[train[r]];
             let id = entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into());
             let failed = |e: String| BuildError::Invalid(format!("donor {id} ({}): {e}", entry.image.display()));
-            let (texture, confidence) = if donor_size == size {
+            let (texture, mut confidence) = if donor_size == size {
                 (sample.texture.clone(), sample.confidence())
             } else {
                 // The same fit, extracted finer. Detail only where both sizes see skin:
@@ -749,14 +749,14 @@ pub fn build_from_photos(
                 pixels: texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
             };
             let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
-            let mut confidence = confidence;
+            // Stubble or a grey moustache is no skin detail: nothing from the beard zone.
             let grey_facial_hair =
                 hair_zones.as_ref().filter(|_| sample.colour_share >= MIN_COLOUR_SHARE).and_then(|z| {
                     let shown: Vec<f32> = confidence.iter().zip(&donor_skin_region).map(|(c, m)| c * m).collect();
                     greyness(&photo, &shown, z)
                 });
             let beard_zone_dropped = grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit);
-            if let (true, Some(z)) = (beard_zone_dropped, &hair_zones) {
+            if let Some(z) = hair_zones.as_ref().filter(|_| beard_zone_dropped) {
                 confidence.iter_mut().zip(&z.beard_soft).for_each(|(c, b)| *c *= 1.0 - b);
             }
             bar.inc(1);
