@@ -16,6 +16,8 @@ use faceage::details::transfer::gaussian_blur;
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::Model;
 
+use crate::polygon::inside_polygon;
+
 /// Donors whose [`greyness`] exceeds this give no detail in the beard zone (a large value:
 /// no test). Between the clean FG-NET donors' largest greyness (−0.001) and the stubbled
 /// ones' smallest (0.011).
@@ -114,22 +116,10 @@ fn landmark_uvs(model: &Model) -> Option<Vec<[f32; 2]>> {
     mesh.landmarks.iter().map(|&v| uv_of_vertex.get(v as usize).copied().flatten()).collect()
 }
 
-/// Texels of a `size × size` grid whose centre lies inside `polygon` (texel coordinates,
-/// even-odd rule).
+/// Texels of a `size × size` grid whose centre lies inside `polygon` (texel coordinates).
 fn polygon_mask(polygon: &[[f32; 2]], size: u32) -> Vec<bool> {
     let n = size as usize;
-    (0..n * n)
-        .map(|i| {
-            let (x, y) = ((i % n) as f32 + 0.5, (i / n) as f32 + 0.5);
-            let mut inside = false;
-            for (a, b) in polygon.iter().zip(polygon.iter().cycle().skip(1)) {
-                if (a[1] > y) != (b[1] > y) && x < a[0] + (y - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) {
-                    inside = !inside;
-                }
-            }
-            inside
-        })
-        .collect()
+    (0..n * n).map(|i| inside_polygon([(i % n) as f32 + 0.5, (i / n) as f32 + 0.5], polygon)).collect()
 }
 
 #[cfg(test)]

@@ -27,6 +27,7 @@ use nalgebra::DMatrix;
 use nalgebra_lapack::SymmetricEigen;
 use rayon::prelude::*;
 
+use crate::polygon::inside_polygon;
 use crate::BuildError;
 
 /// The neutral mesh inside `FaceXModel/`.
@@ -548,19 +549,4 @@ fn segment_distance(p: [f32; 3], a: [f32; 3], b: [f32; 3]) -> f32 {
     let len2 = ab.iter().map(|x| x * x).sum::<f32>().max(1e-12);
     let t = (ab.iter().zip(&ap).map(|(x, y)| x * y).sum::<f32>() / len2).clamp(0.0, 1.0);
     (0..3).map(|i| (ap[i] - t * ab[i]).powi(2)).sum::<f32>().sqrt()
-}
-
-/// Even-odd test of `p` against the polygon's (x, y) projection.
-fn inside_polygon(p: [f32; 2], polygon: &[[f32; 3]]) -> bool {
-    let mut inside = false;
-    for (i, a) in polygon.iter().enumerate() {
-        let b = polygon[(i + 1) % polygon.len()];
-        if (a[1] > p[1]) != (b[1] > p[1]) {
-            let x = a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
-            if p[0] < x {
-                inside = !inside;
-            }
-        }
-    }
-    inside
 }

@@ -14,6 +14,7 @@ pub mod ict;
 pub mod pca;
 pub mod phantom;
 pub mod photos;
+pub mod polygon;
 pub mod print_pattern;
 pub mod prt;
 pub mod ridge;
