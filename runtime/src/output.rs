@@ -8,11 +8,15 @@ use faceage_formats::image::{linear_to_srgb, srgb_to_linear, LinearImage};
 
 use crate::AgeError;
 
-/// Reads a photo (PNG, JPEG or GIF; 8 or 16 bit) into linear RGB.
+/// Reads a photo (PNG, JPEG or GIF; 8 or 16 bit) into linear RGB, upright.
+///
+/// A camera's EXIF orientation tag is applied, so the pixels are the photo as a viewer
+/// shows it (a phone's portrait JPEG is stored sideways); landmark files refer to this
+/// upright image, and the aged outputs are written upright.
 pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
-    let decoded = image::load_from_memory(&bytes).map_err(|e| photo_error(e.to_string()))?;
+    let decoded = decode_upright(&bytes).map_err(|e| photo_error(e.to_string()))?;
     let rgb = decoded.to_rgb32f();
     if rgb.width() == 0 || rgb.height() == 0 {
         return Err(photo_error("the image is empty".into()));
@@ -20,6 +24,17 @@ pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
     // to_rgb32f only rescales the stored (sRGB-encoded) values to [0, 1].
     let pixels = rgb.pixels().map(|p| p.0.map(srgb_to_linear)).collect();
     Ok(LinearImage { width: rgb.width(), height: rgb.height(), pixels })
+}
+
+/// Decodes an image and applies its EXIF orientation (a missing or unreadable tag
+/// leaves the pixels as stored).
+fn decode_upright(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
+    use image::ImageDecoder;
+    let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()?.into_decoder()?;
+    let orientation = decoder.orientation().unwrap_or(image::metadata::Orientation::NoTransforms);
+    let mut decoded = image::DynamicImage::from_decoder(decoder)?;
+    decoded.apply_orientation(orientation);
+    Ok(decoded)
 }
 
 /// Encodes a linear image as an 8-bit sRGB PNG in memory.
@@ -171,6 +186,28 @@ mod tests {
         }
         // No temporary file is left next to the output.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn exif_orientation_is_applied() {
+        use image::ImageEncoder;
+        // Stored 3 wide and 2 high with a red top-left pixel; EXIF orientation 6 says
+        // "rotate 90° clockwise to view", so upright it is 2 × 3 with red at the top right.
+        let mut stored = vec![0u8; 3 * 2 * 3];
+        stored[0] = 255;
+        let mut exif = b"II\x2a\0\x08\0\0\0\x01\0\x12\x01\x03\0\x01\0\0\0".to_vec();
+        exif.extend_from_slice(&[6, 0, 0, 0, 0, 0, 0, 0]);
+        let mut png = Vec::new();
+        let mut encoder = image::codecs::png::PngEncoder::new(&mut png);
+        encoder.set_exif_metadata(exif).unwrap();
+        encoder.write_image(&stored, 3, 2, image::ExtendedColorType::Rgb8).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("portrait.png");
+        std::fs::write(&path, png).unwrap();
+        let upright = read_photo(&path).unwrap();
+        assert_eq!((upright.width, upright.height), (2, 3));
+        assert!(upright.get(1, 0)[0] > 0.99, "{:?}", upright.get(1, 0));
+        assert!(upright.get(0, 0)[0] < 0.01, "{:?}", upright.get(0, 0));
     }
 
     #[test]
