@@ -27,7 +27,8 @@ use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
-use crate::fit::{fit_landmarks, FitOptions, LandmarkFit};
+use crate::distance::{city_block_depth, squared_distance_to};
+use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
 use crate::fit_photo::{fit_photometric, PhotoFitOptions};
 use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
@@ -55,6 +56,9 @@ pub struct AgeOptions {
     /// Apply the model's change of skin colour (needs a texture age direction).
     pub colour: bool,
     /// Width in pixels of the soft edge where the face's shading and colour change fade out.
+    /// This and the two smoothing widths below are pixels of a face no larger than
+    /// [`crate::fit::REFERENCE_SPREAD_PX`]; a larger face scales them by its
+    /// [`crate::fit::pixel_scale`], so a 12-megapixel portrait changes like a smaller copy.
     pub feather_px: u32,
     /// σ (pixels) of the smoothing of the rendered warp field before it is extended.
     /// Where the surface turns steeply away from the camera (a crease, the nose wing) the
@@ -90,6 +94,14 @@ pub struct Components {
 }
 
 impl AgeOptions {
+    /// These options with their pixel widths scaled by `scale` (see `feather_px`).
+    fn with_pixel_scale(mut self, scale: f32) -> Self {
+        self.feather_px = (self.feather_px as f32 * scale).round() as u32;
+        self.field_smoothing_px *= scale;
+        self.change_smoothing_px *= scale;
+        self
+    }
+
     /// The components these options switch on.
     pub fn components(&self) -> Components {
         Components {
@@ -187,6 +199,7 @@ impl<'m> Ager<'m> {
         if model.age.is_none() {
             return Err(AgeError::ModelLacks { what: "age direction" });
         }
+        let options = options.with_pixel_scale(pixel_scale(landmarks));
         let clock = Instant::now();
         let mut fit = fit_landmarks(model, landmarks, photo.width, photo.height, &options.fit)?;
         if options.refine.applies_to(model) {
@@ -366,8 +379,6 @@ impl<'m> Ager<'m> {
                 }
                 None => None,
             };
-            // The detail change is sharp: applied after the smoothing, per pixel.
-            let mut detail_gain = vec![[1.0f32; 3]; if detail_change.is_some() { image.pixels.len() } else { 0 }];
             let n = image.pixels.len();
             // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
             // computed on the face and then low-passed: the model predicts smooth changes,
@@ -375,51 +386,62 @@ impl<'m> Ager<'m> {
             // own creases and edges into the photo. Relative, not additive: on what the
             // model mistakes for skin (hair at the hairline, a beard) a darkening of the
             // model's skin must not paint skin colour over the photo.
-            let mut ratio = vec![vec![1.0f32; n]; 3];
-            for i in 0..n {
-                if weight[i] <= 0.0 {
-                    continue;
-                }
-                let (s_new, s_old) = match &prt_shading {
-                    Some((old, aged)) => (
-                        aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
-                        aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
-                    ),
-                    None => {
-                        let n_new = unit_or_facing(
-                            aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]),
-                        );
-                        let n_old = unit_or_facing(
-                            aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
-                        );
-                        (light.shade(n_new), light.shade(n_old))
-                    }
-                };
-                if let Some(change) = &detail_change {
-                    if let Some(uv) = uv_at(self.model, &aged_raster, i) {
-                        detail_gain[i] =
-                            change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
-                    }
-                }
+            let smooth_ratio = |i: usize| -> [f32; 3] {
+                let mut ratio = [1.0f32; 3];
                 if parts.shading {
+                    let (s_new, s_old) = match &prt_shading {
+                        Some((old, aged)) => (
+                            aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
+                            aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
+                        ),
+                        None => {
+                            let n_new = unit_or_facing(
+                                aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]),
+                            );
+                            let n_old = unit_or_facing(
+                                aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
+                            );
+                            (light.shade(n_new), light.shade(n_old))
+                        }
+                    };
                     // A change of brightness: the light's colour per direction, estimated
                     // from one photo, is too uncertain to divide by channel — where one
                     // channel's old shading was small its ratio ran away and tinted
                     // newly shaded cheeks green.
-                    let r = shading_ratio(luminance(s_new), luminance(s_old));
-                    for channel in ratio.iter_mut() {
-                        channel[i] = r;
-                    }
+                    ratio = [shading_ratio(luminance(s_new), luminance(s_old)); 3];
                 }
                 if let Some(change) = &colour_change {
                     if let Some(uv) = uv_at(self.model, &aged_raster, i) {
                         let r = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
                         for k in 0..3 {
-                            ratio[k][i] *= r[k];
+                            ratio[k] *= r[k];
                         }
                     }
                 }
-            }
+                ratio
+            };
+            let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; n]);
+            let [red, green, blue] = &mut ratio;
+            red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
+                |(i, ((r, g), b))| {
+                    if weight[i] > 0.0 {
+                        [*r, *g, *b] = smooth_ratio(i);
+                    }
+                },
+            );
+            // The detail change is sharp: applied after the smoothing, per pixel.
+            let detail_gain: Vec<[f32; 3]> = match &detail_change {
+                Some(change) => (0..n)
+                    .into_par_iter()
+                    .map(|i| match uv_at(self.model, &aged_raster, i) {
+                        Some(uv) if weight[i] > 0.0 => {
+                            change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32)
+                        }
+                        _ => [1.0; 3],
+                    })
+                    .collect(),
+                None => Vec::new(),
+            };
             let blur = MaskedBlur::new(&weight, w as usize, h as usize, self.options.change_smoothing_px);
             for channel in ratio.iter_mut() {
                 blur.apply(channel);
@@ -598,15 +620,18 @@ fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<
     // G*(w·colour) and G*w, divided after the bilinear read so that cells outside the
     // face do not darken its edge.
     let blur = MaskedBlur::new(&cell_weight, cells_x, cells_y, sigma / cell as f32);
-    let channels: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve(c)).collect();
+    let channels: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve_full(c)).collect();
     let (width_cells, height_cells) = (cells_x as u32, cells_y as u32);
     let smoothed = LinearImage {
         width: width_cells,
         height: height_cells,
         pixels: (0..cells_x * cells_y).map(|c| [channels[0][c], channels[1][c], channels[2][c]]).collect(),
     };
-    let norm =
-        LinearImage { width: width_cells, height: height_cells, pixels: blur.norm.iter().map(|&n| [n; 3]).collect() };
+    let norm = LinearImage {
+        width: width_cells,
+        height: height_cells,
+        pixels: blur.convolve_full(&cell_weight).iter().map(|&n| [n; 3]).collect(),
+    };
     (0..image.pixels.len())
         .into_par_iter()
         .map(|i| {
@@ -715,15 +740,21 @@ fn rendered_displacement(
 ) -> (DisplacementField, Vec<bool>) {
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
     let mut field = DisplacementField::zeros(raster.width, raster.height);
+    let rendered: Vec<Option<[f32; 2]>> = (0..field.len())
+        .into_par_iter()
+        .map(|i| {
+            if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
+                return None;
+            }
+            raster.interpolate(i, triangles, &motion)
+        })
+        .collect();
     let mut known = vec![false; field.len()];
-    for (i, known) in known.iter_mut().enumerate() {
-        if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
-            continue;
-        }
-        if let Some([dx, dy]) = raster.interpolate(i, triangles, &motion) {
+    for (i, motion) in rendered.iter().enumerate() {
+        if let Some([dx, dy]) = *motion {
             field.dx[i] = dx;
             field.dy[i] = dy;
-            *known = true;
+            known[i] = true;
         }
     }
     // The image border is the Laplace boundary (zero). A face (or neck) reaching it would
@@ -782,28 +813,14 @@ fn release_folds(field: &DisplacementField, known: &mut [bool]) -> usize {
     }
     let size = (x1 - x0).max(y1 - y0) as f32;
     let radius = (FOLD_RADIUS_FRACTION * size).max(MIN_FOLD_RADIUS_PX);
-    let r = radius.ceil() as isize;
+    // Every known pixel within `radius` of a jump (exact Euclidean distance).
+    let limit = (radius * radius) as f64;
+    let distance = squared_distance_to(&jump, w, h);
     let mut released = 0;
-    let centres: Vec<usize> = (0..w * h).filter(|&i| jump[i]).collect();
-    for c in centres {
-        let (cx, cy) = ((c % w) as isize, (c / w) as isize);
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let (x, y) = (cx + dx, cy + dy);
-                if x < 0
-                    || y < 0
-                    || x >= w as isize
-                    || y >= h as isize
-                    || ((dx * dx + dy * dy) as f32) > radius * radius
-                {
-                    continue;
-                }
-                let i = y as usize * w + x as usize;
-                if known[i] {
-                    known[i] = false;
-                    released += 1;
-                }
-            }
+    for (k, &d) in known.iter_mut().zip(&distance) {
+        if *k && d <= limit {
+            *k = false;
+            released += 1;
         }
     }
     released
@@ -822,19 +839,34 @@ fn smooth_known(field: &mut DisplacementField, known: &[bool], sigma: f32) {
 /// values elsewhere untouched. The normaliser is computed once for all channels.
 struct MaskedBlur<'a> {
     weight: &'a [f32],
+    /// `G*w` on `bounds`.
     norm: Vec<f32>,
     kernel: Vec<f32>,
     width: usize,
-    height: usize,
+    /// The rectangle (`x0, y0, x1, y1`, exclusive ends) of the pixels with weight > 0,
+    /// grown by the kernel's radius: the blur is zero outside it, so it is computed only
+    /// there (the face is a small part of a large photo).
+    bounds: (usize, usize, usize, usize),
 }
 
 impl<'a> MaskedBlur<'a> {
     fn new(weight: &'a [f32], width: usize, height: usize, sigma: f32) -> Self {
         let radius = if sigma > 0.0 { (3.0 * sigma).ceil() as i64 } else { 0 };
         let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-        let mut blur = Self { weight, norm: Vec::new(), kernel, width, height };
+        let (mut x0, mut y0, mut x1, mut y1) = (width, height, 0, 0);
+        for (i, _) in weight.iter().enumerate().filter(|(_, &w)| w > 0.0) {
+            let (x, y) = (i % width.max(1), i / width.max(1));
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+        }
+        let r = radius as usize;
+        let bounds = if x0 < x1 {
+            (x0.saturating_sub(r), y0.saturating_sub(r), (x1 + r).min(width), (y1 + r).min(height))
+        } else {
+            (0, 0, 0, 0)
+        };
+        let mut blur = Self { weight, norm: Vec::new(), kernel, width, bounds };
         if sigma > 0.0 {
-            blur.norm = blur.convolve(weight);
+            blur.norm = blur.convolve(|i| weight[i]);
         }
         blur
     }
@@ -843,21 +875,35 @@ impl<'a> MaskedBlur<'a> {
         if self.norm.is_empty() {
             return;
         }
-        let masked: Vec<f32> = values.iter().zip(self.weight).map(|(v, m)| v * m).collect();
-        let smoothed = self.convolve(&masked);
-        for (i, v) in values.iter_mut().enumerate() {
-            if self.weight[i] > 0.0 && self.norm[i] > 0.0 {
-                *v = smoothed[i] / self.norm[i];
+        let smoothed = self.convolve(|i| values[i] * self.weight[i]);
+        let (x0, y0, x1, _) = self.bounds;
+        for (j, (s, n)) in smoothed.iter().zip(&self.norm).enumerate() {
+            let i = (y0 + j / (x1 - x0)) * self.width + x0 + j % (x1 - x0);
+            if self.weight[i] > 0.0 && *n > 0.0 {
+                values[i] = s / n;
             }
         }
     }
 
-    fn convolve(&self, values: &[f32]) -> Vec<f32> {
+    /// The blur of `values` on the whole image (zero outside `bounds`).
+    fn convolve_full(&self, values: &[f32]) -> Vec<f32> {
+        let mut full = vec![0.0f32; values.len()];
+        let (x0, y0, x1, _) = self.bounds;
+        for (j, v) in self.convolve(|i| values[i]).into_iter().enumerate() {
+            full[(y0 + j / (x1 - x0)) * self.width + x0 + j % (x1 - x0)] = v;
+        }
+        full
+    }
+
+    /// The separable blur of `value(i)` (pixel index of the full image) on `bounds`.
+    fn convolve(&self, value: impl Fn(usize) -> f32 + Sync) -> Vec<f32> {
+        let (x0, y0, x1, y1) = self.bounds;
+        let (w, h) = (x1 - x0, y1 - y0);
+        let values: Vec<f32> = (0..w * h).map(|j| value((y0 + j / w) * self.width + x0 + j % w)).collect();
         let pass = |values: &[f32], horizontal: bool| -> Vec<f32> {
-            let (w, h) = (self.width, self.height);
             let radius = (self.kernel.len() / 2) as i64;
             let mut out = vec![0.0f32; values.len()];
-            out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
                 for (x, o) in row.iter_mut().enumerate() {
                     let mut acc = 0.0;
                     for (k, &g) in self.kernel.iter().enumerate() {
@@ -872,7 +918,7 @@ impl<'a> MaskedBlur<'a> {
             });
             out
         };
-        pass(&pass(values, true), false)
+        pass(&pass(&values, true), false)
     }
 }
 
@@ -1019,44 +1065,16 @@ fn shading_ratio(new: f32, old: f32) -> f32 {
 }
 
 /// Per pixel of the row-major mask `inside` (`w` wide), 1 deep inside it, falling to 0 at
-/// its edge over `width` pixels (distance by repeated erosion, cheap and exact enough at
-/// this scale); 0 outside.
-fn feather(mut inside: Vec<bool>, w: usize, width: u32) -> Vec<f32> {
+/// its edge over `width` pixels (city-block distance, as repeated erosion with the
+/// 4-neighbour cross would give); 0 outside.
+fn feather(inside: Vec<bool>, w: usize, width: u32) -> Vec<f32> {
     let h = inside.len() / w.max(1);
-    let mut weight: Vec<f32> = inside.iter().map(|&c| if c { 1.0 } else { 0.0 }).collect();
-    if width == 0 {
-        return weight;
-    }
-    let mut distance = vec![width; w * h];
-    for step in 0..width {
-        let eroded: Vec<bool> = (0..w * h)
-            .into_par_iter()
-            .map(|i| {
-                let (x, y) = (i % w, i / w);
-                inside[i]
-                    && x > 0
-                    && y > 0
-                    && x + 1 < w
-                    && y + 1 < h
-                    && inside[i - 1]
-                    && inside[i + 1]
-                    && inside[i - w]
-                    && inside[i + w]
-            })
-            .collect();
-        for i in 0..w * h {
-            if inside[i] && !eroded[i] {
-                distance[i] = step;
-            }
-        }
-        inside = eroded;
-    }
-    for (wt, &d) in weight.iter_mut().zip(&distance) {
-        if *wt > 0.0 {
-            *wt = (d as f32 + 1.0) / (width as f32 + 1.0);
-        }
-    }
-    weight
+    let depth = city_block_depth(&inside, w, h);
+    inside
+        .iter()
+        .zip(&depth)
+        .map(|(&c, &d)| if c { (d.saturating_sub(1).min(width) as f32 + 1.0) / (width as f32 + 1.0) } else { 0.0 })
+        .collect()
 }
 
 fn unit_or_facing(v: [f32; 3]) -> [f32; 3] {

@@ -5,7 +5,8 @@
 //! `Σ_l w_l ‖x_l − π(R (m_l + B_l c) + t)‖² + regularisation · ‖c‖²`
 //! where `m_l + B_l c` is landmark vertex `l` of the shape instance (only the 68 landmark
 //! vertices are ever evaluated), `π` the perspective [`Camera`] projection, and `w_l = 1`
-//! except on the jaw contour (iBUG 0–16) where `w_l = JAW_WEIGHT`.
+//! except on the jaw contour (iBUG 0–16) where `w_l = JAW_WEIGHT`, both divided by the
+//! square of [`pixel_scale`] (pixels of a face no larger than [`REFERENCE_SPREAD_PX`]).
 //!
 //! Start: a closed-form scaled-orthographic (affine) fit of the mean landmarks, converted
 //! into a perspective camera at the guessed focal length `1.5 · max(width, height)`. Then
@@ -26,6 +27,35 @@ pub const LANDMARK_COUNT: usize = 68;
 /// do not sit on fixed vertices: 0.25 treats their error as twice as large (in σ).
 pub const JAW_WEIGHT: f64 = 0.25;
 
+/// Landmark spread (RMS distance of the 68 landmarks from their centroid, pixels) up to
+/// which the pixel-based settings of the fits and of the ageing hold as given. They were
+/// tuned on FG-NET, whose faces spread 58–157 px. A larger face (a 12-megapixel portrait's
+/// spreads about 800 px) is treated as if reduced to this size: its landmark errors count in
+/// pixels of that size, and the ageing's smoothing widths grow with it, so the fit and the
+/// smooth changes do not depend on the photo's resolution.
+pub const REFERENCE_SPREAD_PX: f32 = 160.0;
+
+/// How many of the photo's pixels make one pixel of the tuned scale: the landmarks'
+/// spread over [`REFERENCE_SPREAD_PX`], at least 1.
+pub fn pixel_scale(landmarks: &[[f32; 2]]) -> f32 {
+    let n = landmarks.len().max(1) as f32;
+    let centre = landmarks.iter().fold([0.0f32; 2], |c, p| [c[0] + p[0] / n, c[1] + p[1] / n]);
+    let spread =
+        (landmarks.iter().map(|p| (p[0] - centre[0]).powi(2) + (p[1] - centre[1]).powi(2)).sum::<f32>() / n).sqrt();
+    if spread.is_finite() {
+        (spread / REFERENCE_SPREAD_PX).max(1.0)
+    } else {
+        1.0
+    }
+}
+
+/// Per-landmark weights of the px² costs: [`JAW_WEIGHT`] on the jaw contour, 1 elsewhere,
+/// divided by the square of [`pixel_scale`] so that errors count in pixels of the tuned scale.
+pub(crate) fn landmark_weights(landmarks: &[[f32; 2]]) -> Vec<f64> {
+    let scale = pixel_scale(landmarks) as f64;
+    (0..LANDMARK_COUNT).map(|l| (if l <= 16 { JAW_WEIGHT } else { 1.0 }) / (scale * scale)).collect()
+}
+
 /// How far the focal-length prior pulls towards the initial guess: the cost of a factor-e
 /// change of focal length, in px². Weak; it only keeps the nearly affine case (focal and
 /// distance trading off against each other) from drifting.
@@ -39,7 +69,8 @@ pub struct FitOptions {
     /// Tikhonov weight on `‖c‖²`, in px² per σ²: moving one coefficient by one standard
     /// deviation costs as much as this squared reprojection error. With the N(0, 1) prior
     /// of the model this is the MAP fit for landmark noise of variance `regularisation` px²
-    /// per coordinate, so the default 1.0 assumes detector noise of about 1 px.
+    /// per coordinate, so the default 1.0 assumes detector noise of about 1 px (pixels of
+    /// the tuned scale: [`pixel_scale`] of them on a larger face).
     pub regularisation: f32,
     /// Camera/shape alternations. Default 8.
     pub iterations: usize,
@@ -245,7 +276,7 @@ pub fn fit_landmarks(
         }
     });
     let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
-    let weights: Vec<f64> = (0..LANDMARK_COUNT).map(|l| if l <= 16 { JAW_WEIGHT } else { 1.0 }).collect();
+    let weights = landmark_weights(landmarks);
 
     let focal0 = 1.5 * width.max(height) as f64;
     let principal = [width as f64 * 0.5, height as f64 * 0.5];
@@ -607,6 +638,32 @@ mod tests {
         // Mean squared 2D residual of per-axis noise σ, less the 12 fitted parameters.
         let expected = noise * noise * 2.0 * (1.0 - 12.0 / 136.0);
         assert!((mean_square - expected).abs() < 0.2 * expected, "mean rms² {mean_square} px², expected ≈ {expected}");
+    }
+
+    #[test]
+    fn the_fit_does_not_depend_on_the_photos_resolution() {
+        // One noisy observation of a face, zoomed so it spreads over more than 160 px,
+        // then the same photo at 4 times that resolution (landmarks × 4): in pixels of
+        // the tuned scale both are the same problem, so the shape must be the same.
+        let model = synthetic(500, 5, 7);
+        let truth_c = [1.2f32, -0.8, 0.5, -1.5, 0.9];
+        let observed = observe(&model, &camera(15.0, 5.0, 60.0, 1100.0), &truth_c, 1.5, &mut Rng(5));
+        let zoomed = |zoom: f32| -> Vec<[f32; 2]> { observed.iter().map(|p| [p[0] * zoom, p[1] * zoom]).collect() };
+        let at = |zoom: f32, options: &FitOptions| {
+            let size = (800.0 * zoom) as u32;
+            fit_landmarks(&model, &zoomed(zoom), size, size, options).unwrap().shape_coefficients
+        };
+        let options = FitOptions { regularisation: 400.0, iterations: 30, ..FitOptions::default() };
+        assert!(pixel_scale(&zoomed(2.0)) > 1.0, "the test face is too small");
+        let (two, eight) = (at(2.0, &options), at(8.0, &options));
+        let largest = two.iter().zip(&eight).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(largest < 2e-3, "{two:?} vs {eight:?}");
+        // The test can tell: counting the 4× photo's errors in its own pixels amounts to
+        // a regularisation 16 times weaker, which moves the shape.
+        let weaker = at(2.0, &FitOptions { regularisation: 400.0 / 16.0, ..options.clone() });
+        let moved = two.iter().zip(&weaker).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        eprintln!("2× vs 8×: largest change {largest:.2e}; 16× weaker prior: {moved:.3}");
+        assert!(moved > 20.0 * largest.max(1e-4), "a 16× weaker prior moved the shape only {moved}");
     }
 
     #[test]

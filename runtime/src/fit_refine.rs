@@ -13,7 +13,7 @@
 
 use crate::error::AgeError;
 use crate::extract::bounding_sides;
-use crate::fit::{FitOptions, LandmarkFit, Pose, JAW_WEIGHT, LANDMARK_COUNT};
+use crate::fit::{landmark_weights, FitOptions, LandmarkFit, Pose, LANDMARK_COUNT};
 use crate::fit_photo::PhotoFit;
 use crate::model_space::fitted_positions;
 use crate::prt::{local_transfer, transfer_with_expression};
@@ -216,7 +216,7 @@ pub fn refine_shape(
     let sigma_i = (photo_fit.image_rms as f64).max(1e-3);
     let image_scale = options.image_weight as f64 / (sigma_i * sigma_i);
     let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
-    let lm_weights: Vec<f64> = (0..LANDMARK_COUNT).map(|l| if l <= 16 { JAW_WEIGHT } else { 1.0 }).collect();
+    let lm_weights = landmark_weights(landmarks);
     let region = ["face", "skin"].iter().find_map(|name| model.mesh.regions.iter().find(|r| r.name == *name));
     let mut inside = vec![[region.is_none() as u8 as f32]; model.mesh.vertex_count as usize];
     if let Some(region) = region {

@@ -33,6 +33,7 @@
 
 pub mod ageing;
 pub mod details;
+mod distance;
 pub mod error;
 pub mod example_model;
 pub mod extract;

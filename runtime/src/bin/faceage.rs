@@ -59,7 +59,7 @@ struct AgeArgs {
     /// Target ages, comma separated.
     #[arg(long, value_delimiter = ',', required = true)]
     to: Vec<f32>,
-    /// Output folder: one PNG per target age, contact_sheet.png, series.gif, series.json.
+    /// Output folder: one PNG per target age, contact_sheet.png, series.gif (a preview, at most 1024 px), series.json.
     #[arg(long)]
     out: PathBuf,
     /// Do not change the shading.
@@ -292,8 +292,10 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     let mut cells = vec![(args.age, &original)];
     cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
     write_png(&args.out.join("contact_sheet.png"), &contact_sheet(&cells, 384))?;
-    let frames: Vec<&faceage::LinearImage> = series.iter().map(|a| &a.image).collect();
-    write_gif(&args.out.join("series.gif"), &frames, 700)?;
+    // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
+    // megabytes each, and the PNGs keep the full resolution.
+    let previews: Vec<faceage::LinearImage> = series.iter().map(|a| preview(&a.image)).collect();
+    write_gif(&args.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700)?;
     let summary = serde_json::json!({
         "model": args.model,
         "image": args.image,
@@ -307,6 +309,20 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     write_json(&args.out.join("series.json"), &summary)?;
     eprintln!("faceage: done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// Longer side of the GIF preview's frames, in pixels.
+const PREVIEW_SIDE: u32 = 1024;
+
+/// `image` reduced so that its longer side is at most [`PREVIEW_SIDE`].
+fn preview(image: &faceage::LinearImage) -> faceage::LinearImage {
+    let side = image.width.max(image.height);
+    if side <= PREVIEW_SIDE {
+        return image.clone();
+    }
+    let scale = PREVIEW_SIDE as f32 / side as f32;
+    let size = |v: u32| ((v as f32 * scale).round() as u32).max(1);
+    image.resized(size(image.width), size(image.height))
 }
 
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
