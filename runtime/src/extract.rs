@@ -3,6 +3,7 @@
 //! projected into the photo and sampled there, with a weight that says how well the
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
+use crate::details::transfer::gaussian_blur;
 use crate::render::{rasterize, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::AgeError;
@@ -74,42 +75,49 @@ pub fn extract_texture(
     // Mean shading over all normals is the band-0 term.
     let floor = light.map(|l| l.coefficients[0].map(|c| MIN_SHADING * 0.282_094_8 * c));
 
+    // How the camera sees texel `i`'s surface point; None when it faces away or falls
+    // off the photo.
+    let view = |i: usize| -> Option<TexelView> {
+        let t = uv.triangle[i];
+        if t == NO_TRIANGLE {
+            return None;
+        }
+        let corners = triangles[t as usize];
+        let b = uv.bary[i];
+        let mut p = [0.0f32; 3];
+        let mut n = [0.0f32; 3];
+        for (&c, &bc) in corners.iter().zip(&b) {
+            for k in 0..3 {
+                p[k] += bc * shape[c as usize][k];
+                n[k] += bc * normals[c as usize][k];
+            }
+        }
+        let n = normalize(n);
+        let to_camera = normalize([centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]]);
+        let facing = n[0] * to_camera[0] + n[1] * to_camera[1] + n[2] * to_camera[2];
+        let [x, y, z] = camera.project(p);
+        let on_photo =
+            x.is_finite() && y.is_finite() && z > 0.0 && x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32;
+        (facing > 0.0 && on_photo).then_some(TexelView { triangle: t, normal: n, facing, pixel: [x, y, z] })
+    };
+    let views: Vec<Option<TexelView>> = (0..n_texels).into_par_iter().map(view).collect();
+    let source = Prefiltered::new(photo, &views, size as usize);
+
     image.pixels.par_chunks_mut(size as usize).zip(weight.par_chunks_mut(size as usize)).enumerate().for_each(
         |(row, (colours, weights))| {
             for (col, (colour, wt)) in colours.iter_mut().zip(weights.iter_mut()).enumerate() {
-                let i = row * size as usize + col;
-                let t = uv.triangle[i];
-                if t == NO_TRIANGLE {
+                let Some(TexelView { triangle: t, normal: n, facing, pixel: [x, y, z] }) =
+                    views[row * size as usize + col]
+                else {
                     continue;
-                }
-                let corners = triangles[t as usize];
-                let b = uv.bary[i];
-                let mut p = [0.0f32; 3];
-                let mut n = [0.0f32; 3];
-                for (&c, &bc) in corners.iter().zip(&b) {
-                    for k in 0..3 {
-                        p[k] += bc * shape[c as usize][k];
-                        n[k] += bc * normals[c as usize][k];
-                    }
-                }
-                let n = normalize(n);
-                let view = normalize([centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]]);
-                let facing = n[0] * view[0] + n[1] * view[1] + n[2] * view[2];
-                if facing <= 0.0 {
-                    continue;
-                }
-                let [x, y, z] = camera.project(p);
-                if !(x.is_finite() && y.is_finite() && z > 0.0) || x < 0.0 || y < 0.0 || x >= w as f32 || y >= h as f32
-                {
-                    continue;
-                }
+                };
                 let pixel = y as usize * w as usize + x as usize;
                 let seen =
                     raster.triangle[pixel] == t || (raster.covered(pixel) && raster.depth[pixel] + tolerance >= z);
                 if !seen {
                     continue;
                 }
-                let mut c = photo.sample_bilinear(x, y);
+                let mut c = source.sample(x, y);
                 if let (Some(light), Some(floor)) = (light, floor) {
                     let s = light.shade(n);
                     if s.iter().zip(&floor).any(|(&v, &f)| !(v > f && v > 0.0)) {
@@ -125,6 +133,84 @@ pub fn extract_texture(
         },
     );
     ExtractedTexture { image, weight }
+}
+
+/// How the camera sees a texel's surface point.
+#[derive(Clone, Copy)]
+struct TexelView {
+    triangle: u32,
+    normal: [f32; 3],
+    /// Cosine between the normal and the direction to the camera (> 0).
+    facing: f32,
+    /// Pixel position and depth.
+    pixel: [f32; 3],
+}
+
+/// Pixels per texel up to which bilinear reads (a tent two pixels wide) are filter
+/// enough; FG-NET's faces have about 1.8 at 256² and 0.9 at 512².
+const BILINEAR_FOOTPRINT_PX: f32 = 2.0;
+
+/// The photo as the texels read it. Where one texel spans more than
+/// [`BILINEAR_FOOTPRINT_PX`] pixels (a 12-megapixel portrait has about 7 at 512²), point
+/// reads would alias pores, noise and JPEG blocks into texel-sized speckle, so the face's
+/// part of the photo is low-passed first: a Gaussian of σ = ½·√(f² − 4) px for f pixels
+/// per texel (the median over the texels), which with the bilinear tent comes to about
+/// half a texel.
+enum Prefiltered<'a> {
+    Photo(&'a LinearImage),
+    Blurred { crop: LinearImage, x0: f32, y0: f32 },
+}
+
+impl<'a> Prefiltered<'a> {
+    fn new(photo: &'a LinearImage, views: &[Option<TexelView>], size: usize) -> Self {
+        let at = |i: usize| views[i].map(|v| [v.pixel[0], v.pixel[1]]);
+        let mut footprints: Vec<f32> = (0..views.len())
+            .filter(|&i| i % size + 1 < size && i + size < views.len())
+            .filter_map(|i| {
+                let (a, right, down) = (at(i)?, at(i + 1)?, at(i + size)?);
+                let (u, v) = ([right[0] - a[0], right[1] - a[1]], [down[0] - a[0], down[1] - a[1]]);
+                Some((u[0] * v[1] - u[1] * v[0]).abs().sqrt())
+            })
+            .collect();
+        if footprints.is_empty() {
+            return Self::Photo(photo);
+        }
+        let middle = footprints.len() / 2;
+        let footprint = *footprints.select_nth_unstable_by(middle, f32::total_cmp).1;
+        if footprint <= BILINEAR_FOOTPRINT_PX {
+            return Self::Photo(photo);
+        }
+        let sigma = 0.5 * (footprint * footprint - BILINEAR_FOOTPRINT_PX * BILINEAR_FOOTPRINT_PX).sqrt();
+        // The blur only where texels read, with its support around them.
+        let margin = (3.0 * sigma).ceil() + 2.0;
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        for [x, y] in (0..views.len()).filter_map(at) {
+            (lo, hi) = ([lo[0].min(x), lo[1].min(y)], [hi[0].max(x), hi[1].max(y)]);
+        }
+        let x0 = (lo[0] - margin).max(0.0) as u32;
+        let y0 = (lo[1] - margin).max(0.0) as u32;
+        let x1 = ((hi[0] + margin) as u32 + 1).min(photo.width);
+        let y1 = ((hi[1] + margin) as u32 + 1).min(photo.height);
+        let (cw, ch) = ((x1 - x0) as usize, (y1 - y0) as usize);
+        let channel = |k: usize| -> Vec<f32> {
+            let values: Vec<f32> =
+                (0..cw * ch).map(|j| photo.get(x0 + (j % cw) as u32, y0 + (j / cw) as u32)[k]).collect();
+            gaussian_blur(&values, cw, ch, sigma)
+        };
+        // Normalised by the blurred ones, so a face at the photo's border does not darken.
+        let norm = gaussian_blur(&vec![1.0; cw * ch], cw, ch, sigma);
+        let [r, g, b] = [channel(0), channel(1), channel(2)];
+        let pixels = (0..cw * ch).map(|j| [r[j], g[j], b[j]].map(|v| v / norm[j].max(1e-6))).collect();
+        let crop = LinearImage { width: cw as u32, height: ch as u32, pixels };
+        Self::Blurred { crop, x0: x0 as f32, y0: y0 as f32 }
+    }
+
+    fn sample(&self, x: f32, y: f32) -> [f32; 3] {
+        match self {
+            Self::Photo(photo) => photo.sample_bilinear(x, y),
+            Self::Blurred { crop, x0, y0 } => crop.sample_bilinear(x - x0, y - y0),
+        }
+    }
 }
 
 /// Estimates the model-frame SH light of a fitted photo assuming albedo 1 (the light then
@@ -326,6 +412,43 @@ mod tests {
         let (u, v) = ((size / 2) as f32 + 0.5, (size / 2) as f32 + 0.5);
         let t = truth(u / size as f32, v / size as f32);
         assert!((lit.image.pixels[i][0] - t[0]).abs() > 0.05, "the shading did not matter");
+    }
+
+    #[test]
+    fn texels_spanning_many_pixels_average_them() {
+        // A 1024² photo read into a 32² texture (about 9 pixels per texel) with strong
+        // per-pixel noise: point reads would pass the noise through almost whole; the
+        // prefilter averages it out and leaves the smooth texture.
+        let model = example_model();
+        let camera = Camera::frontal(60.0, 2000.0, 1024, 1024);
+        let light = ShLight::ambient([1.0; 3]);
+        let mut photo = render(&model, &camera, &light);
+        let noise = 0.1f32;
+        let mut state = 7u32;
+        for p in &mut photo.pixels {
+            for v in p.iter_mut() {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                // Uniform in ±√3·noise: standard deviation `noise`.
+                *v += noise * 3f32.sqrt() * (2.0 * (state >> 8) as f32 / (1u32 << 24) as f32 - 1.0);
+            }
+        }
+        let size = 32;
+        let tex = extract_texture(&model, &photo, &camera, &mean_face(&model), size, Some(&light));
+        let (mut sum, mut count) = (0.0f32, 0);
+        for (i, (&wt, c)) in tex.weight.iter().zip(&tex.image.pixels).enumerate() {
+            if wt < 0.5 {
+                continue;
+            }
+            let (u, v) =
+                (((i as u32 % size) as f32 + 0.5) / size as f32, ((i as u32 / size) as f32 + 0.5) / size as f32);
+            let t = truth(u, v);
+            sum += (0..3).map(|k| (c[k] - t[k]).powi(2)).sum::<f32>();
+            count += 3;
+        }
+        assert!(count > 3 * (size * size / 2) as usize, "only {} texels seen well", count / 3);
+        let rms = (sum / count as f32).sqrt();
+        eprintln!("texture error {rms:.4} against per-pixel noise {noise}");
+        assert!(rms < 0.25 * noise, "texture error {rms} against per-pixel noise {noise}");
     }
 
     #[test]
