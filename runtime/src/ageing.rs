@@ -508,7 +508,7 @@ impl Ager<'_> {
         let on_skin =
             |i: usize| not_skin.as_ref().is_none_or(|r| raster.interpolate(i, triangles, r).is_none_or(|[r]| r <= 0.5));
         let changeable: Vec<bool> = (0..pixels).map(|i| raster.covered(i) && on_skin(i)).collect();
-        let mut weight = feather(changeable, raster.width as usize, self.options.feather_px);
+        let mut weight = feather(&changeable, raster.width as usize, self.options.feather_px);
         for (i, wt) in weight.iter_mut().enumerate() {
             if let Some([f]) = raster.interpolate(i, triangles, &self.face) {
                 *wt *= f;
@@ -630,7 +630,7 @@ fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<
     let norm = LinearImage {
         width: width_cells,
         height: height_cells,
-        pixels: blur.convolve_full(&cell_weight).iter().map(|&n| [n; 3]).collect(),
+        pixels: blur.norm_full().iter().map(|&n| [n; 3]).collect(),
     };
     (0..image.pixels.len())
         .into_par_iter()
@@ -887,9 +887,19 @@ impl<'a> MaskedBlur<'a> {
 
     /// The blur of `values` on the whole image (zero outside `bounds`).
     fn convolve_full(&self, values: &[f32]) -> Vec<f32> {
-        let mut full = vec![0.0f32; values.len()];
+        self.on_whole_image(&self.convolve(|i| values[i]), values.len())
+    }
+
+    /// `G*w` on the whole image.
+    fn norm_full(&self) -> Vec<f32> {
+        self.on_whole_image(&self.norm, self.weight.len())
+    }
+
+    /// Values on `bounds` placed into an image of `len` pixels, zero elsewhere.
+    fn on_whole_image(&self, on_bounds: &[f32], len: usize) -> Vec<f32> {
+        let mut full = vec![0.0f32; len];
         let (x0, y0, x1, _) = self.bounds;
-        for (j, v) in self.convolve(|i| values[i]).into_iter().enumerate() {
+        for (j, &v) in on_bounds.iter().enumerate() {
             full[(y0 + j / (x1 - x0)) * self.width + x0 + j % (x1 - x0)] = v;
         }
         full
@@ -1067,9 +1077,9 @@ fn shading_ratio(new: f32, old: f32) -> f32 {
 /// Per pixel of the row-major mask `inside` (`w` wide), 1 deep inside it, falling to 0 at
 /// its edge over `width` pixels (city-block distance, as repeated erosion with the
 /// 4-neighbour cross would give); 0 outside.
-fn feather(inside: Vec<bool>, w: usize, width: u32) -> Vec<f32> {
+fn feather(inside: &[bool], w: usize, width: u32) -> Vec<f32> {
     let h = inside.len() / w.max(1);
-    let depth = city_block_depth(&inside, w, h);
+    let depth = city_block_depth(inside, w, h);
     inside
         .iter()
         .zip(&depth)
@@ -1427,7 +1437,7 @@ mod tests {
         let hole = |x: usize, y: usize| (40..60).contains(&x) && (50..56).contains(&y);
         let face = |x: usize, y: usize| (10..90).contains(&x) && (10..70).contains(&y);
         let mask: Vec<bool> = (0..w * h).map(|i| face(i % w, i / w) && !hole(i % w, i / w)).collect();
-        let weight = feather(mask, w, r);
+        let weight = feather(&mask, w, r);
         let at = |x: usize, y: usize| weight[y * w + x];
         assert_eq!(at(50, 52), 0.0, "in the hole");
         assert_eq!(at(5, 5), 0.0, "outside the face");
@@ -1436,6 +1446,6 @@ mod tests {
         let column: Vec<f32> = (40..50).rev().map(|y| at(50, y)).collect();
         assert!(column.windows(2).all(|p| p[1] >= p[0]), "{column:?}");
         assert!(column[0] > 0.0 && column[0] < 0.5 && column[r as usize] == 1.0, "{column:?}");
-        assert_eq!(feather(vec![true; w * h], w, 0), vec![1.0; w * h]);
+        assert_eq!(feather(&vec![true; w * h], w, 0), vec![1.0; w * h]);
     }
 }

@@ -6,7 +6,10 @@
 //! modules below are public for programs that want a single stage (the renderer, the
 //! warp-field solver, the landmark fit).
 //!
-//! Colour is linear RGB inside; [`read_photo`] decodes sRGB and [`write_png`] encodes it.
+//! Colour is linear RGB inside; [`read_photo`] decodes sRGB (upright, by the EXIF
+//! orientation) and [`write_png`] encodes it. Any resolution: the fit and the smooth
+//! changes count pixels of a face no larger than [`fit::REFERENCE_SPREAD_PX`]
+//! ([`fit::pixel_scale`]), so a 12-megapixel portrait ages like a smaller copy of itself.
 //!
 //! # Example
 //!

@@ -1,0 +1,104 @@
+#!/usr/bin/env python3
+"""Does the result depend on the photo's resolution? And what does a large photo cost?
+
+A photo (default: FG-NET's 041A21, 378 x 496, from ../shared/data; nothing is written into
+the project) is enlarged --zoom times (Lanczos; 8 gives a 12-megapixel portrait) into a
+temporary folder. Each faceage binary given (--faceage, repeatable: e.g. this build and
+an older one, measured in the same run) ages both the photo and its enlargement with
+automatic landmarks; the enlarged output is reduced back to the photo's size and compared
+with the output of the photo itself:
+
+  consistency   mean |reduced enlarged output - output| (0..255 sRGB) over the face box
+                (the saved landmarks' bounding box, grown by 10 %)
+  floor         the same between the reduced enlarged INPUT and the input: what the
+                enlargement and reduction alone change
+  seconds       faceage's own total (series.json) for the photo and for its enlargement
+  MB large      peak resident memory of the enlargement's run (GNU time)
+
+Run with the evaluation venv (scripts/eval/setup.sh):
+  /tmp/faceage-eval-venv/bin/python scripts/eval/large_photo.py --model out/fgnet.faceage
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def read_pts(path: Path) -> np.ndarray:
+    text = path.read_text()
+    body = text[text.index("{") + 1 : text.index("}")]
+    return np.array([[float(v) for v in line.split()] for line in body.strip().splitlines()])
+
+
+TIME = Path("/usr/bin/time")
+
+
+def age(faceage: Path, model: Path, image: Path, current: float, target: float, out: Path) -> tuple[dict, float]:
+    """Runs faceage; returns its series.json and its peak memory in MB (NaN without GNU time)."""
+    command = [str(faceage), "age", "--model", str(model), "--image", str(image), "--age", str(current),
+               "--to", str(target), "--out", str(out), "--save-landmarks"]
+    timed = [str(TIME), "-f", "peak-kb %M"] + command if TIME.exists() else command
+    result = subprocess.run(timed, capture_output=True, text=True)
+    if result.returncode != 0:
+        sys.exit(f"large_photo: {' '.join(command)} failed:\n{result.stderr}")
+    peak = [line for line in result.stderr.splitlines() if line.startswith("peak-kb ")]
+    megabytes = int(peak[-1].split()[1]) / 1024 if peak else float("nan")
+    return json.loads((out / "series.json").read_text()), megabytes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", type=Path, required=True)
+    ap.add_argument("--faceage", type=Path, action="append",
+                    help="faceage binary (repeatable; default target/release/faceage)")
+    ap.add_argument("--photo", type=Path, default=ROOT / ".." / "shared" / "data" / "fgnet" / "images" / "041A21.JPG")
+    ap.add_argument("--age", type=float, default=21.0, help="the person's age in the photo")
+    ap.add_argument("--to", type=float, default=51.0, help="target age")
+    ap.add_argument("--zoom", type=int, default=8)
+    args = ap.parse_args()
+    binaries = args.faceage or [ROOT / "target" / "release" / "faceage"]
+
+    with tempfile.TemporaryDirectory(prefix="faceage-large-") as tmp:
+        tmp = Path(tmp)
+        photo = Image.open(args.photo).convert("RGB")
+        large = photo.resize((photo.width * args.zoom, photo.height * args.zoom), Image.LANCZOS)
+        large_path = tmp / "large.png"
+        large.save(large_path)
+        small = np.asarray(photo, dtype=np.float64)
+        back = np.asarray(large.resize(photo.size, Image.LANCZOS), dtype=np.float64)
+        print(f"{args.photo.name}: {photo.width}x{photo.height} and x{args.zoom} "
+              f"({large.width}x{large.height}), aged {args.age:g} -> {args.to:g}")
+        print(f"{'binary':<40} {'consistency':>11} {'floor':>6} {'s photo':>8} {'s large':>8} {'MB large':>9}")
+        for index, binary in enumerate(binaries):
+            runs = {}
+            for name, image in (("photo", args.photo), ("large", large_path)):
+                out = tmp / f"{index}-{name}"
+                runs[name] = (age(binary, args.model, image, args.age, args.to, out), out)
+            target = f"age_{int(round(args.to)):03d}.png"
+            aged = np.asarray(Image.open(runs["photo"][1] / target).convert("RGB"), dtype=np.float64)
+            aged_large = Image.open(runs["large"][1] / target).convert("RGB")
+            aged_back = np.asarray(aged_large.resize(photo.size, Image.LANCZOS), dtype=np.float64)
+            points = read_pts(next(runs["photo"][1].glob("*.pts")))
+            (x0, y0), (x1, y1) = points.min(axis=0), points.max(axis=0)
+            grow = 0.1 * max(x1 - x0, y1 - y0)
+            box = (slice(max(int(y0 - grow), 0), int(y1 + grow) + 1), slice(max(int(x0 - grow), 0), int(x1 + grow) + 1))
+            consistency = np.abs(aged_back[box] - aged[box]).mean()
+            floor = np.abs(back[box] - small[box]).mean()
+            seconds = [runs[n][0][0]["total_seconds"] for n in ("photo", "large")]
+            megabytes = runs["large"][0][1]
+            print(f"{str(binary):<40} {consistency:>11.2f} {floor:>6.2f} {seconds[0]:>8.1f} {seconds[1]:>8.1f} "
+                  f"{megabytes:>9.0f}")
+
+
+if __name__ == "__main__":
+    main()
