@@ -149,9 +149,9 @@ struct TexelView {
 /// Pixels per texel up to which the photo is read as it is (bilinear reads, a tent two
 /// pixels wide). FG-NET's faces have 1.2–2.8 at 256² (median 1.9) and at most 1.2 at 512².
 /// Prefiltering from 2 pixels on (a third of FG-NET's training photos at 256²) made the
-/// photo model's outputs measure 0.18 ± 0.07 years of MAE worse on all 171 test photos,
-/// the smoother texture age direction reading as younger (as a blur of it did before), so
-/// it starts where aliasing is stronger than anything FG-NET has.
+/// photo model's outputs measure 0.18 ± 0.07 years of MAE worse on all 171 test photos
+/// (a blur of the texture age direction in UV had measured worse too), so it starts where
+/// aliasing is stronger than anything FG-NET has.
 const PREFILTER_FROM_PX: f32 = 3.0;
 
 /// The photo as the texels read it. Where one texel spans more than

@@ -43,8 +43,9 @@ pub struct RefineOptions {
     pub max_samples: usize,
     /// The photo is reduced (area average) so its larger side is at most this. Default 512.
     pub max_size: u32,
-    /// Weight of the mean normalised image error against the landmark px²: at the
-    /// photometric fit's error level the image counts as much as this many px². Default 1000.
+    /// Weight of the mean normalised image error against the landmark px² (pixels of the
+    /// tuned scale, [`crate::fit::pixel_scale`]): at the photometric fit's error level the
+    /// image counts as much as this many px². Default 1000.
     pub image_weight: f32,
     /// Also refine rotation and translation. Default true.
     pub refine_pose: bool,
