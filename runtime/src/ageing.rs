@@ -740,23 +740,17 @@ fn rendered_displacement(
 ) -> (DisplacementField, Vec<bool>) {
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
     let mut field = DisplacementField::zeros(raster.width, raster.height);
-    let rendered: Vec<Option<[f32; 2]>> = (0..field.len())
-        .into_par_iter()
-        .map(|i| {
-            if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
-                return None;
-            }
-            raster.interpolate(i, triangles, &motion)
-        })
-        .collect();
     let mut known = vec![false; field.len()];
-    for (i, motion) in rendered.iter().enumerate() {
-        if let Some([dx, dy]) = *motion {
-            field.dx[i] = dx;
-            field.dy[i] = dy;
-            known[i] = true;
-        }
-    }
+    field.dx.par_iter_mut().zip(field.dy.par_iter_mut()).zip(known.par_iter_mut()).enumerate().for_each(
+        |(i, ((dx, dy), known))| {
+            if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
+                return;
+            }
+            if let Some([x, y]) = raster.interpolate(i, triangles, &motion) {
+                (*dx, *dy, *known) = (x, y, true);
+            }
+        },
+    );
     // The image border is the Laplace boundary (zero). A face (or neck) reaching it would
     // jump from its motion to zero within one pixel and tear the photo there, so the
     // rendered motion fades out over a margin along the border.
@@ -1428,6 +1422,49 @@ mod tests {
         let grey = with_detail_gain([0.1; 3], [1.4; 3], skin, 0.0);
         assert!(grey.iter().all(|&c| (c - 0.14).abs() < 1e-6), "{grey:?}");
         assert_eq!(with_detail_gain(shadow, [0.7; 3], skin, 1.0), shadow.map(|c| c * 0.7));
+    }
+
+    #[test]
+    fn masked_blur_on_the_face_rectangle_equals_the_whole_image_blur() {
+        // A weight patch away from the borders, and values everywhere: the blur computed
+        // on the patch's rectangle must equal G*(w·v) / G*w computed over the whole image.
+        let (w, h, sigma) = (60usize, 40usize, 2.5f32);
+        let weight: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                if (20..35).contains(&x) && (12..30).contains(&y) {
+                    0.5 + 0.5 * ((x * 7 + y * 3) % 5) as f32 / 4.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let values: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32 / 10.0).collect();
+        let mut blurred = values.clone();
+        let blur = MaskedBlur::new(&weight, w, h, sigma);
+        blur.apply(&mut blurred);
+        let radius = (3.0 * sigma).ceil() as i64;
+        let g = |d: i64| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp();
+        let norm = blur.norm_full();
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let (mut num, mut den) = (0.0f32, 0.0f32);
+                for dy in -radius..=radius {
+                    for dx in -radius..=radius {
+                        let (xx, yy) = (x + dx, y + dy);
+                        if xx >= 0 && yy >= 0 && xx < w as i64 && yy < h as i64 {
+                            let j = yy as usize * w + xx as usize;
+                            num += g(dx) * g(dy) * weight[j] * values[j];
+                            den += g(dx) * g(dy) * weight[j];
+                        }
+                    }
+                }
+                let i = y as usize * w + x as usize;
+                assert!((norm[i] - den).abs() < 1e-4, "norm at ({x}, {y}): {} vs {den}", norm[i]);
+                let expected = if weight[i] > 0.0 { num / den } else { values[i] };
+                assert!((blurred[i] - expected).abs() < 1e-4, "at ({x}, {y}): {} vs {expected}", blurred[i]);
+            }
+        }
     }
 
     #[test]
