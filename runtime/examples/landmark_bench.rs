@@ -3,7 +3,15 @@
 //! the manual FG-NET landmarks (mapped to iBUG order), and timing on a 1024² photo.
 //!
 //! `cargo run -p faceage --release --example landmark_bench -- [--data ../shared/data/fgnet]
-//!  [--model /usr/share/dlib/shape_predictor_68_face_landmarks.dat] [--limit N] [--dump DIR]`
+//!  [--model /usr/share/dlib/shape_predictor_68_face_landmarks.dat] [--limit N] [--dump DIR]
+//!  [--enlarge K]`
+//!
+//! The "NME auto" line is the library's landmarks (`landmarks_in_box`, re-boxed passes).
+//! Per number of predictor passes (the first on the detector's box, each further one on
+//! the box `ShapePredictor::box_for` makes from the previous landmarks) it prints the NME
+//! and two stability figures: the NME between the landmarks on the detector's box and on
+//! boxes shifted by 5 % and scaled by 0.92 / 1.08, and (with `--enlarge K`) between the
+//! landmarks of the photo and those of its K× bilinear enlargement divided by K.
 //!
 //! `--dump DIR` writes, per image, the grey image (`NAME.pgm`) and `NAME.json` with the
 //! rustface box, the dlib-framed box and the Rust predictions on it (plus the
@@ -13,7 +21,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use faceage::landmarking::{detect_faces_gray, FaceBox, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH};
+use faceage::landmarking::{
+    detect_faces_gray, landmarks_in_box, FaceBox, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH,
+};
 use faceage::read_photo;
 use faceage_formats::landmarks::{nme, read_fgnet_pts};
 
@@ -56,12 +66,32 @@ fn json_box(b: &FaceBox) -> String {
     format!("[{},{},{},{}]", b.left, b.top, b.right(), b.bottom())
 }
 
+const PASSES: usize = 5;
+
+/// Landmarks after 1, 2, … `PASSES` predictor passes starting from `start`.
+fn by_passes(predictor: &ShapePredictor, gray: &GrayImage, start: &FaceBox) -> Vec<Vec<[f32; 2]>> {
+    let mut out: Vec<Vec<[f32; 2]>> = vec![predictor.predict_parts(gray, start)];
+    while out.len() < PASSES {
+        let again = predictor.box_for(out.last().unwrap());
+        out.push(predictor.predict_parts(gray, &again));
+    }
+    out
+}
+
+/// The detector's dlib-framed box moved by fractions of its size and scaled about its centre.
+fn perturbed(b: &FaceBox, dx: f32, dy: f32, scale: f32) -> FaceBox {
+    let (cx, cy) = (b.left + b.width * (0.5 + dx), b.top + b.height * (0.5 + dy));
+    let (w, h) = (b.width * scale, b.height * scale);
+    FaceBox { left: cx - w / 2.0, top: cy - h / 2.0, width: w, height: h, score: 0.0 }.rounded()
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let data = PathBuf::from(arg(&args, "--data").unwrap_or_else(|| "../shared/data/fgnet".into()));
     let model_path = arg(&args, "--model").unwrap_or_else(|| DEFAULT_MODEL_PATH.into());
     let limit: usize = arg(&args, "--limit").and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
     let dump = arg(&args, "--dump").map(PathBuf::from);
+    let enlarge: Option<u32> = arg(&args, "--enlarge").and_then(|s| s.parse().ok());
     if let Some(d) = &dump {
         std::fs::create_dir_all(d).expect("create the dump folder");
     }
@@ -87,6 +117,9 @@ fn main() {
 
     let (mut t_detect, mut t_predict, mut n_found) = (0.0f64, 0.0f64, 0usize);
     let (mut nme_auto, mut nme_auto_inner, mut nme_box, mut n_nme) = (Vec::new(), Vec::new(), Vec::new(), 0usize);
+    let mut passes_nme = vec![Vec::new(); PASSES];
+    let mut passes_box_shift = vec![Vec::new(); PASSES];
+    let mut passes_enlarged = vec![Vec::new(); PASSES];
     for path in &names {
         let stem = path.file_stem().unwrap().to_string_lossy().to_string();
         let pts_path = data.join("points").join(format!("{}.pts", stem.replacen('A', "a", 1)));
@@ -106,11 +139,42 @@ fn main() {
             n_found += 1;
             let framed = face.dlib_like();
             let t = Instant::now();
-            let pred = predictor.predict_parts(&gray, &framed);
+            let pred = landmarks_in_box(&gray, &predictor, &framed);
             t_predict += t.elapsed().as_secs_f64();
             n_nme += 1;
             nme_auto.push(nme(&pred, &truth));
             nme_auto_inner.push(nme_inner(&pred, &truth));
+            let passes = by_passes(&predictor, &gray, &framed);
+            for (k, p) in passes.iter().enumerate() {
+                passes_nme[k].push(nme(p, &truth));
+            }
+            for (dx, dy, scale) in [
+                (0.05, 0.0, 1.0),
+                (-0.05, 0.0, 1.0),
+                (0.0, 0.05, 1.0),
+                (0.0, -0.05, 1.0),
+                (0.0, 0.0, 0.92),
+                (0.0, 0.0, 1.08),
+            ] {
+                let moved = by_passes(&predictor, &gray, &perturbed(&framed, dx, dy, scale));
+                for k in 0..PASSES {
+                    passes_box_shift[k].push(nme(&moved[k], &passes[k]));
+                }
+            }
+            if let Some(factor) = enlarge {
+                let big = GrayImage::from_linear(&image.resized(image.width * factor, image.height * factor));
+                let big_faces = detect_faces_gray(&big).expect("detector");
+                if let Some(big_face) = big_faces.iter().max_by(|a, b| a.area().total_cmp(&b.area())) {
+                    let big_passes = by_passes(&predictor, &big, &big_face.dlib_like());
+                    for k in 0..PASSES {
+                        // Pixel centres: x_small = (x_big + 0.5) / K − 0.5.
+                        let f = factor as f32;
+                        let back: Vec<[f32; 2]> =
+                            big_passes[k].iter().map(|q| [(q[0] + 0.5) / f - 0.5, (q[1] + 0.5) / f - 0.5]).collect();
+                        passes_enlarged[k].push(nme(&back, &passes[k]));
+                    }
+                }
+            }
             json += &format!(
                 ",\"seeta_box\":{},\"box\":{},\"points\":{}",
                 json_box(&face),
@@ -149,6 +213,32 @@ fn main() {
         median(&mut nme_box.clone())
     );
 
+    let p90 = |v: &mut Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v.get(v.len() * 9 / 10).copied().unwrap_or(f32::NAN)
+    };
+    for k in 0..PASSES {
+        println!(
+            "{} pass(es): NME mean {:.4} median {:.4}; moved box vs detector box mean {:.4} p90 {:.4}{}",
+            k + 1,
+            mean(&passes_nme[k]),
+            median(&mut passes_nme[k].clone()),
+            mean(&passes_box_shift[k]),
+            p90(&mut passes_box_shift[k].clone()),
+            if passes_enlarged[k].is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; {}× enlargement vs photo mean {:.4} p90 {:.4} over {}",
+                    enlarge.unwrap_or(1),
+                    mean(&passes_enlarged[k]),
+                    p90(&mut passes_enlarged[k].clone()),
+                    passes_enlarged[k].len()
+                )
+            }
+        );
+    }
+
     // 1024² timing: an FG-NET photo scaled up to 1024×1024.
     if let Some(first) = names.first() {
         let big = read_photo(first).expect("photo").resized(1024, 1024);
@@ -163,7 +253,7 @@ fn main() {
             td += t.elapsed().as_secs_f64();
             let t = Instant::now();
             if let Some(f) = faces.first() {
-                let _ = predictor.predict_parts(&gray, &f.dlib_like());
+                let _ = landmarks_in_box(&gray, &predictor, &f.dlib_like());
             }
             tp += t.elapsed().as_secs_f64();
         }

@@ -55,6 +55,66 @@ impl GrayImage {
     }
 }
 
+/// A turn of an image about its centre onto a canvas that holds all of it, with the map
+/// from the turned image's pixel coordinates back to the original's.
+#[derive(Clone, Copy, Debug)]
+struct Turn {
+    cos: f64,
+    sin: f64,
+    /// Centre of the original image and of the turned canvas (pixel-centre coordinates).
+    centre: [f64; 2],
+    turned_centre: [f64; 2],
+    turned_size: [u32; 2],
+}
+
+impl Turn {
+    /// A turn by `degrees` clockwise as seen on screen (y points down).
+    fn new(width: u32, height: u32, degrees: f64) -> Turn {
+        // Quarter turns exactly, so that they resample nothing.
+        let snap = |v: f64| if v.abs() < 1e-12 { 0.0 } else { v };
+        let (sin, cos) = (snap(degrees.to_radians().sin()), snap(degrees.to_radians().cos()));
+        let (w, h) = (width as f64, height as f64);
+        let turned_size =
+            [(w * cos.abs() + h * sin.abs()).round() as u32, (w * sin.abs() + h * cos.abs()).round() as u32];
+        let centre = [(w - 1.0) / 2.0, (h - 1.0) / 2.0];
+        let turned_centre = [(turned_size[0] as f64 - 1.0) / 2.0, (turned_size[1] as f64 - 1.0) / 2.0];
+        Turn { cos, sin, centre, turned_centre, turned_size }
+    }
+
+    /// A turned-canvas point in the original image's coordinates.
+    fn back(&self, p: [f32; 2]) -> [f32; 2] {
+        let (x, y) = (p[0] as f64 - self.turned_centre[0], p[1] as f64 - self.turned_centre[1]);
+        [(self.centre[0] + self.cos * x + self.sin * y) as f32, (self.centre[1] - self.sin * x + self.cos * y) as f32]
+    }
+}
+
+impl GrayImage {
+    /// The image turned by `turn` (bilinear; the canvas outside the image is mid-grey).
+    fn turned(&self, turn: &Turn) -> GrayImage {
+        let [width, height] = turn.turned_size;
+        let at = |x: i64, y: i64| {
+            if x >= 0 && y >= 0 && x < self.width as i64 && y < self.height as i64 {
+                self.pixels[(y * self.width as i64 + x) as usize]
+            } else {
+                128.0
+            }
+        };
+        let mut pixels = Vec::with_capacity(width as usize * height as usize);
+        for y in 0..height {
+            for x in 0..width {
+                let [sx, sy] = turn.back([x as f32, y as f32]);
+                let (x0, y0) = (sx.floor(), sy.floor());
+                let (fx, fy) = (sx - x0, sy - y0);
+                let (x0, y0) = (x0 as i64, y0 as i64);
+                let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+                let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+                pixels.push(top * (1.0 - fy) + bottom * fy);
+            }
+        }
+        GrayImage { width, height, pixels }
+    }
+}
+
 /// A face box in pixels: dlib's `rectangle(left, top, right, bottom)` with inclusive
 /// `right = left + width - 1`, `bottom = top + height - 1`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -117,22 +177,65 @@ pub fn detect_faces(image: &LinearImage) -> Vec<FaceBox> {
 }
 
 /// Landmarks of the largest face in `image`, in iBUG order: detection, then the shape
-/// predictor on the detector's box mapped to dlib's framing.
+/// predictor on the detector's box mapped to dlib's framing, re-boxed
+/// ([`landmarks_in_box`]).
 pub fn auto_landmarks(image: &LinearImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
     let gray = GrayImage::from_linear(image);
     auto_landmarks_gray(&gray, predictor)
 }
 
-/// [`auto_landmarks`] on an already converted grey image.
+/// Turns (degrees, clockwise on screen) in which a photo is searched for a face when none
+/// is found upright. The detector finds faces rolled by up to about 35° (FG-NET's 041A21:
+/// found at 35°, not at 50°), so 45° steps leave no gap. A scanned print or a photo whose
+/// orientation tag was lost is often a quarter turn off.
+const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
+
+/// [`auto_landmarks`] on an already converted grey image. When the photo shows no upright
+/// face, it is searched turned by quarter and eighth turns ([`SEARCH_TURNS`]; the largest
+/// face of the turn with the most confident one), and the landmarks found are turned back into the photo's coordinates (the fit takes any roll).
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
-    let faces = detect_faces_gray(gray)?;
-    let Some(face) = faces.iter().max_by(|a, b| a.area().total_cmp(&b.area())) else {
-        return Err(AgeError::Invalid(format!(
-            "no face found in the {}×{} photo (give a landmark file instead)",
-            gray.width, gray.height
-        )));
-    };
-    Ok(predictor.predict_parts(gray, &face.dlib_like()))
+    let largest = |faces: Vec<FaceBox>| faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area()));
+    if let Some(face) = largest(detect_faces_gray(gray)?) {
+        return Ok(landmarks_in_box(gray, predictor, &face.dlib_like()));
+    }
+    // The detector also finds some faces rolled by 45°, where the predictor errs; the
+    // turn in which it is most confident is the one nearest upright.
+    let mut best: Option<(Turn, GrayImage, FaceBox)> = None;
+    for degrees in SEARCH_TURNS {
+        let turn = Turn::new(gray.width, gray.height, degrees);
+        let turned = gray.turned(&turn);
+        if let Some(face) = largest(detect_faces_gray(&turned)?) {
+            if best.as_ref().is_none_or(|(_, _, b)| face.score > b.score) {
+                best = Some((turn, turned, face));
+            }
+        }
+    }
+    if let Some((turn, turned, face)) = best {
+        let points = landmarks_in_box(&turned, predictor, &face.dlib_like());
+        return Ok(points.into_iter().map(|p| turn.back(p)).collect());
+    }
+    Err(AgeError::Invalid(format!(
+        "no face found in the {}×{} photo, upright or turned in steps of 45° (give a landmark file instead)",
+        gray.width, gray.height
+    )))
+}
+
+/// Shape-predictor passes: the first on the detector's box, each further one on the box
+/// the previous landmarks give ([`ShapePredictor::box_for`]). The detector's box jitters
+/// by several per cent with the photo's resolution, and the predictor's landmarks follow
+/// it; re-boxing takes most of that dependence out. On FG-NET's 817 detected faces
+/// (`landmark_bench`), moving the box by 5 % or scaling it by 8 % moves the landmarks by
+/// NME 0.0099 after one pass, 0.0061, 0.0046, 0.0038 and 0.0035 after two to five; the
+/// error against the manual landmarks goes from 0.0473 to 0.0457 at four.
+pub const PREDICTOR_PASSES: usize = 4;
+
+/// Landmarks of the face in `face` after [`PREDICTOR_PASSES`] re-boxed passes.
+pub fn landmarks_in_box(gray: &GrayImage, predictor: &ShapePredictor, face: &FaceBox) -> Vec<[f32; 2]> {
+    let mut points = predictor.predict_parts(gray, face);
+    for _ in 1..PREDICTOR_PASSES {
+        points = predictor.predict_parts(gray, &predictor.box_for(&points));
+    }
+    points
 }
 
 #[cfg(test)]
@@ -165,6 +268,68 @@ mod tests {
         assert_eq!((box_.right(), box_.bottom()), (109.0, 119.0));
         let framed = box_.dlib_like();
         assert!((framed.width - 92.0).abs() <= 1.0 && framed.top > box_.top, "{framed:?}");
+    }
+
+    /// Re-boxing makes the landmarks depend less on where the detector put its box: with
+    /// the box moved by 5 % of its size, the landmarks move less after the re-boxed passes
+    /// than after one pass.
+    #[test]
+    fn reboxed_landmarks_follow_the_box_less() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
+        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
+        if !data.is_dir() || !model.exists() {
+            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
+            return;
+        }
+        let predictor = ShapePredictor::load(model).unwrap();
+        let (mut one_pass, mut reboxed) = (0.0f32, 0.0f32);
+        for name in ["003A35", "013A25", "025A23", "041A21", "045A32", "058A17"] {
+            let image = crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap();
+            let gray = GrayImage::from_linear(&image);
+            let face = detect_faces_gray(&gray).unwrap()[0].dlib_like();
+            let moved = FaceBox { left: face.left + 0.05 * face.width, top: face.top - 0.05 * face.height, ..face };
+            let nme = faceage_formats::landmarks::nme;
+            one_pass += nme(&predictor.predict_parts(&gray, &moved), &predictor.predict_parts(&gray, &face));
+            reboxed += nme(&landmarks_in_box(&gray, &predictor, &moved), &landmarks_in_box(&gray, &predictor, &face));
+        }
+        assert!(reboxed < 0.7 * one_pass, "re-boxed {reboxed} against one pass {one_pass}");
+    }
+
+    /// A photo lying on its side, upside down or turned by 135° gives the landmarks of the
+    /// upright photo, turned with it.
+    #[test]
+    fn turned_photos_give_the_upright_landmarks() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
+        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
+        if !data.is_dir() || !model.exists() {
+            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
+            return;
+        }
+        let predictor = ShapePredictor::load(model).unwrap();
+        let upright = GrayImage::from_linear(&crate::read_photo(&data.join("images/041A21.JPG")).unwrap());
+        let truth = auto_landmarks_gray(&upright, &predictor).unwrap();
+        for degrees in [90.0, 180.0, -135.0] {
+            let turn = Turn::new(upright.width, upright.height, degrees);
+            let photo = upright.turned(&turn);
+            assert!(detect_faces_gray(&photo).unwrap().is_empty(), "{degrees}°: found upright, nothing to test");
+            let found = auto_landmarks_gray(&photo, &predictor).unwrap();
+            let back: Vec<[f32; 2]> = found.iter().map(|&p| turn.back(p)).collect();
+            let error = faceage_formats::landmarks::nme(&back, &truth);
+            // Quarter turns move pixels exactly; the 135° turn resamples the photo twice.
+            let limit = if degrees % 90.0 == 0.0 { 1e-4 } else { 0.02 };
+            assert!(error < limit, "{degrees}°: NME {error} against the upright landmarks");
+        }
+    }
+
+    #[test]
+    fn quarter_turns_move_pixels_exactly() {
+        let image = GrayImage { width: 3, height: 2, pixels: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0] };
+        let turn = Turn::new(3, 2, 90.0);
+        let turned = image.turned(&turn);
+        // Clockwise: the left column, read bottom to top, becomes the top row.
+        assert_eq!((turned.width, turned.height), (2, 3));
+        assert_eq!(turned.pixels, vec![4.0, 1.0, 5.0, 2.0, 6.0, 3.0]);
+        assert_eq!(turn.back([0.0, 0.0]), [0.0, 1.0]);
     }
 
     /// On real photos the automatic landmarks land near the manual FG-NET ones.

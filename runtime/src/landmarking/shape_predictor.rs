@@ -226,6 +226,34 @@ impl ShapePredictor {
         std::array::from_fn(|i| points.get(i).copied().unwrap_or([f32::NAN, f32::NAN]))
     }
 
+    /// The face box in which the model's mean shape best matches `points` (least squares
+    /// over a shift and one scale, as dlib's square detector boxes have): the framing
+    /// dlib's training boxes had for a face whose landmarks are `points`, because the mean
+    /// shape is the training shapes' mean in box coordinates.
+    pub fn box_for(&self, points: &[[f32; 2]]) -> FaceBox {
+        let n = points.len().min(self.num_parts()).max(1) as f64;
+        let pairs = || self.initial.chunks_exact(2).zip(points).map(|(u, p)| ([u[0] as f64, u[1] as f64], p));
+        let (mut mu, mut mp) = ([0.0f64; 2], [0.0f64; 2]);
+        for (u, p) in pairs() {
+            for k in 0..2 {
+                mu[k] += u[k] / n;
+                mp[k] += p[k] as f64 / n;
+            }
+        }
+        let (mut cross, mut norm) = (0.0f64, 0.0f64);
+        for (u, p) in pairs() {
+            for k in 0..2 {
+                cross += (u[k] - mu[k]) * (p[k] as f64 - mp[k]);
+                norm += (u[k] - mu[k]).powi(2);
+            }
+        }
+        // `predict_parts` maps box coordinate 1 to `right`, i.e. `left + width - 1`.
+        let side = if norm > 0.0 { cross / norm } else { 0.0 };
+        let (left, top) = (mp[0] - side * mu[0], mp[1] - side * mu[1]);
+        FaceBox { left: left as f32, top: top as f32, width: side as f32 + 1.0, height: side as f32 + 1.0, score: 0.0 }
+            .rounded()
+    }
+
     /// Predicts all parts of the model (any count).
     pub fn predict_parts(&self, image: &GrayImage, face: &FaceBox) -> Vec<[f32; 2]> {
         let mut shape = self.initial.clone();
@@ -340,6 +368,22 @@ mod tests {
         let m = similarity(&from, &to);
         for (got, want) in m.iter().zip([c, -s, s, c]) {
             assert!((got - want).abs() < 1e-6, "{m:?}");
+        }
+    }
+
+    /// A model without trees predicts its mean shape placed in the box, so the box that
+    /// `box_for` makes from that prediction must be the box itself.
+    #[test]
+    fn box_for_inverts_the_placement_of_the_mean_shape() {
+        let predictor =
+            ShapePredictor { initial: vec![0.1, 0.2, 0.9, 0.25, 0.5, 0.6, 0.3, 0.95, 0.7, 0.9], levels: vec![] };
+        let image = GrayImage { width: 400, height: 300, pixels: vec![0.0; 400 * 300] };
+        for face in [
+            FaceBox { left: 37.0, top: 12.0, width: 180.0, height: 180.0, score: 0.0 },
+            FaceBox { left: -20.0, top: 150.0, width: 61.0, height: 61.0, score: 0.0 },
+        ] {
+            let points = predictor.predict_parts(&image, &face);
+            assert_eq!(predictor.box_for(&points), face);
         }
     }
 
