@@ -4,9 +4,14 @@
 //!
 //! `cargo run -p faceage --release --example landmark_bench -- [--data ../shared/data/fgnet]
 //!  [--model /usr/share/dlib/shape_predictor_68_face_landmarks.dat] [--limit N] [--dump DIR]
-//!  [--enlarge K]`
+//!  [--enlarge K] [--write-pts DIR]`
 //!
-//! The "NME auto" line is the library's landmarks (`landmarks_in_box`, re-boxed passes).
+//! `--write-pts DIR` writes the library's automatic landmarks of each photo as iBUG
+//! `NAME.pts` (e.g. to build a photo model from them with `faceage-build photos --manifest`).
+//!
+//! The "NME auto" line is the re-boxed landmarks on the upright detector's box
+//! (`landmarks_in_box`); the "auto_landmarks" line the library's whole search (turns
+//! of the photo, levelled eyes), with the share of gross errors (NME > 0.1) for both.
 //! Per number of predictor passes (the first on the detector's box, each further one on
 //! the box `ShapePredictor::box_for` makes from the previous landmarks) it prints the NME
 //! and two stability figures: the NME between the landmarks on the detector's box and on
@@ -22,10 +27,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use faceage::landmarking::{
-    detect_faces_gray, landmarks_in_box, FaceBox, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH,
+    auto_landmarks_gray, detect_faces_gray, landmarks_in_box, FaceBox, GrayImage, ShapePredictor, DEFAULT_MODEL_PATH,
 };
 use faceage::read_photo;
-use faceage_formats::landmarks::{nme, read_fgnet_pts};
+use faceage_formats::landmarks::{nme, read_fgnet_pts, write_pts as write_pts_file};
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
@@ -92,6 +97,10 @@ fn main() {
     let limit: usize = arg(&args, "--limit").and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
     let dump = arg(&args, "--dump").map(PathBuf::from);
     let enlarge: Option<u32> = arg(&args, "--enlarge").and_then(|s| s.parse().ok());
+    let write_pts = arg(&args, "--write-pts").map(PathBuf::from);
+    if let Some(d) = &write_pts {
+        std::fs::create_dir_all(d).expect("create the landmark folder");
+    }
     if let Some(d) = &dump {
         std::fs::create_dir_all(d).expect("create the dump folder");
     }
@@ -117,6 +126,7 @@ fn main() {
 
     let (mut t_detect, mut t_predict, mut n_found) = (0.0f64, 0.0f64, 0usize);
     let (mut nme_auto, mut nme_auto_inner, mut nme_box, mut n_nme) = (Vec::new(), Vec::new(), Vec::new(), 0usize);
+    let (mut nme_library, mut t_library) = (Vec::new(), 0.0f64);
     let mut passes_nme = vec![Vec::new(); PASSES];
     let mut passes_box_shift = vec![Vec::new(); PASSES];
     let mut passes_enlarged = vec![Vec::new(); PASSES];
@@ -132,6 +142,14 @@ fn main() {
         let manual_box = box_from_landmarks(&truth[17..]);
         let on_manual_box = predictor.predict_parts(&gray, &manual_box);
         nme_box.push(nme_inner(&on_manual_box, &truth));
+        let t = Instant::now();
+        if let Ok(found) = auto_landmarks_gray(&gray, &predictor) {
+            t_library += t.elapsed().as_secs_f64();
+            nme_library.push(nme(&found, &truth));
+            if let Some(d) = &write_pts {
+                write_pts_file(&d.join(format!("{stem}.pts")), &found).expect("write the landmarks");
+            }
+        }
         let largest = faces.iter().max_by(|a, b| a.area().total_cmp(&b.area())).copied();
         let mut json =
             format!("{{\"manual_box\":{},\"on_manual_box\":{}", json_box(&manual_box), json_points(&on_manual_box));
@@ -206,6 +224,17 @@ fn main() {
         median(&mut nme_auto.clone()),
         mean(&nme_auto_inner),
         median(&mut nme_auto_inner.clone())
+    );
+    let gross = |v: &[f32]| v.iter().filter(|&&e| e > 0.1).count();
+    println!(
+        "auto_landmarks (turns, level eyes): found in {}, NME mean {:.4} median {:.4}, > 0.1 in {} \
+         (detector box: {}), {:.1} ms per image",
+        nme_library.len(),
+        mean(&nme_library),
+        median(&mut nme_library.clone()),
+        gross(&nme_library),
+        gross(&nme_auto),
+        1e3 * t_library / nme_library.len().max(1) as f64
     );
     println!(
         "NME on the box around the manual landmarks (inner 51 pts): mean {:.4} median {:.4}",

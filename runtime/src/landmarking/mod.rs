@@ -81,6 +81,15 @@ impl Turn {
         Turn { cos, sin, centre, turned_centre, turned_size }
     }
 
+    /// An original-image point in the turned canvas's coordinates.
+    fn forward(&self, p: [f32; 2]) -> [f32; 2] {
+        let (x, y) = (p[0] as f64 - self.centre[0], p[1] as f64 - self.centre[1]);
+        [
+            (self.turned_centre[0] + self.cos * x - self.sin * y) as f32,
+            (self.turned_centre[1] + self.sin * x + self.cos * y) as f32,
+        ]
+    }
+
     /// A turned-canvas point in the original image's coordinates.
     fn back(&self, p: [f32; 2]) -> [f32; 2] {
         let (x, y) = (p[0] as f64 - self.turned_centre[0], p[1] as f64 - self.turned_centre[1]);
@@ -192,32 +201,81 @@ const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
 
 /// [`auto_landmarks`] on an already converted grey image. When the photo shows no upright
 /// face, it is searched turned by quarter and eighth turns ([`SEARCH_TURNS`]; the largest
-/// face of the turn with the most confident one), and the landmarks found are turned back into the photo's coordinates (the fit takes any roll).
+/// face of the turn with the most confident one), and the landmarks found are turned back
+/// into the photo's coordinates (the fit takes any roll). A face still rolled by more than
+/// [`LEVEL_EYES_FROM_DEGREES`] is predicted again with its eyes levelled.
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
+    let (points, turned_by) = found_landmarks(gray, predictor)?;
+    Ok(with_level_eyes(gray, predictor, points, turned_by))
+}
+
+/// Roll (degrees, clockwise on screen) of the line from the centre of the eye on the
+/// image's left to that of the other (iBUG points 36–41 and 42–47).
+fn eye_line_roll(points: &[[f32; 2]]) -> Option<f32> {
+    let centre = |range: std::ops::Range<usize>| {
+        let n = range.len() as f32;
+        let (x, y) = range.fold((0.0, 0.0), |(x, y), i| (x + points[i][0], y + points[i][1]));
+        [x / n, y / n]
+    };
+    if points.len() < 48 {
+        return None;
+    }
+    let (left, right) = (centre(36..42), centre(42..48));
+    Some((right[1] - left[1]).atan2(right[0] - left[0]).to_degrees())
+}
+
+/// Rolls beyond which the landmarks are predicted again on the photo turned so that the
+/// eyes are level. The predictor learnt near-upright faces: on 102 FG-NET photos turned
+/// by 10°, 20°, 30° and 40°, its landmarks depart from the upright photo's by NME 0.008,
+/// 0.014, 0.045 and 0.135; levelled, by 0.008, 0.008, 0.026 and 0.079. What is left at
+/// 30° and 40° are faces the detector finds but whose landmarks come out upright, eyes
+/// level, in the wrong place (5 and 15 of the 102), so their roll cannot be read off.
+const LEVEL_EYES_FROM_DEGREES: f32 = 15.0;
+
+/// `points`, found on the photo turned by `turned_by` degrees, predicted again on the
+/// photo turned upright by their eye line's roll, when that turn left more than
+/// [`LEVEL_EYES_FROM_DEGREES`] of it.
+fn with_level_eyes(
+    gray: &GrayImage,
+    predictor: &ShapePredictor,
+    points: Vec<[f32; 2]>,
+    turned_by: f64,
+) -> Vec<[f32; 2]> {
+    let Some(roll) = eye_line_roll(&points) else { return points };
+    // A turn by t clockwise brings a face rolled by −t upright.
+    let left_after_turn = (roll + turned_by as f32 + 540.0).rem_euclid(360.0) - 180.0;
+    if left_after_turn.abs() <= LEVEL_EYES_FROM_DEGREES {
+        return points;
+    }
+    let turn = Turn::new(gray.width, gray.height, -roll as f64);
+    let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
+    landmarks_in_box(&gray.turned(&turn), predictor, &start).into_iter().map(|p| turn.back(p)).collect()
+}
+
+/// The landmarks of the largest face found upright or, failing that, in the turn of the
+/// photo ([`SEARCH_TURNS`]) the detector is most confident in; and that turn (degrees).
+fn found_landmarks(gray: &GrayImage, predictor: &ShapePredictor) -> Result<(Vec<[f32; 2]>, f64), AgeError> {
     let largest = |faces: Vec<FaceBox>| faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area()));
     if let Some(face) = largest(detect_faces_gray(gray)?) {
-        return Ok(landmarks_in_box(gray, predictor, &face.dlib_like()));
+        return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
     }
-    // The detector also finds some faces rolled by 45°, where the predictor errs; the
-    // turn in which it is most confident is the one nearest upright.
-    let mut best: Option<(Turn, GrayImage, FaceBox)> = None;
+    let mut best: Option<(f64, Turn, FaceBox)> = None;
     for degrees in SEARCH_TURNS {
         let turn = Turn::new(gray.width, gray.height, degrees);
-        let turned = gray.turned(&turn);
-        if let Some(face) = largest(detect_faces_gray(&turned)?) {
+        if let Some(face) = largest(detect_faces_gray(&gray.turned(&turn))?) {
             if best.as_ref().is_none_or(|(_, _, b)| face.score > b.score) {
-                best = Some((turn, turned, face));
+                best = Some((degrees, turn, face));
             }
         }
     }
-    if let Some((turn, turned, face)) = best {
-        let points = landmarks_in_box(&turned, predictor, &face.dlib_like());
-        return Ok(points.into_iter().map(|p| turn.back(p)).collect());
-    }
-    Err(AgeError::Invalid(format!(
-        "no face found in the {}×{} photo, upright or turned in steps of 45° (give a landmark file instead)",
-        gray.width, gray.height
-    )))
+    let Some((degrees, turn, face)) = best else {
+        return Err(AgeError::Invalid(format!(
+            "no face found in the {}×{} photo, upright or turned in steps of 45° (give a landmark file instead)",
+            gray.width, gray.height
+        )));
+    };
+    let points = landmarks_in_box(&gray.turned(&turn), predictor, &face.dlib_like());
+    Ok((points.into_iter().map(|p| turn.back(p)).collect(), degrees))
 }
 
 /// Shape-predictor passes: the first on the detector's box, each further one on the box
@@ -319,6 +377,31 @@ mod tests {
             let limit = if degrees % 90.0 == 0.0 { 1e-4 } else { 0.02 };
             assert!(error < limit, "{degrees}°: NME {error} against the upright landmarks");
         }
+    }
+
+    /// A face rolled by 20° gets nearer the upright photo's landmarks with its eyes
+    /// levelled than without.
+    #[test]
+    fn levelled_eyes_follow_a_rolled_face() {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
+        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
+        if !data.is_dir() || !model.exists() {
+            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
+            return;
+        }
+        let predictor = ShapePredictor::load(model).unwrap();
+        let (mut unlevelled, mut levelled) = (0.0f32, 0.0f32);
+        for name in ["003A35", "013A25", "025A23", "041A21", "058A17"] {
+            let upright = GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
+            let truth = found_landmarks(&upright, &predictor).unwrap().0;
+            let turn = Turn::new(upright.width, upright.height, 20.0);
+            let photo = upright.turned(&turn);
+            let back = |points: Vec<[f32; 2]>| points.into_iter().map(|p| turn.back(p)).collect::<Vec<_>>();
+            let nme = faceage_formats::landmarks::nme;
+            unlevelled += nme(&back(found_landmarks(&photo, &predictor).unwrap().0), &truth);
+            levelled += nme(&back(auto_landmarks_gray(&photo, &predictor).unwrap()), &truth);
+        }
+        assert!(levelled < 0.7 * unlevelled, "levelled {levelled} against {unlevelled}");
     }
 
     #[test]
