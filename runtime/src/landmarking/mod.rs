@@ -300,6 +300,17 @@ pub fn landmarks_in_box(gray: &GrayImage, predictor: &ShapePredictor, face: &Fac
 mod tests {
     use super::*;
 
+    /// FG-NET's folder and dlib's predictor, or None (with a note) when either is missing.
+    fn fgnet_and_predictor() -> Option<(std::path::PathBuf, ShapePredictor)> {
+        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
+        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
+        if !data.is_dir() || !model.exists() {
+            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
+            return None;
+        }
+        Some((data, ShapePredictor::load(model).unwrap()))
+    }
+
     #[test]
     fn blank_photo_has_no_face() {
         let blank = LinearImage::filled(320, 240, [0.2, 0.2, 0.2]);
@@ -333,13 +344,7 @@ mod tests {
     /// than after one pass.
     #[test]
     fn reboxed_landmarks_follow_the_box_less() {
-        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
-        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
-        if !data.is_dir() || !model.exists() {
-            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
-            return;
-        }
-        let predictor = ShapePredictor::load(model).unwrap();
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
         let (mut one_pass, mut reboxed) = (0.0f32, 0.0f32);
         for name in ["003A35", "013A25", "025A23", "041A21", "045A32", "058A17"] {
             let image = crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap();
@@ -357,13 +362,7 @@ mod tests {
     /// upright photo, turned with it.
     #[test]
     fn turned_photos_give_the_upright_landmarks() {
-        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
-        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
-        if !data.is_dir() || !model.exists() {
-            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
-            return;
-        }
-        let predictor = ShapePredictor::load(model).unwrap();
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
         let upright = GrayImage::from_linear(&crate::read_photo(&data.join("images/041A21.JPG")).unwrap());
         let truth = auto_landmarks_gray(&upright, &predictor).unwrap();
         for degrees in [90.0, 180.0, -135.0] {
@@ -383,13 +382,7 @@ mod tests {
     /// levelled than without.
     #[test]
     fn levelled_eyes_follow_a_rolled_face() {
-        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
-        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
-        if !data.is_dir() || !model.exists() {
-            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
-            return;
-        }
-        let predictor = ShapePredictor::load(model).unwrap();
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
         let (mut unlevelled, mut levelled) = (0.0f32, 0.0f32);
         for name in ["003A35", "013A25", "025A23", "041A21", "058A17"] {
             let upright = GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
@@ -418,13 +411,7 @@ mod tests {
     /// On real photos the automatic landmarks land near the manual FG-NET ones.
     #[test]
     fn fgnet_auto_landmarks_are_close_to_the_manual_ones() {
-        let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fgnet");
-        let model = std::path::Path::new(DEFAULT_MODEL_PATH);
-        if !data.is_dir() || !model.exists() {
-            eprintln!("skipping: FG-NET or {DEFAULT_MODEL_PATH} missing");
-            return;
-        }
-        let predictor = ShapePredictor::load(model).unwrap();
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
         let mut errors = Vec::new();
         for name in ["001A02", "008A35", "016A16", "025A03", "033A30", "041A04", "049A06", "058A17", "068A00"] {
             let Ok(image) = crate::read_photo(&data.join(format!("images/{name}.JPG"))) else { continue };
