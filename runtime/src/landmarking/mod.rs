@@ -187,7 +187,7 @@ pub fn detect_faces(image: &LinearImage) -> Vec<FaceBox> {
 
 /// Landmarks of the largest face in `image`, in iBUG order: detection, then the shape
 /// predictor on the detector's box mapped to dlib's framing, re-boxed
-/// ([`landmarks_in_box`]).
+/// ([`landmarks_in_box`]); a turned or rolled face as in [`auto_landmarks_gray`].
 pub fn auto_landmarks(image: &LinearImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
     let gray = GrayImage::from_linear(image);
     auto_landmarks_gray(&gray, predictor)
@@ -200,10 +200,10 @@ pub fn auto_landmarks(image: &LinearImage, predictor: &ShapePredictor) -> Result
 const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
 
 /// [`auto_landmarks`] on an already converted grey image. When the photo shows no upright
-/// face, it is searched turned by quarter and eighth turns ([`SEARCH_TURNS`]; the largest
-/// face of the turn with the most confident one), and the landmarks found are turned back
-/// into the photo's coordinates (the fit takes any roll). A face still rolled by more than
-/// [`LEVEL_EYES_FROM_DEGREES`] is predicted again with its eyes levelled.
+/// face, it is searched turned by quarter and eighth turns (the largest face of the turn
+/// with the most confident one), and the landmarks found are turned back into the photo's
+/// coordinates (the fit takes any roll). A face still rolled by more than 15° is predicted
+/// again with its eyes levelled.
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
     let (points, turned_by) = found_landmarks(gray, predictor)?;
     Ok(with_level_eyes(gray, predictor, points, turned_by))
