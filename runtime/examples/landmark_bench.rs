@@ -272,7 +272,7 @@ fn main() {
     if let Some(first) = names.first() {
         let big = read_photo(first).expect("photo").resized(1024, 1024);
         let runs = 5;
-        let (mut td, mut tp, mut tg) = (0.0, 0.0, 0.0);
+        let (mut td, mut tp, mut tg, mut tl) = (0.0, 0.0, 0.0, 0.0);
         for _ in 0..runs {
             let t = Instant::now();
             let gray = GrayImage::from_linear(&big);
@@ -285,14 +285,19 @@ fn main() {
                 let _ = landmarks_in_box(&gray, &predictor, &f.dlib_like());
             }
             tp += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let _ = auto_landmarks_gray(&gray, &predictor);
+            tl += t.elapsed().as_secs_f64();
         }
         let r = runs as f64;
         println!(
-            "1024×1024: grey conversion {:.1} ms, detection {:.1} ms, prediction {:.2} ms, total {:.1} ms (goal 200 ms)",
+            "1024×1024: grey conversion {:.1} ms, detection {:.1} ms, prediction {:.2} ms, total {:.1} ms; \
+             auto_landmarks {:.1} ms (goal 200 ms)",
             1e3 * tg / r,
             1e3 * td / r,
             1e3 * tp / r,
-            1e3 * (tg + td + tp) / r
+            1e3 * (tg + td + tp) / r,
+            1e3 * tl / r
         );
     }
 }

@@ -81,6 +81,19 @@ impl Turn {
         Turn { cos, sin, centre, turned_centre, turned_size }
     }
 
+    /// A turn by `degrees` onto a square canvas of `side` pixels centred on `centre` (an
+    /// original-image point): the neighbourhood of a face, without turning the whole photo.
+    fn around(centre: [f32; 2], side: u32, degrees: f64) -> Turn {
+        let whole = Turn::new(1, 1, degrees);
+        let middle = (side as f64 - 1.0) / 2.0;
+        Turn {
+            centre: [centre[0] as f64, centre[1] as f64],
+            turned_centre: [middle, middle],
+            turned_size: [side, side],
+            ..whole
+        }
+    }
+
     /// An original-image point in the turned canvas's coordinates.
     fn forward(&self, p: [f32; 2]) -> [f32; 2] {
         let (x, y) = (p[0] as f64 - self.centre[0], p[1] as f64 - self.centre[1]);
@@ -206,8 +219,73 @@ const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
 /// again with its eyes levelled.
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
     let (points, turned_by) = found_landmarks(gray, predictor)?;
-    Ok(with_level_eyes(gray, predictor, points, turned_by))
+    let points = with_level_eyes(gray, predictor, points, turned_by);
+    let instability = turn_instability(gray, predictor, &points);
+    if instability <= STABLE_NME {
+        return Ok(points);
+    }
+    // Landmarks that move when the photo turns a little may be an upright shape placed on
+    // a rolled face: the face found in the photo turned by ±45° from there competes.
+    let mut best = (instability, points);
+    for degrees in [turned_by + 45.0, turned_by - 45.0] {
+        let turn = Turn::new(gray.width, gray.height, degrees);
+        let turned = gray.turned(&turn);
+        let Some(face) = detect_faces_gray(&turned)?.into_iter().max_by(|a, b| a.area().total_cmp(&b.area())) else {
+            continue;
+        };
+        let found = landmarks_in_box(&turned, predictor, &face.dlib_like()).into_iter().map(|p| turn.back(p)).collect();
+        let candidate = with_level_eyes(gray, predictor, found, degrees);
+        let instability = turn_instability(gray, predictor, &candidate);
+        if instability < best.0 {
+            best = (instability, candidate);
+        }
+    }
+    Ok(best.1)
 }
+
+/// The photo's neighbourhood of `points` (a square 2.5 times their extent) turned by
+/// `degrees`, with the turn.
+fn turned_around(gray: &GrayImage, points: &[[f32; 2]], degrees: f64) -> (Turn, GrayImage) {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for p in points {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
+    let turn = Turn::around([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0], (2.5 * extent).ceil() as u32, degrees);
+    let turned = gray.turned(&turn);
+    (turn, turned)
+}
+
+/// How far landmarks move (NME) when predicted again, from their own box, on the photo
+/// turned by ±[`WOBBLE_DEGREES`] about their eye line's roll. Landmarks on the face
+/// barely move; an upright shape the predictor placed on a face rolled by 30–40° does.
+fn turn_instability(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f32; 2]]) -> f32 {
+    let Some(roll) = eye_line_roll(points) else { return f32::INFINITY };
+    let mut sum = 0.0;
+    for wobble in [-WOBBLE_DEGREES, WOBBLE_DEGREES] {
+        let (turn, turned) = turned_around(gray, points, wobble - roll as f64);
+        let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
+        let again: Vec<[f32; 2]> =
+            landmarks_in_box(&turned, predictor, &start).into_iter().map(|p| turn.back(p)).collect();
+        sum += faceage_formats::landmarks::nme(&again, points);
+    }
+    if sum.is_nan() {
+        f32::INFINITY
+    } else {
+        sum / 2.0
+    }
+}
+
+/// The turn [`turn_instability`] tries on either side.
+const WOBBLE_DEGREES: f64 = 12.0;
+
+/// Instability up to which landmarks are taken as they are. On FG-NET's upright photos
+/// the instability of landmarks within NME 0.05 of the right ones has median 0.008, 95th
+/// percentile 0.017 (photos turned by 20–40°: 0.014–0.017).
+const STABLE_NME: f32 = 0.03;
 
 /// Roll (degrees, clockwise on screen) of the line from the centre of the eye on the
 /// image's left to that of the other (iBUG points 36–41 and 42–47).
@@ -229,7 +307,8 @@ fn eye_line_roll(points: &[[f32; 2]]) -> Option<f32> {
 /// by 10°, 20°, 30° and 40°, its landmarks depart from the upright photo's by NME 0.008,
 /// 0.014, 0.045 and 0.135; levelled, by 0.008, 0.008, 0.026 and 0.079. What is left at
 /// 30° and 40° are faces the detector finds but whose landmarks come out upright, eyes
-/// level, in the wrong place (5 and 15 of the 102), so their roll cannot be read off.
+/// level, in the wrong place (5 and 15 of the 102), so their roll cannot be read off:
+/// [`turn_instability`] catches those (then 0.007 and 0.016, 0 and 1 of the 102).
 const LEVEL_EYES_FROM_DEGREES: f32 = 15.0;
 
 /// `points`, found on the photo turned by `turned_by` degrees, predicted again on the
@@ -247,9 +326,9 @@ fn with_level_eyes(
     if left_after_turn.abs() <= LEVEL_EYES_FROM_DEGREES {
         return points;
     }
-    let turn = Turn::new(gray.width, gray.height, -roll as f64);
+    let (turn, level) = turned_around(gray, &points, -roll as f64);
     let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
-    landmarks_in_box(&gray.turned(&turn), predictor, &start).into_iter().map(|p| turn.back(p)).collect()
+    landmarks_in_box(&level, predictor, &start).into_iter().map(|p| turn.back(p)).collect()
 }
 
 /// The landmarks of the largest face found upright or, failing that, in the turn of the
@@ -395,6 +474,23 @@ mod tests {
             levelled += nme(&back(auto_landmarks_gray(&photo, &predictor).unwrap()), &truth);
         }
         assert!(levelled < 0.7 * unlevelled, "levelled {levelled} against {unlevelled}");
+    }
+
+    /// Faces rolled by 40° on which the predictor, started from the upright detector's
+    /// box, places an upright shape (NME 0.37–0.75 before the instability test) get their
+    /// landmarks from the turn that brings them nearer upright.
+    #[test]
+    fn faces_rolled_by_forty_degrees_are_found() {
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
+        for name in ["002A21", "011A27", "029A22", "033A30"] {
+            let upright = GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
+            let truth = found_landmarks(&upright, &predictor).unwrap().0;
+            let turn = Turn::new(upright.width, upright.height, 40.0);
+            let found = auto_landmarks_gray(&upright.turned(&turn), &predictor).unwrap();
+            let back: Vec<[f32; 2]> = found.into_iter().map(|p| turn.back(p)).collect();
+            let error = faceage_formats::landmarks::nme(&back, &truth);
+            assert!(error < 0.03, "{name} turned by 40°: NME {error} against the upright landmarks");
+        }
     }
 
     #[test]
