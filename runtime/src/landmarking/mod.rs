@@ -55,13 +55,14 @@ impl GrayImage {
     }
 }
 
-/// A turn of an image about its centre onto a canvas that holds all of it, with the map
-/// from the turned image's pixel coordinates back to the original's.
+/// A turn of an image onto a canvas (all of the image, or a square around a point), with
+/// the maps between the canvas's and the original's pixel coordinates.
 #[derive(Clone, Copy, Debug)]
 struct Turn {
     cos: f64,
     sin: f64,
-    /// Centre of the original image and of the turned canvas (pixel-centre coordinates).
+    /// The original-image point the turn is about, and where it lands on the canvas
+    /// (pixel-centre coordinates).
     centre: [f64; 2],
     turned_centre: [f64; 2],
     turned_size: [u32; 2],
@@ -216,7 +217,9 @@ const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
 /// face, it is searched turned by quarter and eighth turns (the largest face of the turn
 /// with the most confident one), and the landmarks found are turned back into the photo's
 /// coordinates (the fit takes any roll). A face still rolled by more than 15° is predicted
-/// again with its eyes levelled.
+/// again with its eyes levelled. Landmarks that move when the photo turns by a few degrees
+/// (an upright shape put on a face rolled by 30–40°) compete with those of the face found
+/// in the photo turned by ±45°, and the steadier ones are returned.
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
     let (points, turned_by) = found_landmarks(gray, predictor)?;
     let points = with_level_eyes(gray, predictor, points, turned_by);
@@ -230,9 +233,7 @@ pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Resu
     for degrees in [turned_by + 45.0, turned_by - 45.0] {
         let turn = Turn::new(gray.width, gray.height, degrees);
         let turned = gray.turned(&turn);
-        let Some(face) = detect_faces_gray(&turned)?.into_iter().max_by(|a, b| a.area().total_cmp(&b.area())) else {
-            continue;
-        };
+        let Some(face) = largest_face(detect_faces_gray(&turned)?) else { continue };
         let found = landmarks_in_box(&turned, predictor, &face.dlib_like()).into_iter().map(|p| turn.back(p)).collect();
         let candidate = with_level_eyes(gray, predictor, found, degrees);
         let instability = turn_instability(gray, predictor, &candidate);
@@ -284,7 +285,8 @@ const WOBBLE_DEGREES: f64 = 12.0;
 
 /// Instability up to which landmarks are taken as they are. On FG-NET's upright photos
 /// the instability of landmarks within NME 0.05 of the right ones has median 0.008, 95th
-/// percentile 0.017 (photos turned by 20–40°: 0.014–0.017).
+/// percentile 0.017 (photos turned by 20–40°: 0.014–0.017; measured turning the whole
+/// photo rather than the face's neighbourhood).
 const STABLE_NME: f32 = 0.03;
 
 /// Roll (degrees, clockwise on screen) of the line from the centre of the eye on the
@@ -308,7 +310,8 @@ fn eye_line_roll(points: &[[f32; 2]]) -> Option<f32> {
 /// 0.014, 0.045 and 0.135; levelled, by 0.008, 0.008, 0.026 and 0.079. What is left at
 /// 30° and 40° are faces the detector finds but whose landmarks come out upright, eyes
 /// level, in the wrong place (5 and 15 of the 102), so their roll cannot be read off:
-/// [`turn_instability`] catches those (then 0.007 and 0.016, 0 and 1 of the 102).
+/// [`turn_instability`] catches those (then 0.007 and 0.008, none of the 102 off by
+/// more than 0.05).
 const LEVEL_EYES_FROM_DEGREES: f32 = 15.0;
 
 /// `points`, found on the photo turned by `turned_by` degrees, predicted again on the
@@ -331,17 +334,20 @@ fn with_level_eyes(
     landmarks_in_box(&level, predictor, &start).into_iter().map(|p| turn.back(p)).collect()
 }
 
+fn largest_face(faces: Vec<FaceBox>) -> Option<FaceBox> {
+    faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area()))
+}
+
 /// The landmarks of the largest face found upright or, failing that, in the turn of the
 /// photo ([`SEARCH_TURNS`]) the detector is most confident in; and that turn (degrees).
 fn found_landmarks(gray: &GrayImage, predictor: &ShapePredictor) -> Result<(Vec<[f32; 2]>, f64), AgeError> {
-    let largest = |faces: Vec<FaceBox>| faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area()));
-    if let Some(face) = largest(detect_faces_gray(gray)?) {
+    if let Some(face) = largest_face(detect_faces_gray(gray)?) {
         return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
     }
     let mut best: Option<(f64, Turn, FaceBox)> = None;
     for degrees in SEARCH_TURNS {
         let turn = Turn::new(gray.width, gray.height, degrees);
-        if let Some(face) = largest(detect_faces_gray(&gray.turned(&turn))?) {
+        if let Some(face) = largest_face(detect_faces_gray(&gray.turned(&turn))?) {
             if best.as_ref().is_none_or(|(_, _, b)| face.score > b.score) {
                 best = Some((degrees, turn, face));
             }
