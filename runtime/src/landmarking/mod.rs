@@ -71,9 +71,7 @@ struct Turn {
 impl Turn {
     /// A turn by `degrees` clockwise as seen on screen (y points down).
     fn new(width: u32, height: u32, degrees: f64) -> Turn {
-        // Quarter turns exactly, so that they resample nothing.
-        let snap = |v: f64| if v.abs() < 1e-12 { 0.0 } else { v };
-        let (sin, cos) = (snap(degrees.to_radians().sin()), snap(degrees.to_radians().cos()));
+        let (sin, cos) = sin_cos(degrees);
         let (w, h) = (width as f64, height as f64);
         let turned_size =
             [(w * cos.abs() + h * sin.abs()).round() as u32, (w * sin.abs() + h * cos.abs()).round() as u32];
@@ -85,13 +83,14 @@ impl Turn {
     /// A turn by `degrees` onto a square canvas of `side` pixels centred on `centre` (an
     /// original-image point): the neighbourhood of a face, without turning the whole photo.
     fn around(centre: [f32; 2], side: u32, degrees: f64) -> Turn {
-        let whole = Turn::new(1, 1, degrees);
+        let (sin, cos) = sin_cos(degrees);
         let middle = (side as f64 - 1.0) / 2.0;
         Turn {
+            cos,
+            sin,
             centre: [centre[0] as f64, centre[1] as f64],
             turned_centre: [middle, middle],
             turned_size: [side, side],
-            ..whole
         }
     }
 
@@ -109,6 +108,12 @@ impl Turn {
         let (x, y) = (p[0] as f64 - self.turned_centre[0], p[1] as f64 - self.turned_centre[1]);
         [(self.centre[0] + self.cos * x + self.sin * y) as f32, (self.centre[1] - self.sin * x + self.cos * y) as f32]
     }
+}
+
+/// Sine and cosine of `degrees`, exact for quarter turns (so that they resample nothing).
+fn sin_cos(degrees: f64) -> (f64, f64) {
+    let snap = |v: f64| if v.abs() < 1e-12 { 0.0 } else { v };
+    (snap(degrees.to_radians().sin()), snap(degrees.to_radians().cos()))
 }
 
 impl GrayImage {
@@ -231,17 +236,22 @@ pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Resu
     // a rolled face: the face found in the photo turned by ±45° from there competes.
     let mut best = (instability, points);
     for degrees in [turned_by + 45.0, turned_by - 45.0] {
-        let turn = Turn::new(gray.width, gray.height, degrees);
-        let turned = gray.turned(&turn);
-        let Some(face) = largest_face(detect_faces_gray(&turned)?) else { continue };
-        let found = landmarks_in_box(&turned, predictor, &face.dlib_like()).into_iter().map(|p| turn.back(p)).collect();
-        let candidate = with_level_eyes(gray, predictor, found, degrees);
+        let Some(found) = TurnedFace::find(gray, degrees)? else { continue };
+        let candidate = with_level_eyes(gray, predictor, found.landmarks(predictor), degrees);
         let instability = turn_instability(gray, predictor, &candidate);
         if instability < best.0 {
             best = (instability, candidate);
         }
     }
     Ok(best.1)
+}
+
+/// `points` predicted again, from their own box, on their neighbourhood of the photo
+/// turned by `degrees` ([`turned_around`]), in the photo's coordinates.
+fn predicted_on_turn(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f32; 2]], degrees: f64) -> Vec<[f32; 2]> {
+    let (turn, turned) = turned_around(gray, points, degrees);
+    let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
+    landmarks_in_box(&turned, predictor, &start).into_iter().map(|p| turn.back(p)).collect()
 }
 
 /// The photo's neighbourhood of `points` (a square 2.5 times their extent) turned by
@@ -267,10 +277,7 @@ fn turn_instability(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f32
     let Some(roll) = eye_line_roll(points) else { return f32::INFINITY };
     let mut sum = 0.0;
     for wobble in [-WOBBLE_DEGREES, WOBBLE_DEGREES] {
-        let (turn, turned) = turned_around(gray, points, wobble - roll as f64);
-        let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
-        let again: Vec<[f32; 2]> =
-            landmarks_in_box(&turned, predictor, &start).into_iter().map(|p| turn.back(p)).collect();
+        let again = predicted_on_turn(gray, predictor, points, wobble - roll as f64);
         sum += faceage_formats::landmarks::nme(&again, points);
     }
     if sum.is_nan() {
@@ -329,9 +336,7 @@ fn with_level_eyes(
     if left_after_turn.abs() <= LEVEL_EYES_FROM_DEGREES {
         return points;
     }
-    let (turn, level) = turned_around(gray, &points, -roll as f64);
-    let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
-    landmarks_in_box(&level, predictor, &start).into_iter().map(|p| turn.back(p)).collect()
+    predicted_on_turn(gray, predictor, &points, -roll as f64)
 }
 
 fn largest_face(faces: Vec<FaceBox>) -> Option<FaceBox> {
@@ -344,23 +349,42 @@ fn found_landmarks(gray: &GrayImage, predictor: &ShapePredictor) -> Result<(Vec<
     if let Some(face) = largest_face(detect_faces_gray(gray)?) {
         return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
     }
-    let mut best: Option<(f64, Turn, FaceBox)> = None;
+    let mut best: Option<(f64, TurnedFace)> = None;
     for degrees in SEARCH_TURNS {
-        let turn = Turn::new(gray.width, gray.height, degrees);
-        if let Some(face) = largest_face(detect_faces_gray(&gray.turned(&turn))?) {
-            if best.as_ref().is_none_or(|(_, _, b)| face.score > b.score) {
-                best = Some((degrees, turn, face));
+        if let Some(found) = TurnedFace::find(gray, degrees)? {
+            if best.as_ref().is_none_or(|(_, b)| found.face.score > b.face.score) {
+                best = Some((degrees, found));
             }
         }
     }
-    let Some((degrees, turn, face)) = best else {
+    let Some((degrees, found)) = best else {
         return Err(AgeError::Invalid(format!(
             "no face found in the {}×{} photo, upright or turned in steps of 45° (give a landmark file instead)",
             gray.width, gray.height
         )));
     };
-    let points = landmarks_in_box(&gray.turned(&turn), predictor, &face.dlib_like());
-    Ok((points.into_iter().map(|p| turn.back(p)).collect(), degrees))
+    Ok((found.landmarks(predictor), degrees))
+}
+
+/// The largest face the detector finds in the whole photo turned by some angle.
+struct TurnedFace {
+    turn: Turn,
+    turned: GrayImage,
+    face: FaceBox,
+}
+
+impl TurnedFace {
+    fn find(gray: &GrayImage, degrees: f64) -> Result<Option<TurnedFace>, AgeError> {
+        let turn = Turn::new(gray.width, gray.height, degrees);
+        let turned = gray.turned(&turn);
+        Ok(largest_face(detect_faces_gray(&turned)?).map(|face| TurnedFace { turn, turned, face }))
+    }
+
+    /// Its landmarks ([`landmarks_in_box`]) in the photo's coordinates.
+    fn landmarks(&self, predictor: &ShapePredictor) -> Vec<[f32; 2]> {
+        let points = landmarks_in_box(&self.turned, predictor, &self.face.dlib_like());
+        points.into_iter().map(|p| self.turn.back(p)).collect()
+    }
 }
 
 /// Shape-predictor passes: the first on the detector's box, each further one on the box
