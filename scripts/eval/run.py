@@ -334,7 +334,12 @@ def age_series(args, photo, variant, targets, out: Path):
     """Runs faceage for one photo and variant; returns {target: (png path, seconds)} and
     the per-image timing."""
     out.mkdir(parents=True, exist_ok=True)
-    landmarks = [] if args.auto_landmarks else ["--landmarks", str(photo["pts"])]
+    if args.auto_landmarks:
+        landmarks = []
+    elif args.fgnet_landmarks:
+        landmarks = ["--landmarks", str(photo["fgnet_pts"]), "--landmark-format", "fgnet"]
+    else:
+        landmarks = ["--landmarks", str(photo["pts"])]
     cmd = [str(args.faceage), "age", "--model", str(args.model), "--image", str(photo["image"]), *landmarks,
            "--age", str(photo["age"]), "--to", ",".join(f"{t:g}" for t in targets),
            "--out", str(out)] + VARIANTS[variant] + args.faceage_args
@@ -384,6 +389,9 @@ def main():
     ap.add_argument("--auto-landmarks", action="store_true",
                     help="faceage places the landmarks itself, as for a photo without a landmark file "
                          "(the judges' crops and the background mask still use FG-NET's manual ones)")
+    ap.add_argument("--fgnet-landmarks", action="store_true",
+                    help="faceage reads FG-NET's own landmark files (--landmark-format fgnet) instead of "
+                         "the --converter's iBUG files (which the judges' crops and the background mask use)")
     ap.add_argument("--strict", action="store_true", help="stop at the first failure (CI)")
     ap.add_argument("--table", type=Path, help="only print the table of an existing results.json (e.g. a partial run)")
     args = ap.parse_args()
@@ -483,7 +491,9 @@ def main():
             "date": started,
             "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
             "model": str(args.model),
-            "landmarks": "faceage's automatic landmarks" if args.auto_landmarks else "FG-NET's manual landmarks",
+            "landmarks": ("faceage's automatic landmarks" if args.auto_landmarks
+                          else "FG-NET's manual landmarks, read by faceage" if args.fgnet_landmarks
+                          else "FG-NET's manual landmarks"),
             "data": str(args.data),
             "split": ("test subjects = odd FG-NET subject ids" if args.subjects == "test"
                       else "TRAINING subjects = even FG-NET subject ids") + "; adults (age >= 18) only",

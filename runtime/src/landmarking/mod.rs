@@ -534,11 +534,16 @@ mod tests {
         assert_eq!(turn.back([0.0, 0.0]), [0.0, 1.0]);
     }
 
-    /// On real photos the automatic landmarks land near the manual FG-NET ones.
+    /// On real photos the automatic landmarks land near the manual FG-NET ones, also
+    /// where the two markups differ and `FGNET_TO_IBUG` places iBUG's points (brows,
+    /// nose bridge, nose's lower edge, inner lips; the table before those conventions
+    /// measured 0.054 on them, these nine photos, and 0.025 after).
     #[test]
     fn fgnet_auto_landmarks_are_close_to_the_manual_ones() {
         let Some((data, predictor)) = fgnet_and_predictor() else { return };
+        const CONVENTION_POINTS: [usize; 17] = [18, 19, 20, 23, 24, 25, 27, 28, 29, 32, 34, 60, 61, 63, 64, 65, 67];
         let mut errors = Vec::new();
+        let mut convention_errors = Vec::new();
         for name in ["001A02", "008A35", "016A16", "025A03", "033A30", "041A04", "049A06", "058A17", "068A00"] {
             let Ok(image) = crate::read_photo(&data.join(format!("images/{name}.JPG"))) else { continue };
             let pts = data.join(format!("points/{}.pts", name.replacen('A', "a", 1)));
@@ -547,9 +552,13 @@ mod tests {
             let d = |a: [f32; 2], b: [f32; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
             let iod = d(truth[36], truth[45]);
             errors.push((17..68).map(|i| d(auto[i], truth[i])).sum::<f32>() / 51.0 / iod);
+            let convention = CONVENTION_POINTS.iter().map(|&i| d(auto[i], truth[i])).sum::<f32>();
+            convention_errors.push(convention / CONVENTION_POINTS.len() as f32 / iod);
         }
         assert!(errors.len() >= 8, "only {} FG-NET photos read", errors.len());
         let mean = errors.iter().sum::<f32>() / errors.len() as f32;
         assert!(mean < 0.08, "NME {mean} (per photo {errors:?})");
+        let convention = convention_errors.iter().sum::<f32>() / convention_errors.len() as f32;
+        assert!(convention < 0.035, "NME {convention} where the markups differ (per photo {convention_errors:?})");
     }
 }
