@@ -212,7 +212,7 @@ pub const FGNET_POINT_COUNT: usize = 68;
 /// lie on the nose's lower edge (FG-NET marks the nostrils), its inner-lip corners lie
 /// near the outer ones and its inner-lip side points nearer the middle. Those weights
 /// were chosen against dlib's 68-point predictor on FG-NET's photos: on 816 photos, the 17
-/// points' mean distance to the predictor's fell from 0.057 to 0.031 of the
+/// points' mean distance to the predictor's fell from 0.057 to 0.030 of the
 /// outer-eye-corner distance.
 pub const FGNET_TO_IBUG: [&[(usize, f32)]; IBUG_POINT_COUNT] = [
     // jaw 0–16: iBUG k samples FG-NET at 7k/8 (left half) and symmetrically
@@ -233,18 +233,18 @@ pub const FGNET_TO_IBUG: [&[(usize, f32)]; IBUG_POINT_COUNT] = [
     &[(12, 0.75), (13, 0.25)],
     &[(13, 0.875), (14, 0.125)],
     &[(14, 1.0)],
-    // subject's right brow 17–21 (image left): outer end → inner end along the brow's
-    // upper edge (FG-NET 22, 23 at 1/3 and 2/3 of it; cubic through both ends)
+    // subject's right brow 17–21 (image left): outer end → inner end at 1/4, 1/2, 3/4 of
+    // the brow's upper edge (the polyline through FG-NET 22 and 23)
     &[(21, 1.0)],
-    &[(21, 15.0 / 128.0), (22, 135.0 / 128.0), (23, -27.0 / 128.0), (24, 5.0 / 128.0)],
-    &[(21, -1.0 / 16.0), (22, 9.0 / 16.0), (23, 9.0 / 16.0), (24, -1.0 / 16.0)],
-    &[(21, 5.0 / 128.0), (22, -27.0 / 128.0), (23, 135.0 / 128.0), (24, 15.0 / 128.0)],
+    &[(21, 0.25), (22, 0.75)],
+    &[(22, 0.5), (23, 0.5)],
+    &[(23, 0.75), (24, 0.25)],
     &[(24, 1.0)],
     // subject's left brow 22–26 (image right): inner end → outer end, upper edge
     &[(18, 1.0)],
-    &[(18, 15.0 / 128.0), (17, 135.0 / 128.0), (16, -27.0 / 128.0), (15, 5.0 / 128.0)],
-    &[(18, -1.0 / 16.0), (17, 9.0 / 16.0), (16, 9.0 / 16.0), (15, -1.0 / 16.0)],
-    &[(18, 5.0 / 128.0), (17, -27.0 / 128.0), (16, 135.0 / 128.0), (15, 15.0 / 128.0)],
+    &[(18, 0.25), (17, 0.75)],
+    &[(17, 0.5), (16, 0.5)],
+    &[(16, 0.75), (15, 0.25)],
     &[(15, 1.0)],
     // nose bridge 27–30: from the nasion (between the tops of the nose sides and the inner
     // brow ends) down to the tip
