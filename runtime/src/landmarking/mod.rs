@@ -536,8 +536,8 @@ mod tests {
 
     /// On real photos the automatic landmarks land near the manual FG-NET ones, also
     /// where the two markups differ and `FGNET_TO_IBUG` places iBUG's points (brows,
-    /// nose bridge, nose's lower edge, inner lips; the table before those conventions
-    /// measured 0.054 on them, these nine photos, and 0.025 after).
+    /// nose bridge, nose's lower edge, inner lips). On these nine photos those points
+    /// measure 0.025; with the table before those conventions they measured 0.054.
     #[test]
     fn fgnet_auto_landmarks_are_close_to_the_manual_ones() {
         let Some((data, predictor)) = fgnet_and_predictor() else { return };
