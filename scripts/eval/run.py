@@ -416,7 +416,7 @@ def main():
                     help="extra arguments for every `faceage age` run (e.g. \"--detail-size 256\")")
     ap.add_argument("--auto-landmarks", action="store_true",
                     help="faceage places the landmarks itself, as for a photo without a landmark file "
-                         "(the judges' crops and the background mask still use FG-NET's manual ones)")
+                         "(the judges' face box is chosen, and the background mask drawn, by FG-NET's manual ones)")
     ap.add_argument("--fgnet-landmarks", action="store_true",
                     help="faceage reads FG-NET's own landmark files (--landmark-format fgnet) instead of "
                          "the --converter's iBUG files (which the judges' crops and the background mask use)")
