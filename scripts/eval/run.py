@@ -190,7 +190,7 @@ class Judges:
             iou = box_iou(box, landmarks_box)
             if iou > best_iou:
                 best, best_iou = box, iou
-        return (best, True) if best is not None else ([int(v) for v in landmarks_box], False)
+        return (best, True) if best is not None else (landmarks_box, False)
 
     def measure(self, rgb: np.ndarray, box) -> tuple[float, np.ndarray]:
         """Apparent age (expected value) and 128-d descriptor of the face in `box`
@@ -216,10 +216,11 @@ def box_iou(a, b) -> float:
     return ix * iy / union if union > 0 else 0.0
 
 
-def landmark_box(points: np.ndarray, width: int, height: int):
+def landmark_box(points: np.ndarray, width: int, height: int) -> list[int]:
+    """[left, top, right, bottom] around the points, inside the image (plain ints: results.json keeps it)."""
     lo = np.floor(points.min(axis=0)).astype(int)
     hi = np.ceil(points.max(axis=0)).astype(int)
-    return [max(0, lo[0]), max(0, lo[1]), min(width - 1, hi[0]), min(height - 1, hi[1])]
+    return [int(max(0, lo[0])), int(max(0, lo[1])), int(min(width - 1, hi[0])), int(min(height - 1, hi[1]))]
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
@@ -463,7 +464,7 @@ def main():
             rgb = load_rgb(photo["image"])
             h, w = rgb.shape[:2]
             lm = photo["landmarks"]
-            box, detected = [int(v) for v in landmark_box(lm, w, h)], False
+            box, detected = landmark_box(lm, w, h), False
             if args.judge_box == "detector":
                 box, detected = judges.face_box(rgb, box)
             age, desc = judges.measure(rgb, box)
