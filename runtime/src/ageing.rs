@@ -37,6 +37,7 @@ use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
 use crate::prt::{estimate_light_prt, local_transfer, shade as shade_prt, transfer_with_expression, Transfer};
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
+use crate::shadow_colour::ShadowColour;
 use crate::warp::{band_weights, extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
 use crate::AgeError;
 
@@ -180,6 +181,8 @@ pub struct Ager<'m> {
     thin: Vec<u32>,
     /// How much of the change's colour the photo takes (see [`colour_share`]).
     colour_share: f32,
+    /// The colour the photo's skin takes where the shading changes.
+    shadow_colour: ShadowColour,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -249,6 +252,11 @@ impl<'m> Ager<'m> {
         };
         let face = face_indicator(model);
         let colour_share = colour_share(&photo, &raster, &model.mesh.triangles, &face);
+        let shadow_colour = if options.shading {
+            skin_shadow_colour(model, &photo, &raster, &normals, &face, &local_light)
+        } else {
+            ShadowColour::NEUTRAL
+        };
         let fit_seconds = clock.elapsed().as_secs_f64();
         Ok(Self {
             model,
@@ -266,6 +274,7 @@ impl<'m> Ager<'m> {
             face,
             thin: model.mesh.vertices_of(&THIN_MESHES),
             colour_share,
+            shadow_colour,
             options,
             fit_seconds,
         })
@@ -404,11 +413,12 @@ impl<'m> Ager<'m> {
                             (light.shade(n_new), light.shade(n_old))
                         }
                     };
-                    // A change of brightness: the light's colour per direction, estimated
-                    // from one photo, is too uncertain to divide by channel — where one
-                    // channel's old shading was small its ratio ran away and tinted
-                    // newly shaded cheeks green.
-                    ratio = [shading_ratio(luminance(s_new), luminance(s_old)); 3];
+                    // A change of brightness, in the colour the photo's skin takes when
+                    // shaded: the light's colour per direction, estimated from one photo,
+                    // is too uncertain to divide by channel — where one channel's old
+                    // shading was small its ratio ran away and tinted newly shaded cheeks
+                    // green.
+                    ratio = self.shadow_colour.gain(shading_ratio(luminance(s_new), luminance(s_old)));
                 }
                 if let Some(change) = &colour_change {
                     if let Some(uv) = uv_at(self.model, &aged_raster, i) {
@@ -571,6 +581,33 @@ fn colour_share(photo: &LinearImage, raster: &Raster, triangles: &[[u32; 3]], fa
             .filter(|&i| raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5))
             .map(|i| photo.pixels[i]),
     )
+}
+
+/// Mesh regions left out of [`skin_shadow_colour`]'s fit besides [`NOT_SKIN`]: brows and
+/// lips are darker than the skin and of their own colour, whatever their shading.
+const NOT_BARE_SKIN: [&str; 2] = ["brows", "lips"];
+
+/// [`ShadowColour::fit`] on the photo's face pixels (`face` > ½) of bare skin, against the
+/// fitted model's shading under the local light.
+fn skin_shadow_colour(
+    model: &Model,
+    photo: &LinearImage,
+    raster: &Raster,
+    normals: &[[f32; 3]],
+    face: &[[f32; 1]],
+    light: &ShLight,
+) -> ShadowColour {
+    let triangles = &model.mesh.triangles;
+    let names: Vec<&str> = NOT_SKIN.iter().chain(&NOT_BARE_SKIN).copied().collect();
+    let not_skin = region_indicator(model, &names);
+    let on_bare_skin = |i: usize| {
+        raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5)
+            && not_skin.as_ref().is_none_or(|r| raster.interpolate(i, triangles, r).is_some_and(|[r]| r <= 0.5))
+    };
+    ShadowColour::fit((0..photo.pixels.len()).filter(|&i| on_bare_skin(i)).filter_map(|i| {
+        let normal = unit_or_facing(raster.interpolate(i, triangles, normals)?);
+        Some((photo.pixels[i], luminance(light.shade(normal))))
+    }))
 }
 
 /// `gain` (per channel, for `pixel`) with its colour reduced to `share`: the brightness

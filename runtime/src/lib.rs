@@ -50,6 +50,7 @@ pub mod output;
 pub mod prt;
 pub mod render;
 pub mod shading;
+mod shadow_colour;
 pub mod warp;
 
 pub use ageing::{AgeOptions, AgeStats, AgedPhoto, Ager, Components, AGE_RANGE};
