@@ -11,6 +11,11 @@
 //! 028A41, 028A46, 048A54, 006A67, 006A69). A donor whose beard zone is greyer than its
 //! cheeks gives no detail there; a black-and-white donor cannot be told and is left as it
 //! is.
+//!
+//! The same test runs on every training photo at the texture model's size, where the
+//! values are within 0.01 of the donors' (028A41 0.014, 048A49 0.028, 018A34 −0.032): a
+//! photo above the limit counts as unseen in its beard zone, so stubble enters neither
+//! the texture model nor its age direction (108 of FG-NET's 290 adult photos).
 
 use faceage::details::transfer::gaussian_blur;
 use faceage_formats::image::LinearImage;

@@ -38,7 +38,7 @@ use serde::Serialize;
 
 use crate::build::uv_coverage;
 use crate::donors::spread_over_age_by_quality;
-use crate::facial_hair::{greyness, MIN_COLOUR_SHARE};
+use crate::facial_hair::{greyness, Zones, MIN_COLOUR_SHARE};
 use crate::glasses::frame_measure;
 use crate::pca::{self, DataMatrix, PcaOptions};
 use crate::print_pattern::lattice_share;
@@ -159,9 +159,10 @@ pub struct PhotosArgs {
     /// donors while a photo without glasses is near their age (a large value: no test).
     #[arg(long, default_value_t = crate::glasses::DEFAULT_LIMIT)]
     pub glasses_limit: f32,
-    /// Donors whose beard zone (chin and upper lip) is greyer than their cheeks by more
-    /// than this red share (stubble, a grey moustache; see `facial_hair`) give no detail
-    /// there (a large value: no test).
+    /// Photos whose beard zone (chin and upper lip) is greyer than their cheeks by more
+    /// than this red share (stubble, a grey moustache; see `facial_hair`) count as not
+    /// showing skin there: the texture model, the age direction and the donors' detail
+    /// leave it out (a large value: no test).
     #[arg(long, default_value_t = crate::facial_hair::DEFAULT_LIMIT)]
     pub facial_hair_limit: f32,
 }
@@ -358,6 +359,11 @@ pub struct PhotoRecord {
     pub glasses: Option<f32>,
     /// How much colour the face has: 0 black and white, 1 colour (median saturation / 0.25).
     pub colour_share: f32,
+    /// How much greyer the beard zone is than the cheeks (see `facial_hair`; `None`: a
+    /// black-and-white photo or too little of either zone seen).
+    pub grey_facial_hair: Option<f32>,
+    /// The beard zone counts as unseen (stubble or a grey moustache; `--facial-hair-limit`).
+    pub beard_zone_dropped: bool,
     /// Test photos: the age predicted from texture coefficients, and from shape coefficients.
     pub predicted_age_texture: Option<f32>,
     pub predicted_age_shape: Option<f32>,
@@ -388,6 +394,8 @@ pub struct PhotosReport {
     /// Photos (training and test) with less than full colour whose missing chroma was
     /// completed from the colour photos' (see `--keep-grey-chroma`).
     pub chroma_completed_photos: usize,
+    /// Photos (training and test) whose beard zone counts as unseen (see `--facial-hair-limit`).
+    pub facial_hair_dropped_photos: usize,
     pub skipped: Vec<(String, String)>,
     pub median_rms_px: f32,
     pub delit: bool,
@@ -507,8 +515,8 @@ pub struct PhotosOptions {
     /// Donor candidates with a larger glasses-frame measure lose to ones without glasses
     /// (see [`crate::glasses`]).
     pub glasses_limit: f32,
-    /// Donors whose beard zone is greyer than their cheeks by more than this give no
-    /// detail there (see [`crate::facial_hair`]).
+    /// Photos whose beard zone is greyer than their cheeks by more than this count as
+    /// unseen there (see [`drop_facial_hair`]).
     pub facial_hair_limit: f32,
     pub progress: bool,
 }
@@ -560,6 +568,8 @@ pub fn build_from_photos(
     let n_tex = size as usize * size as usize;
     let chroma_completed =
         if options.grey_chroma_unseen { complete_missing_chroma(&mut kept, &train, n_tex) } else { 0 };
+    let beard_zones = crate::facial_hair::zones(base, size);
+    let facial_hair = drop_facial_hair(&mut kept, beard_zones.as_ref(), size, &skin_region, options.facial_hair_limit);
     if let Some(tolerance) = options.typical_tolerance {
         drop_atypical_texels(&mut kept, &train, &skin_region, n_tex, tolerance)?;
     }
@@ -649,7 +659,8 @@ pub fn build_from_photos(
     };
     let mut photos: Vec<PhotoRecord> = kept
         .iter()
-        .map(|(e, s)| PhotoRecord {
+        .zip(&facial_hair)
+        .map(|((e, s), &grey_facial_hair)| PhotoRecord {
             image: e.image.display().to_string(),
             subject: e.subject.clone(),
             age: e.age,
@@ -660,6 +671,8 @@ pub fn build_from_photos(
             print_lattice: s.print_lattice,
             glasses: s.glasses,
             colour_share: s.colour_share,
+            grey_facial_hair,
+            beard_zone_dropped: grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit),
             predicted_age_texture: None,
             predicted_age_shape: None,
         })
@@ -750,13 +763,17 @@ pub fn build_from_photos(
             };
             let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
             // Stubble or a grey moustache is no skin detail: nothing from the beard zone.
-            let grey_facial_hair =
+            // Measured again at the donor's size, where the texture size's test (which
+            // already left the zone out of `confidence`) did not find it.
+            let photo_grey = facial_hair[train[r]].filter(|&g| g > options.facial_hair_limit);
+            let grey_facial_hair = photo_grey.or_else(|| {
                 hair_zones.as_ref().filter(|_| sample.colour_share >= MIN_COLOUR_SHARE).and_then(|z| {
                     let shown: Vec<f32> = confidence.iter().zip(&donor_skin_region).map(|(c, m)| c * m).collect();
                     greyness(&photo, &shown, z)
-                });
+                })
+            });
             let beard_zone_dropped = grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit);
-            if let Some(z) = hair_zones.as_ref().filter(|_| beard_zone_dropped) {
+            if let Some(z) = hair_zones.as_ref().filter(|_| beard_zone_dropped && photo_grey.is_none()) {
                 confidence.iter_mut().zip(&z.beard_soft).for_each(|(c, b)| *c *= 1.0 - b);
             }
             bar.inc(1);
@@ -791,6 +808,7 @@ pub fn build_from_photos(
         training_photos: train.len(),
         test_photos: test.len(),
         chroma_completed_photos: chroma_completed,
+        facial_hair_dropped_photos: photos.iter().filter(|p| p.beard_zone_dropped).count(),
         skipped,
         median_rms_px: rms.get(rms.len() / 2).copied().unwrap_or(f32::NAN),
         delit: options.delight,
@@ -861,6 +879,43 @@ fn drop_atypical_texels(
         sample.skin_shown = skin_shown(&sample.weight, skin_region);
     }
     Ok(())
+}
+
+/// Colour photos whose beard zone is greyer than their cheeks by more than `limit`
+/// (stubble, a grey moustache; see [`crate::facial_hair`]) lose their weight there like
+/// unseen texels. Facial hair is no skin, and FG-NET's men grow it between their first
+/// and their later adult photos: the texture age direction within subjects had drawn a
+/// grey-green stubble band round every aged mouth, women's included (003A35 at +30).
+/// Returns each photo's greyness (`None`: not tested).
+fn drop_facial_hair(
+    kept: &mut [(PhotoEntry, Sample)],
+    zones: Option<&Zones>,
+    size: u32,
+    skin_region: &[f32],
+    limit: f32,
+) -> Vec<Option<f32>> {
+    let Some(zones) = zones else {
+        return vec![None; kept.len()];
+    };
+    kept.par_iter_mut()
+        .map(|(_, sample)| {
+            if sample.colour_share < MIN_COLOUR_SHARE {
+                return None;
+            }
+            let texture = LinearImage {
+                width: size,
+                height: size,
+                pixels: sample.texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            };
+            let shown: Vec<f32> = sample.confidence().iter().zip(skin_region).map(|(c, m)| c * m).collect();
+            let grey = greyness(&texture, &shown, zones);
+            if grey.is_some_and(|g| g > limit) {
+                sample.weight.iter_mut().zip(&zones.beard_soft).for_each(|(w, b)| *w *= 1.0 - b);
+                sample.skin_shown = skin_shown(&sample.weight, skin_region);
+            }
+            grey
+        })
+        .collect()
 }
 
 /// Fit + extract of one photo; `Err` is the reason it is skipped. Texels of the skin
@@ -1048,6 +1103,40 @@ mod tests {
             colour_share,
         };
         (entry, sample)
+    }
+
+    #[test]
+    fn a_stubbled_beard_zone_counts_as_unseen_and_a_clean_or_grey_photos_does_not() {
+        // 16 × 16 texels: the left half cheeks, the right half the beard zone.
+        let size = 16usize;
+        let beard: Vec<bool> = (0..size * size).map(|i| i % size >= size / 2).collect();
+        let zones = Zones {
+            beard_soft: beard.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect(),
+            cheeks: beard.iter().map(|&b| !b).collect(),
+            beard,
+        };
+        let cheek = [0.6f32, 0.4, 0.3];
+        let texture = |beard_colour: [f32; 3]| -> Vec<f32> {
+            zones.beard.iter().flat_map(|&b| if b { beard_colour } else { cheek }).collect()
+        };
+        let mut kept = vec![
+            sample(texture([0.45, 0.4, 0.35]), 1.0), // stubble: greyer than the cheeks
+            sample(texture([0.62, 0.38, 0.3]), 1.0), // clean skin, a little redder
+            sample(vec![0.5; 3 * size * size], 0.0), // black and white: cannot be told
+        ];
+        let skin_region = vec![1.0f32; size * size];
+        let grey = drop_facial_hair(&mut kept, Some(&zones), size as u32, &skin_region, 0.005);
+        assert!(grey[0].is_some_and(|g| g > 0.05), "{grey:?}");
+        assert!(grey[1].is_some_and(|g| g < 0.0), "{grey:?}");
+        assert_eq!(grey[2], None);
+        for (t, &b) in zones.beard.iter().enumerate() {
+            assert_eq!(kept[0].1.weight[t], if b { 0.0 } else { FULL_WEIGHT }, "texel {t}");
+            assert_eq!(kept[1].1.weight[t], FULL_WEIGHT);
+            assert_eq!(kept[2].1.weight[t], FULL_WEIGHT);
+        }
+        assert!((kept[0].1.skin_shown - 0.5).abs() < 1e-6, "{}", kept[0].1.skin_shown);
+        // No zones (a model without 68 landmarks): nothing tested.
+        assert_eq!(drop_facial_hair(&mut kept, None, size as u32, &skin_region, 0.005), vec![None; 3]);
     }
 
     #[test]
