@@ -27,6 +27,8 @@ use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
+use crate::details::skin::median;
+use crate::details::transfer::gaussian_blur;
 use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
 use crate::fit_photo::{fit_photometric, PhotoFitOptions};
@@ -388,6 +390,8 @@ impl<'m> Ager<'m> {
                 }
                 None => None,
             };
+            let dim_shading =
+                DIM_SHADING_SHARE * self.median_face_shading(prt_shading.as_ref().map(|(old, _)| old), light);
             let n = image.pixels.len();
             // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
             // computed on the face and then low-passed: the model predicts smooth changes,
@@ -418,7 +422,7 @@ impl<'m> Ager<'m> {
                     // is too uncertain to divide by channel — where one channel's old
                     // shading was small its ratio ran away and tinted newly shaded cheeks
                     // green.
-                    ratio = self.shadow_colour.gain(shading_ratio(luminance(s_new), luminance(s_old)));
+                    ratio = self.shadow_colour.gain(shading_ratio(luminance(s_new), luminance(s_old), dim_shading));
                 }
                 if let Some(change) = &colour_change {
                     if let Some(uv) = uv_at(self.model, &aged_raster, i) {
@@ -508,25 +512,65 @@ impl Ager<'_> {
         band_weights(known, w, h, inner * size, outer * size)
     }
 
-    /// Where shading and colour may change: the rendered face outside [`NOT_SKIN`], fading
-    /// out over `feather_px` at its silhouette and towards the eyes and the mouth's inside.
-    fn change_weight(&self, raster: &Raster) -> Vec<f32> {
-        let triangles = &self.model.mesh.triangles;
-        let pixels = raster.width as usize * raster.height as usize;
-        // What is not skin counts as outside the face, so the change fades out towards it.
-        let not_skin = region_indicator(self.model, &NOT_SKIN);
-        let on_skin =
-            |i: usize| not_skin.as_ref().is_none_or(|r| raster.interpolate(i, triangles, r).is_none_or(|[r]| r <= 0.5));
-        let changeable: Vec<bool> = (0..pixels).map(|i| raster.covered(i) && on_skin(i)).collect();
-        let mut weight = feather(&changeable, raster.width as usize, self.options.feather_px);
-        for (i, wt) in weight.iter_mut().enumerate() {
-            if let Some([f]) = raster.interpolate(i, triangles, &self.face) {
-                *wt *= f;
-            }
+    /// Median luminance of the old shading over the face's vertices (per-vertex `prt`
+    /// shading, else the local light on the fitted normals); 0 without face vertices.
+    fn median_face_shading(&self, prt: Option<&Vec<[f32; 3]>>, light: &ShLight) -> f32 {
+        let mut values: Vec<f32> = (0..self.normals.len())
+            .filter(|&v| self.face.get(v).is_some_and(|[f]| *f > 0.5))
+            .map(|v| match prt {
+                Some(old) => old.get(v).map_or(0.0, |&s| luminance(s)),
+                None => luminance(light.shade(unit_or_facing(self.normals[v]))),
+            })
+            .collect();
+        if values.is_empty() {
+            0.0
+        } else {
+            median(&mut values)
         }
-        weight
+    }
+
+    /// Where shading and colour may change (see [`change_weight`]).
+    fn change_weight(&self, raster: &Raster) -> Vec<f32> {
+        let not_skin = region_indicator(self.model, &NOT_SKIN);
+        change_weight(raster, &self.model.mesh.triangles, not_skin.as_deref(), &self.face, self.options.feather_px)
     }
 }
+
+/// Where shading and colour may change: the rendered face (`face`, per vertex) outside
+/// the `not_skin` indicator, fading out over `feather_px` at its silhouette, where it
+/// passes in front of what is not face (the jaw over the neck), and towards the eyes and
+/// the mouth's inside.
+fn change_weight(
+    raster: &Raster,
+    triangles: &[[u32; 3]],
+    not_skin: Option<&[[f32; 1]]>,
+    face: &[[f32; 1]],
+    feather_px: u32,
+) -> Vec<f32> {
+    let pixels = raster.width as usize * raster.height as usize;
+    // What is not skin counts as outside the face, so the change fades out towards it.
+    let on_skin = |i: usize| not_skin.is_none_or(|r| raster.interpolate(i, triangles, r).is_none_or(|[r]| r <= 0.5));
+    // The face indicator falls smoothly across the mesh, but jumps where the face
+    // occludes the neck: without this the aged jaw's change stopped in a hard line.
+    let on_face = |i: usize| raster.interpolate(i, triangles, face).is_none_or(|[f]| f > FACE_EDGE);
+    let changeable: Vec<bool> = (0..pixels).map(|i| raster.covered(i) && on_skin(i) && on_face(i)).collect();
+    let mut weight = feather(&changeable, raster.width as usize, feather_px);
+    for (i, wt) in weight.iter_mut().enumerate() {
+        if let Some([f]) = raster.interpolate(i, triangles, face) {
+            *wt *= f;
+        }
+    }
+    weight
+}
+
+/// Share of the face's median shading up to which a shading counts as dim (see
+/// [`shading_ratio`]): a brightening from shading `s` is damped to `(s' + d) / (s + d)`.
+const DIM_SHADING_SHARE: f32 = 0.25;
+
+/// Face indicator below which a pixel counts as off the face for the change's feather
+/// (see [`Ager::change_weight`]): where the indicator falls smoothly it is nearly zero
+/// there already, so only a jump in it (an occlusion) gets the feather.
+const FACE_EDGE: f32 = 0.05;
 
 /// Mesh regions of the mouth's inside (the ICT import's teeth, gums, tongue and mouth
 /// socket). Where the fitted lips part differently from the photo's, the lips' colour
@@ -967,17 +1011,57 @@ impl<'a> MaskedBlur<'a> {
 const MIN_ALBEDO: f32 = 0.02;
 
 /// The texture model's relative change of albedo for an age coefficient step,
-/// `(mean + Δ) / mean` per texel and channel, bounded to [0.5, 2], as a UV image.
+/// `(mean + Δ) / mean` per texel and channel, bounded to [0.5, 2], as a UV image, its
+/// tint (each channel's log ratio less the luminance's) smoothed over
+/// [`TINT_SMOOTHING_SHARE`] of the texture's side.
 fn albedo_ratio(texture: &TextureModel, step: &[f32]) -> LinearImage {
     let aged = instance(&texture.linear, step);
-    let pixels = aged.chunks_exact(3).zip(texture.linear.mean.chunks_exact(3)).map(|(a, m)| {
-        std::array::from_fn(|k| {
-            let base = m[k].max(MIN_ALBEDO);
-            ((a[k] - m[k] + base) / base).clamp(0.5, 2.0)
+    let ratios: Vec<[f32; 3]> = aged
+        .chunks_exact(3)
+        .zip(texture.linear.mean.chunks_exact(3))
+        .map(|(a, m)| {
+            std::array::from_fn(|k| {
+                let base = m[k].max(MIN_ALBEDO);
+                ((a[k] - m[k] + base) / base).clamp(0.5, 2.0)
+            })
         })
-    });
-    LinearImage { width: texture.width, height: texture.height, pixels: pixels.collect() }
+        .collect();
+    let (w, h) = (texture.width as usize, texture.height as usize);
+    let sigma = TINT_SMOOTHING_SHARE * w.max(h) as f32;
+    let covered: Vec<f32> = texture.coverage.iter().map(|&c| if c > 0 { 1.0 } else { 0.0 }).collect();
+    let pixels = if ratios.len() != w * h || covered.len() != w * h || sigma < 0.5 {
+        ratios
+    } else {
+        // The per-texel trends' tint is mostly noise (a mottle of orange and blue on an
+        // aged face); its brightness, the folds' darkening, stays sharp. Normalised by
+        // the covered texels so that the tint does not fade towards a chart's edge.
+        let norm = gaussian_blur(&covered, w, h, sigma);
+        let tints: [Vec<f32>; 3] = std::array::from_fn(|k| {
+            let tint: Vec<f32> =
+                ratios.iter().zip(&covered).map(|(r, c)| c * (r[k].ln() - luminance(*r).ln())).collect();
+            gaussian_blur(&tint, w, h, sigma)
+        });
+        ratios
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                if covered[i] == 0.0 || norm[i] <= 1e-6 {
+                    return *r;
+                }
+                let l = luminance(*r);
+                let raw: [f32; 3] = std::array::from_fn(|k| l * (tints[k][i] / norm[i]).exp());
+                // The tint changed the luminance slightly: scale it back to the texel's.
+                let scale = l / luminance(raw).max(1e-6);
+                raw.map(|v| (v * scale).clamp(0.5, 2.0))
+            })
+            .collect()
+    };
+    LinearImage { width: texture.width, height: texture.height, pixels }
 }
+
+/// Width (Gaussian σ) over which the texture age direction's tint is smoothed, as a share of
+/// the texture's side (2.5 texels at 256²).
+const TINT_SMOOTHING_SHARE: f32 = 0.01;
 
 /// Texture coordinates of the surface seen at pixel `i`.
 fn uv_at(model: &Model, raster: &Raster, i: usize) -> Option<[f32; 2]> {
@@ -1097,12 +1181,17 @@ fn prt_transfer_at(
 }
 
 /// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
-fn shading_ratio(new: f32, old: f32) -> f32 {
+fn shading_ratio(new: f32, old: f32, dim: f32) -> f32 {
     if old <= 1e-4 {
-        1.0
-    } else {
-        (new.max(0.0) / old).clamp(0.6, 1.6)
+        return 1.0;
     }
+    let new = new.max(0.0);
+    // A brightening is damped where the old shading was dim: on a grazing, self-shadowed
+    // surface (the jaw's underside) a small shading change over a small shading lifted the
+    // photo's shadow by up to the bound, a glowing rim along the aged jaw line. Darkening
+    // is not damped: a deepening fold is the shading's ageing.
+    let ratio = if new > old { (new + dim) / (old + dim) } else { new / old };
+    ratio.clamp(0.6, 1.6)
 }
 
 /// Per pixel of the row-major mask `inside` (`w` wide), 1 deep inside it, falling to 0 at
@@ -1132,6 +1221,7 @@ mod tests {
     use super::*;
     use crate::example_model::{example_landmarks, example_model};
     use crate::render::{sh_basis, Camera};
+    use faceage_formats::model::LinearModel;
     use faceage_formats::prt::PrtModel;
 
     /// Side of the example model's vertex grid and its extent (cm).
@@ -1392,6 +1482,105 @@ mod tests {
         assert_eq!(at_centre(&screen), 2, "the card covers the skin");
         let shown = at_centre(&without(&screen, &[4, 5, 6]));
         assert!(shown == 0 || shown == 1, "the skin behind the hidden card: triangle {shown}");
+    }
+
+    #[test]
+    fn the_change_fades_where_the_face_passes_in_front_of_the_neck() {
+        // The face quad (face indicator 1, vertices 0–3, y 0…20) in front of a neck quad
+        // (indicator 0, vertices 4–7, y 10…40): the face's lower edge at y = 20 lies on
+        // covered pixels, where the indicator jumps.
+        let screen = vec![
+            [0.0, 0.0, 5.0],
+            [40.0, 0.0, 5.0],
+            [40.0, 20.0, 5.0],
+            [0.0, 20.0, 5.0],
+            [0.0, 10.0, 10.0],
+            [40.0, 10.0, 10.0],
+            [40.0, 40.0, 10.0],
+            [0.0, 40.0, 10.0],
+        ];
+        let triangles = vec![[0, 2, 1], [0, 3, 2], [4, 6, 5], [4, 7, 6]];
+        let face = [[1.0f32]; 4].into_iter().chain([[0.0]; 4]).collect::<Vec<_>>();
+        let raster = rasterize(&screen, &triangles, 40, 40, false);
+        assert!(raster.covered(21 * 40 + 20), "the neck is rendered below the face");
+        let weight = change_weight(&raster, &triangles, None, &face, 6);
+        let at = |x: usize, y: usize| weight[y * 40 + x];
+        assert!(at(20, 19) < 0.3, "the face's last row before the neck: {}", at(20, 19));
+        assert!(at(20, 16) > at(20, 19) && at(20, 16) < 1.0, "{} then {}", at(20, 16), at(20, 19));
+        assert!(at(20, 8) > 0.999, "deep inside the face: {}", at(20, 8));
+        assert_eq!(at(20, 30), 0.0, "on the neck");
+    }
+
+    #[test]
+    fn a_brightening_of_a_dim_shading_is_damped_and_a_darkening_is_not() {
+        let dim = 0.25;
+        // A grazing surface lit 1.6 times as much: damped to (0.16 + d) / (0.1 + d).
+        assert!((shading_ratio(0.16, 0.1, dim) - 0.41 / 0.35).abs() < 1e-6);
+        // A lit surface keeps most of its brightening.
+        let lit = shading_ratio(1.2, 1.0, dim);
+        assert!(lit > 1.15 && lit < 1.2, "{lit}");
+        // A deepening fold darkens in full, within the bounds.
+        assert!((shading_ratio(0.21, 0.3, dim) - 0.7).abs() < 1e-6);
+        assert_eq!(shading_ratio(0.01, 0.3, dim), 0.6);
+        assert_eq!(shading_ratio(0.5, 0.0, dim), 1.0, "no old shading: no change");
+    }
+
+    #[test]
+    fn the_colour_changes_tint_is_smoothed_and_its_brightness_kept() {
+        // 128 × 128 texels, the left 96 columns covered: skin darkening towards the right,
+        // with a texel-to-texel tint noise and a constant reddening.
+        let (w, h) = (128usize, 128usize);
+        let covered = |t: usize| t % w < 96;
+        let mean: Vec<f32> = (0..w * h).flat_map(|t| if covered(t) { [0.5, 0.35, 0.3] } else { [0.0; 3] }).collect();
+        let delta: Vec<f32> = (0..w * h)
+            .flat_map(|t| {
+                if !covered(t) {
+                    return [0.0; 3];
+                }
+                let dark = -0.001 * (t % w) as f32;
+                let noise = if (t * 7919) % 3 == 0 { 0.04 } else { -0.02 };
+                [dark + 0.02 + noise, dark - noise, dark + noise]
+            })
+            .collect();
+        let texture = TextureModel {
+            width: w as u32,
+            height: h as u32,
+            linear: LinearModel {
+                dim: (3 * w * h) as u32,
+                mean: mean.clone(),
+                components: delta.clone(),
+                std_dev: vec![1.0],
+            },
+            coverage: (0..w * h).map(|t| covered(t) as u8).collect(),
+        };
+        let smoothed = albedo_ratio(&texture, &[1.0]);
+        let raw: Vec<[f32; 3]> = (0..w * h)
+            .map(|t| std::array::from_fn(|k| (mean[3 * t + k] + delta[3 * t + k]) / mean[3 * t + k].max(MIN_ALBEDO)))
+            .collect();
+        let tint = |r: [f32; 3]| r.map(|v| v.ln() - luminance(r).ln());
+        let (mut spread_raw, mut spread_smoothed, mut mean_red_raw, mut mean_red_smoothed, mut n) =
+            (0.0, 0.0, 0.0, 0.0, 0.0);
+        for y in 8..h - 8 {
+            for x in 8..80 {
+                let t = y * w + x;
+                let (r, s) = (raw[t], smoothed.pixels[t]);
+                assert!(
+                    (luminance(s) - luminance(r)).abs() < 1e-4,
+                    "texel {t}: brightness {} against {}",
+                    luminance(s),
+                    luminance(r)
+                );
+                spread_raw += tint(r)[2].powi(2);
+                spread_smoothed += tint(s)[2].powi(2);
+                mean_red_raw += tint(r)[0];
+                mean_red_smoothed += tint(s)[0];
+                n += 1.0;
+            }
+        }
+        assert!(spread_smoothed < 0.25 * spread_raw, "tint spread {spread_smoothed} against {spread_raw}");
+        assert!((mean_red_smoothed / n - mean_red_raw / n).abs() < 0.01, "the reddening stays");
+        assert!(mean_red_raw / n > 0.02);
+        assert_eq!(smoothed.pixels[w - 1], [1.0; 3], "an uncovered texel: no change");
     }
 
     #[test]

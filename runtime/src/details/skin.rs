@@ -108,10 +108,11 @@ pub fn robust_centre_spread(features: &[[f32; 3]], min_spread: [f32; 3]) -> ([f3
     (centre, spread)
 }
 
-/// Median of `values` (reordered; NaN-free input assumed, NaN sorts last).
-fn median(values: &mut [f32]) -> f32 {
+/// Median of `values` (reordered; the upper one of an even count; NaN sorts last). Panics
+/// on an empty slice: callers check.
+pub(crate) fn median(values: &mut [f32]) -> f32 {
     let mid = values.len() / 2;
-    let (_, m, _) = values.select_nth_unstable_by(mid, |a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Greater));
+    let (_, m, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
     *m
 }
 

@@ -9,6 +9,7 @@ use faceage_formats::image::LinearImage;
 use rayon::prelude::*;
 
 use super::fill::push_pull_fill;
+use super::skin::median;
 use crate::error::AgeError;
 use crate::model_space::instance;
 
@@ -332,12 +333,6 @@ pub fn remove_spots(
         }
     }
     Ok((out, region))
-}
-
-fn median(v: &mut [f32]) -> f32 {
-    let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
-    *m
 }
 
 /// Separable Gaussian blur (clamped borders).
