@@ -23,8 +23,8 @@ use faceage_formats::model::Model;
 
 use crate::polygon::inside_polygon;
 
-/// Donors whose [`greyness`] exceeds this give no detail in the beard zone (a large value:
-/// no test). Between the clean FG-NET donors' largest greyness (−0.001) and the stubbled
+/// Photos whose [`greyness`] exceeds this count as unseen in the beard zone, for the
+/// texture model and as donors (a large value: no test). Between the clean FG-NET donors' largest greyness (−0.001) and the stubbled
 /// ones' smallest (0.011).
 pub const DEFAULT_LIMIT: f32 = 0.005;
 
