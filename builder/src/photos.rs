@@ -763,8 +763,9 @@ pub fn build_from_photos(
             };
             let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
             // Stubble or a grey moustache is no skin detail: nothing from the beard zone.
-            // Measured again at the donor's size, where the texture size's test (which
-            // already left the zone out of `confidence`) did not find it.
+            // Measured again at the donor's size where the texture size's test did not
+            // find it; either way the zone is cleared at the donor's size, since the
+            // texture size's zone, resampled, leaves its edge texels.
             let photo_grey = facial_hair[train[r]].filter(|&g| g > options.facial_hair_limit);
             let grey_facial_hair = photo_grey.or_else(|| {
                 hair_zones.as_ref().filter(|_| sample.colour_share >= MIN_COLOUR_SHARE).and_then(|z| {
@@ -773,7 +774,7 @@ pub fn build_from_photos(
                 })
             });
             let beard_zone_dropped = grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit);
-            if let Some(z) = hair_zones.as_ref().filter(|_| beard_zone_dropped && photo_grey.is_none()) {
+            if let Some(z) = hair_zones.as_ref().filter(|_| beard_zone_dropped) {
                 confidence.iter_mut().zip(&z.beard_soft).for_each(|(c, b)| *c *= 1.0 - b);
             }
             bar.inc(1);
