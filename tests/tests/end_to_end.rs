@@ -328,15 +328,15 @@ fn a_black_and_white_photo_ages_in_black_and_white() {
 }
 
 #[test]
-fn the_shading_change_is_a_change_of_brightness() {
+fn the_shading_change_takes_the_skins_colour_not_the_lights() {
     let f = fixture();
     let (photo, landmarks, current) = demo_inputs(&f.root);
-    // A warm photo: the light estimated from it differs by channel.
+    // A warm copy: the light estimated from it differs by channel, its skin's colour
+    // follows its shading as the photo's does.
     let warm = faceage::LinearImage {
         pixels: photo.pixels.iter().map(|p| [p[0] * 1.3, p[1], p[2] * 0.6]).collect(),
         ..photo.clone()
     };
-    let ager = Ager::new(&f.model, warm, &landmarks, current, AgeOptions::default()).unwrap();
     let off = faceage::details::receiver::DetailMode::Off;
     let warp_only = faceage::Components {
         shading: false,
@@ -347,16 +347,31 @@ fn the_shading_change_is_a_change_of_brightness() {
     };
     let shaded = faceage::Components { shading: true, ..warp_only };
     let target = current + 40.0;
-    let (a, b) = (ager.age_to_with(target, &warp_only).unwrap(), ager.age_to_with(target, &shaded).unwrap());
+    // Per pixel, the shading's gain and its tint (red and blue gain over green).
+    let gains = |image: faceage::LinearImage| -> Vec<Option<[f32; 3]>> {
+        let ager = Ager::new(&f.model, image, &landmarks, current, AgeOptions::default()).unwrap();
+        let (a, b) = (ager.age_to_with(target, &warp_only).unwrap(), ager.age_to_with(target, &shaded).unwrap());
+        a.image
+            .pixels
+            .iter()
+            .zip(&b.image.pixels)
+            .map(|(w, s)| (w.iter().all(|&c| c >= 0.02)).then(|| std::array::from_fn(|k| s[k] / w[k])))
+            .collect()
+    };
+    let (neutral, warm) = (gains(photo), gains(warm));
     let mut darkened = 0;
-    for (w, s) in a.image.pixels.iter().zip(&b.image.pixels) {
-        if w.iter().any(|&c| c < 0.02) {
-            continue;
+    for (n, w) in neutral.iter().zip(&warm) {
+        let (Some(n), Some(w)) = (n, w) else { continue };
+        darkened += usize::from(w[1] < 0.97);
+        // A per-channel light ratio would tint the warm photo's change (the green cheeks
+        // of an earlier version); the skin's own shadow colour is the same in both.
+        for k in [0, 2] {
+            let (tint_n, tint_w) = (n[k] / n[1], w[k] / w[1]);
+            assert!(
+                (tint_n - tint_w).abs() < 2e-3,
+                "channel {k}: tint {tint_w} on the warm photo, {tint_n} on the photo"
+            );
         }
-        let gain: [f32; 3] = std::array::from_fn(|k| s[k] / w[k]);
-        darkened += usize::from(gain[1] < 0.97);
-        let spread = gain.iter().fold(0.0f32, |m, g| m.max((g - gain[1]).abs()));
-        assert!(spread < 1e-3, "the shading change tints a pixel: gain {gain:?}");
     }
     assert!(darkened > 100, "the shading darkened only {darkened} pixels");
 }
