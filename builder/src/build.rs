@@ -588,11 +588,8 @@ fn check_truth(
                     truth.texture_height
                 )));
             }
-            let mut true_image = LinearImage {
-                width: truth.texture_width,
-                height: truth.texture_height,
-                pixels: truth.age_texture_per_year.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            };
+            let mut true_image =
+                LinearImage::from_interleaved(truth.texture_width, truth.texture_height, &truth.age_texture_per_year);
             // The truth is the albedo change seen through the reference head's ambient
             // occlusion; a delit model holds albedo, so compare with the truth delit alike.
             if let Some(d) = delight {

@@ -756,11 +756,7 @@ pub fn build_from_photos(
                 let confidence = fine.confidence().iter().zip(&coarse).map(|(a, b)| a.min(*b)).collect();
                 (fine.texture, confidence)
             };
-            let photo = LinearImage {
-                width: donor_size,
-                height: donor_size,
-                pixels: texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            };
+            let photo = LinearImage::from_interleaved(donor_size, donor_size, &texture);
             let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
             // Stubble or a grey moustache is no skin detail: nothing from the beard zone.
             // Measured again at the donor's size where the texture size's test did not
@@ -903,11 +899,7 @@ fn drop_facial_hair(
             if sample.colour_share < MIN_COLOUR_SHARE {
                 return None;
             }
-            let texture = LinearImage {
-                width: size,
-                height: size,
-                pixels: sample.texture.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            };
+            let texture = LinearImage::from_interleaved(size, size, &sample.texture);
             let shown: Vec<f32> = sample.confidence().iter().zip(skin_region).map(|(c, m)| c * m).collect();
             let grey = greyness(&texture, &shown, zones);
             if grey.is_some_and(|g| g > limit) {

@@ -16,6 +16,12 @@ impl LinearImage {
         Self { width, height, pixels: vec![value; width as usize * height as usize] }
     }
 
+    /// A `width × height` image from interleaved RGB values (`r, g, b, r, …`, row-major),
+    /// as the texture model and the samples store their textures.
+    pub fn from_interleaved(width: u32, height: u32, values: &[f32]) -> Self {
+        Self { width, height, pixels: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() }
+    }
+
     #[inline]
     pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
         self.pixels[y as usize * self.width as usize + x as usize]

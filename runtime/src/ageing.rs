@@ -1092,11 +1092,7 @@ fn fit_light(
     transfer: Option<&[Transfer]>,
 ) -> Result<ShLight, AgeError> {
     let triangles = &model.mesh.triangles;
-    let mean_texture = model.texture.as_ref().map(|t| LinearImage {
-        width: t.width,
-        height: t.height,
-        pixels: t.linear.mean.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-    });
+    let mean_texture = model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
     let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
     // About 20k samples are plenty for 27 unknowns.
     let stride = (covered.len() / 20_000).max(1);
