@@ -421,6 +421,8 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
             spots: spot_model,
             wrinkles: wrinkle_model,
         }),
+        // Measured on photos only (`photos`): a scan's texture has no print or camera.
+        detail_contrast: None,
     };
     Ok((model, report))
 }

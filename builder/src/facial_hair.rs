@@ -21,8 +21,6 @@ use faceage::details::transfer::gaussian_blur;
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::Model;
 
-use crate::polygon::inside_polygon;
-
 /// Photos whose [`greyness`] exceeds this count as unseen in the beard zone, for the
 /// texture model and as donors (a large value: no test). Between the clean FG-NET donors' largest greyness (−0.001) and the stubbled
 /// ones' smallest (0.011).
@@ -123,8 +121,7 @@ fn landmark_uvs(model: &Model) -> Option<Vec<[f32; 2]>> {
 
 /// Texels of a `size × size` grid whose centre lies inside `polygon` (texel coordinates).
 fn polygon_mask(polygon: &[[f32; 2]], size: u32) -> Vec<bool> {
-    let n = size as usize;
-    (0..n * n).map(|i| inside_polygon([(i % n) as f32 + 0.5, (i / n) as f32 + 0.5], polygon)).collect()
+    faceage::polygon::polygon_mask(polygon, size as usize, size as usize)
 }
 
 #[cfg(test)]

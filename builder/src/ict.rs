@@ -27,8 +27,8 @@ use nalgebra::DMatrix;
 use nalgebra_lapack::SymmetricEigen;
 use rayon::prelude::*;
 
-use crate::polygon::inside_polygon;
 use crate::BuildError;
+use faceage::polygon::inside_polygon;
 
 /// The neutral mesh inside `FaceXModel/`.
 pub const NEUTRAL_OBJ: &str = "generic_neutral_mesh.obj";
@@ -192,6 +192,7 @@ fn import_with_progress(dir: &Path, options: &ImportIctOptions, show: bool) -> R
         age: None,
         prt: None,
         details: None,
+        detail_contrast: None,
     })
 }
 

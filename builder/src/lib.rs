@@ -4,6 +4,7 @@
 pub mod align;
 pub mod build;
 pub mod commands;
+pub mod contrast_trend;
 pub mod donors;
 pub mod error;
 pub mod facial_hair;
@@ -14,7 +15,6 @@ pub mod ict;
 pub mod pca;
 pub mod phantom;
 pub mod photos;
-pub mod polygon;
 pub mod print_pattern;
 pub mod prt;
 pub mod ridge;

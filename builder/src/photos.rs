@@ -18,6 +18,7 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use faceage::details::contrast::BandEnergies;
 use faceage::details::fill::push_pull_fill;
 use faceage::details::skin::{skin_likelihood, SkinOptions};
 use faceage::details::transfer::feature_mask;
@@ -27,7 +28,7 @@ use faceage::model_space::fitted_positions;
 use faceage::read_photo;
 use faceage::render::{rasterize_uv, NO_TRIANGLE};
 use faceage_formats::container::{load_model, save_model};
-use faceage_formats::details::{DetailModel, Donor};
+use faceage_formats::details::{DetailContrast, DetailModel, Donor};
 use faceage_formats::image::{colour_share, luminance, resized_scalar, LinearImage};
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
@@ -37,6 +38,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::build::uv_coverage;
+use crate::contrast_trend::{self, ContrastSample};
 use crate::donors::spread_over_age_by_quality;
 use crate::facial_hair::{greyness, Zones, MIN_COLOUR_SHARE};
 use crate::glasses::frame_measure;
@@ -327,6 +329,9 @@ struct Sample {
     /// How much colour the photo's face has (0 black and white, 1 colour; see
     /// [`colour_share`]).
     colour_share: f32,
+    /// The fine-detail band energies of its face and surround
+    /// (`faceage::details::contrast`).
+    band_energies: Option<BandEnergies>,
 }
 
 impl Sample {
@@ -430,6 +435,9 @@ pub struct PhotosReport {
     /// MAE on test photos of predicting the training mean age.
     pub test_mae_mean_age_years: Option<f64>,
     pub donors: Vec<DonorRecord>,
+    /// The fine-detail contrast's age trend (`None`: too few subjects seen twice), and
+    /// the training photos it was measured on (no print lattice or glasses).
+    pub detail_contrast: Option<DetailContrast>,
     pub photos: Vec<PhotoRecord>,
 }
 
@@ -480,6 +488,17 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         report.mean_age_loo_mae_years,
         report.test_mae_texture_years.map_or("-".into(), |m| format!("{m:.2}")),
     );
+    if let Some(c) = &report.detail_contrast {
+        let per_decade = |v: &[f32]| v.iter().map(|x| format!("{:+.3}", 10.0 * x)).collect::<Vec<_>>().join(" ");
+        eprintln!(
+            "faceage-build: fine-detail contrast per decade (ln energy, fine to coarse, {} photos of {} subjects): {} (± {}; surround {})",
+            c.photos,
+            c.subjects,
+            per_decade(&c.log_energy_per_year),
+            per_decade(&c.standard_error_per_year),
+            per_decade(&c.surround_per_year),
+        );
+    }
     Ok(())
 }
 
@@ -730,6 +749,18 @@ pub fn build_from_photos(
         s.print_lattice.is_some_and(|l| l > options.print_lattice_limit)
             || s.glasses.is_some_and(|g| g > options.glasses_limit)
     };
+    // The fine-detail contrast's age trend. A print lattice or glasses frames would count
+    // as the face's detail (its measure leaves out the beard zone).
+    let contrast_samples: Vec<ContrastSample> = train
+        .iter()
+        .zip(&train_subjects)
+        .filter(|&(&i, _)| !is_flawed(&kept[i].1))
+        .filter_map(|(&i, &subject)| {
+            let energies = kept[i].1.band_energies.as_ref()?;
+            Some(ContrastSample { subject, age: kept[i].0.age as f64, energies })
+        })
+        .collect();
+    model.detail_contrast = contrast_trend::fit(&contrast_samples);
     let donor_quality: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
     let donor_flawed: Vec<bool> = train.iter().map(|&i| is_flawed(&kept[i].1)).collect();
     let donor_size = if options.donor_size == 0 { size } else { options.donor_size };
@@ -831,6 +862,7 @@ pub fn build_from_photos(
         test_mae_shape_years: mean(&err_shape),
         test_mae_mean_age_years: mean(&err_mean),
         donors: donor_records,
+        detail_contrast: model.detail_contrast.clone(),
         photos,
     };
     Ok((model, report))
@@ -961,6 +993,7 @@ fn process(
     let print_lattice = lattice_share(&luma, width, height, centre);
     let glasses = frame_measure(&luma, width, height, &landmarks);
     let colour_share = colour_share(inner_face_pixels(&photo, &landmarks));
+    let band_energies = faceage::details::contrast::measure(&photo, &landmarks);
     Ok(Sample {
         rms_px: fit.rms_px,
         shape: fit.shape_coefficients,
@@ -970,6 +1003,7 @@ fn process(
         print_lattice,
         glasses,
         colour_share,
+        band_energies,
     })
 }
 
@@ -1094,6 +1128,7 @@ mod tests {
             print_lattice: None,
             glasses: None,
             colour_share,
+            band_energies: None,
         };
         (entry, sample)
     }

@@ -185,6 +185,25 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         }
     }
     assert_eq!(report.donors.len(), donors.len());
+    // The fine-detail contrast's trend: measured on training photos of subjects seen at
+    // least twice, without prints or glasses, one value per band.
+    let contrast = model.detail_contrast.as_ref().expect("a contrast trend");
+    assert_eq!(report.detail_contrast.as_ref(), Some(contrast));
+    let clean_training = report
+        .photos
+        .iter()
+        .filter(|p| !p.test)
+        .filter(|p| p.print_lattice.is_none_or(|l| l <= faceage_builder::print_pattern::DEFAULT_LIMIT))
+        .filter(|p| p.glasses.is_none_or(|g| g <= faceage_builder::glasses::DEFAULT_LIMIT))
+        .count();
+    assert!(
+        contrast.photos > 0 && contrast.photos as usize <= clean_training,
+        "{} of {clean_training}",
+        contrast.photos
+    );
+    assert!(contrast.subjects >= 2 && contrast.subjects as usize <= contrast.photos as usize / 2);
+    assert_eq!(contrast.log_energy_per_year.len(), faceage::details::contrast::CONTRAST_BANDS);
+    assert!(contrast.log_energy_per_year.iter().chain(&contrast.standard_error_per_year).all(|v| v.is_finite()));
     // The mean texture is skin-like: delit by an albedo-1 light, its face texels sit near 1.
     let face: Vec<f32> =
         texture.linear.mean.chunks_exact(3).zip(&texture.coverage).filter(|(_, &c)| c > 0).map(|(m, _)| m[0]).collect();

@@ -79,6 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }),
         prt: None,
         details: None,
+        detail_contrast: None,
     };
 
     let dir = match std::env::args().nth(1) {

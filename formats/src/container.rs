@@ -499,7 +499,8 @@ fn read_file(path: &Path) -> Result<Vec<u8>, FormatError> {
 // ---------------------------------------------------------------------------
 
 /// Section names of a model file, in file order. The first three are required.
-pub const MODEL_SECTIONS: [&str; 8] = ["meta", "mesh", "shape", "expression", "texture", "age", "prt", "details"];
+pub const MODEL_SECTIONS: [&str; 9] =
+    ["meta", "mesh", "shape", "expression", "texture", "age", "prt", "details", "detail_contrast"];
 
 /// Encodes a model into the bytes of a model file (what [`save_model`] writes).
 pub fn model_to_bytes(model: &Model) -> Result<Vec<u8>, FormatError> {
@@ -532,6 +533,9 @@ fn model_sections(model: &Model) -> Result<Vec<(String, Vec<u8>)>, FormatError> 
     if let Some(d) = &model.details {
         sections.push(encode_section("details", d)?);
     }
+    if let Some(c) = &model.detail_contrast {
+        sections.push(encode_section("detail_contrast", c)?);
+    }
     Ok(sections)
 }
 
@@ -559,6 +563,7 @@ pub fn load_model_from_bytes(bytes: &[u8], path_for_messages: &Path) -> Result<M
         age: c.decode("age")?,
         prt: c.decode("prt")?,
         details: c.decode("details")?,
+        detail_contrast: c.decode("detail_contrast")?,
     })
 }
 

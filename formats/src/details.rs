@@ -18,6 +18,31 @@ pub struct DetailModel {
     pub wrinkles: Option<WrinkleModel>,
 }
 
+/// How the contrast of a face's fine detail grows with age, measured on photos
+/// (`faceage-build photos`; scan models have none): per luminance band of the face's skin
+/// (cheeks, nose, chin, round the eyes, in the 68 landmarks' outline without eyes, brows
+/// and mouth), the change per year of `ln(band energy / mean luminance²)` within subjects,
+/// the same band's energy in the photo's surround (hair, background) held fixed so that a
+/// sharper or blurrier print does not count. The runtime raises an aged face's bands to
+/// the input's energy plus this trend where its other stages left them lower.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetailContrast {
+    /// σ of the finest band's Gaussian low-pass as a share of the distance between the eye
+    /// centres; band `l` is the image low-passed at σ_{l−1} less at σ_l = σ_0 · 2^l (band 0:
+    /// the image less its σ_0 low-pass).
+    pub finest_sigma_share: f32,
+    /// Per band, fine to coarse: the trend, per year.
+    pub log_energy_per_year: Vec<f32>,
+    /// Per band: the trend's standard error, per year.
+    pub standard_error_per_year: Vec<f32>,
+    /// Per band: the same trend in the photos' surround, per year (near zero when the
+    /// trend is the face's and not the photographs').
+    pub surround_per_year: Vec<f32>,
+    /// Photos and subjects (with at least two photos) it was measured on.
+    pub photos: u32,
+    pub subjects: u32,
+}
+
 /// A scan kept as a source of real skin detail (thesis §5.1, §6.2.2): its texture's
 /// fine pyramid levels are blended into a receiver, and its wrinkle detection says
 /// where wrinkles may grow.

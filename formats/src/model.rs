@@ -31,6 +31,8 @@ pub struct Model {
     pub prt: Option<crate::prt::PrtModel>,
     /// Wrinkle propagation, pigment spots, donors.
     pub details: Option<crate::details::DetailModel>,
+    /// How the face's fine-detail contrast grows with age (photo models).
+    pub detail_contrast: Option<crate::details::DetailContrast>,
 }
 
 /// Who made the model, from what, and in which unit.

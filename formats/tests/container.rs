@@ -44,6 +44,14 @@ fn small_model() -> Model {
         }),
         prt: None,
         details: None,
+        detail_contrast: Some(faceage_formats::details::DetailContrast {
+            finest_sigma_share: 0.0117,
+            log_energy_per_year: vec![0.016, 0.026, 0.021, 0.013],
+            standard_error_per_year: vec![0.006; 4],
+            surround_per_year: vec![-0.002, 0.008, 0.005, -0.001],
+            photos: 146,
+            subjects: 26,
+        }),
     }
 }
 
@@ -65,9 +73,13 @@ fn model_round_trip() {
     assert_eq!(summary.format_version, FORMAT_VERSION);
     assert_eq!(summary.file_bytes, bytes.len() as u64);
     let names: Vec<_> = summary.sections.iter().map(|s| s.name.as_str()).collect();
-    assert_eq!(names, ["meta", "mesh", "shape", "texture", "age"]);
+    assert_eq!(names, ["meta", "mesh", "shape", "texture", "age", "detail_contrast"]);
     // No temporary files are left next to the output.
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    // A file written before the section existed reads as a model without it.
+    let older = Model { detail_contrast: None, ..small_model() };
+    let older_bytes = model_to_bytes(&older).unwrap();
+    assert_eq!(load_model_from_bytes(&older_bytes, Path::new("older.fam")).unwrap(), older);
 }
 
 #[test]

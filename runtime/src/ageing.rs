@@ -26,9 +26,11 @@ use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, 
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
+use crate::details::contrast;
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::details::skin::median;
 use crate::details::transfer::gaussian_blur;
+use crate::details::transfer::KEEP_REGIONS;
 use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
 use crate::fit_photo::{fit_photometric, PhotoFitOptions};
@@ -83,6 +85,10 @@ pub struct AgeOptions {
     pub spots: bool,
     /// Detail texture size, seed, donor choice, wrinkle growth.
     pub detail: DetailOptions,
+    /// When ageing with detail, raise the contrast of the face's fine detail to the
+    /// photo's own plus the model's age trend ([`crate::details::contrast`]; needs a
+    /// model with a `detail_contrast` section, which photo models have).
+    pub detail_contrast: bool,
 }
 
 /// The parts of the combined model one rendering uses (the `--stages` figure renders
@@ -94,6 +100,8 @@ pub struct Components {
     pub colour: bool,
     pub details: DetailMode,
     pub spots: bool,
+    /// Raise the fine detail's contrast to the age trend (with `details` on, ageing only).
+    pub detail_contrast: bool,
 }
 
 impl AgeOptions {
@@ -113,6 +121,7 @@ impl AgeOptions {
             colour: self.colour,
             details: self.details,
             spots: self.spots,
+            detail_contrast: self.detail_contrast,
         }
     }
 }
@@ -133,6 +142,7 @@ impl Default for AgeOptions {
             details: DetailMode::Auto,
             spots: true,
             detail: DetailOptions::default(),
+            detail_contrast: true,
         }
     }
 }
@@ -157,6 +167,9 @@ pub struct AgeStats {
     /// Seconds of the UV-space detail synthesis (wrinkles, transfer, spots).
     pub detail_seconds: f64,
     pub detail: DetailReport,
+    /// The amplitude gain of each fine-detail band (fine to coarse) that raised the face's
+    /// contrast to the age trend; empty when it was not raised.
+    pub detail_contrast_gains: Vec<f32>,
 }
 
 /// A photo with the model fitted to it, ready to be aged to any number of target ages.
@@ -185,6 +198,11 @@ pub struct Ager<'m> {
     colour_share: f32,
     /// The colour the photo's skin takes where the shading changes.
     shadow_colour: ShadowColour,
+    /// The landmarks the fit started from (pixels).
+    landmarks: Vec<[f32; 2]>,
+    /// The photo's fine-detail band energies on the face, when the model has a
+    /// contrast trend to raise them along.
+    input_contrast: Option<Vec<f32>>,
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
@@ -259,6 +277,12 @@ impl<'m> Ager<'m> {
         } else {
             ShadowColour::NEUTRAL
         };
+        let input_contrast = match &model.detail_contrast {
+            Some(_) if options.detail_contrast && options.details != DetailMode::Off => {
+                contrast::measure(&photo, landmarks).map(|e| e.face)
+            }
+            _ => None,
+        };
         let fit_seconds = clock.elapsed().as_secs_f64();
         Ok(Self {
             model,
@@ -277,6 +301,8 @@ impl<'m> Ager<'m> {
             thin: model.mesh.vertices_of(&THIN_MESHES),
             colour_share,
             shadow_colour,
+            landmarks: landmarks.to_vec(),
+            input_contrast,
             options,
             fit_seconds,
         })
@@ -373,9 +399,17 @@ impl<'m> Ager<'m> {
             }
             _ => None,
         };
-        if parts.shading || colour_change.is_some() || detail_change.is_some() {
-            let aged_raster = rasterize(&without(&aged_screen, &self.thin), triangles, w, h, true);
-            let weight = self.change_weight(&aged_raster);
+        let raise_contrast = match (&self.model.detail_contrast, &self.input_contrast) {
+            (Some(trend), Some(input)) if parts.detail_contrast && parts.details != DetailMode::Off && years > 0.0 => {
+                Some((trend, input))
+            }
+            _ => None,
+        };
+        let changes = parts.shading || colour_change.is_some() || detail_change.is_some();
+        let aged_raster = (changes || raise_contrast.is_some())
+            .then(|| rasterize(&without(&aged_screen, &self.thin), triangles, w, h, true));
+        let weight = aged_raster.as_ref().map(|r| self.change_weight(r)).unwrap_or_default();
+        if let Some(aged_raster) = aged_raster.as_ref().filter(|_| changes) {
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
             let prt_shading = match transfer {
                 Some(old) => {
@@ -425,7 +459,7 @@ impl<'m> Ager<'m> {
                     ratio = self.shadow_colour.gain(shading_ratio(luminance(s_new), luminance(s_old), dim_shading));
                 }
                 if let Some(change) = &colour_change {
-                    if let Some(uv) = uv_at(self.model, &aged_raster, i) {
+                    if let Some(uv) = uv_at(self.model, aged_raster, i) {
                         let r = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
                         for k in 0..3 {
                             ratio[k] *= r[k];
@@ -447,7 +481,7 @@ impl<'m> Ager<'m> {
             let detail_gain: Vec<[f32; 3]> = match &detail_change {
                 Some(change) => (0..n)
                     .into_par_iter()
-                    .map(|i| match uv_at(self.model, &aged_raster, i) {
+                    .map(|i| match uv_at(self.model, aged_raster, i) {
                         Some(uv) if weight[i] > 0.0 => {
                             change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32)
                         }
@@ -480,6 +514,31 @@ impl<'m> Ager<'m> {
                 }
             });
         }
+        let mut detail_contrast_gains = Vec::new();
+        if let (Some((trend, input)), Some(aged_raster)) = (raise_contrast, &aged_raster) {
+            // The face's skin only: brows, lips and eyes keep their own contrast.
+            let kept = region_indicator(self.model, &KEEP_REGIONS);
+            let skin_weight: Vec<f32> = weight
+                .iter()
+                .enumerate()
+                .map(|(i, &wt)| match (&kept, wt > 0.0) {
+                    (Some(k), true) => wt * (1.0 - aged_raster.interpolate(i, triangles, k).map_or(0.0, |[v]| v)),
+                    _ => wt,
+                })
+                .collect();
+            let aged_landmarks: Vec<[f32; 2]> = self
+                .landmarks
+                .iter()
+                .map(|p| {
+                    let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
+                    let d = extended.get(x as u32, y as u32).unwrap_or([0.0; 2]);
+                    [p[0] + d[0], p[1] + d[1]]
+                })
+                .collect();
+            detail_contrast_gains =
+                contrast::raise_to_trend(&mut image, &aged_landmarks, &skin_weight, input, trend, years)
+                    .unwrap_or_default();
+        }
         let shading_seconds = clock.elapsed().as_secs_f64();
         Ok(AgedPhoto {
             target_age,
@@ -492,6 +551,7 @@ impl<'m> Ager<'m> {
                 shading_seconds,
                 detail_seconds,
                 detail,
+                detail_contrast_gains,
             },
         })
     }

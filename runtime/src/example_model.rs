@@ -82,6 +82,7 @@ pub fn example_model() -> Model {
         }),
         prt: None,
         details: None,
+        detail_contrast: None,
     }
 }
 

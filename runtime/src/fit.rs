@@ -575,6 +575,7 @@ mod tests {
             age: None,
             prt: None,
             details: None,
+            detail_contrast: None,
         }
     }
 

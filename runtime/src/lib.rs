@@ -47,6 +47,7 @@ pub mod fit_refine;
 pub mod landmarking;
 pub mod model_space;
 pub mod output;
+pub mod polygon;
 pub mod prt;
 pub mod render;
 pub mod shading;

@@ -431,3 +431,44 @@ fn a_rejuvenated_then_re_aged_face_stays_close_in_the_low_frequencies() {
     assert!(change > 0.002, "rejuvenating 20 years changed the low frequencies by only {change}");
     assert!(residual < 0.5 * change, "re-ageing left {residual} of a {change} low-frequency change");
 }
+
+#[test]
+fn ageing_raises_the_fine_detail_contrast_to_the_models_trend() {
+    use faceage::details::contrast::{measure, CONTRAST_BANDS, FINEST_SIGMA_SHARE};
+    let f = fixture();
+    // The phantom model has no contrast trend (it is measured on photos); give it one.
+    let per_year = [0.02f32, 0.015, 0.0, 0.0];
+    let mut model = f.model.clone();
+    model.detail_contrast = Some(faceage_formats::details::DetailContrast {
+        finest_sigma_share: FINEST_SIGMA_SHARE,
+        log_energy_per_year: per_year.to_vec(),
+        standard_error_per_year: vec![0.0; CONTRAST_BANDS],
+        surround_per_year: vec![0.0; CONTRAST_BANDS],
+        photos: 0,
+        subjects: 0,
+    });
+    let (photo, landmarks, current) = demo_inputs(&f.root);
+    let ager = Ager::new(&model, photo.clone(), &landmarks, current, AgeOptions::default()).unwrap();
+    let years = 20.0;
+    let raised = ager.age_to(current + years).unwrap();
+    let without = faceage::Components { detail_contrast: false, ..AgeOptions::default().components() };
+    let plain = ager.age_to_with(current + years, &without).unwrap();
+    assert!(plain.stats.detail_contrast_gains.is_empty());
+    assert_eq!(raised.stats.detail_contrast_gains.len(), CONTRAST_BANDS);
+    let before = measure(&photo, &landmarks).expect("the portrait's face is measurable").face;
+    let after = measure(&raised.image, &landmarks).unwrap().face;
+    let other_stages = measure(&plain.image, &landmarks).unwrap().face;
+    eprintln!("band energies: photo {before:?}, aged {other_stages:?}, raised {after:?}");
+    for band in 0..2 {
+        let target = before[band] + per_year[band] * years;
+        // Raised to the trend (the landmarks here are the photo's, not the aged face's).
+        assert!(after[band] > target - 0.05, "band {band}: {} against the trend's {target}", after[band]);
+        assert!(after[band] > other_stages[band] + 0.02 || other_stages[band] > target, "band {band} not raised");
+    }
+    // Rejuvenation does not raise it, and nothing changes far from the face.
+    let younger = ager.age_to(current - 10.0).unwrap();
+    assert!(younger.stats.detail_contrast_gains.is_empty());
+    for i in far_from_face(&landmarks, photo.width, photo.height, 0.6) {
+        assert_eq!(raised.image.pixels[i], plain.image.pixels[i], "pixel {i} far from the face changed");
+    }
+}

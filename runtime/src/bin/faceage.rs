@@ -96,6 +96,10 @@ struct AgeArgs {
     /// than the photo's own and when rejuvenating only where weaker.
     #[arg(long)]
     thesis_detail: bool,
+    /// When ageing, do not raise the contrast of the face's fine detail to the photo's own
+    /// plus the model's age trend (photo models learn it; see `details::contrast`).
+    #[arg(long)]
+    no_detail_contrast: bool,
     /// The donor (its id in the model, e.g. `006A69`; an unknown id lists them) instead of
     /// the nearest face of suitable age.
     #[arg(long)]
@@ -211,6 +215,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
         self_shadowing: !args.no_self_shadowing,
         details: args.details.into(),
         spots: !args.no_spots,
+        detail_contrast: !args.no_detail_contrast,
         detail: DetailOptions {
             texture_size: args.detail_size,
             seed: args.seed,
@@ -280,6 +285,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
                 "mean_weight": aged.stats.detail.mean_weight,
                 "spots_added": aged.stats.detail.spots_added,
                 "spots_removed_texels": aged.stats.detail.spots_removed_texels,
+                "contrast_gains": aged.stats.detail_contrast_gains,
             },
         }));
         series.push(aged);
@@ -343,8 +349,14 @@ fn write_stages(
         .fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
     let target = older.or_else(|| args.to.iter().copied().reduce(f32::min)).unwrap_or(args.age);
     std::fs::create_dir_all(dir).map_err(|e| AgeError::Output { path: dir.to_path_buf(), message: e.to_string() })?;
-    let off =
-        Components { shading: false, self_shadowing: false, colour: false, details: DetailMode::Off, spots: false };
+    let off = Components {
+        shading: false,
+        self_shadowing: false,
+        colour: false,
+        details: DetailMode::Off,
+        spots: false,
+        detail_contrast: false,
+    };
     let colour = Components { colour: true, ..off };
     let local = Components { shading: true, ..colour };
     let prt = Components { self_shadowing: true, ..local };
@@ -353,9 +365,9 @@ fn write_stages(
         ("2_colour", colour),
         ("3_local_shading", local),
         ("4_prt_shading", prt),
-        ("5_full_detail", Components { details: DetailMode::Transfer, ..prt }),
-        ("6_wrinkles", Components { details: DetailMode::Wrinkles, ..prt }),
-        ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, ..prt }),
+        ("5_full_detail", Components { details: DetailMode::Transfer, detail_contrast: true, ..prt }),
+        ("6_wrinkles", Components { details: DetailMode::Wrinkles, detail_contrast: true, ..prt }),
+        ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, detail_contrast: true, ..prt }),
     ];
     write_png(&dir.join("0_input.png"), original)?;
     let mut images = vec![original.clone()];

@@ -3,6 +3,7 @@
 //! the model's propagation maps, pigment-spot synthesis and removal. Every function here
 //! works on the model's UV texture; `crate::ageing` carries the change into the photo.
 
+pub mod contrast;
 pub mod fill;
 pub mod pyramid;
 pub mod receiver;

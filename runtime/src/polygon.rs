@@ -1,5 +1,5 @@
-//! Even-odd point-in-polygon test, shared by the ICT importer (the lips' outline) and the
-//! donors' beard zone in UV.
+//! Even-odd point-in-polygon test: the ICT importer's lips outline, the donors' beard zone in UV,
+//! the face's skin between the landmarks ([`crate::details::contrast`]).
 
 /// Whether `p` lies inside `polygon`, by the even-odd rule on the first two coordinates
 /// of its vertices ((x, y) of a 3D outline projected on the image plane, or a UV point).
@@ -15,6 +15,12 @@ pub fn inside_polygon<P: AsRef<[f32]>>(p: [f32; 2], polygon: &[P]) -> bool {
         }
     }
     inside
+}
+
+/// Pixels of a `width × height` grid whose centre lies inside `polygon` (pixel
+/// coordinates, pixel `(x, y)` centred at `(x + ½, y + ½)`), row by row.
+pub fn polygon_mask(polygon: &[[f32; 2]], width: usize, height: usize) -> Vec<bool> {
+    (0..width * height).map(|i| inside_polygon([(i % width) as f32 + 0.5, (i / width) as f32 + 0.5], polygon)).collect()
 }
 
 #[cfg(test)]

@@ -1,0 +1,429 @@
+//! The contrast of the face's fine detail, and how ageing raises it (photo models).
+//!
+//! Within FG-NET's subjects the face's fine luminance detail gains contrast with age while
+//! the photo's surround (hair, background) does not, so it is the face and not the print:
+//! the energy of bands at 1–9 % of the eye distance rises by 0.1–0.3 (ln) per decade.
+//! The texture model's change is the population's mean, smooth where people differ, and a
+//! donor's bands are taken only where stronger than the photo's own, so an aged face
+//! gains less than that; bilinear warping even loses some of the finest band. The builder
+//! measures the trend on its training photos ([`measure`], stored as
+//! [`DetailContrast`]); ageing raises each band of the aged face, uniformly over the
+//! face, to the input's energy plus the trend where the other stages left it lower
+//! ([`raise_to_trend`]).
+//!
+//! Bands are differences of Gaussian low-passes of the luminance: band `l` is the image
+//! low-passed at σ_{l−1} less at σ_l = σ_0 · 2^l (band 0: the image less its σ_0
+//! low-pass), σ_0 = [`FINEST_SIGMA_SHARE`] × the distance between the eye centres, so a
+//! band is the same part of the face at any resolution. Energy is measured on the upper
+//! face's skin between the 68 landmarks (from the nose's base to the brows: cheeks, nose,
+//! round the eyes, without the eyes and the brows; [`UPPER_FACE`]) as
+//! `ln(mean band² / mean luminance²)`; the raise applies to all of the face's skin.
+
+use faceage_formats::details::DetailContrast;
+use faceage_formats::image::{luminance, LinearImage};
+use rayon::prelude::*;
+
+use super::transfer::gaussian_blur;
+use crate::distance::squared_distance_to;
+use crate::polygon::polygon_mask;
+
+/// Bands measured and raised, fine to coarse.
+pub const CONTRAST_BANDS: usize = 4;
+
+/// σ of the finest band's low-pass: 0.7 px at 60 px between the eye centres (about
+/// FG-NET's scans), the finest band such a photo resolves.
+pub const FINEST_SIGMA_SHARE: f32 = 0.7 / 60.0;
+
+/// The measured skin keeps this share of the eye distance from its outline and the eyes
+/// (their landmarks lie on their edges).
+const EDGE_MARGIN_SHARE: f32 = 0.07;
+
+/// … and this share from the brows' landmarks, which mark the brows' upper edge.
+const BROW_MARGIN_SHARE: f32 = 0.2;
+
+/// The measured skin's outline below the brows (iBUG indices): the jaw's top three points
+/// on each side and the nose's base between them. Below it stubble, a moustache or a
+/// beard would count as the face's detail, and older photos show them more often.
+const UPPER_FACE: [usize; 11] = [0, 1, 2, 31, 32, 33, 34, 35, 14, 15, 16];
+
+/// Fewest pixels a measurement needs.
+const MIN_PIXELS: usize = 50;
+
+/// A band's amplitude is raised at most by this factor.
+const MAX_BAND_GAIN: f32 = 2.0;
+
+/// The surround of [`measure`]: the landmarks' box grown by this share of its size on
+/// each side, less the box grown by [`SURROUND_INNER_SHARE`].
+const SURROUND_OUTER_SHARE: f32 = 1.0;
+const SURROUND_INNER_SHARE: f32 = 0.3;
+
+/// Log band energies of one photo, fine to coarse (see the module).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BandEnergies {
+    /// On the face's skin.
+    pub face: Vec<f32>,
+    /// In the photo's surround (hair, background, clothes): how sharp the print is;
+    /// `None` when the photo shows too little of it.
+    pub surround: Option<Vec<f32>>,
+}
+
+/// The band energies of `photo`'s face (68 iBUG landmarks, pixels) and surround; `None`
+/// without 68 landmarks or when the face's skin is too small to measure.
+pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergies> {
+    let geometry = FaceGeometry::new(landmarks)?;
+    let (w, h) = (photo.width as usize, photo.height as usize);
+    let grow = |share: f32| geometry.grown_box(share, w, h);
+    let window = grow(SURROUND_OUTER_SHARE);
+    let bands = Bands::of(photo, window, geometry.sigmas());
+    let face = bands.log_energies(&geometry.skin_mask(window))?;
+    // The blur's zero padding darkens what lies within 3σ of the window's edge.
+    let pad = (3.0 * geometry.sigmas()[CONTRAST_BANDS - 1]).ceil() as usize;
+    let inner = grow(SURROUND_INNER_SHARE);
+    let surround: Vec<bool> = (0..window.len())
+        .map(|i| {
+            let (x, y) = (i % window.w, i / window.w);
+            let inside_pad = x >= pad && y >= pad && x + pad < window.w && y + pad < window.h;
+            inside_pad && !inner.contains(window.x0 + x, window.y0 + y)
+        })
+        .collect();
+    Some(BandEnergies { face, surround: bands.log_energies(&surround) })
+}
+
+/// Raises each band of the aged face in `image` to `input` (the photo's [`measure`]d face
+/// energies) plus `trend` × `years` where it is lower, applied where `weight` > 0 and in
+/// proportion to it; `landmarks` are the aged face's. Returns the amplitude gain of each
+/// band (1 where nothing changed); `None` and no change when the face cannot be measured,
+/// the trend has another number of bands or `years` is not positive.
+pub(crate) fn raise_to_trend(
+    image: &mut LinearImage,
+    landmarks: &[[f32; 2]],
+    weight: &[f32],
+    input: &[f32],
+    trend: &DetailContrast,
+    years: f32,
+) -> Option<Vec<f32>> {
+    let (w, h) = (image.width as usize, image.height as usize);
+    if years <= 0.0 || trend.log_energy_per_year.len() != input.len() || weight.len() != w * h {
+        return None;
+    }
+    let geometry = FaceGeometry::new(landmarks)?;
+    let sigmas = geometry.sigmas_for(trend.finest_sigma_share, input.len());
+    // Everything the weight reaches, with room for the widest blur.
+    let pad = (3.0 * sigmas.last().copied().unwrap_or(0.0)).ceil() as usize;
+    let window = Window::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
+    let mask = geometry.skin_mask(window);
+    let target: Vec<f32> = input.iter().zip(&trend.log_energy_per_year).map(|(e, t)| e + t * years).collect();
+    // The bands overlap in frequency: scaling a band moves its own measured energy by less
+    // than the scale says, and its neighbours' too. Rounds of measuring and raising close
+    // in on the targets (within a few hundredths of a unit of ln energy). A later round may
+    // take back what an earlier one added, never what the other stages left.
+    let mut total = vec![1.0f32; input.len()];
+    for _ in 0..RAISE_ROUNDS {
+        let bands = Bands::of(image, window, sigmas.clone());
+        let aged = bands.log_energies(&mask)?;
+        let gains: Vec<f32> = (0..input.len())
+            .map(|l| (0.5 * (target[l] - aged[l])).exp().clamp(1.0 / total[l], MAX_BAND_GAIN / total[l]))
+            .collect();
+        if gains.iter().all(|&g| (g - 1.0).abs() < CLOSE_ENOUGH) {
+            break;
+        }
+        bands.amplify(image, weight, &gains);
+        total.iter_mut().zip(&gains).for_each(|(t, g)| *t *= g);
+    }
+    Some(total)
+}
+
+/// Rounds of [`raise_to_trend`].
+const RAISE_ROUNDS: usize = 6;
+
+/// A band gain this close to 1 is not applied.
+const CLOSE_ENOUGH: f32 = 0.005;
+
+/// A rectangle of the photo, `[x0, x0 + w) × [y0, y0 + h)`.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+}
+
+impl Window {
+    /// The bounding box of the `inside` pixels of a `w × h` photo grown by `pad`, clipped.
+    fn around(inside: impl Iterator<Item = bool>, w: usize, h: usize, pad: usize) -> Option<Self> {
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for (i, _) in inside.enumerate().filter(|(_, v)| *v) {
+            let (x, y) = (i % w.max(1), i / w.max(1));
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        (x0 <= x1 && y0 <= y1).then(|| {
+            Self::clipped(
+                x0 as f32 - pad as f32,
+                y0 as f32 - pad as f32,
+                (x1 + pad) as f32 + 1.0,
+                (y1 + pad) as f32 + 1.0,
+                w,
+                h,
+            )
+        })
+    }
+
+    /// `[x0, x1) × [y0, y1)` clipped to a `w × h` photo.
+    fn clipped(x0: f32, y0: f32, x1: f32, y1: f32, w: usize, h: usize) -> Self {
+        let clamp = |v: f32, n: usize| (v.max(0.0) as usize).min(n);
+        let (x0, y0) = (clamp(x0, w), clamp(y0, h));
+        let (x1, y1) = (clamp(x1.ceil(), w).max(x0), clamp(y1.ceil(), h).max(y0));
+        Self { x0, y0, w: x1 - x0, h: y1 - y0 }
+    }
+
+    fn len(&self) -> usize {
+        self.w * self.h
+    }
+
+    fn contains(&self, x: usize, y: usize) -> bool {
+        (self.x0..self.x0 + self.w).contains(&x) && (self.y0..self.y0 + self.h).contains(&y)
+    }
+}
+
+/// The luminance bands of a window of the photo.
+struct Bands {
+    window: Window,
+    luminance: Vec<f32>,
+    /// Fine to coarse, each `window.len()` long.
+    bands: Vec<Vec<f32>>,
+}
+
+impl Bands {
+    fn of(image: &LinearImage, window: Window, sigmas: Vec<f32>) -> Self {
+        let width = image.width as usize;
+        let lum: Vec<f32> = (0..window.len())
+            .map(|j| luminance(image.pixels[(window.y0 + j / window.w) * width + window.x0 + j % window.w]))
+            .collect();
+        let mut finer = lum.clone();
+        let bands = sigmas
+            .iter()
+            .map(|&sigma| {
+                let low = gaussian_blur(&lum, window.w, window.h, sigma.max(0.3));
+                let band = finer.iter().zip(&low).map(|(f, l)| f - l).collect();
+                finer = low;
+                band
+            })
+            .collect();
+        Self { window, luminance: lum, bands }
+    }
+
+    /// Scales each band of `image`'s luminance in the window by its gain, where `weight`
+    /// (per photo pixel) is positive and in proportion to it; the pixel keeps its colour.
+    fn amplify(&self, image: &mut LinearImage, weight: &[f32], gains: &[f32]) {
+        let w = image.width as usize;
+        let Window { x0, y0, w: ww, h: wh } = self.window;
+        image.pixels.par_chunks_mut(w).enumerate().skip(y0).take(wh).for_each(|(y, row)| {
+            for x in x0..x0 + ww {
+                let (wt, j) = (weight[y * w + x], (y - y0) * ww + (x - x0));
+                let lum = self.luminance[j];
+                if wt <= 0.0 || lum <= 1e-6 {
+                    continue;
+                }
+                let added: f32 = self.bands.iter().zip(gains).map(|(b, g)| (g - 1.0) * b[j]).sum();
+                let ratio = ((lum + wt * added) / lum).clamp(0.5, 2.0);
+                row[x] = row[x].map(|v| v * ratio);
+            }
+        });
+    }
+
+    /// `ln(mean band² / mean luminance²)` over the `mask`ed pixels, per band.
+    fn log_energies(&self, mask: &[bool]) -> Option<Vec<f32>> {
+        let count = mask.iter().filter(|&&m| m).count();
+        if count < MIN_PIXELS || mask.len() != self.window.len() {
+            return None;
+        }
+        let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / count as f64;
+        let lum = mean(&mut self.luminance.iter().zip(mask).filter(|(_, &m)| m).map(|(&l, _)| l as f64));
+        if lum <= 1e-9 {
+            return None;
+        }
+        let energies = self.bands.iter().map(|band| {
+            let energy = mean(&mut band.iter().zip(mask).filter(|(_, &m)| m).map(|(&b, _)| (b as f64).powi(2)));
+            ((energy + 1e-12) / (lum * lum)).ln() as f32
+        });
+        Some(energies.collect())
+    }
+}
+
+/// The 68 landmarks and the scale they give.
+struct FaceGeometry<'a> {
+    landmarks: &'a [[f32; 2]],
+    eye_distance: f32,
+}
+
+impl<'a> FaceGeometry<'a> {
+    fn new(landmarks: &'a [[f32; 2]]) -> Option<Self> {
+        if landmarks.len() != 68 || landmarks.iter().flatten().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let centre = |r: std::ops::Range<usize>| {
+            let n = r.len() as f32;
+            r.fold([0.0f32; 2], |c, i| [c[0] + landmarks[i][0] / n, c[1] + landmarks[i][1] / n])
+        };
+        let (left, right) = (centre(36..42), centre(42..48));
+        let eye_distance = (left[0] - right[0]).hypot(left[1] - right[1]);
+        (eye_distance > 1.0).then_some(Self { landmarks, eye_distance })
+    }
+
+    fn sigmas(&self) -> Vec<f32> {
+        self.sigmas_for(FINEST_SIGMA_SHARE, CONTRAST_BANDS)
+    }
+
+    fn sigmas_for(&self, finest_share: f32, bands: usize) -> Vec<f32> {
+        (0..bands).map(|l| finest_share * self.eye_distance * (1u32 << l) as f32).collect()
+    }
+
+    /// The landmarks' box grown by `share` of its larger side on each side, clipped.
+    fn grown_box(&self, share: f32, w: usize, h: usize) -> Window {
+        let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+        for p in self.landmarks {
+            (x0, y0, x1, y1) = (x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1]));
+        }
+        let grow = share * (x1 - x0).max(y1 - y0);
+        Window::clipped(x0 - grow, y0 - grow, x1 + grow, y1 + grow, w, h)
+    }
+
+    /// The measured skin within `window` (see the module).
+    fn skin_mask(&self, window: Window) -> Vec<bool> {
+        let local = |ids: &mut dyn Iterator<Item = usize>| -> Vec<[f32; 2]> {
+            ids.map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32]).collect()
+        };
+        let (w, h) = (window.w, window.h);
+        let outline = polygon_mask(&local(&mut UPPER_FACE.iter().copied().chain((17..27).rev())), w, h);
+        let mut features = vec![false; w * h];
+        for ids in [36..42, 42..48] {
+            let inside = polygon_mask(&local(&mut ids.clone()), w, h);
+            features.iter_mut().zip(inside).for_each(|(f, i)| *f |= i);
+        }
+        // The brows as their landmark polylines, sampled every half pixel.
+        let mut brows = vec![false; w * h];
+        for ids in [17..22, 22..27] {
+            let points = local(&mut ids.clone());
+            for pair in points.windows(2) {
+                let steps = (2.0 * (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1])).ceil().max(1.0) as usize;
+                for s in 0..=steps {
+                    let t = s as f32 / steps as f32;
+                    let (x, y) =
+                        (pair[0][0] + t * (pair[1][0] - pair[0][0]), pair[0][1] + t * (pair[1][1] - pair[0][1]));
+                    if x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h {
+                        brows[y as usize * w + x as usize] = true;
+                    }
+                }
+            }
+        }
+        let outside: Vec<bool> = outline.iter().map(|&i| !i).collect();
+        let margin = |share: f32| ((share * self.eye_distance) as f64).powi(2);
+        let (edge, brow) = (margin(EDGE_MARGIN_SHARE), margin(BROW_MARGIN_SHARE));
+        let to_outside = squared_distance_to(&outside, w, h);
+        let to_features = squared_distance_to(&features, w, h);
+        let to_brows = squared_distance_to(&brows, w, h);
+        (0..w * h)
+            .map(|i| outline[i] && to_outside[i] >= edge && to_features[i] >= edge && to_brows[i] >= brow)
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frontal face's 68 iBUG landmarks, eye centres `eyes` px apart about `centre`:
+    /// the jaw a half ellipse, brows and eyes arcs and hexagons, the mouth two ellipses.
+    fn landmarks(eyes: f32, centre: [f32; 2]) -> Vec<[f32; 2]> {
+        let at = |x: f32, y: f32| [centre[0] + eyes * x, centre[1] + eyes * y];
+        let arc = |n: usize, cx: f32, cy: f32, rx: f32, ry: f32, from: f32, to: f32| -> Vec<[f32; 2]> {
+            (0..n)
+                .map(|i| {
+                    let t = from + (to - from) * i as f32 / (n - 1).max(1) as f32;
+                    at(cx + rx * t.cos(), cy + ry * t.sin())
+                })
+                .collect()
+        };
+        let pi = std::f32::consts::PI;
+        let mut points = arc(17, 0.0, 0.0, 0.95, 1.2, pi, 0.0)
+            .into_iter()
+            .map(|p| [p[0], 2.0 * centre[1] - p[1]])
+            .collect::<Vec<_>>();
+        points.extend(arc(5, -0.5, -0.35, 0.3, 0.12, pi, 2.0 * pi));
+        points.extend(arc(5, 0.5, -0.35, 0.3, 0.12, pi, 2.0 * pi));
+        points.extend((0..4).map(|i| at(0.0, -0.15 + 0.13 * i as f32)));
+        points.extend((0..5).map(|i| at(-0.2 + 0.1 * i as f32, 0.45)));
+        for cx in [-0.5, 0.5] {
+            points.extend((0..6).map(|i| {
+                let t = pi + 2.0 * pi * i as f32 / 6.0;
+                at(cx + 0.18 * t.cos(), -0.1 + 0.07 * t.sin())
+            }));
+        }
+        points.extend(arc(12, 0.0, 0.8, 0.4, 0.15, pi, 3.0 * pi - 2.0 * pi / 12.0));
+        points.extend(arc(8, 0.0, 0.8, 0.3, 0.05, pi, 3.0 * pi - 2.0 * pi / 8.0));
+        points
+    }
+
+    /// Grey skin with per-pixel noise of amplitude `amplitude` (a fixed pseudo-random pattern).
+    fn noisy(width: u32, height: u32, amplitude: f32) -> LinearImage {
+        let mut state = 12345u64;
+        let pixels = (0..width * height)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let v = 0.3 + amplitude * (((state >> 33) as f32 / (1u64 << 31) as f32) - 0.5);
+                [v, 0.8 * v, 0.6 * v]
+            })
+            .collect();
+        LinearImage { width, height, pixels }
+    }
+
+    #[test]
+    fn band_energy_follows_the_contrast_and_not_the_resolution() {
+        let lm = landmarks(60.0, [120.0, 130.0]);
+        let photo = noisy(240, 260, 0.05);
+        let e = measure(&photo, &lm).expect("a measurable face");
+        // Twice the noise amplitude: four times the energy in every band.
+        let e2 = measure(&noisy(240, 260, 0.1), &lm).expect("a measurable face");
+        for (a, b) in e.face.iter().zip(&e2.face) {
+            assert!((b - a - 4f32.ln()).abs() < 0.05, "{a} → {b}");
+        }
+        // White noise: the finest band holds the most energy.
+        assert!(e.face[0] > e.face[3] + 2.0, "{:?}", e.face);
+        assert!(e.surround.is_some());
+        // Too few landmarks: no measurement.
+        assert!(measure(&photo, &lm[..60]).is_none());
+    }
+
+    #[test]
+    fn raising_to_the_trend_reaches_the_target_energy() {
+        let lm = landmarks(60.0, [120.0, 130.0]);
+        let photo = noisy(240, 260, 0.05);
+        let before = measure(&photo, &lm).unwrap().face;
+        let trend = DetailContrast {
+            finest_sigma_share: FINEST_SIGMA_SHARE,
+            log_energy_per_year: vec![0.02, 0.03, 0.0, -0.01],
+            standard_error_per_year: vec![0.0; 4],
+            surround_per_year: vec![0.0; 4],
+            photos: 0,
+            subjects: 0,
+        };
+        let weight = vec![1.0f32; 240 * 260];
+        let mut aged = photo.clone();
+        let gains = raise_to_trend(&mut aged, &lm, &weight, &before, &trend, 10.0).expect("raised");
+        // Bands 0 and 1 are raised by about 0.2 and 0.3 (ln energy), the others not at all.
+        assert!(gains[0] > 1.05 && gains[1] > 1.1, "{gains:?}");
+        assert_eq!(&gains[2..], &[1.0, 1.0]);
+        let after = measure(&aged, &lm).unwrap().face;
+        for (l, want) in [0.2f32, 0.3].iter().enumerate() {
+            let got = after[l] - before[l];
+            assert!((got - want).abs() < 0.04, "band {l}: {got} against {want}");
+        }
+        // Rejuvenation and no weight change nothing.
+        let mut same = photo.clone();
+        assert!(raise_to_trend(&mut same, &lm, &weight, &before, &trend, -10.0).is_none());
+        assert_eq!(same, photo);
+        let mut same = photo.clone();
+        assert!(raise_to_trend(&mut same, &lm, &vec![0.0; 240 * 260], &before, &trend, 10.0).is_none());
+        assert_eq!(same, photo);
+    }
+}
