@@ -134,10 +134,10 @@ pub(crate) fn raise_to_trend(
 }
 
 /// Rounds of [`raise_to_trend`].
-const RAISE_ROUNDS: usize = 6;
+const RAISE_ROUNDS: usize = 5;
 
 /// A band gain this close to 1 is not applied.
-const CLOSE_ENOUGH: f32 = 0.005;
+const CLOSE_ENOUGH: f32 = 0.01;
 
 /// A rectangle of the photo, `[x0, x0 + w) × [y0, y0 + h)`.
 #[derive(Clone, Copy, Debug)]
@@ -197,13 +197,14 @@ impl Bands {
     fn of(image: &LinearImage, window: Window, sigmas: Vec<f32>) -> Self {
         let width = image.width as usize;
         let lum: Vec<f32> = (0..window.len())
+            .into_par_iter()
             .map(|j| luminance(image.pixels[(window.y0 + j / window.w) * width + window.x0 + j % window.w]))
             .collect();
         let mut finer = lum.clone();
         let bands = sigmas
             .iter()
             .map(|&sigma| {
-                let low = gaussian_blur(&lum, window.w, window.h, sigma.max(0.3));
+                let low = low_pass(&lum, window.w, window.h, sigma.max(0.3));
                 let band = finer.iter().zip(&low).map(|(f, l)| f - l).collect();
                 finer = low;
                 band
@@ -250,6 +251,51 @@ impl Bands {
     }
 }
 
+/// σ (pixels) from which [`low_pass`] works on a reduced copy.
+const DIRECT_SIGMA: f32 = 4.0;
+
+/// A Gaussian low-pass of width `sigma` (pixels, zero outside): direct for small σ, else
+/// on a copy reduced by block means of `d = ⌊σ / 2⌋` pixels, blurred so that the block
+/// mean, the blur and the bilinear enlargement back together have variance σ² (the
+/// coarse bands of a 12-megapixel face have σ of 20–50 px; blurring them directly cost
+/// seconds per round).
+fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    let d = (sigma / 2.0).floor() as usize;
+    if sigma < DIRECT_SIGMA || d < 2 || w < 2 * d || h < 2 * d {
+        return gaussian_blur(values, w, h, sigma);
+    }
+    let (sw, sh) = (w.div_ceil(d), h.div_ceil(d));
+    let mut small = vec![0.0f32; sw * sh];
+    small.par_chunks_mut(sw).enumerate().for_each(|(sy, row)| {
+        let rows = sy * d..((sy + 1) * d).min(h);
+        for (sx, out) in row.iter_mut().enumerate() {
+            let columns = sx * d..((sx + 1) * d).min(w);
+            let sum: f32 =
+                rows.clone().map(|y| values[y * w + columns.start..y * w + columns.end].iter().sum::<f32>()).sum();
+            *out = sum / (rows.len() * columns.len()).max(1) as f32;
+        }
+    });
+    let d2 = (d * d) as f32;
+    let small_sigma = (sigma * sigma - (d2 - 1.0) / 12.0 - d2 / 6.0).max(0.25).sqrt() / d as f32;
+    let small = gaussian_blur(&small, sw, sh, small_sigma);
+    let at = |p: f32, n: usize| -> (usize, usize, f32) {
+        let p = p.clamp(0.0, (n - 1) as f32);
+        let i = p.floor() as usize;
+        (i, (i + 1).min(n - 1), p - i as f32)
+    };
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1, ty) = at((y as f32 + 0.5) / d as f32 - 0.5, sh);
+        for (x, o) in row.iter_mut().enumerate() {
+            let (x0, x1, tx) = at((x as f32 + 0.5) / d as f32 - 0.5, sw);
+            let top = small[y0 * sw + x0] * (1.0 - tx) + small[y0 * sw + x1] * tx;
+            let bottom = small[y1 * sw + x0] * (1.0 - tx) + small[y1 * sw + x1] * tx;
+            *o = top * (1.0 - ty) + bottom * ty;
+        }
+    });
+    out
+}
+
 /// The 68 landmarks and the scale they give.
 struct FaceGeometry<'a> {
     landmarks: &'a [[f32; 2]],
@@ -288,8 +334,27 @@ impl<'a> FaceGeometry<'a> {
         Window::clipped(x0 - grow, y0 - grow, x1 + grow, y1 + grow, w, h)
     }
 
-    /// The measured skin within `window` (see the module).
+    /// The measured skin within `window` (see the module), found in the landmarks' box only
+    /// (it lies inside their outline; a 12-megapixel window is several times larger).
     fn skin_mask(&self, window: Window) -> Vec<bool> {
+        let full = self.grown_box(0.0, usize::MAX, usize::MAX);
+        let (x0, y0) = (full.x0.saturating_sub(2).max(window.x0), full.y0.saturating_sub(2).max(window.y0));
+        let x1 = (full.x0 + full.w + 2).min(window.x0 + window.w);
+        let y1 = (full.y0 + full.h + 2).min(window.y0 + window.h);
+        let mut mask = vec![false; window.len()];
+        if x0 >= x1 || y0 >= y1 {
+            return mask;
+        }
+        let inner = Window { x0, y0, w: x1 - x0, h: y1 - y0 };
+        let found = self.skin_mask_in(inner);
+        for (row, found_row) in found.chunks_exact(inner.w).enumerate() {
+            let start = (y0 - window.y0 + row) * window.w + (x0 - window.x0);
+            mask[start..start + inner.w].copy_from_slice(found_row);
+        }
+        mask
+    }
+
+    fn skin_mask_in(&self, window: Window) -> Vec<bool> {
         let local = |ids: &mut dyn Iterator<Item = usize>| -> Vec<[f32; 2]> {
             ids.map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32]).collect()
         };
@@ -392,6 +457,35 @@ mod tests {
         assert!(e.surround.is_some());
         // Too few landmarks: no measurement.
         assert!(measure(&photo, &lm[..60]).is_none());
+    }
+
+    #[test]
+    fn the_reduced_low_pass_follows_the_direct_one() {
+        let (w, h) = (300, 260);
+        let photo = noisy(w as u32, h as u32, 0.2);
+        // A smooth pattern plus noise: what a face's coarse bands see.
+        let values: Vec<f32> = photo
+            .pixels
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p[0] + 0.2 * ((i % w) as f32 / 23.0).sin() * ((i / w) as f32 / 31.0).cos())
+            .collect();
+        for sigma in [6.0f32, 11.0, 22.0] {
+            let direct = gaussian_blur(&values, w, h, sigma);
+            let fast = low_pass(&values, w, h, sigma);
+            // Away from the edges, where zero padding and clamping differ.
+            let pad = (3.0 * sigma) as usize;
+            let (mut err, mut energy) = (0.0f64, 0.0f64);
+            let mean = values.iter().sum::<f32>() / values.len() as f32;
+            for y in pad..h - pad {
+                for x in pad..w - pad {
+                    let i = y * w + x;
+                    err += ((fast[i] - direct[i]) as f64).powi(2);
+                    energy += ((direct[i] - mean) as f64).powi(2);
+                }
+            }
+            assert!(err < 0.01 * energy, "σ {sigma}: error {err} against {energy}");
+        }
     }
 
     #[test]
