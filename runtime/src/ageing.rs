@@ -13,7 +13,9 @@
 //! from a donor along the model's propagation maps (ageing) or the donor's fine detail is
 //! transferred (rejuvenation), pigment spots are added or removed; the UV-space change
 //! (a per-texel gain) is rendered into the photo through the fitted camera, unsmoothed,
-//! and multiplies the pixel like the other ratios.
+//! and multiplies the pixel like the other ratios. When ageing with a photo model, the
+//! face's fine-detail contrast is then raised to the photo's own plus the model's age trend
+//! ([`crate::details::contrast`]).
 //!
 //! With a PRT section (thesis §8.1, ch. 4) the shading is self-shadowed: the light is
 //! estimated shadow-aware from the MoMo-PRT transfer at the fitted coefficients, and the
@@ -22,6 +24,7 @@
 
 use std::time::Instant;
 
+use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, LinearImage};
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
@@ -29,8 +32,7 @@ use rayon::prelude::*;
 use crate::details::contrast;
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::details::skin::median;
-use crate::details::transfer::gaussian_blur;
-use crate::details::transfer::KEEP_REGIONS;
+use crate::details::transfer::{gaussian_blur, KEEP_REGIONS};
 use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
 use crate::fit_photo::{fit_photometric, PhotoFitOptions};
@@ -401,7 +403,7 @@ impl<'m> Ager<'m> {
         };
         let raise_contrast = match (&self.model.detail_contrast, &self.input_contrast) {
             (Some(trend), Some(input)) if parts.detail_contrast && parts.details != DetailMode::Off && years > 0.0 => {
-                Some((trend, input))
+                Some((trend, input.as_slice()))
             }
             _ => None,
         };
@@ -514,31 +516,12 @@ impl<'m> Ager<'m> {
                 }
             });
         }
-        let mut detail_contrast_gains = Vec::new();
-        if let (Some((trend, input)), Some(aged_raster)) = (raise_contrast, &aged_raster) {
-            // The face's skin only: brows, lips and eyes keep their own contrast.
-            let kept = region_indicator(self.model, &KEEP_REGIONS);
-            let skin_weight: Vec<f32> = weight
-                .iter()
-                .enumerate()
-                .map(|(i, &wt)| match (&kept, wt > 0.0) {
-                    (Some(k), true) => wt * (1.0 - aged_raster.interpolate(i, triangles, k).map_or(0.0, |[v]| v)),
-                    _ => wt,
-                })
-                .collect();
-            let aged_landmarks: Vec<[f32; 2]> = self
-                .landmarks
-                .iter()
-                .map(|p| {
-                    let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
-                    let d = extended.get(x as u32, y as u32).unwrap_or([0.0; 2]);
-                    [p[0] + d[0], p[1] + d[1]]
-                })
-                .collect();
-            detail_contrast_gains =
-                contrast::raise_to_trend(&mut image, &aged_landmarks, &skin_weight, input, trend, years)
-                    .unwrap_or_default();
-        }
+        let detail_contrast_gains = match (raise_contrast, &aged_raster) {
+            (Some((trend, input)), Some(aged_raster)) => {
+                self.raise_detail_contrast(&mut image, aged_raster, &weight, &extended, (trend, input), years)
+            }
+            _ => Vec::new(),
+        };
         let shading_seconds = clock.elapsed().as_secs_f64();
         Ok(AgedPhoto {
             target_age,
@@ -587,6 +570,43 @@ impl Ager<'_> {
         } else {
             median(&mut values)
         }
+    }
+
+    /// Raises the aged face's fine-detail contrast to the photo's own (`input`) plus the
+    /// model's `trend` over `years` ([`contrast::raise_to_trend`]) on the face's skin of
+    /// `weight`, measured between the photo's landmarks moved by the warp `field`; returns
+    /// the bands' gains (empty when nothing was raised).
+    fn raise_detail_contrast(
+        &self,
+        image: &mut LinearImage,
+        aged_raster: &Raster,
+        weight: &[f32],
+        field: &DisplacementField,
+        (trend, input): (&DetailContrast, &[f32]),
+        years: f32,
+    ) -> Vec<f32> {
+        let (w, h) = (self.photo.width, self.photo.height);
+        // The face's skin only: brows, lips and eyes keep their own contrast.
+        let kept = region_indicator(self.model, &KEEP_REGIONS);
+        let triangles = &self.model.mesh.triangles;
+        let skin_weight: Vec<f32> = weight
+            .par_iter()
+            .enumerate()
+            .map(|(i, &wt)| match (&kept, wt > 0.0) {
+                (Some(k), true) => wt * (1.0 - aged_raster.interpolate(i, triangles, k).map_or(0.0, |[v]| v)),
+                _ => wt,
+            })
+            .collect();
+        let aged_landmarks: Vec<[f32; 2]> = self
+            .landmarks
+            .iter()
+            .map(|p| {
+                let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
+                let d = field.get(x as u32, y as u32).unwrap_or([0.0; 2]);
+                [p[0] + d[0], p[1] + d[1]]
+            })
+            .collect();
+        contrast::raise_to_trend(image, &aged_landmarks, &skin_weight, input, trend, years).unwrap_or_default()
     }
 
     /// Where shading and colour may change (see [`change_weight`]).
