@@ -74,7 +74,7 @@ pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergi
     let (w, h) = (photo.width as usize, photo.height as usize);
     let grow = |share: f32| geometry.grown_box(share, w, h);
     let window = grow(SURROUND_OUTER_SHARE);
-    let bands = Bands::of(photo, window, geometry.sigmas());
+    let bands = Bands::of(photo, window, &LowPasses::new(window, &geometry.sigmas()));
     let face = bands.log_energies(&geometry.skin_mask(window))?;
     // The blur's zero padding darkens what lies within 3σ of the window's edge.
     let pad = (3.0 * geometry.sigmas()[CONTRAST_BANDS - 1]).ceil() as usize;
@@ -112,6 +112,7 @@ pub(crate) fn raise_to_trend(
     let pad = (3.0 * sigmas.last().copied().unwrap_or(0.0)).ceil() as usize;
     let window = Window::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
     let mask = geometry.skin_mask(window);
+    let low_passes = LowPasses::new(window, &sigmas);
     let target: Vec<f32> = input.iter().zip(&trend.log_energy_per_year).map(|(e, t)| e + t * years).collect();
     // The bands overlap in frequency: scaling a band moves its own measured energy by less
     // than the scale says, and its neighbours' too. Rounds of measuring and raising close
@@ -119,7 +120,7 @@ pub(crate) fn raise_to_trend(
     // take back what an earlier one added, never what the other stages left.
     let mut total = vec![1.0f32; input.len()];
     for _ in 0..RAISE_ROUNDS {
-        let bands = Bands::of(image, window, sigmas.clone());
+        let bands = Bands::of(image, window, &low_passes);
         let aged = bands.log_energies(&mask)?;
         let gains: Vec<f32> = (0..input.len())
             .map(|l| (0.5 * (target[l] - aged[l])).exp().clamp(1.0 / total[l], MAX_BAND_GAIN / total[l]))
@@ -194,17 +195,16 @@ struct Bands {
 }
 
 impl Bands {
-    fn of(image: &LinearImage, window: Window, sigmas: Vec<f32>) -> Self {
+    fn of(image: &LinearImage, window: Window, low_passes: &LowPasses) -> Self {
         let width = image.width as usize;
         let lum: Vec<f32> = (0..window.len())
             .into_par_iter()
             .map(|j| luminance(image.pixels[(window.y0 + j / window.w) * width + window.x0 + j % window.w]))
             .collect();
         let mut finer = lum.clone();
-        let bands = sigmas
-            .iter()
-            .map(|&sigma| {
-                let low = low_pass(&lum, window.w, window.h, sigma.max(0.3));
+        let bands = (0..low_passes.inside.len())
+            .map(|l| {
+                let low = low_passes.apply(l, &lum);
                 let band = finer.iter().zip(&low).map(|(f, l)| f - l).collect();
                 finer = low;
                 band
@@ -248,6 +248,32 @@ impl Bands {
             ((energy + 1e-12) / (lum * lum)).ln() as f32
         });
         Some(energies.collect())
+    }
+}
+
+/// The Gaussian low-passes of a window's bands, each normalised by how much of its kernel
+/// lies inside the window: where a face reaches the photo's edge, the edge is no step to
+/// zero, which the bands would take for detail and the raise would brighten.
+struct LowPasses {
+    w: usize,
+    h: usize,
+    sigmas: Vec<f32>,
+    /// Per band, the low-pass of 1 inside the window.
+    inside: Vec<Vec<f32>>,
+}
+
+impl LowPasses {
+    fn new(window: Window, sigmas: &[f32]) -> Self {
+        let (w, h) = (window.w, window.h);
+        let sigmas: Vec<f32> = sigmas.iter().map(|s| s.max(0.3)).collect();
+        let ones = vec![1.0f32; w * h];
+        let inside = sigmas.iter().map(|&s| low_pass(&ones, w, h, s)).collect();
+        Self { w, h, sigmas, inside }
+    }
+
+    fn apply(&self, band: usize, values: &[f32]) -> Vec<f32> {
+        let low = low_pass(values, self.w, self.h, self.sigmas[band]);
+        low.iter().zip(&self.inside[band]).map(|(v, n)| v / n.max(1e-6)).collect()
     }
 }
 
@@ -457,6 +483,32 @@ mod tests {
         assert!(e.surround.is_some());
         // Too few landmarks: no measurement.
         assert!(measure(&photo, &lm[..60]).is_none());
+    }
+
+    #[test]
+    fn a_face_at_the_photos_edge_gets_no_bright_rim() {
+        // Noise-free skin: no detail anywhere, also where the window meets the photo's edge.
+        let lm = landmarks(60.0, [70.0, 130.0]);
+        let photo = LinearImage::filled(240, 260, [0.3, 0.24, 0.18]);
+        let mut textured = noisy(240, 260, 0.05);
+        let before = measure(&textured, &lm).unwrap().face;
+        let trend = DetailContrast {
+            finest_sigma_share: FINEST_SIGMA_SHARE,
+            log_energy_per_year: vec![0.03; 4],
+            standard_error_per_year: vec![0.0; 4],
+            surround_per_year: vec![0.0; 4],
+            photos: 0,
+            subjects: 0,
+        };
+        // The weight reaches the photo's left edge.
+        let weight: Vec<f32> = (0..240 * 260).map(|i| if i % 240 < 150 { 1.0 } else { 0.0 }).collect();
+        let mut aged = photo.clone();
+        raise_to_trend(&mut aged, &lm, &weight, &before, &trend, 20.0);
+        let worst = aged.pixels.iter().zip(&photo.pixels).map(|(a, b)| (a[0] - b[0]).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 1e-4, "a flat photo changed by {worst}");
+        // A textured photo is raised.
+        let gains = raise_to_trend(&mut textured, &lm, &weight, &before, &trend, 20.0).unwrap();
+        assert!(gains[0] > 1.2, "{gains:?}");
     }
 
     #[test]
