@@ -76,7 +76,7 @@ pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergi
     let window = grow(SURROUND_OUTER_SHARE);
     let bands = Bands::of(photo, window, &LowPasses::new(window, &geometry.sigmas()));
     let face = bands.log_energies(&geometry.skin_mask(window))?;
-    // The blur's zero padding darkens what lies within 3σ of the window's edge.
+    // Within 3σ of the window's edge the low-passes see part of their kernel only.
     let pad = (3.0 * geometry.sigmas()[CONTRAST_BANDS - 1]).ceil() as usize;
     let inner = grow(SURROUND_INNER_SHARE);
     let surround: Vec<bool> = (0..window.len())
@@ -93,7 +93,8 @@ pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergi
 /// energies) plus `trend` × `years` where it is lower, applied where `weight` > 0 and in
 /// proportion to it; `landmarks` are the aged face's. Returns the amplitude gain of each
 /// band (1 where nothing changed); `None` and no change when the face cannot be measured,
-/// the trend has another number of bands or `years` is not positive.
+/// `years` is not positive, or the trend was measured on other bands than [`measure`]'s
+/// (another number of them, or another finest σ).
 pub(crate) fn raise_to_trend(
     image: &mut LinearImage,
     landmarks: &[[f32; 2]],
@@ -103,11 +104,14 @@ pub(crate) fn raise_to_trend(
     years: f32,
 ) -> Option<Vec<f32>> {
     let (w, h) = (image.width as usize, image.height as usize);
-    if years <= 0.0 || trend.log_energy_per_year.len() != input.len() || weight.len() != w * h {
+    let same_bands = trend.log_energy_per_year.len() == CONTRAST_BANDS
+        && input.len() == CONTRAST_BANDS
+        && (trend.finest_sigma_share - FINEST_SIGMA_SHARE).abs() <= 1e-6 * FINEST_SIGMA_SHARE;
+    if years <= 0.0 || !same_bands || weight.len() != w * h {
         return None;
     }
     let geometry = FaceGeometry::new(landmarks)?;
-    let sigmas = geometry.sigmas_for(trend.finest_sigma_share, input.len());
+    let sigmas = geometry.sigmas();
     // Everything the weight reaches, with room for the widest blur.
     let pad = (3.0 * sigmas.last().copied().unwrap_or(0.0)).ceil() as usize;
     let window = Window::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
@@ -342,12 +346,9 @@ impl<'a> FaceGeometry<'a> {
         (eye_distance > 1.0).then_some(Self { landmarks, eye_distance })
     }
 
+    /// The bands' low-pass widths in pixels (see the module).
     fn sigmas(&self) -> Vec<f32> {
-        self.sigmas_for(FINEST_SIGMA_SHARE, CONTRAST_BANDS)
-    }
-
-    fn sigmas_for(&self, finest_share: f32, bands: usize) -> Vec<f32> {
-        (0..bands).map(|l| finest_share * self.eye_distance * (1u32 << l) as f32).collect()
+        (0..CONTRAST_BANDS).map(|l| FINEST_SIGMA_SHARE * self.eye_distance * (1u32 << l) as f32).collect()
     }
 
     /// The landmarks' box grown by `share` of its larger side on each side, clipped.
