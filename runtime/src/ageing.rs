@@ -194,6 +194,10 @@ pub struct Ager<'m> {
     receiver: Option<Receiver>,
     /// Per vertex 1 on the face, 0 elsewhere (see [`face_indicator`]).
     face: Vec<[f32; 1]>,
+    /// Per vertex 1 in [`NOT_SKIN`] regions (where the change fades out) and in
+    /// [`KEEP_REGIONS`] (which keep their own detail contrast); `None` without such regions.
+    not_skin: Option<Vec<[f32; 1]>>,
+    kept_regions: Option<Vec<[f32; 1]>>,
     /// Vertices of [`THIN_MESHES`], hidden where the change is computed and applied.
     thin: Vec<u32>,
     /// How much of the change's colour the photo takes (see [`colour_share`]).
@@ -300,6 +304,8 @@ impl<'m> Ager<'m> {
             transfer,
             receiver,
             face,
+            not_skin: region_indicator(model, &NOT_SKIN),
+            kept_regions: region_indicator(model, &KEEP_REGIONS),
             thin: model.mesh.vertices_of(&THIN_MESHES),
             colour_share,
             shadow_colour,
@@ -587,12 +593,12 @@ impl Ager<'_> {
     ) -> Vec<f32> {
         let (w, h) = (self.photo.width, self.photo.height);
         // The face's skin only: brows, lips and eyes keep their own contrast.
-        let kept = region_indicator(self.model, &KEEP_REGIONS);
+        let kept = &self.kept_regions;
         let triangles = &self.model.mesh.triangles;
         let skin_weight: Vec<f32> = weight
             .par_iter()
             .enumerate()
-            .map(|(i, &wt)| match (&kept, wt > 0.0) {
+            .map(|(i, &wt)| match (kept, wt > 0.0) {
                 (Some(k), true) => wt * (1.0 - aged_raster.interpolate(i, triangles, k).map_or(0.0, |[v]| v)),
                 _ => wt,
             })
@@ -611,8 +617,7 @@ impl Ager<'_> {
 
     /// Where shading and colour may change (see [`change_weight`]).
     fn change_weight(&self, raster: &Raster) -> Vec<f32> {
-        let not_skin = region_indicator(self.model, &NOT_SKIN);
-        change_weight(raster, &self.model.mesh.triangles, not_skin.as_deref(), &self.face, self.options.feather_px)
+        change_weight(raster, &self.model.mesh.triangles, self.not_skin.as_deref(), &self.face, self.options.feather_px)
     }
 }
 
