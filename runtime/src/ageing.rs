@@ -206,6 +206,9 @@ pub struct Ager<'m> {
     shadow_colour: ShadowColour,
     /// The landmarks the fit started from (pixels).
     landmarks: Vec<[f32; 2]>,
+    /// Pixels per side of the grid cell the warp field is computed on (1: every pixel; see
+    /// [`warp_grid_step`]).
+    warp_grid: usize,
     /// The photo's fine-detail band energies on the face, when the model has a
     /// contrast trend to raise them along.
     input_contrast: Option<Vec<f32>>,
@@ -310,6 +313,7 @@ impl<'m> Ager<'m> {
             colour_share,
             shadow_colour,
             landmarks: landmarks.to_vec(),
+            warp_grid: warp_grid_step(pixel_scale(landmarks)),
             input_contrast,
             options,
             fit_seconds,
@@ -368,20 +372,22 @@ impl<'m> Ager<'m> {
         let aged_shape = fitted_positions(self.model, &aged_coefficients, &self.fit.expression_coefficients);
         let aged_screen = self.fit.camera.project_all(&aged_shape);
         let aged_normals = vertex_normals(&aged_shape, triangles);
+        let grid = self.warp_grid;
         let (mut field, mut known) =
-            rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen, &self.face);
-        release_folds(&field, &mut known);
-        smooth_known(&mut field, &known, self.options.field_smoothing_px);
+            rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen, &self.face, grid);
+        release_folds(&field, &mut known, grid as f32);
+        smooth_known(&mut field, &known, self.options.field_smoothing_px / grid as f32);
         let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
         let render_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
         let (mut extended, laplace) = extend_warp_field(&field, &known, &self.options.laplace)?;
-        let band = self.warp_band(&known);
+        let band = self.warp_band(&known, field.width, field.height);
         for (i, &b) in band.iter().enumerate() {
             extended.dx[i] *= b;
             extended.dy[i] *= b;
         }
+        let extended = if grid > 1 { upsampled_field(&extended, grid, w, h) } else { extended };
         let mut image = warp_image(&self.photo, &extended)?;
         let warp_seconds = clock.elapsed().as_secs_f64();
 
@@ -547,10 +553,9 @@ impl<'m> Ager<'m> {
 }
 
 impl Ager<'_> {
-    /// The weight of the extended warp field per pixel (see [`AgeOptions::warp_band`]),
-    /// measured from the pixels where the rendered face defines it.
-    fn warp_band(&self, known: &[bool]) -> Vec<f32> {
-        let (w, h) = (self.photo.width, self.photo.height);
+    /// The weight of the extended warp field per point of its `w × h` grid (see
+    /// [`AgeOptions::warp_band`]), measured from the points where the rendered face defines it.
+    fn warp_band(&self, known: &[bool], w: u32, h: u32) -> Vec<f32> {
         let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
         for (i, _) in known.iter().enumerate().filter(|(_, &k)| k) {
             let (x, y) = (i as u32 % w, i as u32 / w);
@@ -893,22 +898,28 @@ fn check_age(age: f32) -> Result<(), AgeError> {
 /// the photo's larger side.
 const BORDER_FADE: f32 = 0.05;
 
-/// The rendered 2D displacement of every pixel the fitted face covers: where the
-/// surface point seen there lands after ageing (same camera), minus where it is now.
-/// Only pixels of the face (`face` per vertex, see [`face_indicator`]) are rendered; the
-/// rest of a head model (scalp, ears, neck) moves with the Laplace extension.
+/// The rendered 2D displacement (photo pixels) at every point of the warp grid (see
+/// [`grid_points`]: about every `grid`-th pixel of every `grid`-th row) the fitted face
+/// covers: where the surface
+/// point seen there lands after ageing (same camera), minus where it is now. Only pixels
+/// of the face (`face` per vertex, see [`face_indicator`]) are rendered; the rest of a
+/// head model (scalp, ears, neck) moves with the Laplace extension.
 fn rendered_displacement(
     raster: &Raster,
     triangles: &[[u32; 3]],
     screen: &[[f32; 3]],
     aged_screen: &[[f32; 3]],
     face: &[[f32; 1]],
+    grid: usize,
 ) -> (DisplacementField, Vec<bool>) {
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
-    let mut field = DisplacementField::zeros(raster.width, raster.height);
+    let ((gw, sx), (gh, sy)) = (grid_points(raster.width, grid), grid_points(raster.height, grid));
+    let mut field = DisplacementField::zeros(gw, gh);
     let mut known = vec![false; field.len()];
     field.dx.par_iter_mut().zip(field.dy.par_iter_mut()).zip(known.par_iter_mut()).enumerate().for_each(
-        |(i, ((dx, dy), known))| {
+        |(g, ((dx, dy), known))| {
+            let (gx, gy) = ((g % gw as usize) as f32, (g / gw as usize) as f32);
+            let i = (gy * sy).round() as usize * raster.width as usize + (gx * sx).round() as usize;
             if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
                 return;
             }
@@ -920,7 +931,7 @@ fn rendered_displacement(
     // The image border is the Laplace boundary (zero). A face (or neck) reaching it would
     // jump from its motion to zero within one pixel and tear the photo there, so the
     // rendered motion fades out over a margin along the border.
-    let (w, h) = (raster.width as usize, raster.height as usize);
+    let (w, h) = (gw as usize, gh as usize);
     let margin = (BORDER_FADE * w.max(h) as f32).max(1.0);
     for y in 0..h {
         for x in 0..w {
@@ -945,10 +956,11 @@ const MIN_FOLD_RADIUS_PX: f32 = 2.0;
 
 /// Releases the rendered motion where it jumps: at a silhouette inside the face region
 /// the front surface changes (the chin in front of the neck) and so does its motion; kept,
-/// such a jump folds the photo into a visible seam along the jaw. Released pixels are
-/// filled by the Laplace extension, which turns the jump into a smooth stretch. Returns
-/// how many pixels were released.
-fn release_folds(field: &DisplacementField, known: &mut [bool]) -> usize {
+/// such a jump folds the photo into a visible seam along the jaw. Released points are
+/// filled by the Laplace extension, which turns the jump into a smooth stretch. The grid's
+/// points are `spacing` pixels apart. Returns how many points were released.
+fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: f32) -> usize {
+    let max_step = MAX_MOTION_STEP_PX * spacing;
     let (w, h) = (field.width as usize, field.height as usize);
     let mut jump = vec![false; w * h];
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
@@ -961,7 +973,7 @@ fn release_folds(field: &DisplacementField, known: &mut [bool]) -> usize {
             (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
             for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
                 let step = (field.dx[i] - field.dx[j]).hypot(field.dy[i] - field.dy[j]);
-                if known[j] && step > MAX_MOTION_STEP_PX {
+                if known[j] && step > max_step {
                     jump[i] = true;
                     jump[j] = true;
                 }
@@ -984,6 +996,60 @@ fn release_folds(field: &DisplacementField, known: &mut [bool]) -> usize {
         }
     }
     released
+}
+
+/// A face `scale` times the tuned size (see [`pixel_scale`]) gets its warp field on a grid
+/// of every `⌊scale / WARP_GRID_SCALE⌋`-th pixel: the field moves the photo by what the
+/// face's shape does, smooth over many tuned pixels (and smoothed over 3 of them by
+/// `field_smoothing_px`), so a grid cell of one tuned pixel loses little to bilinear
+/// enlargement, while the render, the Laplace solve and the band of a 12-megapixel
+/// portrait cost a sixteenth. Tested on a face 2.7 times the tuned size, sagging 70 px:
+/// the photo moves as with the per-pixel field within 0.22 px for 99 % of the pixels,
+/// and within a cell (2.2 px) where the rendered face ends and the Laplace fill begins.
+const WARP_GRID_SCALE: f32 = 1.0;
+
+/// Side (pixels) of the warp grid's cell for a face of `pixel_scale`; 1 below twice the
+/// tuned size (all of FG-NET), where the field is computed at every pixel.
+fn warp_grid_step(pixel_scale: f32) -> usize {
+    (pixel_scale / WARP_GRID_SCALE).floor().max(1.0) as usize
+}
+
+/// Points and their spacing (pixels) along a side of `n` pixels of the warp grid with
+/// cells of about `grid` pixels: the first point on the first pixel, the last on the last,
+/// so that the field meets the photo's border (the Laplace boundary) where it is.
+fn grid_points(n: u32, grid: usize) -> (u32, f32) {
+    if grid <= 1 || n <= 1 {
+        return (n, 1.0);
+    }
+    let points = (n - 1).div_ceil(grid as u32) + 1;
+    (points, (n - 1) as f32 / (points - 1) as f32)
+}
+
+/// A field on the warp grid of `w × h` pixels with cells of about `grid` pixels (see
+/// [`grid_points`]) enlarged bilinearly to every pixel.
+fn upsampled_field(field: &DisplacementField, grid: usize, w: u32, h: u32) -> DisplacementField {
+    let (gw, gh) = (field.width as usize, field.height as usize);
+    let ((_, sx), (_, sy)) = (grid_points(w, grid), grid_points(h, grid));
+    let mut out = DisplacementField::zeros(w, h);
+    out.dx.par_chunks_mut(w as usize).zip(out.dy.par_chunks_mut(w as usize)).enumerate().for_each(
+        |(y, (row_x, row_y))| {
+            let fy = (y as f32 / sy).min((gh - 1) as f32);
+            let y0 = fy.floor() as usize;
+            let (y1, ty) = ((y0 + 1).min(gh - 1), fy - y0 as f32);
+            for (x, (dx, dy)) in row_x.iter_mut().zip(row_y.iter_mut()).enumerate() {
+                let fx = (x as f32 / sx).min((gw - 1) as f32);
+                let x0 = fx.floor() as usize;
+                let (x1, tx) = ((x0 + 1).min(gw - 1), fx - x0 as f32);
+                let lerp = |c: &[f32]| {
+                    let top = c[y0 * gw + x0] + (c[y0 * gw + x1] - c[y0 * gw + x0]) * tx;
+                    let bottom = c[y1 * gw + x0] + (c[y1 * gw + x1] - c[y1 * gw + x0]) * tx;
+                    top + (bottom - top) * ty
+                };
+                (*dx, *dy) = (lerp(&field.dx), lerp(&field.dy));
+            }
+        },
+    );
+    out
 }
 
 /// Normalised Gaussian smoothing of the field over the known pixels only (unknown
@@ -1518,6 +1584,90 @@ mod tests {
     }
 
     #[test]
+    fn an_affine_field_is_enlarged_exactly() {
+        // 33 × 25 pixels on cells of 4: 9 × 7 points, 4 pixels apart.
+        let (gw, gh, grid) = (9u32, 7u32, 4usize);
+        assert_eq!((grid_points(33, grid), grid_points(25, grid)), ((gw, 4.0), (gh, 4.0)));
+        assert_eq!(grid_points(34, grid), (10, 33.0 / 9.0));
+        let mut field = DisplacementField::zeros(gw, gh);
+        for y in 0..gh as usize {
+            for x in 0..gw as usize {
+                field.dx[y * gw as usize + x] = 0.5 * x as f32 - 0.25 * y as f32;
+                field.dy[y * gw as usize + x] = 2.0 + 0.1 * y as f32;
+            }
+        }
+        let (w, h) = (33u32, 25u32);
+        let out = upsampled_field(&field, grid, w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (gx, gy) = (x as f32 / 4.0, y as f32 / 4.0);
+                let d = out.get(x, y).unwrap();
+                assert!(
+                    (d[0] - (0.5 * gx - 0.25 * gy)).abs() < 1e-5 && (d[1] - (2.0 + 0.1 * gy)).abs() < 1e-5,
+                    "({x}, {y})"
+                );
+            }
+        }
+        assert_eq!((warp_grid_step(0.5), warp_grid_step(1.9), warp_grid_step(2.0), warp_grid_step(8.3)), (1, 1, 2, 8));
+    }
+
+    #[test]
+    fn a_large_photos_warp_on_the_grid_matches_the_warp_at_every_pixel() {
+        // A photo whose red and green are its pixel coordinates: after a warp alone, each
+        // pixel's red and green say where in the photo it was taken from.
+        let model = example_model();
+        // The example face photographed with a long lens, its landmarks spread 2–3 times
+        // the tuned size.
+        let size = 2000u32;
+        let camera = Camera::frontal(60.0, 2.5 * size as f32, size, size);
+        let mean = positions(&model.shape.mean);
+        let landmarks: Vec<[f32; 2]> = model
+            .mesh
+            .landmarks
+            .iter()
+            .map(|&v| {
+                let p = camera.project(mean[v as usize]);
+                [p[0], p[1]]
+            })
+            .collect();
+        let grid = warp_grid_step(pixel_scale(&landmarks));
+        assert!(grid >= 2, "grid {grid}");
+        let scale = size as f32;
+        let pixels = (0..size * size).map(|i| [(i % size) as f32 / scale, (i / size) as f32 / scale, 0.5]).collect();
+        let photo = LinearImage { width: size, height: size, pixels };
+        let options = AgeOptions {
+            shading: false,
+            colour: false,
+            details: DetailMode::Off,
+            spots: false,
+            ..AgeOptions::default()
+        };
+        let mut ager = Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap();
+        assert_eq!(ager.warp_grid, grid);
+        let on_grid = ager.age_to(75.0).unwrap();
+        ager.warp_grid = 1;
+        let every_pixel = ager.age_to(75.0).unwrap();
+        let mut largest_move = 0.0f32;
+        let mut differences: Vec<f32> = Vec::with_capacity(photo.pixels.len());
+        for (i, (a, b)) in on_grid.image.pixels.iter().zip(&every_pixel.image.pixels).enumerate() {
+            let source = photo.pixels[i];
+            largest_move = largest_move.max((b[0] - source[0]).abs().max((b[1] - source[1]).abs()) * scale);
+            differences.push((a[0] - b[0]).abs().max((a[1] - b[1]).abs()) * scale);
+        }
+        differences.sort_by(f32::total_cmp);
+        let (p99, largest) = (differences[differences.len() * 99 / 100], differences[differences.len() - 1]);
+        eprintln!(
+            "grid {grid}: largest move {largest_move:.2} px; difference p99 {p99:.3} px, largest {largest:.3} px"
+        );
+        assert!(largest_move > 20.0, "the face moved {largest_move} px");
+        // Where the rendered face ends, the Laplace fill starts up to half a cell elsewhere:
+        // there (below the sagging chin) the two differ by up to a cell, elsewhere by little.
+        assert!(p99 < 0.3, "p99 {p99} px");
+        assert!(largest < 1.5 * grid as f32, "{largest} px");
+        assert!(on_grid.stats.laplace.seconds < every_pixel.stats.laplace.seconds);
+    }
+
+    #[test]
     fn a_jump_in_the_rendered_motion_is_released_and_a_smooth_stretch_is_not() {
         // 100 × 100 known pixels; the lower half moves down 4 px (a chin in front of a neck
         // that stays), the upper half by a smooth 0…1 px ramp.
@@ -1529,7 +1679,7 @@ mod tests {
             }
         }
         let mut known = vec![true; (w * h) as usize];
-        let released = release_folds(&field, &mut known);
+        let released = release_folds(&field, &mut known, 1.0);
         // Radius 3 % of 99 px → 3 px either side of the jump, all across.
         let at = |x: usize, y: usize| known[y * w as usize + x];
         assert!(released >= 6 * w as usize, "released {released}");
@@ -1540,7 +1690,7 @@ mod tests {
         let mut smooth = DisplacementField::zeros(w, h);
         smooth.dy.iter_mut().enumerate().for_each(|(i, d)| *d = (i / w as usize) as f32 * 0.3);
         let mut all = vec![true; (w * h) as usize];
-        assert_eq!(release_folds(&smooth, &mut all), 0);
+        assert_eq!(release_folds(&smooth, &mut all, 1.0), 0);
     }
 
     #[test]
