@@ -900,10 +900,10 @@ const BORDER_FADE: f32 = 0.05;
 
 /// The rendered 2D displacement (photo pixels) at every point of the warp grid (see
 /// [`grid_points`]: about every `grid`-th pixel of every `grid`-th row) the fitted face
-/// covers: where the surface
-/// point seen there lands after ageing (same camera), minus where it is now. Only pixels
-/// of the face (`face` per vertex, see [`face_indicator`]) are rendered; the rest of a
-/// head model (scalp, ears, neck) moves with the Laplace extension.
+/// covers: where the surface point seen there lands after ageing (same camera), minus
+/// where it is now. Only pixels of the face (`face` per vertex, see [`face_indicator`])
+/// are rendered; the rest of a head model (scalp, ears, neck) moves with the Laplace
+/// extension.
 fn rendered_displacement(
     raster: &Raster,
     triangles: &[[u32; 3]],
@@ -1003,7 +1003,7 @@ fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: f32) ->
 /// face's shape does, smooth over many tuned pixels (and smoothed over 3 of them by
 /// `field_smoothing_px`), so a grid cell of one tuned pixel loses little to bilinear
 /// enlargement, while the render, the Laplace solve and the band of a 12-megapixel
-/// portrait cost a sixteenth. Tested on a face 2.7 times the tuned size, sagging 70 px:
+/// portrait (041A21 enlarged 8×: scale 5.2, cells of 5 px) cost a 25th. Tested on a face 2.7 times the tuned size, sagging 70 px:
 /// the photo moves as with the per-pixel field within 0.22 px for 99 % of the pixels,
 /// and within a cell (2.2 px) where the rendered face ends and the Laplace fill begins.
 const WARP_GRID_SCALE: f32 = 1.0;
