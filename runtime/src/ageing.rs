@@ -44,7 +44,9 @@ use crate::prt::{estimate_light_prt, local_transfer, shade as shade_prt, transfe
 use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
-use crate::warp::{band_weights, extend_warp_field, warp_image, DisplacementField, LaplaceOptions, SolveStats};
+use crate::warp::{
+    band_weights, extend_warp_field, sample_field, warp_image, DisplacementField, LaplaceOptions, SolveStats,
+};
 use crate::AgeError;
 
 /// Ages outside this range are refused.
@@ -1028,24 +1030,12 @@ fn grid_points(n: u32, grid: usize) -> (u32, f32) {
 /// A field on the warp grid of `w × h` pixels with cells of about `grid` pixels (see
 /// [`grid_points`]) enlarged bilinearly to every pixel.
 fn upsampled_field(field: &DisplacementField, grid: usize, w: u32, h: u32) -> DisplacementField {
-    let (gw, gh) = (field.width as usize, field.height as usize);
     let ((_, sx), (_, sy)) = (grid_points(w, grid), grid_points(h, grid));
     let mut out = DisplacementField::zeros(w, h);
     out.dx.par_chunks_mut(w as usize).zip(out.dy.par_chunks_mut(w as usize)).enumerate().for_each(
         |(y, (row_x, row_y))| {
-            let fy = (y as f32 / sy).min((gh - 1) as f32);
-            let y0 = fy.floor() as usize;
-            let (y1, ty) = ((y0 + 1).min(gh - 1), fy - y0 as f32);
             for (x, (dx, dy)) in row_x.iter_mut().zip(row_y.iter_mut()).enumerate() {
-                let fx = (x as f32 / sx).min((gw - 1) as f32);
-                let x0 = fx.floor() as usize;
-                let (x1, tx) = ((x0 + 1).min(gw - 1), fx - x0 as f32);
-                let lerp = |c: &[f32]| {
-                    let top = c[y0 * gw + x0] + (c[y0 * gw + x1] - c[y0 * gw + x0]) * tx;
-                    let bottom = c[y1 * gw + x0] + (c[y1 * gw + x1] - c[y1 * gw + x0]) * tx;
-                    top + (bottom - top) * ty
-                };
-                (*dx, *dy) = (lerp(&field.dx), lerp(&field.dy));
+                [*dx, *dy] = sample_field(field, x as f32 / sx, y as f32 / sy);
             }
         },
     );

@@ -16,6 +16,7 @@ mod resample;
 
 pub use band::band_weights;
 pub use laplace::{conjugate_gradient_baseline, extend_warp_field, relative_residual};
+pub(crate) use resample::sample_field;
 pub use resample::warp_image;
 
 use thiserror::Error;

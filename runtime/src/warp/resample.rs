@@ -125,7 +125,7 @@ fn sample_cubic(image: &LinearImage, x: f32, y: f32) -> [f32; 3] {
 }
 
 /// Bilinear sample of the field at index coordinates, clamped to the grid.
-fn sample_field(field: &DisplacementField, x: f32, y: f32) -> [f32; 2] {
+pub(crate) fn sample_field(field: &DisplacementField, x: f32, y: f32) -> [f32; 2] {
     let (w, h) = (field.width as usize, field.height as usize);
     let fx = x.clamp(0.0, (w - 1) as f32);
     let fy = y.clamp(0.0, (h - 1) as f32);
