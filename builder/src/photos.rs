@@ -31,6 +31,7 @@ use faceage_formats::container::{load_model, save_model};
 use faceage_formats::details::{DetailContrast, DetailModel, Donor};
 use faceage_formats::image::{colour_share, luminance, resized_scalar, LinearImage};
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
+use faceage_formats::manifest::read_manifest_lines;
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::DMatrix;
@@ -284,26 +285,19 @@ pub fn list_fgnet(images: &Path, landmarks: &Path) -> Result<(Vec<PhotoEntry>, V
     Ok((entries, skipped))
 }
 
-/// Reads a manifest CSV `image,age,landmarks[,subject]` (a header line starting with
-/// `image` is skipped).
+/// Reads a manifest CSV `image,age,landmarks[,subject]` (`data-specs/photo-manifest.md`;
+/// a first line whose first field is `image` is the header).
 pub fn read_manifest(path: &Path, images: &Path, landmarks: &Path) -> Result<Vec<PhotoEntry>, BuildError> {
-    let text = std::fs::read_to_string(path).map_err(|e| BuildError::io(path, e))?;
     let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || (n == 0 && line.starts_with("image")) {
-            continue;
-        }
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        let bad = |what: &str| BuildError::Invalid(format!("{}: line {}: {what}", path.display(), n + 1));
-        if f.len() < 3 {
-            return Err(bad("expected image,age,landmarks[,subject]"));
-        }
-        let age: f32 = f[1].parse().map_err(|_| bad("age is not a number"))?;
-        let subject = f.get(3).map_or(f[0], |s| s).to_string();
+    for line in read_manifest_lines(path, "image")? {
+        let (Some(image), Some(age), Some(pts)) = (line.field(0), line.field(1), line.field(2)) else {
+            return Err(line.error(path, "expected image,age,landmarks[,subject]").into());
+        };
+        let age: f32 = age.parse().map_err(|_| line.error(path, format!("age {age:?} is not a number")))?;
+        let subject = line.field(3).unwrap_or(image).to_string();
         out.push(PhotoEntry {
-            image: images.join(f[0]),
-            landmarks: landmarks.join(f[2]),
+            image: images.join(image),
+            landmarks: landmarks.join(pts),
             subject_id: subject.parse().ok(),
             subject,
             age,

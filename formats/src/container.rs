@@ -123,6 +123,8 @@ pub enum FormatError {
     Scan { path: PathBuf, problem: String },
     #[error("{}: {problem}", path.display())]
     Landmarks { path: PathBuf, problem: String },
+    #[error("{}: line {line}: {problem}", path.display())]
+    Manifest { path: PathBuf, line: usize, problem: String },
 }
 
 impl FormatError {
@@ -139,7 +141,8 @@ impl FormatError {
             | FormatError::MissingSection { path, .. }
             | FormatError::Decode { path, .. }
             | FormatError::Scan { path, .. }
-            | FormatError::Landmarks { path, .. } => Some(path),
+            | FormatError::Landmarks { path, .. }
+            | FormatError::Manifest { path, .. } => Some(path),
             FormatError::Encode { .. } => None,
         }
     }

@@ -4,6 +4,7 @@
 //! - [`container`]: the versioned, checksummed model file.
 //! - [`image`]: the linear-RGB image type and the sRGB transfer functions.
 //! - [`landmarks`]: readers of 68-point landmark files.
+//! - [`manifest`]: the comma-separated photo lists of the builder and the runtime.
 //! - [`prt`], [`details`]: the self-shadowing and detail sections of a model.
 //! - [`truth`]: ground truth of the phantom population.
 //! - [`scan`] (feature `scans`): readers of the scan folder.
@@ -12,6 +13,7 @@ pub mod container;
 pub mod details;
 pub mod image;
 pub mod landmarks;
+pub mod manifest;
 pub mod model;
 pub mod prt;
 pub mod raw;

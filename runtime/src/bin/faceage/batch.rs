@@ -1,0 +1,225 @@
+//! `faceage batch`: many photos from one manifest, with the model loaded once
+//! (`data-specs/batch-manifest.md`).
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use faceage::{load_model, AgeError};
+use faceage_formats::manifest::{read_manifest_lines, ManifestLine};
+
+use crate::series::{age_photo, check_ages, progress_bar, write_json, PhotoJob, SUMMARY_FILE};
+use crate::settings::{Landmarker, Settings};
+
+#[derive(clap::Args)]
+pub struct BatchArgs {
+    /// The model file (from `faceage-build build` or `photos`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// CSV of the photos, one per line: `image,age,to[,landmarks[,name]]`; `to` lists the
+    /// target ages separated by spaces or semicolons; paths are relative to the manifest's
+    /// folder; without landmarks the face is landmarked automatically (see
+    /// data-specs/batch-manifest.md).
+    #[arg(long)]
+    pub manifest: PathBuf,
+    /// Output folder: one folder per photo (its `name`, else the image's file stem) holding
+    /// what `faceage age` writes, and batch.json with every photo's outcome.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Leave out photos whose folder already holds a finished series (series.json), e.g.
+    /// to resume an interrupted batch.
+    #[arg(long)]
+    pub skip_done: bool,
+    /// Also write each photo's stages of the combined model (thesis Fig 8.2) into its
+    /// folder's `stages/`.
+    #[arg(long)]
+    pub stages: bool,
+    #[command(flatten)]
+    pub settings: Settings,
+}
+
+/// A photo of the manifest with the name of its output folder.
+struct Entry {
+    name: String,
+    line: usize,
+    job: PhotoJob,
+}
+
+/// Target ages of a manifest field: numbers separated by spaces or semicolons.
+fn parse_targets(field: &str) -> Result<Vec<f32>, String> {
+    field
+        .split([' ', ';'])
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse::<f32>().map_err(|_| format!("target age {t:?} is not a number")))
+        .collect()
+}
+
+/// Reads and checks the whole manifest before any photo is aged: every image and landmark
+/// file must exist, every age lie in [`faceage::AGE_RANGE`] and every output name be unique.
+fn read_entries(manifest: &Path, out: &Path, stages: bool) -> Result<Vec<Entry>, AgeError> {
+    let base = manifest.parent().unwrap_or(Path::new("."));
+    let lines = read_manifest_lines(manifest, "image")?;
+    if lines.is_empty() {
+        return Err(AgeError::Invalid(format!("{}: the manifest lists no photos", manifest.display())));
+    }
+    let mut names = HashSet::new();
+    let mut entries = Vec::with_capacity(lines.len());
+    for line in lines {
+        let bad = |problem: String| -> AgeError { line.error(manifest, problem).into() };
+        let (Some(image), Some(age), Some(to)) = (line.field(0), line.field(1), line.field(2)) else {
+            return Err(bad("expected image,age,to[,landmarks[,name]]".into()));
+        };
+        let existing = |field: &str| -> Result<PathBuf, AgeError> {
+            let path = base.join(field);
+            if path.is_file() {
+                Ok(path)
+            } else {
+                Err(bad(format!("{} does not exist", path.display())))
+            }
+        };
+        let image = existing(image)?;
+        let landmarks = line.field(3).map(existing).transpose()?;
+        let age: f32 = age.parse().map_err(|_| bad(format!("age {age:?} is not a number")))?;
+        let to = parse_targets(to).map_err(&bad)?;
+        check_ages(age, &to).map_err(|e| bad(e.to_string()))?;
+        let name = output_name(&line, &image).map_err(&bad)?;
+        if !names.insert(name.clone()) {
+            return Err(bad(format!("output name {name:?} is used by an earlier line; give each photo a name")));
+        }
+        let folder = out.join(&name);
+        let stages = stages.then(|| folder.join("stages"));
+        entries.push(Entry { line: line.line, job: PhotoJob { image, landmarks, age, to, out: folder, stages }, name });
+    }
+    Ok(entries)
+}
+
+/// The photo's output folder name: the `name` field, else the image's file stem. It must
+/// be a plain name, so that every output stays inside the batch's folder.
+fn output_name(line: &ManifestLine, image: &Path) -> Result<String, String> {
+    let name = match line.field(4) {
+        Some(n) => n.to_string(),
+        None => image.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default(),
+    };
+    let plain = !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\']);
+    if plain {
+        Ok(name)
+    } else {
+        Err(format!("output name {name:?} is not a plain folder name"))
+    }
+}
+
+/// Ages every photo of the manifest; a photo that fails is reported in batch.json and
+/// the others go on. Fails at the end when any photo failed.
+pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
+    let started = Instant::now();
+    let entries = read_entries(&args.manifest, &args.out, args.stages)?;
+    let model = load_model(&args.model)?;
+    let model_seconds = started.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
+    let done = |e: &Entry| args.skip_done && e.job.out.join(SUMMARY_FILE).is_file();
+    let targets: usize = entries.iter().filter(|e| !done(e)).map(|e| e.job.to.len()).sum();
+    let bar = progress_bar(targets as u64, "target ages");
+    let mut landmarker = Landmarker::new(&args.settings);
+    let mut outcomes = Vec::with_capacity(entries.len());
+    let mut failed = 0;
+    for entry in &entries {
+        let clock = Instant::now();
+        let (status, error) = if done(entry) {
+            ("skipped", None)
+        } else {
+            match age_photo(&model, &args.model, &entry.job, &args.settings, &mut landmarker, &bar) {
+                Ok(_) => ("done", None),
+                Err(e) => {
+                    failed += 1;
+                    let message = e.to_string();
+                    bar.suspend(|| eprintln!("faceage: {} (manifest line {}): {message}", entry.name, entry.line));
+                    ("failed", Some(message))
+                }
+            }
+        };
+        outcomes.push(serde_json::json!({
+            "name": entry.name,
+            "line": entry.line,
+            "image": entry.job.image,
+            "status": status,
+            "error": error,
+            "seconds": clock.elapsed().as_secs_f64(),
+        }));
+    }
+    bar.finish_and_clear();
+    let total = started.elapsed().as_secs_f64();
+    let summary = serde_json::json!({
+        "model": args.model,
+        "manifest": args.manifest,
+        "photos": outcomes,
+        "failed": failed,
+        "model_load_seconds": model_seconds,
+        "total_seconds": total,
+    });
+    write_json(&args.out.join("batch.json"), &summary)?;
+    eprintln!("faceage: {} photos in {total:.1} s, {failed} failed", entries.len());
+    if failed > 0 {
+        return Err(AgeError::Invalid(format!(
+            "{failed} of {} photos of {} failed; see {}",
+            entries.len(),
+            args.manifest.display(),
+            args.out.join("batch.json").display()
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn a_manifest_gives_one_job_per_line_with_paths_beside_it() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "a.png", "");
+        write(dir.path(), "a.pts", "");
+        write(dir.path(), "b.jpg", "");
+        let manifest =
+            write(dir.path(), "m.csv", "image,age,to,landmarks,name\na.png,30,40 50;60,a.pts\nb.jpg,61.5,41,,bob\n");
+        let entries = read_entries(&manifest, Path::new("/out"), true).unwrap();
+        assert_eq!(entries.len(), 2);
+        let (a, b) = (&entries[0], &entries[1]);
+        assert_eq!((a.name.as_str(), a.line, a.job.age), ("a", 2, 30.0));
+        assert_eq!(a.job.to, [40.0, 50.0, 60.0]);
+        assert_eq!(a.job.image, dir.path().join("a.png"));
+        assert_eq!(a.job.landmarks.as_deref(), Some(dir.path().join("a.pts").as_path()));
+        assert_eq!(a.job.out, Path::new("/out/a"));
+        assert_eq!(a.job.stages.as_deref(), Some(Path::new("/out/a/stages")));
+        assert_eq!((b.name.as_str(), b.job.landmarks.is_none(), b.job.to.as_slice()), ("bob", true, [41.0].as_slice()));
+    }
+
+    #[test]
+    fn a_bad_line_is_named_before_any_work() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "a.png", "");
+        let cases = [
+            ("a.png,30\n", "line 1: expected image,age,to"),
+            ("a.png,thirty,40\n", "line 1: age \"thirty\" is not a number"),
+            ("a.png,30,40 fifty\n", "line 1: target age \"fifty\" is not a number"),
+            ("a.png,30,140\n", "line 1: target age 140 is outside"),
+            ("missing.png,30,40\n", "missing.png does not exist"),
+            ("a.png,30,40,missing.pts\n", "missing.pts does not exist"),
+            ("a.png,30,40\na.png,30,50\n", "line 2: output name \"a\" is used by an earlier line"),
+            ("a.png,30,40,,../up\n", "line 1: output name \"../up\" is not a plain folder name"),
+            ("image,age,to\n", "lists no photos"),
+        ];
+        for (text, expected) in cases {
+            let manifest = write(dir.path(), "m.csv", text);
+            let err = read_entries(&manifest, Path::new("/out"), false).err().expect(text).to_string();
+            assert!(err.contains(expected), "{text:?}: {err}");
+            assert!(err.contains("m.csv"), "{text:?}: {err}");
+        }
+    }
+}

@@ -1,0 +1,104 @@
+//! `faceage`: age or rejuvenate the face in a portrait photo with a faceage model.
+
+mod batch;
+mod series;
+mod settings;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+use faceage::{load_model, AgeError};
+use faceage_formats::container::inspect;
+
+use crate::batch::{batch, BatchArgs};
+use crate::series::{age_photo, check_ages, progress_bar, PhotoJob};
+use crate::settings::{Landmarker, Settings};
+
+#[derive(Parser)]
+#[command(name = "faceage", version, about = "Age or rejuvenate the face in a portrait photo")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render the photo at one or more target ages.
+    Age(AgeArgs),
+    /// Age every photo of a CSV manifest, loading the model once.
+    Batch(BatchArgs),
+    /// Print the header and sections of a model file.
+    Inspect {
+        /// The model file.
+        model: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
+struct AgeArgs {
+    /// The model file (from `faceage-build build` or `photos`).
+    #[arg(long)]
+    model: PathBuf,
+    /// The portrait photo (PNG or JPEG, sRGB).
+    #[arg(long)]
+    image: PathBuf,
+    /// The photo's landmarks (pixels): iBUG 68-point .pts, FG-NET .pts (with
+    /// `--landmark-format fgnet`) or Basel .tlms. Without it, the face is found and
+    /// landmarked automatically (dlib's 68-point model; see the README for its licence).
+    #[arg(long)]
+    landmarks: Option<PathBuf>,
+    /// The person's age in the photo, years.
+    #[arg(long)]
+    age: f32,
+    /// Target ages, comma separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    to: Vec<f32>,
+    /// Output folder: one PNG per target age, contact_sheet.png, series.gif (a preview, at most 1024 px), series.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write the stages of the combined model at the oldest (or, rejuvenating only,
+    /// youngest) target age into this folder: shape, colour, local shading, PRT shading,
+    /// full detail, wrinkles, wrinkles + spots (thesis Fig 8.2).
+    #[arg(long)]
+    stages: Option<PathBuf>,
+    #[command(flatten)]
+    settings: Settings,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Age(args) => age(args),
+        Command::Batch(args) => batch(args),
+        Command::Inspect { model } => inspect(model).map(|s| println!("{s:#?}")).map_err(AgeError::from),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("faceage: error: {err}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn age(args: &AgeArgs) -> Result<(), AgeError> {
+    let started = Instant::now();
+    check_ages(args.age, &args.to)?;
+    let model = load_model(&args.model)?;
+    let job = PhotoJob {
+        image: args.image.clone(),
+        landmarks: args.landmarks.clone(),
+        age: args.age,
+        to: args.to.clone(),
+        out: args.out.clone(),
+        stages: args.stages.clone(),
+    };
+    let bar = progress_bar(args.to.len() as u64, "target ages");
+    let mut landmarker = Landmarker::new(&args.settings);
+    age_photo(&model, &args.model, &job, &args.settings, &mut landmarker, &bar)?;
+    bar.finish_and_clear();
+    eprintln!("faceage: done in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}

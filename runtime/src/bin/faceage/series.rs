@@ -1,0 +1,228 @@
+//! One photo's age series: fit, age to each target, write the output folder.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use faceage::details::receiver::DetailMode;
+use faceage::output::write_gif;
+use faceage::{contact_sheet, read_photo, write_png, AgeError, Ager, Components, LinearImage, Model};
+use faceage_formats::container::write_atomically;
+use faceage_formats::landmarks::write_pts;
+use indicatif::ProgressBar;
+
+use crate::settings::{Landmarker, Settings};
+
+/// Name of the file written last into a series' folder: its presence means the series
+/// is complete (`faceage batch --skip-done`).
+pub const SUMMARY_FILE: &str = "series.json";
+
+/// One photo to age.
+pub struct PhotoJob {
+    pub image: PathBuf,
+    pub landmarks: Option<PathBuf>,
+    /// The person's age in the photo.
+    pub age: f32,
+    pub to: Vec<f32>,
+    pub out: PathBuf,
+    /// Where to write the stages of the combined model (thesis Fig 8.2), if anywhere.
+    pub stages: Option<PathBuf>,
+}
+
+/// Refuses ages outside [`faceage::AGE_RANGE`] before any work is done.
+pub fn check_ages(age: f32, to: &[f32]) -> Result<(), AgeError> {
+    for &a in std::iter::once(&age).chain(to) {
+        if !(a.is_finite() && faceage::AGE_RANGE.contains(&a)) {
+            return Err(AgeError::AgeOutOfRange { age: a });
+        }
+    }
+    if to.is_empty() {
+        return Err(AgeError::Invalid("no target ages".into()));
+    }
+    Ok(())
+}
+
+/// Ages `job`'s photo with `model` (read from `model_path`) to each target age and writes
+/// one PNG per target, `contact_sheet.png`, `series.gif` and, last, [`SUMMARY_FILE`];
+/// `bar` advances by one per target age. Returns the summary.
+pub fn age_photo(
+    model: &Model,
+    model_path: &Path,
+    job: &PhotoJob,
+    settings: &Settings,
+    landmarker: &mut Landmarker,
+    bar: &ProgressBar,
+) -> Result<serde_json::Value, AgeError> {
+    let started = Instant::now();
+    check_ages(job.age, &job.to)?;
+    let photo = read_photo(&job.image)?;
+    let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref())?;
+    let original = photo.clone();
+    let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to))?;
+    bar.suspend(|| {
+        eprintln!(
+            "faceage: {}: fitted {} landmarks, rms {:.2} px, in {:.2} s",
+            job.image.display(),
+            landmarks.len(),
+            ager.fit().rms_px,
+            ager.fit_seconds
+        )
+    });
+    std::fs::create_dir_all(&job.out)
+        .map_err(|e| AgeError::Output { path: job.out.clone(), message: e.to_string() })?;
+    if settings.save_landmarks {
+        write_pts(&job.out.join("landmarks.pts"), &landmarks)?;
+    }
+    let mut series = Vec::new();
+    let mut report = Vec::new();
+    for &target in &job.to {
+        bar.set_message(format!("ageing {} to {target}", job.image.file_name().unwrap_or_default().to_string_lossy()));
+        let aged = ager.age_to(target)?;
+        bar.inc(1);
+        let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
+        write_png(&path, &aged.image)?;
+        bar.suspend(|| {
+            eprintln!(
+                "faceage: {} → {}: max warp {:.1} px, Laplace {} cycles {:.3} s, wrote {}",
+                job.age,
+                target,
+                aged.stats.max_displacement_px,
+                aged.stats.laplace.cycles,
+                aged.stats.laplace.seconds,
+                path.display()
+            )
+        });
+        report.push(serde_json::json!({
+            "target_age": target,
+            "file": path.file_name().map(|f| f.to_string_lossy().to_string()),
+            "max_displacement_px": aged.stats.max_displacement_px,
+            "laplace_cycles": aged.stats.laplace.cycles,
+            "laplace_seconds": aged.stats.laplace.seconds,
+            "laplace_relative_residual": aged.stats.laplace.relative_residual,
+            "render_seconds": aged.stats.render_seconds,
+            "warp_seconds": aged.stats.warp_seconds,
+            "shading_seconds": aged.stats.shading_seconds,
+            "detail_seconds": aged.stats.detail_seconds,
+            "detail": {
+                "method": aged.stats.detail.method,
+                "donor": aged.stats.detail.donor,
+                "donor_age": aged.stats.detail.donor_age,
+                "mean_weight": aged.stats.detail.mean_weight,
+                "spots_added": aged.stats.detail.spots_added,
+                "spots_removed_texels": aged.stats.detail.spots_removed_texels,
+                "contrast_gains": aged.stats.detail_contrast_gains,
+            },
+        }));
+        series.push(aged);
+    }
+    if let Some(dir) = &job.stages {
+        let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
+        bar.suspend(|| write_stages(&ager, &original, job, dir, has_wrinkle_model))?;
+    }
+    let mut cells = vec![(job.age, &original)];
+    cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
+    write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, 384))?;
+    // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
+    // megabytes each, and the PNGs keep the full resolution.
+    let previews: Vec<LinearImage> = series.iter().map(|a| preview(&a.image)).collect();
+    write_gif(&job.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700)?;
+    let summary = serde_json::json!({
+        "model": model_path,
+        "image": job.image,
+        "age": job.age,
+        "fit_rms_px": ager.fit().rms_px,
+        "fit_seconds": ager.fit_seconds,
+        "predicted_age": ager.predicted_age(),
+        "series": report,
+        "total_seconds": started.elapsed().as_secs_f64(),
+    });
+    write_json(&job.out.join(SUMMARY_FILE), &summary)?;
+    Ok(summary)
+}
+
+/// Longer side of the GIF preview's frames, in pixels.
+const PREVIEW_SIDE: u32 = 1024;
+
+/// `image` reduced so that its longer side is at most [`PREVIEW_SIDE`].
+fn preview(image: &LinearImage) -> LinearImage {
+    let side = image.width.max(image.height);
+    if side <= PREVIEW_SIDE {
+        return image.clone();
+    }
+    let scale = PREVIEW_SIDE as f32 / side as f32;
+    let size = |v: u32| ((v as f32 * scale).round() as u32).max(1);
+    image.resized(size(image.width), size(image.height))
+}
+
+/// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
+/// part to the previous one.
+/// Without a wrinkle model the wrinkle stages are skipped.
+fn write_stages(
+    ager: &Ager,
+    original: &LinearImage,
+    job: &PhotoJob,
+    dir: &Path,
+    has_wrinkle_model: bool,
+) -> Result<(), AgeError> {
+    let older =
+        job.to.iter().copied().filter(|&t| t > job.age).fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
+    let target = older.or_else(|| job.to.iter().copied().reduce(f32::min)).unwrap_or(job.age);
+    std::fs::create_dir_all(dir).map_err(|e| AgeError::Output { path: dir.to_path_buf(), message: e.to_string() })?;
+    let off = Components {
+        shading: false,
+        self_shadowing: false,
+        colour: false,
+        details: DetailMode::Off,
+        spots: false,
+        detail_contrast: false,
+    };
+    let colour = Components { colour: true, ..off };
+    let local = Components { shading: true, ..colour };
+    let prt = Components { self_shadowing: true, ..local };
+    let stages = [
+        ("1_shape", off),
+        ("2_colour", colour),
+        ("3_local_shading", local),
+        ("4_prt_shading", prt),
+        ("5_full_detail", Components { details: DetailMode::Transfer, detail_contrast: true, ..prt }),
+        ("6_wrinkles", Components { details: DetailMode::Wrinkles, detail_contrast: true, ..prt }),
+        ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, detail_contrast: true, ..prt }),
+    ];
+    write_png(&dir.join("0_input.png"), original)?;
+    let mut images = vec![original.clone()];
+    for (name, parts) in stages {
+        if parts.details == DetailMode::Wrinkles && !has_wrinkle_model {
+            eprintln!("faceage: stage {name} skipped: the model has no wrinkle model");
+            continue;
+        }
+        let clock = Instant::now();
+        let aged = ager.age_to_with(target, &parts)?;
+        let path = dir.join(format!("{name}.png"));
+        write_png(&path, &aged.image)?;
+        eprintln!(
+            "faceage: stage {name} at {target}: {:.2} s, wrote {}",
+            clock.elapsed().as_secs_f64(),
+            path.display()
+        );
+        images.push(aged.image);
+    }
+    let cells: Vec<(f32, &LinearImage)> = images.iter().enumerate().map(|(k, im)| (k as f32, im)).collect();
+    write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384))?;
+    Ok(())
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), AgeError> {
+    let bytes = serde_json::to_vec_pretty(value).map_err(|e| AgeError::Invalid(e.to_string()))?;
+    write_atomically(path, |w| std::io::Write::write_all(w, &bytes))
+        .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// A progress bar over `len` steps of `unit`.
+pub fn progress_bar(len: u64, unit: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len).with_message("ageing");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!("{{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit}, {{elapsed}}"))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}

@@ -1,0 +1,197 @@
+//! The ageing settings `faceage age` and `faceage batch` share, and the landmarks of a photo.
+
+use std::path::{Path, PathBuf};
+
+use faceage::details::receiver::{DetailMode, DetailOptions};
+use faceage::details::skin::SkinOptions;
+use faceage::{AgeError, AgeOptions, LinearImage};
+use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts};
+
+#[derive(clap::Args)]
+pub struct Settings {
+    /// Point order of a .pts landmark file.
+    #[arg(long, value_enum, default_value_t = LandmarkFormat::Ibug)]
+    pub landmark_format: LandmarkFormat,
+    /// dlib's 68-point shape predictor, for automatic landmarks.
+    #[arg(long, default_value = "/usr/share/dlib/shape_predictor_68_face_landmarks.dat")]
+    pub predictor: PathBuf,
+    /// Also write the landmarks used (given or automatic) as iBUG .pts into the output folder.
+    #[arg(long)]
+    pub save_landmarks: bool,
+    /// Do not change the shading.
+    #[arg(long)]
+    pub no_shading: bool,
+    /// Do not change the skin colour.
+    #[arg(long)]
+    pub no_colour: bool,
+    /// Shade with local normals even when the model has self-shadowing (MoMo-PRT).
+    #[arg(long)]
+    pub no_self_shadowing: bool,
+    /// Skip the shape refinement on the image error after the landmark fit (by default
+    /// done when the model has a texture model).
+    #[arg(long)]
+    pub no_refine: bool,
+    /// Skin detail from a donor: auto = wrinkle growth when ageing, full detail transfer
+    /// when rejuvenating (the combined model); off; transfer; wrinkles.
+    #[arg(long, value_enum, default_value_t = Detail::Auto)]
+    pub details: Detail,
+    /// Do not add pigment spots when ageing.
+    #[arg(long)]
+    pub no_spots: bool,
+    /// When rejuvenating, also remove the photo's detected pigment spots by push-pull
+    /// filling (thesis §7.4.4; needs a spot model).
+    #[arg(long)]
+    pub remove_spots: bool,
+    /// Change detail on the model's whole skin region, also where the photo or the donor
+    /// shows hair, a beard or a hat instead of skin.
+    #[arg(long)]
+    pub no_skin_test: bool,
+    /// Detail transfer as the thesis' eq 5.3: the donor's RGB bands replace the photo's,
+    /// also where they are weaker (ageing) or stronger (rejuvenating). By default the
+    /// donor's detail is a bounded luminance change, taken when ageing only where stronger
+    /// than the photo's own and when rejuvenating only where weaker.
+    #[arg(long)]
+    pub thesis_detail: bool,
+    /// When ageing, do not raise the contrast of the face's fine detail to the photo's own
+    /// plus the model's age trend (photo models learn it; see `details::contrast`).
+    #[arg(long)]
+    pub no_detail_contrast: bool,
+    /// The donor (its id in the model, e.g. `006A69`; an unknown id lists them) instead of
+    /// the nearest face of suitable age.
+    #[arg(long)]
+    pub donor: Option<String>,
+    /// Seed of the spot synthesis (same seed, same bytes).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Side of the UV texture the detail is synthesised in.
+    #[arg(long, default_value_t = 512)]
+    pub detail_size: u32,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Detail {
+    Auto,
+    Off,
+    Transfer,
+    Wrinkles,
+}
+
+impl From<Detail> for DetailMode {
+    fn from(d: Detail) -> Self {
+        match d {
+            Detail::Auto => DetailMode::Auto,
+            Detail::Off => DetailMode::Off,
+            Detail::Transfer => DetailMode::Transfer,
+            Detail::Wrinkles => DetailMode::Wrinkles,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum LandmarkFormat {
+    Ibug,
+    Fgnet,
+}
+
+impl Settings {
+    /// The runtime's options for a series over the target ages `to`.
+    pub fn age_options(&self, to: &[f32]) -> AgeOptions {
+        AgeOptions {
+            refine: faceage::fit_refine::RefineOptions {
+                enabled: !self.no_refine,
+                ..faceage::fit_refine::RefineOptions::default()
+            },
+            shading: !self.no_shading,
+            colour: !self.no_colour,
+            self_shadowing: !self.no_self_shadowing,
+            details: self.details.into(),
+            spots: !self.no_spots,
+            detail_contrast: !self.no_detail_contrast,
+            detail: DetailOptions {
+                texture_size: self.detail_size,
+                seed: self.seed,
+                donor: self.donor.clone(),
+                remove_spots: self.remove_spots,
+                skin: (!self.no_skin_test).then(SkinOptions::default),
+                luminance_only: !self.thesis_detail,
+                one_way_detail: !self.thesis_detail,
+                // One donor for the whole series, chosen for its age range.
+                series: Some((
+                    to.iter().copied().fold(f32::INFINITY, f32::min),
+                    to.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                )),
+                ..DetailOptions::default()
+            },
+            ..AgeOptions::default()
+        }
+    }
+}
+
+/// Finds a photo's 68 iBUG landmarks: read from its landmark file, or found automatically
+/// with dlib's shape predictor, which is loaded once for all photos.
+pub struct Landmarker {
+    format: LandmarkFormat,
+    #[cfg(feature = "auto-landmarks")]
+    predictor_path: PathBuf,
+    #[cfg(feature = "auto-landmarks")]
+    predictor: Option<faceage::landmarking::ShapePredictor>,
+}
+
+impl Landmarker {
+    pub fn new(settings: &Settings) -> Self {
+        Self {
+            format: settings.landmark_format,
+            #[cfg(feature = "auto-landmarks")]
+            predictor_path: settings.predictor.clone(),
+            #[cfg(feature = "auto-landmarks")]
+            predictor: None,
+        }
+    }
+
+    /// The landmarks of `photo` (read from `image`): from `file` in any supported format,
+    /// else found automatically.
+    pub fn landmarks(
+        &mut self,
+        image: &Path,
+        photo: &LinearImage,
+        file: Option<&Path>,
+    ) -> Result<Vec<[f32; 2]>, AgeError> {
+        let Some(path) = file else {
+            return self.automatic(image, photo);
+        };
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tlms")) {
+            return Err(AgeError::Invalid(format!(
+                "{}: Basel .tlms files name only some of the 68 iBUG points; convert them to a 68-point .pts first",
+                path.display()
+            )));
+        }
+        let size = Some((photo.width, photo.height));
+        let points = match self.format {
+            LandmarkFormat::Ibug => read_ibug_pts(path, size)?,
+            LandmarkFormat::Fgnet => read_fgnet_pts(path, size)?,
+        };
+        check_inside(&points, photo.width, photo.height, path)?;
+        Ok(points)
+    }
+
+    #[cfg(feature = "auto-landmarks")]
+    fn automatic(&mut self, _image: &Path, photo: &LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+        let clock = std::time::Instant::now();
+        let predictor = match self.predictor.take() {
+            Some(p) => p,
+            None => faceage::landmarking::ShapePredictor::load(&self.predictor_path)?,
+        };
+        let points = faceage::landmarking::auto_landmarks(photo, &predictor);
+        self.predictor = Some(predictor);
+        eprintln!("faceage: automatic landmarks in {:.2} s", clock.elapsed().as_secs_f64());
+        points
+    }
+
+    #[cfg(not(feature = "auto-landmarks"))]
+    fn automatic(&mut self, image: &Path, _photo: &LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+        Err(AgeError::Invalid(format!(
+            "{}: no landmarks given and this faceage was built without the auto-landmarks feature",
+            image.display()
+        )))
+    }
+}

@@ -1,0 +1,149 @@
+//! `faceage batch` against `faceage age`, on the built-in example model.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use faceage::{example_landmarks, example_model, write_png, LinearImage};
+use faceage_formats::container::save_model;
+use faceage_formats::landmarks::write_pts;
+
+const SIZE: u32 = 192;
+
+fn faceage() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_faceage"))
+}
+
+/// A photo of the example face: a brightness ramp, so that the warp visibly moves it.
+fn photo(shift: f32) -> LinearImage {
+    let mut image = LinearImage::filled(SIZE, SIZE, [0.0; 3]);
+    for (i, p) in image.pixels.iter_mut().enumerate() {
+        let (x, y) = ((i as u32 % SIZE) as f32, (i as u32 / SIZE) as f32);
+        let v = 0.1 + 0.6 * (0.5 + 0.5 * ((x + shift) * 0.21).sin() * (y * 0.17).cos());
+        *p = [v, 0.8 * v, 0.6 * v];
+    }
+    image
+}
+
+/// The model file, two photos with landmarks and a file that is not a photo.
+fn inputs(dir: &Path) -> PathBuf {
+    let model = example_model();
+    let model_path = dir.join("example.faceage");
+    save_model(&model, &model_path).unwrap();
+    let landmarks = example_landmarks(&model, SIZE);
+    for (name, shift) in [("ann", 0.0), ("bob", 5.0)] {
+        write_png(&dir.join(format!("{name}.png")), &photo(shift)).unwrap();
+        write_pts(&dir.join(format!("{name}.pts")), &landmarks).unwrap();
+    }
+    std::fs::write(dir.join("broken.png"), b"not a png").unwrap();
+    model_path
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "gif"))
+        .map(|p| (p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read(&p).unwrap()))
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let model = inputs(root);
+    let manifest = root.join("photos.csv");
+    std::fs::write(
+        &manifest,
+        "image,age,to,landmarks,name\nann.png,40,30 70,ann.pts\nbroken.png,40,70,ann.pts\nbob.png,35,50;60,bob.pts,robert\n",
+    )
+    .unwrap();
+    let out = root.join("batch");
+    let run = faceage()
+        .args(["batch", "--model"])
+        .arg(&model)
+        .arg("--manifest")
+        .arg(&manifest)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "a failed photo must fail the batch: {stderr}");
+    assert!(stderr.contains("1 of 3 photos"), "{stderr}");
+    assert!(stderr.contains("broken.png"), "{stderr}");
+
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("batch.json")).unwrap()).unwrap();
+    let status: Vec<(&str, &str)> = report["photos"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["name"].as_str().unwrap(), p["status"].as_str().unwrap()))
+        .collect();
+    assert_eq!(status, [("ann", "done"), ("broken", "failed"), ("robert", "done")]);
+    assert!(report["photos"][1]["error"].as_str().unwrap().contains("broken.png"));
+    assert!(!out.join("broken").join("series.json").exists());
+
+    // The batch's outputs are the bytes `faceage age` writes for the same photo.
+    let single = root.join("single");
+    let run = faceage()
+        .args(["age", "--model"])
+        .arg(&model)
+        .arg("--image")
+        .arg(root.join("bob.png"))
+        .arg("--landmarks")
+        .arg(root.join("bob.pts"))
+        .args(["--age", "35", "--to", "50,60", "--out"])
+        .arg(&single)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let (batch_files, single_files) = (files(&out.join("robert")), files(&single));
+    assert_eq!(
+        batch_files.iter().map(|f| f.0.as_str()).collect::<Vec<_>>(),
+        ["age_050.png", "age_060.png", "contact_sheet.png", "series.gif"]
+    );
+    assert!(batch_files == single_files, "batch and age wrote different bytes");
+    assert!(files(&out.join("ann")).iter().any(|f| f.0 == "age_070.png"));
+
+    // Resuming leaves the finished photos alone and tries the failed one again.
+    let before = std::fs::metadata(out.join("ann").join("age_070.png")).unwrap().modified().unwrap();
+    let run = faceage()
+        .args(["batch", "--skip-done", "--model"])
+        .arg(&model)
+        .arg("--manifest")
+        .arg(&manifest)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("batch.json")).unwrap()).unwrap();
+    let status: Vec<&str> =
+        report["photos"].as_array().unwrap().iter().map(|p| p["status"].as_str().unwrap()).collect();
+    assert_eq!(status, ["skipped", "failed", "skipped"]);
+    let after = std::fs::metadata(out.join("ann").join("age_070.png")).unwrap().modified().unwrap();
+    assert_eq!(before, after);
+}
+
+#[test]
+fn a_bad_manifest_is_refused_before_the_model_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    inputs(root);
+    let manifest = root.join("photos.csv");
+    std::fs::write(&manifest, "ann.png,40,70,ann.pts\nann.png,forty,70\n").unwrap();
+    let run = faceage()
+        .args(["batch", "--model", "/nonexistent.faceage", "--manifest"])
+        .arg(&manifest)
+        .arg("--out")
+        .arg(root.join("out"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(stderr.contains("photos.csv: line 2: age \"forty\" is not a number"), "{stderr}");
+    assert!(!root.join("out").exists(), "nothing may be written for a bad manifest");
+}
