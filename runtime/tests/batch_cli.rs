@@ -57,7 +57,7 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
     let manifest = root.join("photos.csv");
     std::fs::write(
         &manifest,
-        "image,age,to,landmarks,name\nann.png,40,30 70,ann.pts\nbroken.png,40,70,ann.pts\nbob.png,35,50;60,bob.pts,robert\n",
+        "image,age,to,landmarks,name\nann.png,40,30 70,ann.pts\nbroken.png,40,70,ann.pts\nbob.png,35,50;60,bob.pts,robert\nann.png,40,70,,no_face\n",
     )
     .unwrap();
     let out = root.join("batch");
@@ -72,7 +72,7 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success(), "a failed photo must fail the batch: {stderr}");
-    assert!(stderr.contains("1 of 3 photos"), "{stderr}");
+    assert!(stderr.contains("2 of 4 photos"), "{stderr}");
     assert!(stderr.contains("broken.png"), "{stderr}");
 
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("batch.json")).unwrap()).unwrap();
@@ -82,8 +82,11 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
         .iter()
         .map(|p| (p["name"].as_str().unwrap(), p["status"].as_str().unwrap()))
         .collect();
-    assert_eq!(status, [("ann", "done"), ("broken", "failed"), ("robert", "done")]);
+    assert_eq!(status, [("ann", "done"), ("broken", "failed"), ("robert", "done"), ("no_face", "failed")]);
     assert!(report["photos"][1]["error"].as_str().unwrap().contains("broken.png"));
+    // The photo without landmarks shows no face; the message names it, not only the problem.
+    let no_face = report["photos"][3]["error"].as_str().unwrap();
+    assert!(no_face.contains("ann.png"), "{no_face}");
     assert!(!out.join("broken").join("series.json").exists());
 
     // The batch's outputs are the bytes `faceage age` writes for the same photo.
@@ -123,7 +126,7 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("batch.json")).unwrap()).unwrap();
     let status: Vec<&str> =
         report["photos"].as_array().unwrap().iter().map(|p| p["status"].as_str().unwrap()).collect();
-    assert_eq!(status, ["skipped", "failed", "skipped"]);
+    assert_eq!(status, ["skipped", "failed", "skipped", "failed"]);
     let after = std::fs::metadata(out.join("ann").join("age_070.png")).unwrap().modified().unwrap();
     assert_eq!(before, after);
 }

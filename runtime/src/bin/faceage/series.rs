@@ -55,9 +55,10 @@ pub fn age_photo(
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
     let photo = read_photo(&job.image)?;
-    let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref())?;
+    let about = about_photo(&job.image);
+    let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref()).map_err(&about)?;
     let original = photo.clone();
-    let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to))?;
+    let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to)).map_err(&about)?;
     bar.suspend(|| {
         eprintln!(
             "faceage: {}: fitted {} landmarks, rms {:.2} px, in {:.2} s",
@@ -76,7 +77,7 @@ pub fn age_photo(
     let mut report = Vec::new();
     for &target in &job.to {
         bar.set_message(format!("ageing {} to {target}", job.image.file_name().unwrap_or_default().to_string_lossy()));
-        let aged = ager.age_to(target)?;
+        let aged = ager.age_to(target).map_err(&about)?;
         bar.inc(1);
         let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
         write_png(&path, &aged.image)?;
@@ -137,6 +138,19 @@ pub fn age_photo(
     });
     write_json(&job.out.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
+}
+
+/// Names the photo in an error whose message does not say which file it is about (the
+/// fit's and the face search's; in a batch, many photos share one model).
+fn about_photo(image: &Path) -> impl Fn(AgeError) -> AgeError + '_ {
+    move |err| {
+        let named = |m: String| format!("{}: {m}", image.display());
+        match err {
+            AgeError::Fit(m) => AgeError::Fit(named(m)),
+            AgeError::Invalid(m) if !m.contains(&*image.to_string_lossy()) => AgeError::Invalid(named(m)),
+            other => other,
+        }
+    }
 }
 
 /// Longer side of the GIF preview's frames, in pixels.
