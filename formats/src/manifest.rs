@@ -40,13 +40,14 @@ pub fn read_manifest_lines(path: &Path, header: &str) -> Result<Vec<ManifestLine
 /// [`read_manifest_lines`] on the text of a manifest.
 pub fn parse_manifest_lines(text: &str, header: &str) -> Vec<ManifestLine> {
     let mut out = Vec::new();
+    let mut first_record = true;
     for (n, line) in text.lines().enumerate() {
         let line = line.trim().trim_start_matches('\u{feff}');
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
         let fields: Vec<String> = line.split(',').map(|f| f.trim().to_string()).collect();
-        if out.is_empty() && fields[0].eq_ignore_ascii_case(header) {
+        if std::mem::take(&mut first_record) && fields[0].eq_ignore_ascii_case(header) {
             continue;
         }
         out.push(ManifestLine { line: n + 1, fields });
@@ -77,5 +78,10 @@ mod tests {
         let lines = parse_manifest_lines("a.png,1\nimage,2\n", "image");
         assert_eq!(lines.len(), 2);
         assert_eq!(lines[1].fields[0], "image");
+        let lines = parse_manifest_lines("image,age\nimage,2\n", "image");
+        assert_eq!(lines.len(), 1);
+        assert_eq!((lines[0].line, lines[0].fields[1].as_str()), (2, "2"));
+        // A photo whose name merely starts like the header is a record.
+        assert_eq!(parse_manifest_lines("image_01.png,1\n", "image").len(), 1);
     }
 }

@@ -129,6 +129,20 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
     assert_eq!(status, ["skipped", "failed", "skipped", "failed"]);
     let after = std::fs::metadata(out.join("ann").join("age_070.png")).unwrap().modified().unwrap();
     assert_eq!(before, after);
+
+    // A finished folder of other target ages is not this line's series.
+    std::fs::write(&manifest, "ann.png,40,30 70 80,ann.pts\n").unwrap();
+    let run = faceage()
+        .args(["batch", "--skip-done", "--model"])
+        .arg(&model)
+        .arg("--manifest")
+        .arg(&manifest)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(out.join("ann").join("age_080.png").is_file());
 }
 
 #[test]

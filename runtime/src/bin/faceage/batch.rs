@@ -26,8 +26,8 @@ pub struct BatchArgs {
     /// what `faceage age` writes, and batch.json with every photo's outcome.
     #[arg(long)]
     pub out: PathBuf,
-    /// Leave out photos whose folder already holds a finished series (series.json), e.g.
-    /// to resume an interrupted batch.
+    /// Leave out photos whose folder already holds a finished series of the same target
+    /// ages (series.json), e.g. to resume an interrupted batch.
     #[arg(long)]
     pub skip_done: bool,
     /// Also write each photo's stages of the combined model (thesis Fig 8.2) into its
@@ -108,6 +108,16 @@ fn output_name(line: &ManifestLine, image: &Path) -> Result<String, String> {
     }
 }
 
+/// Whether `job`'s folder holds a finished series of its target ages: its
+/// [`SUMMARY_FILE`], written last, lists the same targets.
+fn finished(job: &PhotoJob) -> bool {
+    let Ok(bytes) = std::fs::read(job.out.join(SUMMARY_FILE)) else { return false };
+    let Ok(summary) = serde_json::from_slice::<serde_json::Value>(&bytes) else { return false };
+    let targets: Option<Vec<f64>> =
+        summary["series"].as_array().map(|series| series.iter().filter_map(|s| s["target_age"].as_f64()).collect());
+    targets.is_some_and(|t| t.len() == job.to.len() && t.iter().zip(&job.to).all(|(a, &b)| *a == b as f64))
+}
+
 /// Ages every photo of the manifest; a photo that fails is reported in batch.json and
 /// the others go on. Fails at the end when any photo failed.
 pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
@@ -117,7 +127,7 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
     let model_seconds = started.elapsed().as_secs_f64();
     std::fs::create_dir_all(&args.out)
         .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
-    let done = |e: &Entry| args.skip_done && e.job.out.join(SUMMARY_FILE).is_file();
+    let done = |e: &Entry| args.skip_done && finished(&e.job);
     let targets: usize = entries.iter().filter(|e| !done(e)).map(|e| e.job.to.len()).sum();
     let bar = progress_bar(targets as u64, "target ages");
     let mut landmarker = Landmarker::new(&args.settings);
@@ -128,10 +138,12 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
         let (status, error) = if done(entry) {
             ("skipped", None)
         } else {
+            let position = bar.position();
             match age_photo(&model, &args.model, &entry.job, &args.settings, &mut landmarker, &bar) {
                 Ok(_) => ("done", None),
                 Err(e) => {
                     failed += 1;
+                    bar.set_position(position + entry.job.to.len() as u64);
                     let message = e.to_string();
                     bar.suspend(|| eprintln!("faceage: {} (manifest line {}): {message}", entry.name, entry.line));
                     ("failed", Some(message))

@@ -177,12 +177,11 @@ impl Landmarker {
     #[cfg(feature = "auto-landmarks")]
     fn automatic(&mut self, _image: &Path, photo: &LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
         let clock = std::time::Instant::now();
-        let predictor = match self.predictor.take() {
+        let predictor = match &mut self.predictor {
             Some(p) => p,
-            None => faceage::landmarking::ShapePredictor::load(&self.predictor_path)?,
+            slot @ None => slot.insert(faceage::landmarking::ShapePredictor::load(&self.predictor_path)?),
         };
-        let points = faceage::landmarking::auto_landmarks(photo, &predictor);
-        self.predictor = Some(predictor);
+        let points = faceage::landmarking::auto_landmarks(photo, predictor);
         eprintln!("faceage: automatic landmarks in {:.2} s", clock.elapsed().as_secs_f64());
         points
     }
