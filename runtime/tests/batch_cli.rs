@@ -1,7 +1,7 @@
 //! `faceage batch` against `faceage age`, on the built-in example model.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 use faceage::{example_landmarks, example_model, write_png, LinearImage};
 use faceage_formats::container::save_model;
@@ -11,6 +11,21 @@ const SIZE: u32 = 192;
 
 fn faceage() -> Command {
     Command::new(env!("CARGO_BIN_EXE_faceage"))
+}
+
+/// Runs `faceage batch` with `flags` before the model, manifest and output folder.
+fn batch(flags: &[&str], model: &Path, manifest: &Path, out: &Path) -> Output {
+    faceage()
+        .arg("batch")
+        .args(flags)
+        .arg("--model")
+        .arg(model)
+        .arg("--manifest")
+        .arg(manifest)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
 }
 
 /// A photo of the example face: a brightness ramp, so that the warp visibly moves it.
@@ -61,15 +76,7 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
     )
     .unwrap();
     let out = root.join("batch");
-    let run = faceage()
-        .args(["batch", "--model"])
-        .arg(&model)
-        .arg("--manifest")
-        .arg(&manifest)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let run = batch(&[], &model, &manifest, &out);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success(), "a failed photo must fail the batch: {stderr}");
     assert!(stderr.contains("2 of 4 photos"), "{stderr}");
@@ -113,15 +120,7 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
 
     // Resuming leaves the finished photos alone and tries the failed one again.
     let before = std::fs::metadata(out.join("ann").join("age_070.png")).unwrap().modified().unwrap();
-    let run = faceage()
-        .args(["batch", "--skip-done", "--model"])
-        .arg(&model)
-        .arg("--manifest")
-        .arg(&manifest)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let run = batch(&["--skip-done"], &model, &manifest, &out);
     assert!(!run.status.success());
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("batch.json")).unwrap()).unwrap();
     let status: Vec<&str> =
@@ -132,15 +131,7 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
 
     // A finished folder of other target ages is not this line's series.
     std::fs::write(&manifest, "ann.png,40,30 70 80,ann.pts\n").unwrap();
-    let run = faceage()
-        .args(["batch", "--skip-done", "--model"])
-        .arg(&model)
-        .arg("--manifest")
-        .arg(&manifest)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let run = batch(&["--skip-done"], &model, &manifest, &out);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     assert!(out.join("ann").join("age_080.png").is_file());
 }
@@ -152,13 +143,7 @@ fn a_bad_manifest_is_refused_before_the_model_is_read() {
     inputs(root);
     let manifest = root.join("photos.csv");
     std::fs::write(&manifest, "ann.png,40,70,ann.pts\nann.png,forty,70\n").unwrap();
-    let run = faceage()
-        .args(["batch", "--model", "/nonexistent.faceage", "--manifest"])
-        .arg(&manifest)
-        .arg("--out")
-        .arg(root.join("out"))
-        .output()
-        .unwrap();
+    let run = batch(&[], Path::new("/nonexistent.faceage"), &manifest, &root.join("out"));
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success());
     assert!(stderr.contains("photos.csv: line 2: age \"forty\" is not a number"), "{stderr}");
