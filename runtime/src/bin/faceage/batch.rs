@@ -127,15 +127,16 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
     let model_seconds = started.elapsed().as_secs_f64();
     std::fs::create_dir_all(&args.out)
         .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
-    let done = |e: &Entry| args.skip_done && finished(&e.job);
-    let targets: usize = entries.iter().filter(|e| !done(e)).map(|e| e.job.to.len()).sum();
+    // Read once: the bar's length and the loop both need it.
+    let done: Vec<bool> = entries.iter().map(|e| args.skip_done && finished(&e.job)).collect();
+    let targets: usize = entries.iter().zip(&done).filter(|(_, &d)| !d).map(|(e, _)| e.job.to.len()).sum();
     let bar = progress_bar(targets as u64, "target ages");
     let mut landmarker = Landmarker::new(&args.settings);
     let mut outcomes = Vec::with_capacity(entries.len());
     let mut failed = 0;
-    for entry in &entries {
+    for (entry, &done) in entries.iter().zip(&done) {
         let clock = Instant::now();
-        let (status, error) = if done(entry) {
+        let (status, error) = if done {
             ("skipped", None)
         } else {
             let position = bar.position();
