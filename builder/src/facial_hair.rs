@@ -17,7 +17,7 @@
 //! photo above the limit counts as unseen in its beard zone, so stubble enters neither
 //! the texture model nor its age direction (108 of FG-NET's 290 adult photos).
 
-use faceage::details::transfer::gaussian_blur;
+use faceage::blur::gaussian_blur;
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::Model;
 

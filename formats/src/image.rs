@@ -1,5 +1,7 @@
 //! A plain linear-RGB float image, the one texture/photo type shared by all crates.
 
+use std::sync::OnceLock;
+
 use serde::{Deserialize, Serialize};
 
 /// Row-major linear RGB image, values nominally in [0, 1].
@@ -137,6 +139,19 @@ pub fn srgb_to_linear(v: f32) -> f32 {
     } else {
         ((v + 0.055) / 1.055).powf(2.4)
     }
+}
+
+/// [`srgb_to_linear`] of an 8-bit sample (`v / 255`), from a table: decoding a
+/// 12-megapixel photo sample by sample took seconds.
+pub fn srgb8_to_linear(v: u8) -> f32 {
+    static TABLE: OnceLock<[f32; 256]> = OnceLock::new();
+    TABLE.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)))[v as usize]
+}
+
+/// [`srgb_to_linear`] of a 16-bit sample (`v / 65535`), from a table.
+pub fn srgb16_to_linear(v: u16) -> f32 {
+    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+    TABLE.get_or_init(|| (0..65536).map(|i| srgb_to_linear(i as f32 / 65535.0)).collect())[v as usize]
 }
 
 /// sRGB transfer function, encoding: linear → encoded value in [0, 1] (input is clamped).

@@ -29,10 +29,11 @@ use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, 
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
+use crate::blur::{gaussian_blur, low_pass, separable_blur, DIRECT_SIGMA};
 use crate::details::contrast;
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::details::skin::median;
-use crate::details::transfer::{gaussian_blur, KEEP_REGIONS};
+use crate::details::transfer::KEEP_REGIONS;
 use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
 use crate::fit_photo::{fit_photometric, PhotoFitOptions};
@@ -377,7 +378,8 @@ impl<'m> Ager<'m> {
         let grid = self.warp_grid;
         let (mut field, mut known) =
             rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen, &self.face, grid);
-        release_folds(&field, &mut known, grid as f32);
+        let spacing = (grid_points(w, grid).1, grid_points(h, grid).1);
+        release_folds(&field, &mut known, spacing);
         smooth_known(&mut field, &known, self.options.field_smoothing_px / grid as f32);
         let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
         let render_seconds = clock.elapsed().as_secs_f64();
@@ -960,9 +962,10 @@ const MIN_FOLD_RADIUS_PX: f32 = 2.0;
 /// the front surface changes (the chin in front of the neck) and so does its motion; kept,
 /// such a jump folds the photo into a visible seam along the jaw. Released points are
 /// filled by the Laplace extension, which turns the jump into a smooth stretch. The grid's
-/// points are `spacing` pixels apart. Returns how many points were released.
-fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: f32) -> usize {
-    let max_step = MAX_MOTION_STEP_PX * spacing;
+/// points are `spacing` (x, y) pixels apart (see [`grid_points`]), so a step between two
+/// points may be that many times larger. Returns how many points were released.
+fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: (f32, f32)) -> usize {
+    let max_step = (MAX_MOTION_STEP_PX * spacing.0, MAX_MOTION_STEP_PX * spacing.1);
     let (w, h) = (field.width as usize, field.height as usize);
     let mut jump = vec![false; w * h];
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
@@ -973,7 +976,8 @@ fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: f32) ->
                 continue;
             }
             (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-            for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)].into_iter().flatten() {
+            let neighbours = [(x + 1 < w).then_some((i + 1, max_step.0)), (y + 1 < h).then_some((i + w, max_step.1))];
+            for (j, max_step) in neighbours.into_iter().flatten() {
                 let step = (field.dx[i] - field.dx[j]).hypot(field.dy[i] - field.dy[j]);
                 if known[j] && step > max_step {
                     jump[i] = true;
@@ -1057,6 +1061,8 @@ struct MaskedBlur<'a> {
     weight: &'a [f32],
     /// `G*w` on `bounds`.
     norm: Vec<f32>,
+    sigma: f32,
+    /// The unnormalised kernel of the direct blur (its sum cancels in `G*(w·v) / G*w`).
     kernel: Vec<f32>,
     width: usize,
     /// The rectangle (`x0, y0, x1, y1`, exclusive ends) of the pixels with weight > 0,
@@ -1080,7 +1086,7 @@ impl<'a> MaskedBlur<'a> {
         } else {
             (0, 0, 0, 0)
         };
-        let mut blur = Self { weight, norm: Vec::new(), kernel, width, bounds };
+        let mut blur = Self { weight, norm: Vec::new(), sigma, kernel, width, bounds };
         if sigma > 0.0 {
             blur.norm = blur.convolve(|i| weight[i]);
         }
@@ -1121,30 +1127,20 @@ impl<'a> MaskedBlur<'a> {
         full
     }
 
-    /// The separable blur of `value(i)` (pixel index of the full image) on `bounds`.
+    /// The blur of `value(i)` (pixel index of the full image) on `bounds`: the direct
+    /// separable blur for small σ (every FG-NET face), the reduced low-pass from
+    /// [`DIRECT_SIGMA`] on (large photos, where the direct blur of the change ratios took
+    /// seconds per target age). Both are linear with non-negative weights, so `G*(w·v) /
+    /// G*w` stays a weighted mean of `v`.
     fn convolve(&self, value: impl Fn(usize) -> f32 + Sync) -> Vec<f32> {
         let (x0, y0, x1, y1) = self.bounds;
         let (w, h) = (x1 - x0, y1 - y0);
         let values: Vec<f32> = (0..w * h).map(|j| value((y0 + j / w) * self.width + x0 + j % w)).collect();
-        let pass = |values: &[f32], horizontal: bool| -> Vec<f32> {
-            let radius = (self.kernel.len() / 2) as i64;
-            let mut out = vec![0.0f32; values.len()];
-            out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-                for (x, o) in row.iter_mut().enumerate() {
-                    let mut acc = 0.0;
-                    for (k, &g) in self.kernel.iter().enumerate() {
-                        let off = k as i64 - radius;
-                        let (xx, yy) = if horizontal { (x as i64 + off, y as i64) } else { (x as i64, y as i64 + off) };
-                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                            acc += g * values[yy as usize * w + xx as usize];
-                        }
-                    }
-                    *o = acc;
-                }
-            });
-            out
-        };
-        pass(&pass(&values, true), false)
+        if self.sigma >= DIRECT_SIGMA {
+            low_pass(&values, w, h, self.sigma)
+        } else {
+            separable_blur(&values, w, h, &self.kernel)
+        }
     }
 }
 
@@ -1669,7 +1665,7 @@ mod tests {
             }
         }
         let mut known = vec![true; (w * h) as usize];
-        let released = release_folds(&field, &mut known, 1.0);
+        let released = release_folds(&field, &mut known, (1.0, 1.0));
         // Radius 3 % of 99 px → 3 px either side of the jump, all across.
         let at = |x: usize, y: usize| known[y * w as usize + x];
         assert!(released >= 6 * w as usize, "released {released}");
@@ -1680,7 +1676,16 @@ mod tests {
         let mut smooth = DisplacementField::zeros(w, h);
         smooth.dy.iter_mut().enumerate().for_each(|(i, d)| *d = (i / w as usize) as f32 * 0.3);
         let mut all = vec![true; (w * h) as usize];
-        assert_eq!(release_folds(&smooth, &mut all, 1.0), 0);
+        assert_eq!(release_folds(&smooth, &mut all, (1.0, 1.0)), 0);
+        // On a grid whose rows lie 4.2 px apart and columns 3 px, the 0.3 px steps per row
+        // are 1.26 px per grid row: below 0.5 px per pixel of spacing, kept; with a row
+        // spacing of 2 px (1 px allowed) they jump.
+        let mut coarse = DisplacementField::zeros(w, h);
+        coarse.dy.iter_mut().enumerate().for_each(|(i, d)| *d = (i / w as usize) as f32 * 1.26);
+        let mut all = vec![true; (w * h) as usize];
+        assert_eq!(release_folds(&coarse, &mut all, (3.0, 4.2)), 0);
+        let mut all = vec![true; (w * h) as usize];
+        assert!(release_folds(&coarse, &mut all, (4.2, 2.0)) > 0, "the row spacing sets the rows' threshold");
     }
 
     #[test]
@@ -1912,6 +1917,34 @@ mod tests {
                 assert!((blurred[i] - expected).abs() < 1e-4, "at ({x}, {y}): {} vs {expected}", blurred[i]);
             }
         }
+    }
+
+    #[test]
+    fn a_wide_masked_blur_on_the_reduced_copy_follows_the_direct_one() {
+        // σ of a 12-megapixel face's change smoothing: the reduced low-pass, which must
+        // stay a weighted mean of the values and near the direct G*(w·v) / G*w.
+        let (w, h, sigma) = (220usize, 170usize, 9.0f32);
+        assert!(sigma >= DIRECT_SIGMA);
+        let inside = |x: usize, y: usize| (60..160).contains(&x) && (40..130).contains(&y);
+        let weight: Vec<f32> = (0..w * h)
+            .map(|i| if inside(i % w, i / w) { 0.4 + 0.6 * ((i / w) as f32 / h as f32) } else { 0.0 })
+            .collect();
+        let values: Vec<f32> = (0..w * h)
+            .map(|i| 1.0 + 0.3 * ((i % w) as f32 / 17.0).sin() + 0.1 * ((i * 37) % 11) as f32 / 10.0)
+            .collect();
+        let mut blurred = values.clone();
+        MaskedBlur::new(&weight, w, h, sigma).apply(&mut blurred);
+        let weighted: Vec<f32> = values.iter().zip(&weight).map(|(v, g)| v * g).collect();
+        let (num, den) = (gaussian_blur(&weighted, w, h, sigma), gaussian_blur(&weight, w, h, sigma));
+        let (lo, hi) = values.iter().fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        let mut worst = 0.0f32;
+        for i in (0..w * h).filter(|&i| weight[i] > 0.0) {
+            assert!(blurred[i] >= lo - 1e-4 && blurred[i] <= hi + 1e-4, "outside the values' range at {i}");
+            worst = worst.max((blurred[i] - num[i] / den[i]).abs());
+        }
+        assert!(worst < 0.01, "largest departure from the direct blur {worst}");
+        // Outside the weight the values are left alone.
+        assert_eq!(blurred[0], values[0]);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! projected into the photo and sampled there, with a weight that says how well the
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
-use crate::details::transfer::gaussian_blur;
+use crate::blur::gaussian_blur;
 use crate::render::{rasterize, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::AgeError;

@@ -35,6 +35,7 @@
 //! ```
 
 pub mod ageing;
+pub mod blur;
 pub mod details;
 mod distance;
 pub mod error;

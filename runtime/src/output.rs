@@ -4,7 +4,9 @@
 use std::path::Path;
 
 use faceage_formats::container::write_atomically;
-use faceage_formats::image::{linear_to_srgb, srgb_to_linear, LinearImage};
+use faceage_formats::image::{linear_to_srgb, srgb16_to_linear, srgb8_to_linear, srgb_to_linear, LinearImage};
+
+use rayon::prelude::*;
 
 use crate::AgeError;
 
@@ -17,13 +19,22 @@ pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
     let decoded = decode_upright(&bytes).map_err(|e| photo_error(e.to_string()))?;
-    let rgb = decoded.to_rgb32f();
-    if rgb.width() == 0 || rgb.height() == 0 {
+    let (width, height) = (decoded.width(), decoded.height());
+    if width == 0 || height == 0 {
         return Err(photo_error("the image is empty".into()));
     }
-    // to_rgb32f only rescales the stored (sRGB-encoded) values to [0, 1].
-    let pixels = rgb.pixels().map(|p| p.0.map(srgb_to_linear)).collect();
-    Ok(LinearImage { width: rgb.width(), height: rgb.height(), pixels })
+    // The stored values are sRGB-encoded; grey is spread to RGB and alpha dropped.
+    use image::DynamicImage::*;
+    let pixels = match decoded {
+        ImageLuma8(_) | ImageLumaA8(_) | ImageRgb8(_) | ImageRgba8(_) => {
+            decoded.into_rgb8().pixels().map(|p| p.0.map(srgb8_to_linear)).collect()
+        }
+        ImageLuma16(_) | ImageLumaA16(_) | ImageRgb16(_) | ImageRgba16(_) => {
+            decoded.into_rgb16().pixels().map(|p| p.0.map(srgb16_to_linear)).collect()
+        }
+        _ => decoded.into_rgb32f().pixels().map(|p| p.0.map(srgb_to_linear)).collect(),
+    };
+    Ok(LinearImage { width, height, pixels })
 }
 
 /// Decodes an image and applies its EXIF orientation (a missing or unreadable tag
@@ -39,12 +50,13 @@ fn decode_upright(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
 
 /// Encodes a linear image as an 8-bit sRGB PNG in memory.
 pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
-    let mut bytes = Vec::with_capacity(image.pixels.len() * 3);
-    for p in &image.pixels {
-        for &v in p {
-            bytes.push((linear_to_srgb(v) * 255.0 + 0.5) as u8);
+    // In parallel: the transfer function per sample is most of a 12-MP photo's encoding.
+    let mut bytes = vec![0u8; image.pixels.len() * 3];
+    bytes.par_chunks_mut(3).zip(&image.pixels).for_each(|(out, p)| {
+        for (o, &v) in out.iter_mut().zip(p) {
+            *o = (linear_to_srgb(v) * 255.0 + 0.5) as u8;
         }
-    }
+    });
     let buffer = image::RgbImage::from_raw(image.width, image.height, bytes).ok_or_else(|| {
         AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height))
     })?;
@@ -170,6 +182,41 @@ fn draw_text(image: &mut LinearImage, text: &str, x0: u32, y0: u32, scale: u32) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_sample_depth_and_layout_decodes_by_the_srgb_transfer_function() {
+        let dir = tempfile::tempdir().unwrap();
+        let grey: Vec<u8> = (0..=255).collect();
+        let grey16: Vec<u16> = (0..256).map(|i| (i * 257) as u16).collect();
+        let expected: Vec<f32> = (0..=255).map(|v| srgb_to_linear(v as f32 / 255.0)).collect();
+        let images = [
+            ("grey8.png", image::DynamicImage::ImageLuma8(image::GrayImage::from_raw(16, 16, grey.clone()).unwrap())),
+            (
+                "grey16.png",
+                image::DynamicImage::ImageLuma16(image::ImageBuffer::from_raw(16, 16, grey16.clone()).unwrap()),
+            ),
+            (
+                "rgb8.png",
+                image::DynamicImage::ImageRgb8(
+                    image::RgbImage::from_raw(16, 16, grey.iter().flat_map(|&v| [v, v, v]).collect()).unwrap(),
+                ),
+            ),
+            (
+                "rgba16.png",
+                image::DynamicImage::ImageRgba16(
+                    image::ImageBuffer::from_raw(16, 16, grey16.iter().flat_map(|&v| [v, v, v, 9]).collect()).unwrap(),
+                ),
+            ),
+        ];
+        for (name, img) in images {
+            let path = dir.path().join(name);
+            img.save(&path).unwrap();
+            let read = read_photo(&path).unwrap();
+            for (p, &e) in read.pixels.iter().zip(&expected) {
+                assert!(p.iter().all(|&c| (c - e).abs() < 1e-6), "{name}: {p:?} against {e}");
+            }
+        }
+    }
 
     #[test]
     fn png_round_trip_keeps_linear_values_within_quantisation() {

@@ -2,7 +2,6 @@
 
 use std::io::{Cursor, Write};
 use std::path::Path;
-use std::sync::OnceLock;
 
 use exr::prelude::{ReadChannels, ReadLayers, SpecificChannels, Vec2, WritableImage};
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
@@ -10,17 +9,7 @@ use image::{DynamicImage, ExtendedColorType, ImageEncoder, ImageFormat};
 
 use super::{create_parent, extension, read_bytes, scan_err};
 use crate::container::{write_atomically, FormatError};
-use crate::image::{linear_to_srgb, srgb_to_linear, LinearImage};
-
-fn lut8() -> &'static [f32; 256] {
-    static LUT: OnceLock<[f32; 256]> = OnceLock::new();
-    LUT.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)))
-}
-
-fn lut16() -> &'static [f32] {
-    static LUT: OnceLock<Vec<f32>> = OnceLock::new();
-    LUT.get_or_init(|| (0..65536).map(|i| srgb_to_linear(i as f32 / 65535.0)).collect())
-}
+use crate::image::{linear_to_srgb, srgb16_to_linear, srgb8_to_linear, LinearImage};
 
 fn decode(path: &Path, format: ImageFormat, name: &str) -> Result<DynamicImage, FormatError> {
     let bytes = read_bytes(path)?;
@@ -49,11 +38,9 @@ pub fn load_texture(path: &Path) -> Result<LinearImage, FormatError> {
             | DynamicImage::ImageRgba16(_)
     );
     let pixels = if sixteen {
-        let lut = lut16();
-        img.into_rgb16().pixels().map(|p| p.0.map(|v| lut[v as usize])).collect()
+        img.into_rgb16().pixels().map(|p| p.0.map(srgb16_to_linear)).collect()
     } else {
-        let lut = lut8();
-        img.into_rgb8().pixels().map(|p| p.0.map(|v| lut[v as usize])).collect()
+        img.into_rgb8().pixels().map(|p| p.0.map(srgb8_to_linear)).collect()
     };
     Ok(LinearImage { width, height, pixels })
 }

@@ -23,7 +23,7 @@ use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{luminance, LinearImage};
 use rayon::prelude::*;
 
-use super::transfer::gaussian_blur;
+use crate::blur::low_pass;
 use crate::distance::squared_distance_to;
 use crate::polygon::polygon_mask;
 
@@ -281,51 +281,6 @@ impl LowPasses {
     }
 }
 
-/// σ (pixels) from which [`low_pass`] works on a reduced copy.
-const DIRECT_SIGMA: f32 = 4.0;
-
-/// A Gaussian low-pass of width `sigma` (pixels, zero outside): direct for small σ, else
-/// on a copy reduced by block means of `d = ⌊σ / 2⌋` pixels, blurred so that the block
-/// mean, the blur and the bilinear enlargement back together have variance σ² (the
-/// coarse bands of a 12-megapixel face have σ of 20–50 px; blurring them directly cost
-/// seconds per round).
-fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    let d = (sigma / 2.0).floor() as usize;
-    if sigma < DIRECT_SIGMA || d < 2 || w < 2 * d || h < 2 * d {
-        return gaussian_blur(values, w, h, sigma);
-    }
-    let (sw, sh) = (w.div_ceil(d), h.div_ceil(d));
-    let mut small = vec![0.0f32; sw * sh];
-    small.par_chunks_mut(sw).enumerate().for_each(|(sy, row)| {
-        let rows = sy * d..((sy + 1) * d).min(h);
-        for (sx, out) in row.iter_mut().enumerate() {
-            let columns = sx * d..((sx + 1) * d).min(w);
-            let sum: f32 =
-                rows.clone().map(|y| values[y * w + columns.start..y * w + columns.end].iter().sum::<f32>()).sum();
-            *out = sum / (rows.len() * columns.len()).max(1) as f32;
-        }
-    });
-    let d2 = (d * d) as f32;
-    let small_sigma = (sigma * sigma - (d2 - 1.0) / 12.0 - d2 / 6.0).max(0.25).sqrt() / d as f32;
-    let small = gaussian_blur(&small, sw, sh, small_sigma);
-    let at = |p: f32, n: usize| -> (usize, usize, f32) {
-        let p = p.clamp(0.0, (n - 1) as f32);
-        let i = p.floor() as usize;
-        (i, (i + 1).min(n - 1), p - i as f32)
-    };
-    let mut out = vec![0.0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (y0, y1, ty) = at((y as f32 + 0.5) / d as f32 - 0.5, sh);
-        for (x, o) in row.iter_mut().enumerate() {
-            let (x0, x1, tx) = at((x as f32 + 0.5) / d as f32 - 0.5, sw);
-            let top = small[y0 * sw + x0] * (1.0 - tx) + small[y0 * sw + x1] * tx;
-            let bottom = small[y1 * sw + x0] * (1.0 - tx) + small[y1 * sw + x1] * tx;
-            *o = top * (1.0 - ty) + bottom * ty;
-        }
-    });
-    out
-}
-
 /// The 68 landmarks and the scale they give.
 struct FaceGeometry<'a> {
     landmarks: &'a [[f32; 2]],
@@ -510,35 +465,6 @@ mod tests {
         // A textured photo is raised.
         let gains = raise_to_trend(&mut textured, &lm, &weight, &before, &trend, 20.0).unwrap();
         assert!(gains[0] > 1.2, "{gains:?}");
-    }
-
-    #[test]
-    fn the_reduced_low_pass_follows_the_direct_one() {
-        let (w, h) = (300, 260);
-        let photo = noisy(w as u32, h as u32, 0.2);
-        // A smooth pattern plus noise: what a face's coarse bands see.
-        let values: Vec<f32> = photo
-            .pixels
-            .iter()
-            .enumerate()
-            .map(|(i, p)| p[0] + 0.2 * ((i % w) as f32 / 23.0).sin() * ((i / w) as f32 / 31.0).cos())
-            .collect();
-        for sigma in [6.0f32, 11.0, 22.0] {
-            let direct = gaussian_blur(&values, w, h, sigma);
-            let fast = low_pass(&values, w, h, sigma);
-            // Away from the edges, where zero padding and clamping differ.
-            let pad = (3.0 * sigma) as usize;
-            let (mut err, mut energy) = (0.0f64, 0.0f64);
-            let mean = values.iter().sum::<f32>() / values.len() as f32;
-            for y in pad..h - pad {
-                for x in pad..w - pad {
-                    let i = y * w + x;
-                    err += ((fast[i] - direct[i]) as f64).powi(2);
-                    energy += ((direct[i] - mean) as f64).powi(2);
-                }
-            }
-            assert!(err < 0.01 * energy, "σ {sigma}: error {err} against {energy}");
-        }
     }
 
     #[test]

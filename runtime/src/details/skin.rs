@@ -8,7 +8,7 @@
 
 use faceage_formats::image::LinearImage;
 
-use super::transfer::gaussian_blur;
+use crate::blur::gaussian_blur;
 
 /// Tuning of [`skin_likelihood`].
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -8,6 +8,7 @@ use faceage_formats::model::Model;
 use rayon::prelude::*;
 
 use super::pyramid::{collapse, gaussian_pyramid_scalar, laplacian_pyramid};
+use crate::blur::gaussian_blur;
 use crate::error::AgeError;
 use crate::render::rasterize_uv;
 
@@ -296,39 +297,6 @@ pub fn feature_mask(model: &Model, width: u32, height: u32, soft_texels: f32) ->
             hard[i] * (1.0 - (2.0 * near).min(1.0))
         })
         .collect()
-}
-
-/// Separable Gaussian blur (σ in texels, ±3σ support, zero outside the image).
-pub fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    let radius = (3.0 * sigma).ceil() as isize;
-    let kernel: Vec<f32> = (-radius..=radius).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-    let sum: f32 = kernel.iter().sum();
-    let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
-    let mut tmp = vec![0.0f32; w * h];
-    tmp.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-        let src = &values[y * w..(y + 1) * w];
-        for (x, o) in row.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for (k, &kv) in kernel.iter().enumerate() {
-                let xx = x as isize + k as isize - radius;
-                if xx >= 0 && (xx as usize) < w {
-                    acc += kv * src[xx as usize];
-                }
-            }
-            *o = acc;
-        }
-    });
-    let mut out = vec![0.0f32; w * h];
-    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-        for (k, &kv) in kernel.iter().enumerate() {
-            let yy = y as isize + k as isize - radius;
-            if yy >= 0 && (yy as usize) < h {
-                let src = &tmp[yy as usize * w..(yy as usize + 1) * w];
-                row.iter_mut().zip(src).for_each(|(o, &v)| *o += kv * v);
-            }
-        }
-    });
-    out
 }
 
 /// Squared Euclidean distance over the leading coefficients both vectors have.

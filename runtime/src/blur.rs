@@ -1,0 +1,167 @@
+//! Gaussian blurs of one-channel images (zero outside the image): the direct separable
+//! blur, and a low-pass that works on a reduced copy when σ spans many pixels (the faces
+//! of 12-megapixel photos, where the direct blur cost seconds per target age).
+
+use rayon::prelude::*;
+
+/// Separable Gaussian blur (σ in pixels or texels, ±3σ support, zero outside the image).
+pub fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    let radius = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-radius..=radius).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let sum: f32 = kernel.iter().sum();
+    let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
+    separable_blur(values, w, h, &kernel)
+}
+
+/// `values` convolved with `kernel` (odd length, centred) along rows, then along
+/// columns; taps outside the image are left out. Each output sums its taps in kernel
+/// order, so callers with the same kernel get the same bits whatever the image size.
+pub(crate) fn separable_blur(values: &[f32], w: usize, h: usize, kernel: &[f32]) -> Vec<f32> {
+    let radius = kernel.len() / 2;
+    let mut tmp = vec![0.0f32; w * h];
+    tmp.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        let src = &values[y * w..(y + 1) * w];
+        for (x, o) in row.iter_mut().enumerate() {
+            // The taps that fall inside the row: no bounds test per tap.
+            let first = radius.saturating_sub(x);
+            let last = (w - 1 + radius - x).min(kernel.len() - 1);
+            let mut acc = 0.0;
+            for (k, &kv) in kernel.iter().enumerate().take(last + 1).skip(first) {
+                acc += kv * src[x + k - radius];
+            }
+            *o = acc;
+        }
+    });
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        for (k, &kv) in kernel.iter().enumerate() {
+            let yy = y as isize + k as isize - radius as isize;
+            if yy >= 0 && (yy as usize) < h {
+                let src = &tmp[yy as usize * w..(yy as usize + 1) * w];
+                row.iter_mut().zip(src).for_each(|(o, &v)| *o += kv * v);
+            }
+        }
+    });
+    out
+}
+
+/// σ (pixels) from which [`low_pass`] works on a reduced copy.
+pub(crate) const DIRECT_SIGMA: f32 = 4.0;
+
+/// A Gaussian low-pass of width `sigma` (pixels, zero outside): direct for small σ, else
+/// on a copy reduced by block means of `d = ⌊σ / 2⌋` pixels, blurred so that the block
+/// mean, the blur and the bilinear enlargement back together have variance σ². Near the
+/// image's edge it departs from the direct blur (the enlargement clamps); callers that
+/// divide by the low-pass of their weights cancel that.
+pub(crate) fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    let d = (sigma / 2.0).floor() as usize;
+    if sigma < DIRECT_SIGMA || d < 2 || w < 2 * d || h < 2 * d {
+        return gaussian_blur(values, w, h, sigma);
+    }
+    let (sw, sh) = (w.div_ceil(d), h.div_ceil(d));
+    let mut small = vec![0.0f32; sw * sh];
+    small.par_chunks_mut(sw).enumerate().for_each(|(sy, row)| {
+        let rows = sy * d..((sy + 1) * d).min(h);
+        for (sx, out) in row.iter_mut().enumerate() {
+            let columns = sx * d..((sx + 1) * d).min(w);
+            let sum: f32 =
+                rows.clone().map(|y| values[y * w + columns.start..y * w + columns.end].iter().sum::<f32>()).sum();
+            *out = sum / (rows.len() * columns.len()).max(1) as f32;
+        }
+    });
+    let d2 = (d * d) as f32;
+    let small_sigma = (sigma * sigma - (d2 - 1.0) / 12.0 - d2 / 6.0).max(0.25).sqrt() / d as f32;
+    let small = gaussian_blur(&small, sw, sh, small_sigma);
+    let at = |p: f32, n: usize| -> (usize, usize, f32) {
+        let p = p.clamp(0.0, (n - 1) as f32);
+        let i = p.floor() as usize;
+        (i, (i + 1).min(n - 1), p - i as f32)
+    };
+    // The columns' taps once, not per pixel (the enlargement is most of the low-pass).
+    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| at((x as f32 + 0.5) / d as f32 - 0.5, sw)).collect();
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1, ty) = at((y as f32 + 0.5) / d as f32 - 0.5, sh);
+        for (o, &(x0, x1, tx)) in row.iter_mut().zip(&columns) {
+            let top = small[y0 * sw + x0] * (1.0 - tx) + small[y0 * sw + x1] * tx;
+            let bottom = small[y1 * sw + x0] * (1.0 - tx) + small[y1 * sw + x1] * tx;
+            *o = top * (1.0 - ty) + bottom * ty;
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth pattern plus deterministic noise: what a face's coarse bands see.
+    fn pattern(w: usize, h: usize) -> Vec<f32> {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        (0..w * h)
+            .map(|i| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let noise = (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5;
+                0.5 + 0.2 * noise + 0.2 * ((i % w) as f32 / 23.0).sin() * ((i / w) as f32 / 31.0).cos()
+            })
+            .collect()
+    }
+
+    /// The per-tap bounds test the row pass replaced, as the reference.
+    fn blur_tested_per_tap(values: &[f32], w: usize, h: usize, kernel: &[f32]) -> Vec<f32> {
+        let radius = (kernel.len() / 2) as isize;
+        let pass = |values: &[f32], horizontal: bool| -> Vec<f32> {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as isize, (i / w) as isize);
+                    let mut acc = 0.0;
+                    for (k, &g) in kernel.iter().enumerate() {
+                        let off = k as isize - radius;
+                        let (xx, yy) = if horizontal { (x + off, y) } else { (x, y + off) };
+                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                            acc += g * values[yy as usize * w + xx as usize];
+                        }
+                    }
+                    acc
+                })
+                .collect()
+        };
+        pass(&pass(values, true), false)
+    }
+
+    #[test]
+    fn the_separable_blur_matches_the_per_tap_test_to_the_bit() {
+        // Images narrower than the kernel too, where both ends of a row cut it.
+        for (w, h, taps) in [(40usize, 30usize, 7usize), (5, 9, 13), (1, 4, 3), (23, 1, 9)] {
+            let values = pattern(w, h);
+            let kernel: Vec<f32> = (0..taps).map(|k| 1.0 + (k as f32 * 0.37).sin()).collect();
+            assert_eq!(separable_blur(&values, w, h, &kernel), blur_tested_per_tap(&values, w, h, &kernel), "{w}×{h}");
+        }
+    }
+
+    #[test]
+    fn the_reduced_low_pass_follows_the_direct_one() {
+        let (w, h) = (300, 260);
+        let values = pattern(w, h);
+        for sigma in [6.0f32, 11.0, 22.0] {
+            let direct = gaussian_blur(&values, w, h, sigma);
+            let fast = low_pass(&values, w, h, sigma);
+            // Away from the edges, where zero padding and clamping differ.
+            let pad = (3.0 * sigma) as usize;
+            let (mut err, mut energy) = (0.0f64, 0.0f64);
+            let mean = values.iter().sum::<f32>() / values.len() as f32;
+            for y in pad..h - pad {
+                for x in pad..w - pad {
+                    let i = y * w + x;
+                    err += ((fast[i] - direct[i]) as f64).powi(2);
+                    energy += ((direct[i] - mean) as f64).powi(2);
+                }
+            }
+            assert!(err < 0.01 * energy, "σ {sigma}: error {err} against {energy}");
+        }
+        // Below DIRECT_SIGMA it is the direct blur.
+        assert_eq!(low_pass(&values, w, h, 3.0), gaussian_blur(&values, w, h, 3.0));
+    }
+}
