@@ -13,7 +13,9 @@ with the output of the photo itself:
   floor         the same between the reduced enlarged INPUT and the input: what the
                 enlargement and reduction alone change
   seconds       faceage's own total (series.json) for the photo and for its enlargement
-  MB large      peak resident memory of the enlargement's run (GNU time)
+                (median over --repeat rounds that alternate the binaries)
+  x first       the enlargement's seconds over those of the first binary given
+  MB large      peak resident memory of the enlargement's runs (GNU time, the largest)
 
 Run with the evaluation venv (scripts/eval/setup.sh):
   /tmp/faceage-eval-venv/bin/python scripts/eval/large_photo.py --model out/fgnet.faceage
@@ -65,6 +67,7 @@ def main() -> None:
     ap.add_argument("--age", type=float, default=21.0, help="the person's age in the photo")
     ap.add_argument("--to", type=float, default=51.0, help="target age")
     ap.add_argument("--zoom", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=1, help="rounds over the binaries (median seconds)")
     args = ap.parse_args()
     binaries = args.faceage or [ROOT / "target" / "release" / "faceage"]
 
@@ -78,26 +81,38 @@ def main() -> None:
         back = np.asarray(large.resize(photo.size, Image.LANCZOS), dtype=np.float64)
         print(f"{args.photo.name}: {photo.width}x{photo.height} and x{args.zoom} "
               f"({large.width}x{large.height}), aged {args.age:g} -> {args.to:g}")
-        print(f"{'binary':<40} {'consistency':>11} {'floor':>6} {'s photo':>8} {'s large':>8} {'MB large':>9}")
+        # Rounds alternate the binaries, so that a host that slows down or speeds up
+        # during the run weighs on each alike; the medians are printed.
+        results = {index: {"photo": [], "large": [], "mb": []} for index in range(len(binaries))}
+        outs = {}
+        for _ in range(args.repeat):
+            for index, binary in enumerate(binaries):
+                for name, image in (("photo", args.photo), ("large", large_path)):
+                    out = tmp / f"{index}-{name}"
+                    (series, megabytes) = age(binary, args.model, image, args.age, args.to, out)
+                    results[index][name].append(series["total_seconds"])
+                    if name == "large":
+                        results[index]["mb"].append(megabytes)
+                    outs[index, name] = out
+        print(f"{'binary':<40} {'consistency':>11} {'floor':>6} {'s photo':>8} {'s large':>8} {'× first':>8} "
+              f"{'MB large':>9}")
+        first_large = None
         for index, binary in enumerate(binaries):
-            runs = {}
-            for name, image in (("photo", args.photo), ("large", large_path)):
-                out = tmp / f"{index}-{name}"
-                runs[name] = (age(binary, args.model, image, args.age, args.to, out), out)
             target = f"age_{int(round(args.to)):03d}.png"
-            aged = np.asarray(Image.open(runs["photo"][1] / target).convert("RGB"), dtype=np.float64)
-            aged_large = Image.open(runs["large"][1] / target).convert("RGB")
+            aged = np.asarray(Image.open(outs[index, "photo"] / target).convert("RGB"), dtype=np.float64)
+            aged_large = Image.open(outs[index, "large"] / target).convert("RGB")
             aged_back = np.asarray(aged_large.resize(photo.size, Image.LANCZOS), dtype=np.float64)
-            points = read_pts(next(runs["photo"][1].glob("*.pts")))
+            points = read_pts(next(outs[index, "photo"].glob("*.pts")))
             (x0, y0), (x1, y1) = points.min(axis=0), points.max(axis=0)
             grow = 0.1 * max(x1 - x0, y1 - y0)
             box = (slice(max(int(y0 - grow), 0), int(y1 + grow) + 1), slice(max(int(x0 - grow), 0), int(x1 + grow) + 1))
             consistency = np.abs(aged_back[box] - aged[box]).mean()
             floor = np.abs(back[box] - small[box]).mean()
-            seconds = [runs[n][0][0]["total_seconds"] for n in ("photo", "large")]
-            megabytes = runs["large"][0][1]
+            seconds = [float(np.median(results[index][n])) for n in ("photo", "large")]
+            first_large = first_large or seconds[1]
+            megabytes = max(results[index]["mb"])
             print(f"{str(binary):<40} {consistency:>11.2f} {floor:>6.2f} {seconds[0]:>8.1f} {seconds[1]:>8.1f} "
-                  f"{megabytes:>9.0f}")
+                  f"{seconds[1] / first_large:>8.3f} {megabytes:>9.0f}")
 
 
 if __name__ == "__main__":
