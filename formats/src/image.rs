@@ -154,6 +154,24 @@ pub fn srgb16_to_linear(v: u16) -> f32 {
     TABLE.get_or_init(|| (0..65536).map(|i| srgb_to_linear(i as f32 / 65535.0)).collect())[v as usize]
 }
 
+/// The linear RGB of an image whose samples are sRGB-encoded: 8- and 16-bit samples
+/// through the tables, float samples as stored; grey is spread to RGB and alpha dropped.
+#[cfg(feature = "decode")]
+pub fn decoded_srgb_to_linear(decoded: ::image::DynamicImage) -> LinearImage {
+    use ::image::DynamicImage::*;
+    let (width, height) = (decoded.width(), decoded.height());
+    let pixels = match decoded {
+        ImageLuma8(_) | ImageLumaA8(_) | ImageRgb8(_) | ImageRgba8(_) => {
+            decoded.into_rgb8().pixels().map(|p| p.0.map(srgb8_to_linear)).collect()
+        }
+        ImageLuma16(_) | ImageLumaA16(_) | ImageRgb16(_) | ImageRgba16(_) => {
+            decoded.into_rgb16().pixels().map(|p| p.0.map(srgb16_to_linear)).collect()
+        }
+        _ => decoded.into_rgb32f().pixels().map(|p| p.0.map(srgb_to_linear)).collect(),
+    };
+    LinearImage { width, height, pixels }
+}
+
 /// sRGB transfer function, encoding: linear → encoded value in [0, 1] (input is clamped).
 #[inline]
 pub fn linear_to_srgb(v: f32) -> f32 {

@@ -29,7 +29,7 @@ use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, 
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
-use crate::blur::{gaussian_blur, low_pass, separable_blur, DIRECT_SIGMA};
+use crate::blur::{gaussian_blur, gaussian_taps, low_pass, separable_blur, DIRECT_SIGMA};
 use crate::details::contrast;
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::details::skin::median;
@@ -1062,7 +1062,8 @@ struct MaskedBlur<'a> {
     /// `G*w` on `bounds`.
     norm: Vec<f32>,
     sigma: f32,
-    /// The unnormalised kernel of the direct blur (its sum cancels in `G*(w·v) / G*w`).
+    /// The unnormalised kernel of the direct blur (its sum cancels in `G*(w·v) / G*w`);
+    /// empty when the low-pass blurs instead.
     kernel: Vec<f32>,
     width: usize,
     /// The rectangle (`x0, y0, x1, y1`, exclusive ends) of the pixels with weight > 0,
@@ -1073,16 +1074,16 @@ struct MaskedBlur<'a> {
 
 impl<'a> MaskedBlur<'a> {
     fn new(weight: &'a [f32], width: usize, height: usize, sigma: f32) -> Self {
-        let radius = if sigma > 0.0 { (3.0 * sigma).ceil() as i64 } else { 0 };
-        let kernel: Vec<f32> = (-radius..=radius).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+        let radius = if sigma > 0.0 { (3.0 * sigma).ceil() as usize } else { 0 };
+        // The direct blur's taps; from DIRECT_SIGMA on the low-pass makes its own.
+        let kernel = if sigma > 0.0 && sigma < DIRECT_SIGMA { gaussian_taps(sigma) } else { Vec::new() };
         let (mut x0, mut y0, mut x1, mut y1) = (width, height, 0, 0);
         for (i, _) in weight.iter().enumerate().filter(|(_, &w)| w > 0.0) {
             let (x, y) = (i % width.max(1), i / width.max(1));
             (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
         }
-        let r = radius as usize;
         let bounds = if x0 < x1 {
-            (x0.saturating_sub(r), y0.saturating_sub(r), (x1 + r).min(width), (y1 + r).min(height))
+            (x0.saturating_sub(radius), y0.saturating_sub(radius), (x1 + radius).min(width), (y1 + radius).min(height))
         } else {
             (0, 0, 0, 0)
         };

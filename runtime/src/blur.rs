@@ -6,11 +6,16 @@ use rayon::prelude::*;
 
 /// Separable Gaussian blur (σ in pixels or texels, ±3σ support, zero outside the image).
 pub fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    let radius = (3.0 * sigma).ceil() as isize;
-    let kernel: Vec<f32> = (-radius..=radius).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let kernel = gaussian_taps(sigma);
     let sum: f32 = kernel.iter().sum();
     let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
     separable_blur(values, w, h, &kernel)
+}
+
+/// The unnormalised Gaussian taps `exp(−d² / 2σ²)` for `d` in ±⌈3σ⌉ (σ > 0).
+pub(crate) fn gaussian_taps(sigma: f32) -> Vec<f32> {
+    let radius = (3.0 * sigma).ceil() as isize;
+    (-radius..=radius).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect()
 }
 
 /// `values` convolved with `kernel` (odd length, centred) along rows, then along

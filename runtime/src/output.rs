@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use faceage_formats::container::write_atomically;
-use faceage_formats::image::{linear_to_srgb, srgb16_to_linear, srgb8_to_linear, srgb_to_linear, LinearImage};
+use faceage_formats::image::{decoded_srgb_to_linear, linear_to_srgb, LinearImage};
 
 use rayon::prelude::*;
 
@@ -19,22 +19,10 @@ pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
     let decoded = decode_upright(&bytes).map_err(|e| photo_error(e.to_string()))?;
-    let (width, height) = (decoded.width(), decoded.height());
-    if width == 0 || height == 0 {
+    if decoded.width() == 0 || decoded.height() == 0 {
         return Err(photo_error("the image is empty".into()));
     }
-    // The stored values are sRGB-encoded; grey is spread to RGB and alpha dropped.
-    use image::DynamicImage::*;
-    let pixels = match decoded {
-        ImageLuma8(_) | ImageLumaA8(_) | ImageRgb8(_) | ImageRgba8(_) => {
-            decoded.into_rgb8().pixels().map(|p| p.0.map(srgb8_to_linear)).collect()
-        }
-        ImageLuma16(_) | ImageLumaA16(_) | ImageRgb16(_) | ImageRgba16(_) => {
-            decoded.into_rgb16().pixels().map(|p| p.0.map(srgb16_to_linear)).collect()
-        }
-        _ => decoded.into_rgb32f().pixels().map(|p| p.0.map(srgb_to_linear)).collect(),
-    };
-    Ok(LinearImage { width, height, pixels })
+    Ok(decoded_srgb_to_linear(decoded))
 }
 
 /// Decodes an image and applies its EXIF orientation (a missing or unreadable tag
@@ -182,6 +170,7 @@ fn draw_text(image: &mut LinearImage, text: &str, x0: u32, y0: u32, scale: u32) 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faceage_formats::image::srgb_to_linear;
 
     #[test]
     fn every_sample_depth_and_layout_decodes_by_the_srgb_transfer_function() {

@@ -8,15 +8,18 @@ use rayon::prelude::*;
 pub fn inside_polygon<P: AsRef<[f32]>>(p: [f32; 2], polygon: &[P]) -> bool {
     let mut inside = false;
     for (i, a) in polygon.iter().enumerate() {
-        let (a, b) = (a.as_ref(), polygon[(i + 1) % polygon.len()].as_ref());
-        if (a[1] > p[1]) != (b[1] > p[1]) {
-            let x = a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
-            if p[0] < x {
-                inside = !inside;
-            }
+        let b = polygon[(i + 1) % polygon.len()].as_ref();
+        if crossing(a.as_ref(), b, p[1]).is_some_and(|x| p[0] < x) {
+            inside = !inside;
         }
     }
     inside
+}
+
+/// Where the edge `a`–`b` crosses the line at height `y`, if it does (one end strictly
+/// above, the other not): the rule both the point test and the row fill use.
+fn crossing(a: &[f32], b: &[f32], y: f32) -> Option<f32> {
+    ((a[1] > y) != (b[1] > y)).then(|| a[0] + (y - a[1]) / (b[1] - a[1]) * (b[0] - a[0]))
 }
 
 /// Pixels of a `width × height` grid whose centre lies inside `polygon` (pixel
@@ -28,12 +31,8 @@ pub fn polygon_mask(polygon: &[[f32; 2]], width: usize, height: usize) -> Vec<bo
         // pixel is inside where an odd number of them lie right of its centre. One pass
         // per row instead of one test per pixel and edge (12-MP faces).
         let py = y as f32 + 0.5;
-        let mut crossings: Vec<f32> = (0..polygon.len())
-            .filter_map(|i| {
-                let (a, b) = (polygon[i], polygon[(i + 1) % polygon.len()]);
-                ((a[1] > py) != (b[1] > py)).then(|| a[0] + (py - a[1]) / (b[1] - a[1]) * (b[0] - a[0]))
-            })
-            .collect();
+        let mut crossings: Vec<f32> =
+            (0..polygon.len()).filter_map(|i| crossing(&polygon[i], &polygon[(i + 1) % polygon.len()], py)).collect();
         crossings.sort_by(f32::total_cmp);
         let mut left = 0;
         for (x, inside) in row.iter_mut().enumerate() {

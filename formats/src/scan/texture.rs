@@ -9,7 +9,7 @@ use image::{DynamicImage, ExtendedColorType, ImageEncoder, ImageFormat};
 
 use super::{create_parent, extension, read_bytes, scan_err};
 use crate::container::{write_atomically, FormatError};
-use crate::image::{linear_to_srgb, srgb16_to_linear, srgb8_to_linear, LinearImage};
+use crate::image::{decoded_srgb_to_linear, linear_to_srgb, LinearImage};
 
 fn decode(path: &Path, format: ImageFormat, name: &str) -> Result<DynamicImage, FormatError> {
     let bytes = read_bytes(path)?;
@@ -28,21 +28,8 @@ pub fn load_texture(path: &Path) -> Result<LinearImage, FormatError> {
             return Err(scan_err(path, format!("unknown texture extension \"{other}\" (expected .png, .jpg or .exr)")))
         }
     };
-    let img = decode(path, format, name)?;
-    let (width, height) = (img.width(), img.height());
-    let sixteen = matches!(
-        img,
-        DynamicImage::ImageLuma16(_)
-            | DynamicImage::ImageLumaA16(_)
-            | DynamicImage::ImageRgb16(_)
-            | DynamicImage::ImageRgba16(_)
-    );
-    let pixels = if sixteen {
-        img.into_rgb16().pixels().map(|p| p.0.map(srgb16_to_linear)).collect()
-    } else {
-        img.into_rgb8().pixels().map(|p| p.0.map(srgb8_to_linear)).collect()
-    };
-    Ok(LinearImage { width, height, pixels })
+    // The stored values are sRGB-encoded.
+    Ok(decoded_srgb_to_linear(decode(path, format, name)?))
 }
 
 fn load_exr(path: &Path) -> Result<LinearImage, FormatError> {
