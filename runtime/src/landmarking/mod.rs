@@ -171,6 +171,16 @@ impl FaceBox {
         self.width * self.height
     }
 
+    /// Whether the box holds the point `p` (pixels).
+    pub fn contains(&self, p: [f32; 2]) -> bool {
+        p[0] >= self.left && p[0] < self.left + self.width && p[1] >= self.top && p[1] < self.top + self.height
+    }
+
+    /// Distance from the box's centre to `p` (pixels).
+    fn centre_distance(&self, p: [f32; 2]) -> f32 {
+        (self.left + self.width / 2.0 - p[0]).hypot(self.top + self.height / 2.0 - p[1])
+    }
+
     /// Rounds the corners to whole pixels, as dlib's integer rectangles have them.
     pub fn rounded(&self) -> FaceBox {
         let (l, t) = (self.left.round(), self.top.round());
@@ -208,8 +218,34 @@ pub fn detect_faces(image: &LinearImage) -> Vec<FaceBox> {
 /// predictor on the detector's box mapped to dlib's framing, re-boxed
 /// ([`landmarks_in_box`]); a turned or rolled face as in [`auto_landmarks_gray`].
 pub fn auto_landmarks(image: &LinearImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
-    let gray = GrayImage::from_linear(image);
-    auto_landmarks_gray(&gray, predictor)
+    auto_landmarks_of(&GrayImage::from_linear(image), predictor, FaceChoice::Largest)
+}
+
+/// Which face to landmark in a photo that shows several.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FaceChoice {
+    /// The largest face the detector finds (a portrait's sitter).
+    Largest,
+    /// The face whose detector box holds this point (pixels of the upright photo, e.g. a
+    /// click on the face); of several such boxes, the one whose centre is nearest.
+    At([f32; 2]),
+}
+
+impl FaceChoice {
+    /// The chosen face of `faces`, detected in the photo turned by `turn` (the point is
+    /// turned with the photo).
+    fn pick(self, faces: Vec<FaceBox>, turn: Option<&Turn>) -> Option<FaceBox> {
+        match self {
+            FaceChoice::Largest => faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area())),
+            FaceChoice::At(point) => {
+                let p = turn.map_or(point, |t| t.forward(point));
+                faces
+                    .into_iter()
+                    .filter(|f| f.contains(p))
+                    .min_by(|a, b| a.centre_distance(p).total_cmp(&b.centre_distance(p)))
+            }
+        }
+    }
 }
 
 /// Turns (degrees, clockwise on screen) in which a photo is searched for a face when none
@@ -219,14 +255,23 @@ pub fn auto_landmarks(image: &LinearImage, predictor: &ShapePredictor) -> Result
 const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
 
 /// [`auto_landmarks`] on an already converted grey image. When the photo shows no upright
-/// face, it is searched turned by quarter and eighth turns (the largest face of the turn
-/// with the most confident one), and the landmarks found are turned back into the photo's
+/// face, it is searched turned by quarter and eighth turns (the largest face, or the one
+/// [`auto_landmarks_of`] is asked for, of the turn with the most confident one), and the landmarks found are turned back into the photo's
 /// coordinates (the fit takes any roll). A face still rolled by more than 15° is predicted
 /// again with its eyes levelled. Landmarks that move when the photo turns by a few degrees
 /// (an upright shape put on a face rolled by 30–40°) compete with those of the face found
 /// in the photo turned by ±45°, and the steadier ones are returned.
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
-    let (points, turned_by) = found_landmarks(gray, predictor)?;
+    auto_landmarks_of(gray, predictor, FaceChoice::Largest)
+}
+
+/// [`auto_landmarks_gray`] of the face `choice` names.
+pub fn auto_landmarks_of(
+    gray: &GrayImage,
+    predictor: &ShapePredictor,
+    choice: FaceChoice,
+) -> Result<Vec<[f32; 2]>, AgeError> {
+    let (points, turned_by) = found_landmarks(gray, predictor, choice)?;
     let points = with_level_eyes(gray, predictor, points, turned_by);
     let instability = turn_instability(gray, predictor, &points);
     if instability <= STABLE_NME {
@@ -236,7 +281,7 @@ pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Resu
     // a rolled face: the face found in the photo turned by ±45° from there competes.
     let mut best = (instability, points);
     for degrees in [turned_by + 45.0, turned_by - 45.0] {
-        let Some(found) = TurnedFace::find(gray, degrees)? else { continue };
+        let Some(found) = TurnedFace::find(gray, degrees, choice)? else { continue };
         let candidate = with_level_eyes(gray, predictor, found.landmarks(predictor), degrees);
         let instability = turn_instability(gray, predictor, &candidate);
         if instability < best.0 {
@@ -339,34 +384,52 @@ fn with_level_eyes(
     predicted_on_turn(gray, predictor, &points, -roll as f64)
 }
 
-fn largest_face(faces: Vec<FaceBox>) -> Option<FaceBox> {
-    faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area()))
-}
-
-/// The landmarks of the largest face found upright or, failing that, in the turn of the
+/// The landmarks of the chosen face found upright or, failing that, in the turn of the
 /// photo ([`SEARCH_TURNS`]) the detector is most confident in; and that turn (degrees).
-fn found_landmarks(gray: &GrayImage, predictor: &ShapePredictor) -> Result<(Vec<[f32; 2]>, f64), AgeError> {
-    if let Some(face) = largest_face(detect_faces_gray(gray)?) {
+fn found_landmarks(
+    gray: &GrayImage,
+    predictor: &ShapePredictor,
+    choice: FaceChoice,
+) -> Result<(Vec<[f32; 2]>, f64), AgeError> {
+    let upright = detect_faces_gray(gray)?;
+    if let Some(face) = choice.pick(upright.clone(), None) {
         return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
     }
     let mut best: Option<(f64, TurnedFace)> = None;
     for degrees in SEARCH_TURNS {
-        if let Some(found) = TurnedFace::find(gray, degrees)? {
+        if let Some(found) = TurnedFace::find(gray, degrees, choice)? {
             if best.as_ref().is_none_or(|(_, b)| found.face.score > b.face.score) {
                 best = Some((degrees, found));
             }
         }
     }
     let Some((degrees, found)) = best else {
-        return Err(AgeError::Invalid(format!(
-            "no face found in the {}×{} photo, upright or turned in steps of 45° (give a landmark file instead)",
-            gray.width, gray.height
-        )));
+        let size = format!("{}×{}", gray.width, gray.height);
+        return Err(AgeError::Invalid(match choice {
+            FaceChoice::Largest => {
+                format!("no face found in the {size} photo, upright or turned in steps of 45° (give a landmark file instead)")
+            }
+            FaceChoice::At([x, y]) => format!(
+                "no face found at ({x}, {y}) in the {size} photo, upright or turned in steps of 45°; upright faces \
+                 found: {}",
+                listed_boxes(&upright)
+            ),
+        }));
     };
     Ok((found.landmarks(predictor), degrees))
 }
 
-/// The largest face the detector finds in the whole photo turned by some angle.
+/// Face boxes as `left,top width×height`, for an error that lets the user pick one.
+fn listed_boxes(faces: &[FaceBox]) -> String {
+    if faces.is_empty() {
+        return "none".into();
+    }
+    let boxes: Vec<String> =
+        faces.iter().map(|f| format!("{:.0},{:.0} {:.0}×{:.0}", f.left, f.top, f.width, f.height)).collect();
+    boxes.join("; ")
+}
+
+/// The chosen face the detector finds in the whole photo turned by some angle.
 struct TurnedFace {
     turn: Turn,
     turned: GrayImage,
@@ -374,10 +437,10 @@ struct TurnedFace {
 }
 
 impl TurnedFace {
-    fn find(gray: &GrayImage, degrees: f64) -> Result<Option<TurnedFace>, AgeError> {
+    fn find(gray: &GrayImage, degrees: f64, choice: FaceChoice) -> Result<Option<TurnedFace>, AgeError> {
         let turn = Turn::new(gray.width, gray.height, degrees);
         let turned = gray.turned(&turn);
-        Ok(largest_face(detect_faces_gray(&turned)?).map(|face| TurnedFace { turn, turned, face }))
+        Ok(choice.pick(detect_faces_gray(&turned)?, Some(&turn)).map(|face| TurnedFace { turn, turned, face }))
     }
 
     /// Its landmarks ([`landmarks_in_box`]) in the photo's coordinates.
@@ -495,12 +558,12 @@ mod tests {
         let (mut unlevelled, mut levelled) = (0.0f32, 0.0f32);
         for name in ["003A35", "013A25", "025A23", "041A21", "058A17"] {
             let upright = GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
-            let truth = found_landmarks(&upright, &predictor).unwrap().0;
+            let truth = found_landmarks(&upright, &predictor, FaceChoice::Largest).unwrap().0;
             let turn = Turn::new(upright.width, upright.height, 20.0);
             let photo = upright.turned(&turn);
             let back = |points: Vec<[f32; 2]>| points.into_iter().map(|p| turn.back(p)).collect::<Vec<_>>();
             let nme = faceage_formats::landmarks::nme;
-            unlevelled += nme(&back(found_landmarks(&photo, &predictor).unwrap().0), &truth);
+            unlevelled += nme(&back(found_landmarks(&photo, &predictor, FaceChoice::Largest).unwrap().0), &truth);
             levelled += nme(&back(auto_landmarks_gray(&photo, &predictor).unwrap()), &truth);
         }
         assert!(levelled < 0.7 * unlevelled, "levelled {levelled} against {unlevelled}");
@@ -514,7 +577,7 @@ mod tests {
         let Some((data, predictor)) = fgnet_and_predictor() else { return };
         for name in ["002A21", "011A27", "029A22", "033A30"] {
             let upright = GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
-            let truth = found_landmarks(&upright, &predictor).unwrap().0;
+            let truth = found_landmarks(&upright, &predictor, FaceChoice::Largest).unwrap().0;
             let turn = Turn::new(upright.width, upright.height, 40.0);
             let found = auto_landmarks_gray(&upright.turned(&turn), &predictor).unwrap();
             let back: Vec<[f32; 2]> = found.into_iter().map(|p| turn.back(p)).collect();
@@ -532,6 +595,45 @@ mod tests {
         assert_eq!((turned.width, turned.height), (2, 3));
         assert_eq!(turned.pixels, vec![4.0, 1.0, 5.0, 2.0, 6.0, 3.0]);
         assert_eq!(turn.back([0.0, 0.0]), [0.0, 1.0]);
+    }
+
+    /// Two FG-NET faces side by side: the largest is the default, a pixel inside the
+    /// smaller one picks it (its landmarks as when it stands alone, shifted), and a pixel
+    /// on neither names the boxes found.
+    #[test]
+    fn a_pixel_picks_one_face_of_several() {
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
+        let grey =
+            |name: &str| GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
+        let (big, small) = (grey("001A29"), grey("041A21").downsampled(2));
+        let (w, h) = (big.width + small.width, big.height.max(small.height));
+        let mut pixels = vec![128.0f32; (w * h) as usize];
+        for (image, left) in [(&big, 0), (&small, big.width)] {
+            for y in 0..image.height {
+                let row = &image.pixels[(y * image.width) as usize..((y + 1) * image.width) as usize];
+                pixels[(y * w + left) as usize..(y * w + left + image.width) as usize].copy_from_slice(row);
+            }
+        }
+        let both = GrayImage { width: w, height: h, pixels };
+        let centre =
+            |points: &[[f32; 2]]| points.iter().fold([0.0, 0.0], |c, p| [c[0] + p[0] / 68.0, c[1] + p[1] / 68.0]);
+        let largest = auto_landmarks_of(&both, &predictor, FaceChoice::Largest).unwrap();
+        assert!(centre(&largest)[0] < big.width as f32, "the largest face is the left one: {:?}", centre(&largest));
+        let alone = auto_landmarks_of(&small, &predictor, FaceChoice::Largest).unwrap();
+        let [cx, cy] = centre(&alone);
+        let picked = auto_landmarks_of(&both, &predictor, FaceChoice::At([cx + big.width as f32, cy])).unwrap();
+        let worst = picked
+            .iter()
+            .zip(&alone)
+            .map(|(p, a)| (p[0] - a[0] - big.width as f32).hypot(p[1] - a[1]))
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1.0, "the picked face's landmarks depart from its own by {worst} px");
+        match auto_landmarks_of(&both, &predictor, FaceChoice::At([2.0, h as f32 - 2.0])) {
+            Err(AgeError::Invalid(m)) => {
+                assert!(m.contains("no face found at (2, ") && m.matches('×').count() >= 3, "{m}")
+            }
+            other => panic!("expected a no-face error, got {other:?}"),
+        }
     }
 
     /// On real photos the automatic landmarks land near the manual FG-NET ones, also

@@ -8,7 +8,7 @@ use std::time::Instant;
 use faceage::{load_model, AgeError};
 use faceage_formats::manifest::{read_manifest_lines, ManifestLine};
 
-use crate::series::{age_photo, check_ages, progress_bar, write_json, PhotoJob, SUMMARY_FILE};
+use crate::series::{age_photo, check_ages, parse_point, progress_bar, write_json, PhotoJob, SUMMARY_FILE};
 use crate::settings::{Landmarker, Settings};
 
 #[derive(clap::Args)]
@@ -16,10 +16,10 @@ pub struct BatchArgs {
     /// The model file (from `faceage-build build` or `photos`).
     #[arg(long)]
     pub model: PathBuf,
-    /// CSV of the photos, one per line: `image,age,to[,landmarks[,name]]`; `to` lists the
-    /// target ages separated by spaces or semicolons; paths are relative to the manifest's
-    /// folder; without landmarks the face is landmarked automatically (see
-    /// data-specs/batch-manifest.md).
+    /// CSV of the photos, one per line: `image,age,to[,landmarks[,name[,face]]]`; `to`
+    /// lists the target ages separated by spaces or semicolons; paths are relative to the
+    /// manifest's folder; without landmarks the face is landmarked automatically, the
+    /// largest or the one at the pixel `face` (`x y`) (see data-specs/batch-manifest.md).
     #[arg(long)]
     pub manifest: PathBuf,
     /// Output folder: one folder per photo (its `name`, else the image's file stem) holding
@@ -67,7 +67,7 @@ fn read_entries(manifest: &Path, out: &Path, stages: bool) -> Result<Vec<Entry>,
     for line in lines {
         let bad = |problem: String| -> AgeError { line.error(manifest, problem).into() };
         let (Some(image), Some(age), Some(to)) = (line.field(0), line.field(1), line.field(2)) else {
-            return Err(bad("expected image,age,to[,landmarks[,name]]".into()));
+            return Err(bad("expected image,age,to[,landmarks[,name[,face]]]".into()));
         };
         let existing = |field: &str| -> Result<PathBuf, AgeError> {
             let path = base.join(field);
@@ -82,13 +82,23 @@ fn read_entries(manifest: &Path, out: &Path, stages: bool) -> Result<Vec<Entry>,
         let age: f32 = age.parse().map_err(|_| bad(format!("age {age:?} is not a number")))?;
         let to = parse_targets(to).map_err(&bad)?;
         check_ages(age, &to).map_err(|e| bad(e.to_string()))?;
+        let face_at = line.field(5).map(|f| parse_point(f, &[';'])).transpose().map_err(&bad)?;
+        if face_at.is_some() && landmarks.is_some() {
+            return Err(bad(
+                "a face pixel picks the face for automatic landmarks; this line gives a landmark file".into()
+            ));
+        }
         let name = output_name(&line, &image).map_err(&bad)?;
         if !names.insert(name.clone()) {
             return Err(bad(format!("output name {name:?} is used by an earlier line; give each photo a name")));
         }
         let folder = out.join(&name);
         let stages = stages.then(|| folder.join("stages"));
-        entries.push(Entry { line: line.line, job: PhotoJob { image, landmarks, age, to, out: folder, stages }, name });
+        entries.push(Entry {
+            line: line.line,
+            job: PhotoJob { image, landmarks, face_at, age, to, out: folder, stages },
+            name,
+        });
     }
     Ok(entries)
 }
@@ -199,8 +209,11 @@ mod tests {
         write(dir.path(), "a.png", "");
         write(dir.path(), "a.pts", "");
         write(dir.path(), "b.jpg", "");
-        let manifest =
-            write(dir.path(), "m.csv", "image,age,to,landmarks,name\na.png,30,40 50;60,a.pts\nb.jpg,61.5,41,,bob\n");
+        let manifest = write(
+            dir.path(),
+            "m.csv",
+            "image,age,to,landmarks,name,face\na.png,30,40 50;60,a.pts\nb.jpg,61.5,41,,bob,412.5 230\n",
+        );
         let entries = read_entries(&manifest, Path::new("/out"), true).unwrap();
         assert_eq!(entries.len(), 2);
         let (a, b) = (&entries[0], &entries[1]);
@@ -211,6 +224,7 @@ mod tests {
         assert_eq!(a.job.out, Path::new("/out/a"));
         assert_eq!(a.job.stages.as_deref(), Some(Path::new("/out/a/stages")));
         assert_eq!((b.name.as_str(), b.job.landmarks.is_none(), b.job.to.as_slice()), ("bob", true, [41.0].as_slice()));
+        assert_eq!((a.job.face_at, b.job.face_at), (None, Some([412.5, 230.0])));
     }
 
     #[test]
@@ -227,6 +241,9 @@ mod tests {
             ("a.png,30,40\na.png,30,50\n", "line 2: output name \"a\" is used by an earlier line"),
             ("a.png,30,40,,../up\n", "line 1: output name \"../up\" is not a plain folder name"),
             ("image,age,to\n", "lists no photos"),
+            ("a.png,30,40,,,12\n", "line 1: \"12\" is not a pixel x;y"),
+            ("a.png,30,40,,,12 y\n", "line 1: \"12 y\" is not a pixel x;y"),
+            ("a.png,30,40,a.png,,12 30\n", "line 1: a face pixel picks the face for automatic landmarks"),
         ];
         for (text, expected) in cases {
             let manifest = write(dir.path(), "m.csv", text);

@@ -13,7 +13,7 @@ use faceage::{load_model, AgeError};
 use faceage_formats::container::inspect;
 
 use crate::batch::{batch, BatchArgs};
-use crate::series::{age_photo, check_ages, progress_bar, PhotoJob};
+use crate::series::{age_photo, check_ages, parse_face_at, progress_bar, PhotoJob};
 use crate::settings::{Landmarker, Settings};
 
 #[derive(Parser)]
@@ -49,6 +49,10 @@ struct AgeArgs {
     /// landmarked automatically (dlib's 68-point model; see the README for its licence).
     #[arg(long)]
     landmarks: Option<PathBuf>,
+    /// Without a landmark file, landmark the face at this pixel `X,Y` of the photo (a point
+    /// inside the face) instead of the largest face: for a photo of several people.
+    #[arg(long, value_name = "X,Y", value_parser = parse_face_at, conflicts_with = "landmarks")]
+    face_at: Option<[f32; 2]>,
     /// The person's age in the photo, years.
     #[arg(long)]
     age: f32,
@@ -90,6 +94,7 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
     let job = PhotoJob {
         image: args.image.clone(),
         landmarks: args.landmarks.clone(),
+        face_at: args.face_at,
         age: args.age,
         to: args.to.clone(),
         out: args.out.clone(),

@@ -20,12 +20,29 @@ pub const SUMMARY_FILE: &str = "series.json";
 pub struct PhotoJob {
     pub image: PathBuf,
     pub landmarks: Option<PathBuf>,
+    /// Without landmarks: a pixel inside the face to landmark (else the largest face).
+    pub face_at: Option<[f32; 2]>,
     /// The person's age in the photo.
     pub age: f32,
     pub to: Vec<f32>,
     pub out: PathBuf,
     /// Where to write the stages of the combined model (thesis Fig 8.2), if anywhere.
     pub stages: Option<PathBuf>,
+}
+
+/// A pixel `x,y` of `faceage age --face-at`.
+pub fn parse_face_at(text: &str) -> Result<[f32; 2], String> {
+    parse_point(text, &[','])
+}
+
+/// Two finite numbers separated by one of `separators` (and spaces), e.g. `412,230`.
+pub fn parse_point(text: &str, separators: &[char]) -> Result<[f32; 2], String> {
+    let numbers: Vec<&str> = text.split(|c| separators.contains(&c) || c == ' ').filter(|t| !t.is_empty()).collect();
+    let parsed: Vec<f32> = numbers.iter().filter_map(|t| t.parse::<f32>().ok()).filter(|v| v.is_finite()).collect();
+    match parsed[..] {
+        [x, y] if numbers.len() == 2 => Ok([x, y]),
+        _ => Err(format!("{text:?} is not a pixel x{}y (two numbers)", separators[0])),
+    }
 }
 
 /// Refuses ages outside [`faceage::AGE_RANGE`] before any work is done.
@@ -56,7 +73,7 @@ pub fn age_photo(
     check_ages(job.age, &job.to)?;
     let photo = read_photo(&job.image)?;
     let about = about_photo(&job.image);
-    let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref()).map_err(&about)?;
+    let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref(), job.face_at).map_err(&about)?;
     let original = photo.clone();
     let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to)).map_err(&about)?;
     bar.suspend(|| {
@@ -239,4 +256,19 @@ pub fn progress_bar(len: u64, unit: &str) -> ProgressBar {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_face_pixel_is_two_finite_numbers() {
+        assert_eq!(parse_face_at("412,230.5"), Ok([412.0, 230.5]));
+        assert_eq!(parse_face_at(" 412 , 230 "), Ok([412.0, 230.0]));
+        assert_eq!(parse_point("1;2", &[';']), Ok([1.0, 2.0]));
+        for bad in ["412", "1,2,3", "x,2", "1,inf", "", "1;2"] {
+            assert!(parse_face_at(bad).is_err(), "{bad:?} was taken");
+        }
+    }
 }

@@ -149,15 +149,16 @@ impl Landmarker {
     }
 
     /// The landmarks of `photo` (read from `image`): from `file` in any supported format,
-    /// else found automatically.
+    /// else found automatically, of the face at the pixel `face_at` if given.
     pub fn landmarks(
         &mut self,
         image: &Path,
         photo: &LinearImage,
         file: Option<&Path>,
+        face_at: Option<[f32; 2]>,
     ) -> Result<Vec<[f32; 2]>, AgeError> {
         let Some(path) = file else {
-            return self.automatic(image, photo);
+            return self.automatic(image, photo, face_at);
         };
         if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tlms")) {
             return Err(AgeError::Invalid(format!(
@@ -175,19 +176,39 @@ impl Landmarker {
     }
 
     #[cfg(feature = "auto-landmarks")]
-    fn automatic(&mut self, _image: &Path, photo: &LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+    fn automatic(
+        &mut self,
+        _image: &Path,
+        photo: &LinearImage,
+        face_at: Option<[f32; 2]>,
+    ) -> Result<Vec<[f32; 2]>, AgeError> {
+        use faceage::landmarking::{auto_landmarks_of, FaceChoice, GrayImage};
         let clock = std::time::Instant::now();
         let predictor = match &mut self.predictor {
             Some(p) => p,
             slot @ None => slot.insert(faceage::landmarking::ShapePredictor::load(&self.predictor_path)?),
         };
-        let points = faceage::landmarking::auto_landmarks(photo, predictor);
+        if let Some([x, y]) = face_at {
+            if !(x >= 0.0 && y >= 0.0 && x < photo.width as f32 && y < photo.height as f32) {
+                return Err(AgeError::Invalid(format!(
+                    "the face's pixel ({x}, {y}) lies outside the {}×{} photo",
+                    photo.width, photo.height
+                )));
+            }
+        }
+        let choice = face_at.map_or(FaceChoice::Largest, FaceChoice::At);
+        let points = auto_landmarks_of(&GrayImage::from_linear(photo), predictor, choice);
         eprintln!("faceage: automatic landmarks in {:.2} s", clock.elapsed().as_secs_f64());
         points
     }
 
     #[cfg(not(feature = "auto-landmarks"))]
-    fn automatic(&mut self, image: &Path, _photo: &LinearImage) -> Result<Vec<[f32; 2]>, AgeError> {
+    fn automatic(
+        &mut self,
+        image: &Path,
+        _photo: &LinearImage,
+        _face_at: Option<[f32; 2]>,
+    ) -> Result<Vec<[f32; 2]>, AgeError> {
         Err(AgeError::Invalid(format!(
             "{}: no landmarks given and this faceage was built without the auto-landmarks feature",
             image.display()
