@@ -256,11 +256,12 @@ const SEARCH_TURNS: [f64; 7] = [90.0, -90.0, 180.0, 45.0, -45.0, 135.0, -135.0];
 
 /// [`auto_landmarks`] on an already converted grey image. When the photo shows no upright
 /// face, it is searched turned by quarter and eighth turns (the largest face, or the one
-/// [`auto_landmarks_of`] is asked for, of the turn with the most confident one), and the landmarks found are turned back into the photo's
-/// coordinates (the fit takes any roll). A face still rolled by more than 15° is predicted
-/// again with its eyes levelled. Landmarks that move when the photo turns by a few degrees
-/// (an upright shape put on a face rolled by 30–40°) compete with those of the face found
-/// in the photo turned by ±45°, and the steadier ones are returned.
+/// [`auto_landmarks_of`] is asked for, of the turn with the most confident one), and the
+/// landmarks found are turned back into the photo's coordinates (the fit takes any roll).
+/// A face still rolled by more than 15° is predicted again with its eyes levelled.
+/// Landmarks that move when the photo turns by a few degrees (an upright shape put on a
+/// face rolled by 30–40°) compete with those of the face found in the photo turned by
+/// ±45°, and the steadier ones are returned.
 pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Result<Vec<[f32; 2]>, AgeError> {
     auto_landmarks_of(gray, predictor, FaceChoice::Largest)
 }
