@@ -384,7 +384,7 @@ def landmark_field(args, photo) -> str:
     """The manifest's landmark file for a photo: empty where faceage landmarks it itself."""
     if args.auto_landmarks:
         return ""
-    return str(photo["fgnet_pts"] if args.fgnet_landmarks else photo["pts"])
+    return str(Path(photo["fgnet_pts"] if args.fgnet_landmarks else photo["pts"]).resolve())
 
 
 def age_batch(args, variant, jobs, out_root: Path):
@@ -394,7 +394,8 @@ def age_batch(args, variant, jobs, out_root: Path):
     out_root.mkdir(parents=True, exist_ok=True)
     lines = ["image,age,to,landmarks,name"]
     for photo, targets in jobs:
-        fields = [str(decoded_input(photo, args.out / "inputs")), f"{photo['age']:g}",
+        # absolute paths: the batch reads relative ones from the manifest's folder
+        fields = [str(decoded_input(photo, args.out / "inputs").resolve()), f"{photo['age']:g}",
                   " ".join(f"{t:g}" for t in targets), landmark_field(args, photo), photo["name"]]
         if any("," in f for f in fields):
             raise Fail(f"a path holds a comma, which the batch manifest cannot carry: {fields}")
