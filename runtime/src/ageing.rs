@@ -328,6 +328,12 @@ impl<'m> Ager<'m> {
         &self.fit
     }
 
+    /// The photo as given to [`Ager::new`] (each target age is made from it unchanged),
+    /// e.g. for a contact sheet, without a copy of a large photo.
+    pub fn photo(&self) -> &LinearImage {
+        &self.photo
+    }
+
     /// The age the shape model predicts for the fitted face (not used for ageing:
     /// the given age is; this is a plausibility check).
     pub fn predicted_age(&self) -> Option<f32> {

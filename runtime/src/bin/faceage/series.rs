@@ -74,7 +74,6 @@ pub fn age_photo(
     let photo = read_photo(&job.image)?;
     let about = about_photo(&job.image);
     let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref(), job.face_at).map_err(&about)?;
-    let original = photo.clone();
     let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to)).map_err(&about)?;
     bar.suspend(|| {
         eprintln!(
@@ -134,9 +133,9 @@ pub fn age_photo(
     }
     if let Some(dir) = &job.stages {
         let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
-        bar.suspend(|| write_stages(&ager, &original, job, dir, has_wrinkle_model))?;
+        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model))?;
     }
-    let mut cells = vec![(job.age, &original)];
+    let mut cells = vec![(job.age, ager.photo())];
     cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
     write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, 384))?;
     // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
@@ -187,13 +186,7 @@ fn preview(image: &LinearImage) -> LinearImage {
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
 /// part to the previous one.
 /// Without a wrinkle model the wrinkle stages are skipped.
-fn write_stages(
-    ager: &Ager,
-    original: &LinearImage,
-    job: &PhotoJob,
-    dir: &Path,
-    has_wrinkle_model: bool,
-) -> Result<(), AgeError> {
+fn write_stages(ager: &Ager, job: &PhotoJob, dir: &Path, has_wrinkle_model: bool) -> Result<(), AgeError> {
     let older =
         job.to.iter().copied().filter(|&t| t > job.age).fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
     let target = older.or_else(|| job.to.iter().copied().reduce(f32::min)).unwrap_or(job.age);
@@ -218,8 +211,8 @@ fn write_stages(
         ("6_wrinkles", Components { details: DetailMode::Wrinkles, detail_contrast: true, ..prt }),
         ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, detail_contrast: true, ..prt }),
     ];
-    write_png(&dir.join("0_input.png"), original)?;
-    let mut images = vec![original.clone()];
+    write_png(&dir.join("0_input.png"), ager.photo())?;
+    let mut images = Vec::new();
     for (name, parts) in stages {
         if parts.details == DetailMode::Wrinkles && !has_wrinkle_model {
             eprintln!("faceage: stage {name} skipped: the model has no wrinkle model");
@@ -236,7 +229,8 @@ fn write_stages(
         );
         images.push(aged.image);
     }
-    let cells: Vec<(f32, &LinearImage)> = images.iter().enumerate().map(|(k, im)| (k as f32, im)).collect();
+    let cells: Vec<(f32, &LinearImage)> =
+        std::iter::once(ager.photo()).chain(&images).enumerate().map(|(k, im)| (k as f32, im)).collect();
     write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384))?;
     Ok(())
 }
