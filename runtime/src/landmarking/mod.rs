@@ -234,13 +234,14 @@ pub enum FaceChoice {
 impl FaceChoice {
     /// The chosen face of `faces`, detected in the photo turned by `turn` (the point is
     /// turned with the photo).
-    fn pick(self, faces: Vec<FaceBox>, turn: Option<&Turn>) -> Option<FaceBox> {
+    fn pick(self, faces: &[FaceBox], turn: Option<&Turn>) -> Option<FaceBox> {
         match self {
-            FaceChoice::Largest => faces.into_iter().max_by(|a, b| a.area().total_cmp(&b.area())),
+            FaceChoice::Largest => faces.iter().copied().max_by(|a, b| a.area().total_cmp(&b.area())),
             FaceChoice::At(point) => {
                 let p = turn.map_or(point, |t| t.forward(point));
                 faces
-                    .into_iter()
+                    .iter()
+                    .copied()
                     .filter(|f| f.contains(p))
                     .min_by(|a, b| a.centre_distance(p).total_cmp(&b.centre_distance(p)))
             }
@@ -393,7 +394,7 @@ fn found_landmarks(
     choice: FaceChoice,
 ) -> Result<(Vec<[f32; 2]>, f64), AgeError> {
     let upright = detect_faces_gray(gray)?;
-    if let Some(face) = choice.pick(upright.clone(), None) {
+    if let Some(face) = choice.pick(&upright, None) {
         return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
     }
     let mut best: Option<(f64, TurnedFace)> = None;
@@ -441,7 +442,7 @@ impl TurnedFace {
     fn find(gray: &GrayImage, degrees: f64, choice: FaceChoice) -> Result<Option<TurnedFace>, AgeError> {
         let turn = Turn::new(gray.width, gray.height, degrees);
         let turned = gray.turned(&turn);
-        Ok(choice.pick(detect_faces_gray(&turned)?, Some(&turn)).map(|face| TurnedFace { turn, turned, face }))
+        Ok(choice.pick(&detect_faces_gray(&turned)?, Some(&turn)).map(|face| TurnedFace { turn, turned, face }))
     }
 
     /// Its landmarks ([`landmarks_in_box`]) in the photo's coordinates.
