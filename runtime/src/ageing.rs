@@ -41,8 +41,9 @@ use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
 use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
+use crate::pixel_window::PixelWindow;
 use crate::prt::{estimate_light_prt, local_transfer, shade as shade_prt, transfer_with_expression, Transfer};
-use crate::render::{rasterize, vertex_normals, Raster, ShLight, NO_TRIANGLE};
+use crate::render::{rasterize, rasterize_in, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
 use crate::warp::{
@@ -186,7 +187,9 @@ pub struct Ager<'m> {
     coefficients: Vec<f32>,
     screen: Vec<[f32; 3]>,
     normals: Vec<[f32; 3]>,
-    raster: Raster,
+    /// The fitted face's raster at the points of the warp grid (see
+    /// [`warp_grid_samples`]), all the per-target rendering of the motion reads.
+    grid_raster: Raster,
     /// The light, estimated shadow-aware when the model has PRT.
     light: ShLight,
     /// The light estimated with local shading (the same as `light` without PRT).
@@ -218,6 +221,9 @@ pub struct Ager<'m> {
     options: AgeOptions,
     /// Seconds the fit took.
     pub fit_seconds: f64,
+    /// Computes the change on the whole photo instead of the face's window (tests compare).
+    #[cfg(test)]
+    change_on_whole_photo: bool,
 }
 
 impl<'m> Ager<'m> {
@@ -266,6 +272,17 @@ impl<'m> Ager<'m> {
             Some(t) if options.shading || wants_detail => fit_light(model, &photo, &raster, &normals, Some(t))?,
             _ => local_light,
         };
+        let face = face_indicator(model);
+        let colour_share = colour_share(&photo, &raster, &model.mesh.triangles, &face);
+        let shadow_colour = if options.shading {
+            skin_shadow_colour(model, &photo, &raster, &normals, &face, &local_light)
+        } else {
+            ShadowColour::NEUTRAL
+        };
+        let warp_grid = warp_grid_step(pixel_scale(landmarks));
+        let grid_raster = warp_grid_samples(raster, warp_grid);
+        // The full raster is gone before the detail receiver and the contrast measure make
+        // their own photo-sized buffers (a large photo's peak memory).
         let has_detail = model.details.as_ref().is_some_and(|d| !d.donors.is_empty() || d.spots.is_some());
         let receiver = if wants_detail && has_detail {
             let camera = &fit.camera;
@@ -282,13 +299,6 @@ impl<'m> Ager<'m> {
         } else {
             None
         };
-        let face = face_indicator(model);
-        let colour_share = colour_share(&photo, &raster, &model.mesh.triangles, &face);
-        let shadow_colour = if options.shading {
-            skin_shadow_colour(model, &photo, &raster, &normals, &face, &local_light)
-        } else {
-            ShadowColour::NEUTRAL
-        };
         let input_contrast = match &model.detail_contrast {
             Some(_) if options.detail_contrast && options.details != DetailMode::Off => {
                 contrast::measure(&photo, landmarks).map(|e| e.face)
@@ -304,7 +314,7 @@ impl<'m> Ager<'m> {
             coefficients,
             screen,
             normals,
-            raster,
+            grid_raster,
             light,
             local_light,
             transfer,
@@ -316,10 +326,12 @@ impl<'m> Ager<'m> {
             colour_share,
             shadow_colour,
             landmarks: landmarks.to_vec(),
-            warp_grid: warp_grid_step(pixel_scale(landmarks)),
+            warp_grid,
             input_contrast,
             options,
             fit_seconds,
+            #[cfg(test)]
+            change_on_whole_photo: false,
         })
     }
 
@@ -383,7 +395,7 @@ impl<'m> Ager<'m> {
         let aged_normals = vertex_normals(&aged_shape, triangles);
         let grid = self.warp_grid;
         let (mut field, mut known) =
-            rendered_displacement(&self.raster, triangles, &self.screen, &aged_screen, &self.face, grid);
+            rendered_displacement(&self.grid_raster, triangles, &self.screen, &aged_screen, &self.face);
         let spacing = (grid_points(w, grid).1, grid_points(h, grid).1);
         release_folds(&field, &mut known, spacing);
         smooth_known(&mut field, &known, self.options.field_smoothing_px / grid as f32);
@@ -430,10 +442,18 @@ impl<'m> Ager<'m> {
             _ => None,
         };
         let changes = parts.shading || colour_change.is_some() || detail_change.is_some();
-        let aged_raster = (changes || raise_contrast.is_some())
-            .then(|| rasterize(&without(&aged_screen, &self.thin), triangles, w, h, true));
+        // The change is computed on the aged face's window of the photo only, and every
+        // per-pixel buffer below is the window's.
+        let visible = without(&aged_screen, &self.thin);
+        let aged_landmarks = self.aged_landmarks(&extended);
+        let window = self.change_window(&visible, &aged_landmarks);
+        #[cfg(test)]
+        let window = if self.change_on_whole_photo { PixelWindow::whole(w as usize, h as usize) } else { window };
+        let aged_raster =
+            (changes || raise_contrast.is_some()).then(|| rasterize_in(&visible, triangles, window, true));
         let weight = aged_raster.as_ref().map(|r| self.change_weight(r)).unwrap_or_default();
-        if let Some(aged_raster) = aged_raster.as_ref().filter(|_| changes) {
+        let mut face = aged_raster.as_ref().map(|_| window.crop(&image));
+        if let (Some(aged_raster), Some(face)) = (aged_raster.as_ref().filter(|_| changes), face.as_mut()) {
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
             let prt_shading = match transfer {
                 Some(old) => {
@@ -450,7 +470,7 @@ impl<'m> Ager<'m> {
             };
             let dim_shading =
                 DIM_SHADING_SHARE * self.median_face_shading(prt_shading.as_ref().map(|(old, _)| old), light);
-            let n = image.pixels.len();
+            let n = face.pixels.len();
             // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
             // computed on the face and then low-passed: the model predicts smooth changes,
             // and a mesh that fits a real face only approximately would otherwise print its
@@ -514,15 +534,16 @@ impl<'m> Ager<'m> {
                     .collect(),
                 None => Vec::new(),
             };
-            let blur = MaskedBlur::new(&weight, w as usize, h as usize, self.options.change_smoothing_px);
+            let blur = MaskedBlur::new(&weight, window.w, window.h, self.options.change_smoothing_px);
             for channel in ratio.iter_mut() {
                 blur.apply(channel);
             }
             let share = self.colour_share;
             // The smooth change (shading, colour) scales the pixel; the detail change then
             // lifts or darkens it, a lift adding light of the surrounding skin's colour.
-            let skin_colour = detail_change.as_ref().map(|_| surrounding_colour(&image, &weight, w as usize));
-            image.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
+            let photo_size = (w as usize, h as usize);
+            let skin_colour = detail_change.as_ref().map(|_| surrounding_colour(face, &weight, window, photo_size));
+            face.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
                     let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k][i] - 1.0));
@@ -538,12 +559,16 @@ impl<'m> Ager<'m> {
                 }
             });
         }
-        let detail_contrast_gains = match (raise_contrast, &aged_raster) {
-            (Some((trend, input)), Some(aged_raster)) => {
-                self.raise_detail_contrast(&mut image, aged_raster, &weight, &extended, (trend, input), years)
+        let detail_contrast_gains = match (raise_contrast, &aged_raster, face.as_mut()) {
+            (Some((trend, input)), Some(aged_raster), Some(face)) => {
+                let aged = (&weight[..], &aged_landmarks[..], (window.x0, window.y0));
+                self.raise_detail_contrast(face, aged_raster, aged, (trend, input), years)
             }
             _ => Vec::new(),
         };
+        if let Some(face) = &face {
+            window.paste(face, &mut image);
+        }
         let shading_seconds = clock.elapsed().as_secs_f64();
         Ok(AgedPhoto {
             target_age,
@@ -563,6 +588,14 @@ impl<'m> Ager<'m> {
 }
 
 impl Ager<'_> {
+    /// Computes the warp field on a grid of `grid` pixels from now on (tests compare grids).
+    #[cfg(test)]
+    fn set_warp_grid(&mut self, grid: usize) {
+        let (w, h) = (self.photo.width, self.photo.height);
+        self.grid_raster = warp_grid_samples(rasterize(&self.screen, &self.model.mesh.triangles, w, h, true), grid);
+        self.warp_grid = grid;
+    }
+
     /// The weight of the extended warp field per point of its `w × h` grid (see
     /// [`AgeOptions::warp_band`]), measured from the points where the rendered face defines it.
     fn warp_band(&self, known: &[bool], w: u32, h: u32) -> Vec<f32> {
@@ -593,20 +626,51 @@ impl Ager<'_> {
         }
     }
 
-    /// Raises the aged face's fine-detail contrast to the photo's own (`input`) plus the
-    /// model's `trend` over `years` ([`contrast::raise_to_trend`]) on the face's skin of
-    /// `weight`, measured between the photo's landmarks moved by the warp `field`; returns
-    /// the bands' gains (empty when nothing was raised).
+    /// The photo's landmarks moved by the warp `field` (pixels of the photo).
+    fn aged_landmarks(&self, field: &DisplacementField) -> Vec<[f32; 2]> {
+        let (w, h) = (self.photo.width, self.photo.height);
+        self.landmarks
+            .iter()
+            .map(|p| {
+                let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
+                let d = field.get(x as u32, y as u32).unwrap_or([0.0; 2]);
+                [p[0] + d[0], p[1] + d[1]]
+            })
+            .collect()
+    }
+
+    /// The window of the photo that the change of the face rendered at `visible` (screen
+    /// positions) touches or reads: the box of the face's triangles (the change weight is
+    /// 0 on the others, see [`change_weight`]), grown by the change smoothing's and the
+    /// contrast raise's reach (whose landmarks are `aged_landmarks`), so that the change
+    /// comes out as it would on the whole photo. The whole photo when no face triangle is
+    /// on it.
+    fn change_window(&self, visible: &[[f32; 3]], aged_landmarks: &[[f32; 2]]) -> PixelWindow {
+        let (w, h) = (self.photo.width as usize, self.photo.height as usize);
+        let on_face = |t: &&[u32; 3]| t.iter().any(|&v| self.face.get(v as usize).is_some_and(|[f]| *f > FACE_EDGE));
+        let face_triangles = self.model.mesh.triangles.iter().filter(on_face);
+        let Some([x0, y0, x1, y1]) = drawn_box(visible, face_triangles, w, h) else {
+            return PixelWindow::whole(w, h);
+        };
+        let smoothing = self.options.change_smoothing_px;
+        let blur_reach = if smoothing > 0.0 { (3.0 * smoothing).ceil() as usize } else { 0 };
+        let reach = blur_reach.max(contrast::raise_reach(aged_landmarks)) as f32 + 1.0;
+        PixelWindow::clipped(x0 - reach, y0 - reach, x1 + reach, y1 + reach, w, h)
+    }
+
+    /// Raises the aged face's fine-detail contrast in `face` (the change window's pixels,
+    /// from `origin` in the photo on) to the photo's own (`input`) plus the model's `trend`
+    /// over `years` ([`contrast::raise_to_trend`]) on the face's skin of `weight`, measured
+    /// between the aged `landmarks` (photo pixels); returns the bands' gains (empty when
+    /// nothing was raised).
     fn raise_detail_contrast(
         &self,
-        image: &mut LinearImage,
+        face: &mut LinearImage,
         aged_raster: &Raster,
-        weight: &[f32],
-        field: &DisplacementField,
+        (weight, landmarks, origin): (&[f32], &[[f32; 2]], (usize, usize)),
         (trend, input): (&DetailContrast, &[f32]),
         years: f32,
     ) -> Vec<f32> {
-        let (w, h) = (self.photo.width, self.photo.height);
         // The face's skin only: brows, lips and eyes keep their own contrast.
         let kept = &self.kept_regions;
         let triangles = &self.model.mesh.triangles;
@@ -618,16 +682,7 @@ impl Ager<'_> {
                 _ => wt,
             })
             .collect();
-        let aged_landmarks: Vec<[f32; 2]> = self
-            .landmarks
-            .iter()
-            .map(|p| {
-                let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
-                let d = field.get(x as u32, y as u32).unwrap_or([0.0; 2]);
-                [p[0] + d[0], p[1] + d[1]]
-            })
-            .collect();
-        contrast::raise_to_trend(image, &aged_landmarks, &skin_weight, input, trend, years).unwrap_or_default()
+        contrast::raise_to_trend(face, origin, landmarks, &skin_weight, input, trend, years).unwrap_or_default()
     }
 
     /// Where shading and colour may change (see [`change_weight`]).
@@ -698,6 +753,32 @@ fn without(screen: &[[f32; 3]], hidden: &[u32]) -> Vec<[f32; 3]> {
         }
     }
     screen
+}
+
+/// The box `[x0, y0, x1, y1)` (pixels) of what [`rasterize`] draws of `triangles` at
+/// `screen` into a `w × h` image; `None` when it draws nothing there.
+fn drawn_box<'t>(
+    screen: &[[f32; 3]],
+    triangles: impl Iterator<Item = &'t [u32; 3]>,
+    w: usize,
+    h: usize,
+) -> Option<[f32; 4]> {
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for t in triangles {
+        let c = t.map(|i| screen[i as usize]);
+        if c.iter().any(|p| p[2].is_nan() || p[2] <= 0.0 || !p[0].is_finite() || !p[1].is_finite()) {
+            continue; // the rasterizer skips it
+        }
+        // The pixels the rasterizer visits for it, clipped to the image.
+        let left = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(0.0);
+        let right = c[0][0].max(c[1][0]).max(c[2][0]).ceil().min(w as f32 - 1.0);
+        let top = c[0][1].min(c[1][1]).min(c[2][1]).floor().max(0.0);
+        let bottom = c[0][1].max(c[1][1]).max(c[2][1]).ceil().min(h as f32 - 1.0);
+        if left <= right && top <= bottom {
+            (x0, y0, x1, y1) = (x0.min(left), y0.min(top), x1.max(right + 1.0), y1.max(bottom + 1.0));
+        }
+    }
+    (x0 < x1).then_some([x0, y0, x1, y1])
 }
 
 /// Per vertex 1 in any of the named regions, else 0; `None` when they hold no vertex.
@@ -779,14 +860,26 @@ const SURROUNDING_COLOUR_SIGMA: f32 = 0.05;
 /// The chromaticity (colour over its luminance) of the face around each pixel: the
 /// photo's colour low-passed over the pixels the change reaches (weighted by `weight`).
 /// Blurred on a grid of cells a third of σ wide (the result is smooth at σ, and the full
-/// resolution blur cost 0.1 s per target age), then read bilinearly.
-fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<[f32; 3]> {
-    let height = image.pixels.len() / width.max(1);
+/// resolution blur cost 0.1 s per target age), then read bilinearly. `image` and `weight`
+/// hold `window` of a photo of `photo_size`; the cells are the photo's, so the result does
+/// not depend on the window.
+fn surrounding_colour(
+    image: &LinearImage,
+    weight: &[f32],
+    window: PixelWindow,
+    photo_size: (usize, usize),
+) -> Vec<[f32; 3]> {
     let face_px = weight.iter().filter(|&&w| w > 0.0).count() as f32;
     let sigma = (SURROUNDING_COLOUR_SIGMA * face_px.sqrt()).max(1.0);
     let cell = ((sigma / 3.0) as usize).max(1);
-    let (cells_x, cells_y) = (width.div_ceil(cell), height.div_ceil(cell));
-    let cell_of = |i: usize| (i / width / cell) * cells_x + (i % width) / cell;
+    let (cells_x, cells_y) = (photo_size.0.div_ceil(cell), photo_size.1.div_ceil(cell));
+    // The pixel of the photo at `i` of the window.
+    let width = window.w.max(1);
+    let in_photo = |i: usize| (window.x0 + i % width, window.y0 + i / width);
+    let cell_of = |i: usize| {
+        let (x, y) = in_photo(i);
+        (y / cell) * cells_x + x / cell
+    };
     let mut cell_weight = vec![0.0f32; cells_x * cells_y];
     let mut cell_colour = vec![vec![0.0f32; cells_x * cells_y]; 3];
     for (i, (p, &w)) in image.pixels.iter().zip(weight).enumerate() {
@@ -819,8 +912,8 @@ fn surrounding_colour(image: &LinearImage, weight: &[f32], width: usize) -> Vec<
             if weight[i] <= 0.0 {
                 return [1.0; 3];
             }
-            let x = ((i % width) as f32 + 0.5) / cell as f32;
-            let y = ((i / width) as f32 + 0.5) / cell as f32;
+            let (x, y) = in_photo(i);
+            let (x, y) = ((x as f32 + 0.5) / cell as f32, (y as f32 + 0.5) / cell as f32);
             let n = norm.sample_bilinear(x, y)[0];
             let colour = smoothed.sample_bilinear(x, y).map(|c| c / n.max(1e-12));
             let l = luminance(colour);
@@ -908,28 +1001,50 @@ fn check_age(age: f32) -> Result<(), AgeError> {
 /// the photo's larger side.
 const BORDER_FADE: f32 = 0.05;
 
+/// The fitted `raster` of the photo at the points of the warp grid with cells of about
+/// `grid` pixels (see [`grid_points`]), as a raster with one pixel per grid point (the
+/// raster itself for a grid of 1): a large photo keeps a twenty-fifth of it.
+fn warp_grid_samples(raster: Raster, grid: usize) -> Raster {
+    let ((gw, sx), (gh, sy)) = (grid_points(raster.width, grid), grid_points(raster.height, grid));
+    if (gw, gh) == (raster.width, raster.height) {
+        return raster;
+    }
+    let pixel = |g: usize| {
+        let (gx, gy) = ((g % gw as usize) as f32, (g / gw as usize) as f32);
+        (gy * sy).round() as usize * raster.width as usize + (gx * sx).round() as usize
+    };
+    let points = 0..gw as usize * gh as usize;
+    Raster {
+        x0: 0,
+        y0: 0,
+        width: gw,
+        height: gh,
+        depth: points.clone().map(|g| raster.depth[pixel(g)]).collect(),
+        triangle: points.clone().map(|g| raster.triangle[pixel(g)]).collect(),
+        bary: points.map(|g| raster.bary[pixel(g)]).collect(),
+    }
+}
+
 /// The rendered 2D displacement (photo pixels) at every point of the warp grid (see
-/// [`grid_points`]: about every `grid`-th pixel of every `grid`-th row) the fitted face
-/// covers: where the surface point seen there lands after ageing (same camera), minus
-/// where it is now. Only pixels of the face (`face` per vertex, see [`face_indicator`])
-/// are rendered; the rest of a head model (scalp, ears, neck) moves with the Laplace
-/// extension.
+/// [`grid_points`]) the fitted face covers, from the fitted raster there (`grid_raster`,
+/// see [`warp_grid_samples`]): where the surface point seen there lands after ageing (same
+/// camera), minus where it is now. Only pixels of the face (`face` per vertex, see
+/// [`face_indicator`]) are rendered; the rest of a head model (scalp, ears, neck) moves
+/// with the Laplace extension.
 fn rendered_displacement(
-    raster: &Raster,
+    grid_raster: &Raster,
     triangles: &[[u32; 3]],
     screen: &[[f32; 3]],
     aged_screen: &[[f32; 3]],
     face: &[[f32; 1]],
-    grid: usize,
 ) -> (DisplacementField, Vec<bool>) {
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
-    let ((gw, sx), (gh, sy)) = (grid_points(raster.width, grid), grid_points(raster.height, grid));
+    let (gw, gh) = (grid_raster.width, grid_raster.height);
     let mut field = DisplacementField::zeros(gw, gh);
     let mut known = vec![false; field.len()];
     field.dx.par_iter_mut().zip(field.dy.par_iter_mut()).zip(known.par_iter_mut()).enumerate().for_each(
-        |(g, ((dx, dy), known))| {
-            let (gx, gy) = ((g % gw as usize) as f32, (g / gw as usize) as f32);
-            let i = (gy * sy).round() as usize * raster.width as usize + (gx * sx).round() as usize;
+        |(i, ((dx, dy), known))| {
+            let raster = grid_raster;
             if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
                 return;
             }
@@ -1638,7 +1753,7 @@ mod tests {
         let mut ager = Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap();
         assert_eq!(ager.warp_grid, grid);
         let on_grid = ager.age_to(75.0).unwrap();
-        ager.warp_grid = 1;
+        ager.set_warp_grid(1);
         let every_pixel = ager.age_to(75.0).unwrap();
         let mut largest_move = 0.0f32;
         let mut differences: Vec<f32> = Vec::with_capacity(photo.pixels.len());
@@ -1715,6 +1830,42 @@ mod tests {
         assert_eq!(at_centre(&screen), 2, "the card covers the skin");
         let shown = at_centre(&without(&screen, &[4, 5, 6]));
         assert!(shown == 0 || shown == 1, "the skin behind the hidden card: triangle {shown}");
+    }
+
+    #[test]
+    fn the_change_on_the_faces_window_is_the_change_on_the_whole_photo() {
+        // The example face small in a wide photo with a pattern, so that every stage's
+        // change differs from pixel to pixel.
+        let model = example_model();
+        let (w, h) = (700u32, 500u32);
+        let camera = Camera::frontal(60.0, 400.0, w, h);
+        let mean = positions(&model.shape.mean);
+        let landmarks: Vec<[f32; 2]> =
+            model.mesh.landmarks.iter().map(|&v| camera.project(mean[v as usize])).map(|p| [p[0], p[1]]).collect();
+        let pixels = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                [0.3 + 0.02 * ((7 * x + 3 * y) % 11) as f32, 0.2 + 0.01 * ((x * y) % 13) as f32, 0.15]
+            })
+            .collect();
+        let photo = LinearImage { width: w, height: h, pixels };
+        // A wide change smoothing takes the reduced low-pass, whose blocks start at the
+        // edge of what it blurs: the window must hold all of that.
+        let options = AgeOptions { change_smoothing_px: 20.0, ..AgeOptions::default() };
+        let mut ager = Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap();
+        assert!(ager.options.change_smoothing_px >= DIRECT_SIGMA, "{}", ager.options.change_smoothing_px);
+        let window = ager.change_window(&ager.screen, &landmarks);
+        assert!(window.len() * 4 < photo.pixels.len(), "the face's window {window:?} is most of the photo");
+        for age in [15.0, 80.0] {
+            let on_window = ager.age_to(age).unwrap();
+            ager.change_on_whole_photo = true;
+            let on_photo = ager.age_to(age).unwrap();
+            ager.change_on_whole_photo = false;
+            let bits = |image: &LinearImage| image.pixels.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert!(bits(&on_window.image) == bits(&on_photo.image), "age {age}: the window changed the result");
+            let changed = on_window.image.pixels.iter().zip(&photo.pixels).filter(|(a, b)| a != b).count();
+            assert!(changed > 5000, "age {age}: {changed} pixels changed");
+        }
     }
 
     #[test]
@@ -1843,7 +1994,7 @@ mod tests {
             (0..w * h).map(|i| if face(i % w, i / w) { skin } else { [0.05, 0.1, 0.9] }).collect();
         let weight: Vec<f32> = (0..w * h).map(|i| if face(i % w, i / w) { 1.0 } else { 0.0 }).collect();
         let image = LinearImage { width: w as u32, height: h as u32, pixels };
-        let colour = surrounding_colour(&image, &weight, w);
+        let colour = surrounding_colour(&image, &weight, PixelWindow::whole(w, h), (w, h));
         let expected = skin.map(|c| c / luminance(skin));
         for (i, c) in colour.iter().enumerate() {
             if weight[i] > 0.0 {
@@ -1855,7 +2006,8 @@ mod tests {
         // A face half skin, half a paler skin: the left edge takes the left half's colour.
         let pale = [0.6f32, 0.5, 0.45];
         let half: Vec<[f32; 3]> = (0..w * h).map(|i| if i % w < 200 { skin } else { pale }).collect();
-        let colour = surrounding_colour(&LinearImage { width: w as u32, height: h as u32, pixels: half }, &weight, w);
+        let half = LinearImage { width: w as u32, height: h as u32, pixels: half };
+        let colour = surrounding_colour(&half, &weight, PixelWindow::whole(w, h), (w, h));
         let left = colour[150 * w + 61];
         assert!((left[0] - expected[0]).abs() < 0.05 * expected[0], "{left:?} against {expected:?}");
     }

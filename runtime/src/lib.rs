@@ -48,6 +48,7 @@ pub mod fit_refine;
 pub mod landmarking;
 pub mod model_space;
 pub mod output;
+mod pixel_window;
 pub mod polygon;
 pub mod prt;
 pub mod render;

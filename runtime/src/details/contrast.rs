@@ -25,6 +25,7 @@ use rayon::prelude::*;
 
 use crate::blur::low_pass;
 use crate::distance::squared_distance_to;
+use crate::pixel_window::PixelWindow;
 use crate::polygon::polygon_mask;
 
 /// Bands measured and raised, fine to coarse.
@@ -74,10 +75,9 @@ pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergi
     let (w, h) = (photo.width as usize, photo.height as usize);
     let grow = |share: f32| geometry.grown_box(share, w, h);
     let window = grow(SURROUND_OUTER_SHARE);
-    let bands = Bands::of(photo, window, &LowPasses::new(window, &geometry.sigmas()));
-    let face = bands.log_energies(&geometry.skin_mask(window))?;
+    let skin = geometry.skin_mask(window);
     // Within 3σ of the window's edge the low-passes see part of their kernel only.
-    let pad = (3.0 * geometry.sigmas()[CONTRAST_BANDS - 1]).ceil() as usize;
+    let pad = geometry.reach();
     let inner = grow(SURROUND_INNER_SHARE);
     let surround: Vec<bool> = (0..window.len())
         .map(|i| {
@@ -86,17 +86,21 @@ pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergi
             inside_pad && !inner.contains(window.x0 + x, window.y0 + y)
         })
         .collect();
-    Some(BandEnergies { face, surround: bands.log_energies(&surround) })
+    let [face, surround] = Bands::log_energies_of(photo, window, &geometry.sigmas(), [&skin, &surround]);
+    Some(BandEnergies { face: face?, surround })
 }
 
 /// Raises each band of the aged face in `image` to `input` (the photo's [`measure`]d face
-/// energies) plus `trend` × `years` where it is lower, applied where `weight` > 0 and in
-/// proportion to it; `landmarks` are the aged face's. Returns the amplitude gain of each
+/// energies) plus `trend` × `years` where it is lower, applied where `weight` (per pixel of
+/// `image`) > 0 and in proportion to it; `landmarks` are the aged face's, in pixels of the
+/// photo whose window from `origin` on `image` is (its top-left pixel; (0, 0) when `image`
+/// is the whole photo). Returns the amplitude gain of each
 /// band (1 where nothing changed); `None` and no change when the face cannot be measured,
 /// `years` is not positive, or the trend was measured on other bands than [`measure`]'s
 /// (another number of them, or another finest σ).
 pub(crate) fn raise_to_trend(
     image: &mut LinearImage,
+    origin: (usize, usize),
     landmarks: &[[f32; 2]],
     weight: &[f32],
     input: &[f32],
@@ -113,9 +117,10 @@ pub(crate) fn raise_to_trend(
     let geometry = FaceGeometry::new(landmarks)?;
     let sigmas = geometry.sigmas();
     // Everything the weight reaches, with room for the widest blur.
-    let pad = (3.0 * sigmas.last().copied().unwrap_or(0.0)).ceil() as usize;
-    let window = Window::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
-    let mask = geometry.skin_mask(window);
+    let pad = geometry.reach();
+    let window = PixelWindow::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
+    // The skin is found in the photo's pixels, where the landmarks are.
+    let mask = geometry.skin_mask(PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window });
     let low_passes = LowPasses::new(window, &sigmas);
     let target: Vec<f32> = input.iter().zip(&trend.log_energy_per_year).map(|(e, t)| e + t * years).collect();
     // The bands overlap in frequency: scaling a band moves its own measured energy by less
@@ -138,73 +143,29 @@ pub(crate) fn raise_to_trend(
     Some(total)
 }
 
+/// How far beyond the weighted pixels [`raise_to_trend`] reads the photo (pixels; 0
+/// when `landmarks` cannot be measured): 3σ of its widest low-pass.
+pub(crate) fn raise_reach(landmarks: &[[f32; 2]]) -> usize {
+    FaceGeometry::new(landmarks).map_or(0, |g| g.reach())
+}
+
 /// Rounds of [`raise_to_trend`].
 const RAISE_ROUNDS: usize = 5;
 
 /// A band gain this close to 1 is not applied.
 const CLOSE_ENOUGH: f32 = 0.01;
 
-/// A rectangle of the photo, `[x0, x0 + w) × [y0, y0 + h)`.
-#[derive(Clone, Copy, Debug)]
-struct Window {
-    x0: usize,
-    y0: usize,
-    w: usize,
-    h: usize,
-}
-
-impl Window {
-    /// The bounding box of the `inside` pixels of a `w × h` photo grown by `pad`, clipped.
-    fn around(inside: impl Iterator<Item = bool>, w: usize, h: usize, pad: usize) -> Option<Self> {
-        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-        for (i, _) in inside.enumerate().filter(|(_, v)| *v) {
-            let (x, y) = (i % w.max(1), i / w.max(1));
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-        }
-        (x0 <= x1 && y0 <= y1).then(|| {
-            Self::clipped(
-                x0 as f32 - pad as f32,
-                y0 as f32 - pad as f32,
-                (x1 + pad) as f32 + 1.0,
-                (y1 + pad) as f32 + 1.0,
-                w,
-                h,
-            )
-        })
-    }
-
-    /// `[x0, x1) × [y0, y1)` clipped to a `w × h` photo.
-    fn clipped(x0: f32, y0: f32, x1: f32, y1: f32, w: usize, h: usize) -> Self {
-        let clamp = |v: f32, n: usize| (v.max(0.0) as usize).min(n);
-        let (x0, y0) = (clamp(x0, w), clamp(y0, h));
-        let (x1, y1) = (clamp(x1.ceil(), w).max(x0), clamp(y1.ceil(), h).max(y0));
-        Self { x0, y0, w: x1 - x0, h: y1 - y0 }
-    }
-
-    fn len(&self) -> usize {
-        self.w * self.h
-    }
-
-    fn contains(&self, x: usize, y: usize) -> bool {
-        (self.x0..self.x0 + self.w).contains(&x) && (self.y0..self.y0 + self.h).contains(&y)
-    }
-}
-
 /// The luminance bands of a window of the photo.
 struct Bands {
-    window: Window,
+    window: PixelWindow,
     luminance: Vec<f32>,
     /// Fine to coarse, each `window.len()` long.
     bands: Vec<Vec<f32>>,
 }
 
 impl Bands {
-    fn of(image: &LinearImage, window: Window, low_passes: &LowPasses) -> Self {
-        let width = image.width as usize;
-        let lum: Vec<f32> = (0..window.len())
-            .into_par_iter()
-            .map(|j| luminance(image.pixels[(window.y0 + j / window.w) * width + window.x0 + j % window.w]))
-            .collect();
+    fn of(image: &LinearImage, window: PixelWindow, low_passes: &LowPasses) -> Self {
+        let lum = window_luminance(image, window);
         let mut finer = lum.clone();
         let bands = (0..low_passes.inside.len())
             .map(|l| {
@@ -217,11 +178,36 @@ impl Bands {
         Self { window, luminance: lum, bands }
     }
 
+    /// [`Bands::log_energies`] over each of the `masks`, of the bands at `sigmas`, to the
+    /// bit; one band at a time, for the measure's window, which is most of a large photo.
+    fn log_energies_of<const M: usize>(
+        image: &LinearImage,
+        window: PixelWindow,
+        sigmas: &[f32],
+        masks: [&[bool]; M],
+    ) -> [Option<Vec<f32>>; M] {
+        let lum = window_luminance(image, window);
+        let stats = masks.map(|mask| masked_luminance(&lum, mask, window));
+        let mut energies: [Vec<f32>; M] = std::array::from_fn(|_| Vec::with_capacity(sigmas.len()));
+        let mut finer = lum.clone();
+        for l in 0..sigmas.len() {
+            let low = LowPasses::new(window, &sigmas[l..=l]).apply(0, &lum);
+            let band: Vec<f32> = finer.iter().zip(&low).map(|(f, l)| f - l).collect();
+            finer = low;
+            for ((out, mask), stat) in energies.iter_mut().zip(masks).zip(&stats) {
+                if let Some(stat) = stat {
+                    out.push(log_energy(&band, mask, *stat));
+                }
+            }
+        }
+        std::array::from_fn(|m| stats[m].map(|_| std::mem::take(&mut energies[m])))
+    }
+
     /// Scales each band of `image`'s luminance in the window by its gain, where `weight`
     /// (per photo pixel) is positive and in proportion to it; the pixel keeps its colour.
     fn amplify(&self, image: &mut LinearImage, weight: &[f32], gains: &[f32]) {
         let w = image.width as usize;
-        let Window { x0, y0, w: ww, h: wh } = self.window;
+        let PixelWindow { x0, y0, w: ww, h: wh } = self.window;
         image.pixels.par_chunks_mut(w).enumerate().skip(y0).take(wh).for_each(|(y, row)| {
             for x in x0..x0 + ww {
                 let (wt, j) = (weight[y * w + x], (y - y0) * ww + (x - x0));
@@ -238,21 +224,37 @@ impl Bands {
 
     /// `ln(mean band² / mean luminance²)` over the `mask`ed pixels, per band.
     fn log_energies(&self, mask: &[bool]) -> Option<Vec<f32>> {
-        let count = mask.iter().filter(|&&m| m).count();
-        if count < MIN_PIXELS || mask.len() != self.window.len() {
-            return None;
-        }
-        let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / count as f64;
-        let lum = mean(&mut self.luminance.iter().zip(mask).filter(|(_, &m)| m).map(|(&l, _)| l as f64));
-        if lum <= 1e-9 {
-            return None;
-        }
-        let energies = self.bands.iter().map(|band| {
-            let energy = mean(&mut band.iter().zip(mask).filter(|(_, &m)| m).map(|(&b, _)| (b as f64).powi(2)));
-            ((energy + 1e-12) / (lum * lum)).ln() as f32
-        });
-        Some(energies.collect())
+        let stat = masked_luminance(&self.luminance, mask, self.window)?;
+        Some(self.bands.iter().map(|band| log_energy(band, mask, stat)).collect())
     }
+}
+
+/// The luminance of `window` of `image`.
+fn window_luminance(image: &LinearImage, window: PixelWindow) -> Vec<f32> {
+    let width = image.width as usize;
+    (0..window.len())
+        .into_par_iter()
+        .map(|j| luminance(image.pixels[(window.y0 + j / window.w) * width + window.x0 + j % window.w]))
+        .collect()
+}
+
+/// How many pixels of `window` the `mask` holds and their mean `luminance`; `None` when
+/// too few or too dark to measure.
+fn masked_luminance(luminance: &[f32], mask: &[bool], window: PixelWindow) -> Option<(usize, f64)> {
+    let count = mask.iter().filter(|&&m| m).count();
+    if count < MIN_PIXELS || mask.len() != window.len() {
+        return None;
+    }
+    let lum = luminance.iter().zip(mask).filter(|(_, &m)| m).map(|(&l, _)| l as f64).sum::<f64>() / count as f64;
+    (lum > 1e-9).then_some((count, lum))
+}
+
+/// `ln(mean band² / mean luminance²)` over the `mask`ed pixels, of which there are `count`
+/// with mean luminance `lum`.
+fn log_energy(band: &[f32], mask: &[bool], (count, lum): (usize, f64)) -> f32 {
+    let energy =
+        band.iter().zip(mask).filter(|(_, &m)| m).map(|(&b, _)| (b as f64).powi(2)).sum::<f64>() / count as f64;
+    ((energy + 1e-12) / (lum * lum)).ln() as f32
 }
 
 /// The Gaussian low-passes of a window's bands, each normalised by how much of its kernel
@@ -267,7 +269,7 @@ struct LowPasses {
 }
 
 impl LowPasses {
-    fn new(window: Window, sigmas: &[f32]) -> Self {
+    fn new(window: PixelWindow, sigmas: &[f32]) -> Self {
         let (w, h) = (window.w, window.h);
         let sigmas: Vec<f32> = sigmas.iter().map(|s| s.max(0.3)).collect();
         let ones = vec![1.0f32; w * h];
@@ -306,19 +308,24 @@ impl<'a> FaceGeometry<'a> {
         (0..CONTRAST_BANDS).map(|l| FINEST_SIGMA_SHARE * self.eye_distance * (1u32 << l) as f32).collect()
     }
 
+    /// 3σ of the widest low-pass, in whole pixels.
+    fn reach(&self) -> usize {
+        (3.0 * self.sigmas().last().copied().unwrap_or(0.0)).ceil() as usize
+    }
+
     /// The landmarks' box grown by `share` of its larger side on each side, clipped.
-    fn grown_box(&self, share: f32, w: usize, h: usize) -> Window {
+    fn grown_box(&self, share: f32, w: usize, h: usize) -> PixelWindow {
         let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
         for p in self.landmarks {
             (x0, y0, x1, y1) = (x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1]));
         }
         let grow = share * (x1 - x0).max(y1 - y0);
-        Window::clipped(x0 - grow, y0 - grow, x1 + grow, y1 + grow, w, h)
+        PixelWindow::clipped(x0 - grow, y0 - grow, x1 + grow, y1 + grow, w, h)
     }
 
     /// The measured skin within `window` (see the module), found in the landmarks' box only
     /// (it lies inside their outline; a 12-megapixel window is several times larger).
-    fn skin_mask(&self, window: Window) -> Vec<bool> {
+    fn skin_mask(&self, window: PixelWindow) -> Vec<bool> {
         let full = self.grown_box(0.0, usize::MAX, usize::MAX);
         let (x0, y0) = (full.x0.saturating_sub(2).max(window.x0), full.y0.saturating_sub(2).max(window.y0));
         let x1 = (full.x0 + full.w + 2).min(window.x0 + window.w);
@@ -327,7 +334,7 @@ impl<'a> FaceGeometry<'a> {
         if x0 >= x1 || y0 >= y1 {
             return mask;
         }
-        let inner = Window { x0, y0, w: x1 - x0, h: y1 - y0 };
+        let inner = PixelWindow { x0, y0, w: x1 - x0, h: y1 - y0 };
         let found = self.skin_mask_in(inner);
         for (row, found_row) in found.chunks_exact(inner.w).enumerate() {
             let start = (y0 - window.y0 + row) * window.w + (x0 - window.x0);
@@ -336,7 +343,7 @@ impl<'a> FaceGeometry<'a> {
         mask
     }
 
-    fn skin_mask_in(&self, window: Window) -> Vec<bool> {
+    fn skin_mask_in(&self, window: PixelWindow) -> Vec<bool> {
         let local = |ids: &mut dyn Iterator<Item = usize>| -> Vec<[f32; 2]> {
             ids.map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32]).collect()
         };
@@ -442,6 +449,56 @@ mod tests {
     }
 
     #[test]
+    fn energies_band_by_band_are_those_of_the_stored_bands_to_the_bit() {
+        // Eyes 120 px apart: the coarser bands take the reduced low-pass.
+        let lm = landmarks(120.0, [250.0, 260.0]);
+        let photo = noisy(500, 520, 0.05);
+        let geometry = FaceGeometry::new(&lm).unwrap();
+        let sigmas = geometry.sigmas();
+        assert!(sigmas[3] >= crate::blur::DIRECT_SIGMA, "{sigmas:?}");
+        let window = geometry.grown_box(0.5, 500, 520);
+        let skin = geometry.skin_mask(window);
+        let left_half: Vec<bool> = (0..window.len()).map(|i| i % window.w < window.w / 2).collect();
+        let stored = Bands::of(&photo, window, &LowPasses::new(window, &sigmas));
+        let [a, b] = Bands::log_energies_of(&photo, window, &sigmas, [&skin, &left_half]);
+        let bits = |e: Option<Vec<f32>>| e.map(|e| e.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(bits(a), bits(stored.log_energies(&skin)));
+        assert_eq!(bits(b), bits(stored.log_energies(&left_half)));
+        assert!(stored.log_energies(&skin).is_some());
+    }
+
+    #[test]
+    fn raising_a_window_of_the_photo_raises_it_as_on_the_whole_photo() {
+        let lm = landmarks(80.0, [260.0, 240.0]);
+        let photo = noisy(520, 480, 0.05);
+        let before = measure(&photo, &lm).unwrap().face;
+        let trend = DetailContrast {
+            finest_sigma_share: FINEST_SIGMA_SHARE,
+            log_energy_per_year: vec![0.03; 4],
+            standard_error_per_year: vec![0.0; 4],
+            surround_per_year: vec![0.0; 4],
+            photos: 0,
+            subjects: 0,
+        };
+        let on_face = |x: usize, y: usize| (180..340).contains(&x) && (150..340).contains(&y);
+        let weight: Vec<f32> = (0..520 * 480).map(|i| if on_face(i % 520, i / 520) { 0.8 } else { 0.0 }).collect();
+        let mut whole = photo.clone();
+        let gains = raise_to_trend(&mut whole, (0, 0), &lm, &weight, &before, &trend, 20.0).unwrap();
+        assert!(gains.iter().any(|&g| g > 1.05), "{gains:?}");
+        // The weighted pixels and the raise's reach around them.
+        let reach = raise_reach(&lm);
+        let window =
+            PixelWindow { x0: 180 - reach - 3, y0: 150 - reach - 1, w: 160 + 2 * reach + 5, h: 190 + 2 * reach + 2 };
+        let mut part = window.crop(&photo);
+        let part_weight: Vec<f32> =
+            (0..window.len()).map(|j| weight[(window.y0 + j / window.w) * 520 + window.x0 + j % window.w]).collect();
+        let part_gains = raise_to_trend(&mut part, (window.x0, window.y0), &lm, &part_weight, &before, &trend, 20.0);
+        assert_eq!(part_gains, Some(gains));
+        let bits = |image: &LinearImage| image.pixels.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert!(bits(&part) == bits(&window.crop(&whole)), "the window's raise differs");
+    }
+
+    #[test]
     fn a_face_at_the_photos_edge_gets_no_bright_rim() {
         // Noise-free skin: no detail anywhere, also where the window meets the photo's edge.
         let lm = landmarks(60.0, [70.0, 130.0]);
@@ -459,11 +516,11 @@ mod tests {
         // The weight reaches the photo's left edge.
         let weight: Vec<f32> = (0..240 * 260).map(|i| if i % 240 < 150 { 1.0 } else { 0.0 }).collect();
         let mut aged = photo.clone();
-        raise_to_trend(&mut aged, &lm, &weight, &before, &trend, 20.0);
+        raise_to_trend(&mut aged, (0, 0), &lm, &weight, &before, &trend, 20.0);
         let worst = aged.pixels.iter().zip(&photo.pixels).map(|(a, b)| (a[0] - b[0]).abs()).fold(0.0f32, f32::max);
         assert!(worst < 1e-4, "a flat photo changed by {worst}");
         // A textured photo is raised.
-        let gains = raise_to_trend(&mut textured, &lm, &weight, &before, &trend, 20.0).unwrap();
+        let gains = raise_to_trend(&mut textured, (0, 0), &lm, &weight, &before, &trend, 20.0).unwrap();
         assert!(gains[0] > 1.2, "{gains:?}");
     }
 
@@ -482,7 +539,7 @@ mod tests {
         };
         let weight = vec![1.0f32; 240 * 260];
         let mut aged = photo.clone();
-        let gains = raise_to_trend(&mut aged, &lm, &weight, &before, &trend, 10.0).expect("raised");
+        let gains = raise_to_trend(&mut aged, (0, 0), &lm, &weight, &before, &trend, 10.0).expect("raised");
         // Bands 0 and 1 are raised by about 0.2 and 0.3 (ln energy), the others not at all.
         assert!(gains[0] > 1.05 && gains[1] > 1.1, "{gains:?}");
         assert_eq!(&gains[2..], &[1.0, 1.0]);
@@ -493,10 +550,10 @@ mod tests {
         }
         // Rejuvenation and no weight change nothing.
         let mut same = photo.clone();
-        assert!(raise_to_trend(&mut same, &lm, &weight, &before, &trend, -10.0).is_none());
+        assert!(raise_to_trend(&mut same, (0, 0), &lm, &weight, &before, &trend, -10.0).is_none());
         assert_eq!(same, photo);
         let mut same = photo.clone();
-        assert!(raise_to_trend(&mut same, &lm, &vec![0.0; 240 * 260], &before, &trend, 10.0).is_none());
+        assert!(raise_to_trend(&mut same, (0, 0), &lm, &vec![0.0; 240 * 260], &before, &trend, 10.0).is_none());
         assert_eq!(same, photo);
     }
 }

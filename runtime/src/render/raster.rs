@@ -2,12 +2,18 @@
 
 use rayon::prelude::*;
 
+use crate::pixel_window::PixelWindow;
+
 /// Marks a pixel that no triangle covers.
 pub const NO_TRIANGLE: u32 = u32::MAX;
 
-/// Per-pixel visibility: the nearest triangle and its perspective-correct barycentrics.
+/// Per-pixel visibility: the nearest triangle and its perspective-correct barycentrics,
+/// over a `width × height` window of the image whose top-left pixel is (`x0`, `y0`) (0, 0
+/// from [`rasterize`]). Pixel indices `i` count within the window, row by row.
 #[derive(Clone, Debug)]
 pub struct Raster {
+    pub x0: u32,
+    pub y0: u32,
     pub width: u32,
     pub height: u32,
     /// Camera depth of the nearest surface, `f32::INFINITY` where empty.
@@ -68,7 +74,22 @@ pub fn rasterize(
     height: u32,
     cull_back_faces: bool,
 ) -> Raster {
-    let n = width as usize * height as usize;
+    rasterize_in(screen, triangles, PixelWindow::whole(width as usize, height as usize), cull_back_faces)
+}
+
+/// [`rasterize`] within `window` of the image only: the same triangles, depths and
+/// barycentrics at each of its pixels, to the bit.
+pub(crate) fn rasterize_in(
+    screen: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    window: PixelWindow,
+    cull_back_faces: bool,
+) -> Raster {
+    let (x0, y0, width, height) = (window.x0 as u32, window.y0 as u32, window.w as u32, window.h as u32);
+    let n = window.len();
+    if n == 0 {
+        return Raster { x0, y0, width, height, depth: Vec::new(), triangle: Vec::new(), bary: Vec::new() };
+    }
     let mut depth = vec![f32::INFINITY; n];
     let mut triangle = vec![NO_TRIANGLE; n];
     let mut bary = vec![[0.0f32; 3]; n];
@@ -89,18 +110,19 @@ pub fn rasterize(
         .zip(bary.par_chunks_mut(band_len))
         .enumerate()
         .for_each(|(band, ((depth, tri), bary))| {
-            let y_start = band as u32 * BAND_ROWS;
-            let y_end = (y_start + BAND_ROWS).min(height);
+            let y_start = y0 + band as u32 * BAND_ROWS;
+            let y_end = (y_start + BAND_ROWS).min(y0 + height);
             for (t_index, t) in triangles.iter().enumerate() {
                 let (lo, hi) = spans[t_index];
                 if hi < y_start as f32 || lo > y_end as f32 {
                     continue;
                 }
                 let corners = t.map(|i| screen[i as usize]);
-                raster_triangle(corners, t_index as u32, width, y_start, y_end, cull_back_faces, depth, tri, bary);
+                let columns = (x0, x0 + width);
+                raster_triangle(corners, t_index as u32, columns, y_start, y_end, cull_back_faces, depth, tri, bary);
             }
         });
-    Raster { width, height, depth, triangle, bary }
+    Raster { x0, y0, width, height, depth, triangle, bary }
 }
 
 /// Rasterizes a mesh's UV layout into a `width × height` texture: which triangle covers
@@ -111,10 +133,12 @@ pub fn rasterize_uv(uvs: &[[f32; 2]], uv_triangles: &[[u32; 3]], width: u32, hei
 }
 
 #[allow(clippy::too_many_arguments)]
+/// Draws one triangle into the rows `y_start..y_end` and the `columns` (`x_start..x_end`)
+/// of the image, held in `depth`, `tri` and `bary` from (`x_start`, `y_start`) on.
 fn raster_triangle(
     c: [[f32; 3]; 3],
     t_index: u32,
-    width: u32,
+    (x_start, x_end): (u32, u32),
     y_start: u32,
     y_end: u32,
     cull_back_faces: bool,
@@ -131,8 +155,8 @@ fn raster_triangle(
     if area == 0.0 || (cull_back_faces && area > 0.0) {
         return;
     }
-    let min_x = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(0.0) as i64;
-    let max_x = (c[0][0].max(c[1][0]).max(c[2][0]).ceil() as i64).min(width as i64 - 1);
+    let min_x = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(x_start as f32) as i64;
+    let max_x = (c[0][0].max(c[1][0]).max(c[2][0]).ceil() as i64).min(x_end as i64 - 1);
     let min_y = (c[0][1].min(c[1][1]).min(c[2][1]).floor() as i64).max(y_start as i64);
     let max_y = (c[0][1].max(c[1][1]).max(c[2][1]).ceil() as i64).min(y_end as i64 - 1);
     if min_x > max_x || min_y > max_y {
@@ -142,7 +166,7 @@ fn raster_triangle(
     let inv_z = [1.0 / c[0][2], 1.0 / c[1][2], 1.0 / c[2][2]];
     for y in min_y..=max_y {
         let py = y as f32 + 0.5;
-        let row = (y as u32 - y_start) as usize * width as usize;
+        let row = (y as u32 - y_start) as usize * (x_end - x_start) as usize;
         for x in min_x..=max_x {
             let p = [x as f32 + 0.5, py, 0.0];
             // Screen-space barycentrics; the top-left rule is approximated by a small
@@ -160,7 +184,7 @@ fn raster_triangle(
             let pz2 = w2 * inv_z[2];
             let sum = pz0 + pz1 + pz2;
             let z = 1.0 / sum;
-            let i = row + x as usize;
+            let i = row + (x as u32 - x_start) as usize;
             if z < depth[i] {
                 depth[i] = z;
                 tri[i] = t_index;
@@ -202,6 +226,32 @@ mod tests {
         let s: f32 = r.bary[i].iter().sum();
         assert!((s - 1.0).abs() < 1e-5);
         assert!(!r.covered(r.index(15, 15)));
+    }
+
+    #[test]
+    fn a_window_holds_the_whole_rasters_pixels_to_the_bit() {
+        // A fan of slanted triangles at several depths, partly outside the window.
+        let screen: Vec<[f32; 3]> = (0..12)
+            .map(|k| {
+                let a = k as f32 * 0.57;
+                [30.0 + 26.0 * a.cos(), 24.0 + 21.0 * a.sin(), 1.0 + 0.1 * k as f32]
+            })
+            .chain([[31.3, 23.7, 0.9]])
+            .collect();
+        let tris: Vec<[u32; 3]> = (0..12).map(|k| [12, k, (k + 1) % 12]).collect();
+        let whole = rasterize(&screen, &tris, 61, 50, false);
+        let window = PixelWindow { x0: 7, y0: 5, w: 33, h: 37 };
+        let part = rasterize_in(&screen, &tris, window, false);
+        assert_eq!((part.x0, part.y0, part.width, part.height), (7, 5, 33, 37));
+        for y in 0..37u32 {
+            for x in 0..33u32 {
+                let (i, j) = (part.index(x, y), whole.index(x + 7, y + 5));
+                assert_eq!(part.triangle[i], whole.triangle[j], "triangle at ({x}, {y})");
+                assert_eq!(part.depth[i].to_bits(), whole.depth[j].to_bits(), "depth at ({x}, {y})");
+                assert_eq!(part.bary[i].map(f32::to_bits), whole.bary[j].map(f32::to_bits), "barycentrics");
+            }
+        }
+        assert!(part.triangle.iter().filter(|&&t| t != NO_TRIANGLE).count() > 500);
     }
 
     #[test]

@@ -1,0 +1,108 @@
+//! A rectangle of a photo's pixels. Per target age the change is computed on the face's
+//! window only: in a large portrait the face is a small part of the photo, and buffers
+//! the size of the whole photo cost most of the memory.
+
+use faceage_formats::image::LinearImage;
+
+/// The pixels `[x0, x0 + w) × [y0, y0 + h)` of a photo.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct PixelWindow {
+    pub x0: usize,
+    pub y0: usize,
+    pub w: usize,
+    pub h: usize,
+}
+
+impl PixelWindow {
+    /// All of a `w × h` photo.
+    pub fn whole(w: usize, h: usize) -> Self {
+        Self { x0: 0, y0: 0, w, h }
+    }
+
+    /// The bounding box of the `inside` pixels of a `w × h` photo grown by `pad`, clipped.
+    pub fn around(inside: impl Iterator<Item = bool>, w: usize, h: usize, pad: usize) -> Option<Self> {
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for (i, _) in inside.enumerate().filter(|(_, v)| *v) {
+            let (x, y) = (i % w.max(1), i / w.max(1));
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        (x0 <= x1 && y0 <= y1).then(|| {
+            Self::clipped(
+                x0 as f32 - pad as f32,
+                y0 as f32 - pad as f32,
+                (x1 + pad) as f32 + 1.0,
+                (y1 + pad) as f32 + 1.0,
+                w,
+                h,
+            )
+        })
+    }
+
+    /// `[x0, x1) × [y0, y1)` clipped to a `w × h` photo.
+    pub fn clipped(x0: f32, y0: f32, x1: f32, y1: f32, w: usize, h: usize) -> Self {
+        let clamp = |v: f32, n: usize| (v.max(0.0) as usize).min(n);
+        let (x0, y0) = (clamp(x0, w), clamp(y0, h));
+        let (x1, y1) = (clamp(x1.ceil(), w).max(x0), clamp(y1.ceil(), h).max(y0));
+        Self { x0, y0, w: x1 - x0, h: y1 - y0 }
+    }
+
+    pub fn len(&self) -> usize {
+        self.w * self.h
+    }
+
+    pub fn contains(&self, x: usize, y: usize) -> bool {
+        (self.x0..self.x0 + self.w).contains(&x) && (self.y0..self.y0 + self.h).contains(&y)
+    }
+
+    /// The window's pixels of `image` (an image of the photo the window is of).
+    pub fn crop(&self, image: &LinearImage) -> LinearImage {
+        let width = image.width as usize;
+        let mut pixels = Vec::with_capacity(self.len());
+        for y in self.y0..self.y0 + self.h {
+            pixels.extend_from_slice(&image.pixels[y * width + self.x0..y * width + self.x0 + self.w]);
+        }
+        LinearImage { width: self.w as u32, height: self.h as u32, pixels }
+    }
+
+    /// Writes `part`, this window's pixels (as [`PixelWindow::crop`] gives them), back into
+    /// `image`.
+    pub fn paste(&self, part: &LinearImage, image: &mut LinearImage) {
+        let width = image.width as usize;
+        for (row, y) in part.pixels.chunks_exact(self.w.max(1)).zip(self.y0..self.y0 + self.h) {
+            image.pixels[y * width + self.x0..y * width + self.x0 + self.w].copy_from_slice(row);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cropped_window_pastes_back_where_it_came_from() {
+        let pixels = (0..7 * 5).map(|i| [i as f32, 0.0, 1.0]).collect();
+        let image = LinearImage { width: 7, height: 5, pixels };
+        let window = PixelWindow { x0: 2, y0: 1, w: 4, h: 3 };
+        let mut part = window.crop(&image);
+        assert_eq!((part.width, part.height), (4, 3));
+        assert_eq!(part.pixels[0][0], 9.0, "the window's first pixel is (2, 1)");
+        assert_eq!(part.pixels[11][0], 26.0, "and its last (5, 3)");
+        part.pixels.iter_mut().for_each(|p| p[1] = 1.0);
+        let mut pasted = image.clone();
+        window.paste(&part, &mut pasted);
+        for (i, p) in pasted.pixels.iter().enumerate() {
+            let inside = window.contains(i % 7, i / 7);
+            assert_eq!(p[1], if inside { 1.0 } else { 0.0 }, "pixel {i}");
+            assert_eq!(p[0], i as f32, "pixel {i} moved");
+        }
+    }
+
+    #[test]
+    fn around_grows_the_box_and_clips_it_to_the_photo() {
+        let inside = |x: usize, y: usize| (3..5).contains(&x) && (1..3).contains(&y);
+        let mask = (0..10 * 6).map(|i| inside(i % 10, i / 10));
+        let window = PixelWindow::around(mask, 10, 6, 2).unwrap();
+        assert_eq!(window, PixelWindow { x0: 1, y0: 0, w: 6, h: 5 });
+        assert!(PixelWindow::around(std::iter::repeat_n(false, 60), 10, 6, 2).is_none());
+    }
+}
