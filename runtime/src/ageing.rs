@@ -24,7 +24,6 @@
 
 use std::time::Instant;
 
-use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, LinearImage};
 use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
@@ -411,6 +410,9 @@ impl<'m> Ager<'m> {
         }
         let extended = if grid > 1 { upsampled_field(&extended, grid, w, h) } else { extended };
         let mut image = warp_image(&self.photo, &extended)?;
+        // All the rest needs of the photo-sized field (freed here: a large photo's memory).
+        let aged_landmarks = self.aged_landmarks(&extended);
+        drop(extended);
         let warp_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
@@ -445,7 +447,6 @@ impl<'m> Ager<'m> {
         // The change is computed on the aged face's window of the photo only, and every
         // per-pixel buffer below is the window's.
         let visible = without(&aged_screen, &self.thin);
-        let aged_landmarks = self.aged_landmarks(&extended);
         let window = self.change_window(&visible, &aged_landmarks);
         #[cfg(test)]
         let window = if self.change_on_whole_photo { PixelWindow::whole(w as usize, h as usize) } else { window };
@@ -559,10 +560,17 @@ impl<'m> Ager<'m> {
                 }
             });
         }
-        let detail_contrast_gains = match (raise_contrast, &aged_raster, face.as_mut()) {
-            (Some((trend, input)), Some(aged_raster), Some(face)) => {
-                let aged = (&weight[..], &aged_landmarks[..], (window.x0, window.y0));
-                self.raise_detail_contrast(face, aged_raster, aged, (trend, input), years)
+        // The raster and the change's weight are freed before the contrast raise makes
+        // its bands.
+        let skin_weight = match (raise_contrast, aged_raster) {
+            (Some(_), Some(aged_raster)) => Some(self.skin_weight(&aged_raster, weight)),
+            _ => None,
+        };
+        let detail_contrast_gains = match (raise_contrast, skin_weight, face.as_mut()) {
+            (Some((trend, input)), Some(skin_weight), Some(face)) => {
+                let origin = (window.x0, window.y0);
+                contrast::raise_to_trend(face, origin, &aged_landmarks, &skin_weight, input, trend, years)
+                    .unwrap_or_default()
             }
             _ => Vec::new(),
         };
@@ -658,31 +666,17 @@ impl Ager<'_> {
         PixelWindow::clipped(x0 - reach, y0 - reach, x1 + reach, y1 + reach, w, h)
     }
 
-    /// Raises the aged face's fine-detail contrast in `face` (the change window's pixels,
-    /// from `origin` in the photo on) to the photo's own (`input`) plus the model's `trend`
-    /// over `years` ([`contrast::raise_to_trend`]) on the face's skin of `weight`, measured
-    /// between the aged `landmarks` (photo pixels); returns the bands' gains (empty when
-    /// nothing was raised).
-    fn raise_detail_contrast(
-        &self,
-        face: &mut LinearImage,
-        aged_raster: &Raster,
-        (weight, landmarks, origin): (&[f32], &[[f32; 2]], (usize, usize)),
-        (trend, input): (&DetailContrast, &[f32]),
-        years: f32,
-    ) -> Vec<f32> {
-        // The face's skin only: brows, lips and eyes keep their own contrast.
-        let kept = &self.kept_regions;
+    /// Where the fine-detail contrast is raised ([`contrast::raise_to_trend`]): the change's
+    /// `weight` (per pixel of the aged face's raster) on the face's skin only, as brows, lips
+    /// and eyes keep their own contrast.
+    fn skin_weight(&self, aged_raster: &Raster, mut weight: Vec<f32>) -> Vec<f32> {
         let triangles = &self.model.mesh.triangles;
-        let skin_weight: Vec<f32> = weight
-            .par_iter()
-            .enumerate()
-            .map(|(i, &wt)| match (kept, wt > 0.0) {
-                (Some(k), true) => wt * (1.0 - aged_raster.interpolate(i, triangles, k).map_or(0.0, |[v]| v)),
-                _ => wt,
-            })
-            .collect();
-        contrast::raise_to_trend(face, origin, landmarks, &skin_weight, input, trend, years).unwrap_or_default()
+        if let Some(kept) = &self.kept_regions {
+            weight.par_iter_mut().enumerate().filter(|(_, wt)| **wt > 0.0).for_each(|(i, wt)| {
+                *wt *= 1.0 - aged_raster.interpolate(i, triangles, kept).map_or(0.0, |[v]| v);
+            });
+        }
+        weight
     }
 
     /// Where shading and colour may change (see [`change_weight`]).

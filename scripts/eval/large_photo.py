@@ -6,7 +6,9 @@ the project) is enlarged --zoom times (Lanczos; 8 gives a 12-megapixel portrait)
 temporary folder. Each faceage binary given (--faceage, repeatable: e.g. this build and
 an older one, measured in the same run) ages both the photo and its enlargement with
 automatic landmarks; the enlarged output is reduced back to the photo's size and compared
-with the output of the photo itself:
+with the output of the photo itself. With --canvas WxH the enlargement is placed in the
+middle of a larger canvas (a grey gradient), as a face is a small part of a camera's
+portrait; the comparison takes the enlargement's part of the output.
 
   consistency   mean |reduced enlarged output - output| (0..255 sRGB) over the face box
                 (the saved landmarks' bounding box, grown by 10 %)
@@ -67,6 +69,7 @@ def main() -> None:
     ap.add_argument("--age", type=float, default=21.0, help="the person's age in the photo")
     ap.add_argument("--to", type=float, default=51.0, help="target age")
     ap.add_argument("--zoom", type=int, default=8)
+    ap.add_argument("--canvas", help="WxH: place the enlargement in the middle of a canvas this large")
     ap.add_argument("--repeat", type=int, default=1, help="rounds over the binaries (median seconds)")
     args = ap.parse_args()
     binaries = args.faceage or [ROOT / "target" / "release" / "faceage"]
@@ -76,11 +79,26 @@ def main() -> None:
         photo = Image.open(args.photo).convert("RGB")
         large = photo.resize((photo.width * args.zoom, photo.height * args.zoom), Image.LANCZOS)
         large_path = tmp / "large.png"
-        large.save(large_path)
+        # Where the enlargement lies in what faceage ages (the whole of it without a canvas).
+        place = (0, 0, large.width, large.height)
+        if args.canvas:
+            width, height = (int(v) for v in args.canvas.lower().split("x"))
+            if width < large.width or height < large.height:
+                sys.exit(f"large_photo: --canvas {args.canvas} is smaller than the enlargement "
+                         f"({large.width}x{large.height})")
+            ramp = np.linspace(60, 160, width)[None, :, None] * np.ones((height, 1, 3))
+            canvas = Image.fromarray(ramp.astype(np.uint8))
+            left, top = (width - large.width) // 2, (height - large.height) // 2
+            canvas.paste(large, (left, top))
+            place = (left, top, left + large.width, top + large.height)
+            canvas.save(large_path)
+        else:
+            large.save(large_path)
         small = np.asarray(photo, dtype=np.float64)
         back = np.asarray(large.resize(photo.size, Image.LANCZOS), dtype=np.float64)
+        canvas_note = f" in a {args.canvas} canvas" if args.canvas else ""
         print(f"{args.photo.name}: {photo.width}x{photo.height} and x{args.zoom} "
-              f"({large.width}x{large.height}), aged {args.age:g} -> {args.to:g}")
+              f"({large.width}x{large.height}){canvas_note}, aged {args.age:g} -> {args.to:g}")
         # Rounds alternate the binaries, so that a host that slows down or speeds up
         # during the run weighs on each alike; the medians are printed.
         results = {index: {"photo": [], "large": [], "mb": []} for index in range(len(binaries))}
@@ -100,7 +118,7 @@ def main() -> None:
         for index, binary in enumerate(binaries):
             target = f"age_{int(round(args.to)):03d}.png"
             aged = np.asarray(Image.open(outs[index, "photo"] / target).convert("RGB"), dtype=np.float64)
-            aged_large = Image.open(outs[index, "large"] / target).convert("RGB")
+            aged_large = Image.open(outs[index, "large"] / target).convert("RGB").crop(place)
             aged_back = np.asarray(aged_large.resize(photo.size, Image.LANCZOS), dtype=np.float64)
             points = read_pts(next(outs[index, "photo"].glob("*.pts")))
             (x0, y0), (x1, y1) = points.min(axis=0), points.max(axis=0)
