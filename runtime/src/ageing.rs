@@ -42,7 +42,7 @@ use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
 use crate::pixel_window::PixelWindow;
 use crate::prt::{estimate_light_prt, local_transfer, shade as shade_prt, transfer_with_expression, Transfer};
-use crate::render::{rasterize, rasterize_in, vertex_normals, Raster, ShLight, NO_TRIANGLE};
+use crate::render::{drawn_box, rasterize, rasterize_in, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
 use crate::warp::{
@@ -522,18 +522,11 @@ impl<'m> Ager<'m> {
                     }
                 },
             );
-            // The detail change is sharp: applied after the smoothing, per pixel.
-            let detail_gain: Vec<[f32; 3]> = match &detail_change {
-                Some(change) => (0..n)
-                    .into_par_iter()
-                    .map(|i| match uv_at(self.model, aged_raster, i) {
-                        Some(uv) if weight[i] > 0.0 => {
-                            change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32)
-                        }
-                        _ => [1.0; 3],
-                    })
-                    .collect(),
-                None => Vec::new(),
+            // The detail change is sharp: applied after the smoothing, per pixel (read where
+            // applied, not stored).
+            let detail_gain = |change: &LinearImage, i: usize| match uv_at(self.model, aged_raster, i) {
+                Some(uv) => change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32),
+                None => [1.0; 3],
             };
             let blur = MaskedBlur::new(&weight, window.w, window.h, self.options.change_smoothing_px);
             for channel in ratio.iter_mut() {
@@ -543,7 +536,9 @@ impl<'m> Ager<'m> {
             // The smooth change (shading, colour) scales the pixel; the detail change then
             // lifts or darkens it, a lift adding light of the surrounding skin's colour.
             let photo_size = (w as usize, h as usize);
-            let skin_colour = detail_change.as_ref().map(|_| surrounding_colour(face, &weight, window, photo_size));
+            let skin_colour = detail_change
+                .as_ref()
+                .map(|change| (change, SurroundingColour::new(face, &weight, window, photo_size)));
             face.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
@@ -551,9 +546,9 @@ impl<'m> Ager<'m> {
                     let gain = with_colour_share(*pixel, gain, share);
                     let smooth: [f32; 3] = std::array::from_fn(|k| (pixel[k] * gain[k]).max(0.0));
                     *pixel = match &skin_colour {
-                        Some(colour) => {
-                            let detail = detail_gain[i].map(|d| 1.0 + wt * (d - 1.0));
-                            with_detail_gain(smooth, with_colour_share(smooth, detail, share), colour[i], share)
+                        Some((change, colour)) => {
+                            let detail = detail_gain(change, i).map(|d| 1.0 + wt * (d - 1.0));
+                            with_detail_gain(smooth, with_colour_share(smooth, detail, share), colour.at(i), share)
                         }
                         None => smooth,
                     };
@@ -749,32 +744,6 @@ fn without(screen: &[[f32; 3]], hidden: &[u32]) -> Vec<[f32; 3]> {
     screen
 }
 
-/// The box `[x0, y0, x1, y1)` (pixels) of what [`rasterize`] draws of `triangles` at
-/// `screen` into a `w × h` image; `None` when it draws nothing there.
-fn drawn_box<'t>(
-    screen: &[[f32; 3]],
-    triangles: impl Iterator<Item = &'t [u32; 3]>,
-    w: usize,
-    h: usize,
-) -> Option<[f32; 4]> {
-    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
-    for t in triangles {
-        let c = t.map(|i| screen[i as usize]);
-        if c.iter().any(|p| p[2].is_nan() || p[2] <= 0.0 || !p[0].is_finite() || !p[1].is_finite()) {
-            continue; // the rasterizer skips it
-        }
-        // The pixels the rasterizer visits for it, clipped to the image.
-        let left = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(0.0);
-        let right = c[0][0].max(c[1][0]).max(c[2][0]).ceil().min(w as f32 - 1.0);
-        let top = c[0][1].min(c[1][1]).min(c[2][1]).floor().max(0.0);
-        let bottom = c[0][1].max(c[1][1]).max(c[2][1]).ceil().min(h as f32 - 1.0);
-        if left <= right && top <= bottom {
-            (x0, y0, x1, y1) = (x0.min(left), y0.min(top), x1.max(right + 1.0), y1.max(bottom + 1.0));
-        }
-    }
-    (x0 < x1).then_some([x0, y0, x1, y1])
-}
-
 /// Per vertex 1 in any of the named regions, else 0; `None` when they hold no vertex.
 fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
     let vertices = model.mesh.vertices_of(names);
@@ -854,70 +823,65 @@ const SURROUNDING_COLOUR_SIGMA: f32 = 0.05;
 /// The chromaticity (colour over its luminance) of the face around each pixel: the
 /// photo's colour low-passed over the pixels the change reaches (weighted by `weight`).
 /// Blurred on a grid of cells a third of σ wide (the result is smooth at σ, and the full
-/// resolution blur cost 0.1 s per target age), then read bilinearly. `image` and `weight`
-/// hold `window` of a photo of `photo_size`; the cells are the photo's, so the result does
-/// not depend on the window.
-fn surrounding_colour(
-    image: &LinearImage,
-    weight: &[f32],
+/// resolution blur cost 0.1 s per target age), then read bilinearly per pixel
+/// ([`SurroundingColour::at`], not stored: a large photo's memory).
+struct SurroundingColour {
+    /// G*(w·colour) and G*w on the cells, divided after the bilinear read so that cells
+    /// outside the face do not darken its edge.
+    smoothed: LinearImage,
+    norm: LinearImage,
+    cell: usize,
     window: PixelWindow,
-    photo_size: (usize, usize),
-) -> Vec<[f32; 3]> {
-    let face_px = weight.iter().filter(|&&w| w > 0.0).count() as f32;
-    let sigma = (SURROUNDING_COLOUR_SIGMA * face_px.sqrt()).max(1.0);
-    let cell = ((sigma / 3.0) as usize).max(1);
-    let (cells_x, cells_y) = (photo_size.0.div_ceil(cell), photo_size.1.div_ceil(cell));
-    // The pixel of the photo at `i` of the window.
-    let width = window.w.max(1);
-    let in_photo = |i: usize| (window.x0 + i % width, window.y0 + i / width);
-    let cell_of = |i: usize| {
-        let (x, y) = in_photo(i);
-        (y / cell) * cells_x + x / cell
-    };
-    let mut cell_weight = vec![0.0f32; cells_x * cells_y];
-    let mut cell_colour = vec![vec![0.0f32; cells_x * cells_y]; 3];
-    for (i, (p, &w)) in image.pixels.iter().zip(weight).enumerate() {
-        if w > 0.0 {
-            let c = cell_of(i);
-            cell_weight[c] += w;
-            for k in 0..3 {
-                cell_colour[k][c] += w * p[k];
+}
+
+impl SurroundingColour {
+    /// `image` and `weight` hold `window` of a photo of `photo_size`; the cells are the
+    /// photo's, so the result does not depend on the window.
+    fn new(image: &LinearImage, weight: &[f32], window: PixelWindow, photo_size: (usize, usize)) -> Self {
+        let face_px = weight.iter().filter(|&&w| w > 0.0).count() as f32;
+        let sigma = (SURROUNDING_COLOUR_SIGMA * face_px.sqrt()).max(1.0);
+        let cell = ((sigma / 3.0) as usize).max(1);
+        let (cells_x, cells_y) = (photo_size.0.div_ceil(cell), photo_size.1.div_ceil(cell));
+        let mut cell_weight = vec![0.0f32; cells_x * cells_y];
+        let mut cell_colour = vec![vec![0.0f32; cells_x * cells_y]; 3];
+        for (i, (p, &w)) in image.pixels.iter().zip(weight).enumerate() {
+            if w > 0.0 {
+                let (x, y) = Self::in_photo(window, i);
+                let c = (y / cell) * cells_x + x / cell;
+                cell_weight[c] += w;
+                for k in 0..3 {
+                    cell_colour[k][c] += w * p[k];
+                }
             }
         }
+        let blur = MaskedBlur::new(&cell_weight, cells_x, cells_y, sigma / cell as f32);
+        let channels: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve_full(c)).collect();
+        let (width, height) = (cells_x as u32, cells_y as u32);
+        let pixels = (0..cells_x * cells_y).map(|c| [channels[0][c], channels[1][c], channels[2][c]]).collect();
+        let smoothed = LinearImage { width, height, pixels };
+        let norm = LinearImage { width, height, pixels: blur.norm_full().iter().map(|&n| [n; 3]).collect() };
+        Self { smoothed, norm, cell, window }
     }
-    // G*(w·colour) and G*w, divided after the bilinear read so that cells outside the
-    // face do not darken its edge.
-    let blur = MaskedBlur::new(&cell_weight, cells_x, cells_y, sigma / cell as f32);
-    let channels: Vec<Vec<f32>> = cell_colour.iter().map(|c| blur.convolve_full(c)).collect();
-    let (width_cells, height_cells) = (cells_x as u32, cells_y as u32);
-    let smoothed = LinearImage {
-        width: width_cells,
-        height: height_cells,
-        pixels: (0..cells_x * cells_y).map(|c| [channels[0][c], channels[1][c], channels[2][c]]).collect(),
-    };
-    let norm = LinearImage {
-        width: width_cells,
-        height: height_cells,
-        pixels: blur.norm_full().iter().map(|&n| [n; 3]).collect(),
-    };
-    (0..image.pixels.len())
-        .into_par_iter()
-        .map(|i| {
-            if weight[i] <= 0.0 {
-                return [1.0; 3];
-            }
-            let (x, y) = in_photo(i);
-            let (x, y) = ((x as f32 + 0.5) / cell as f32, (y as f32 + 0.5) / cell as f32);
-            let n = norm.sample_bilinear(x, y)[0];
-            let colour = smoothed.sample_bilinear(x, y).map(|c| c / n.max(1e-12));
-            let l = luminance(colour);
-            if n > 1e-12 && l > 1e-6 {
-                colour.map(|c| c / l)
-            } else {
-                [1.0; 3]
-            }
-        })
-        .collect()
+
+    /// The pixel of the photo at index `i` of `window`.
+    fn in_photo(window: PixelWindow, i: usize) -> (usize, usize) {
+        let width = window.w.max(1);
+        (window.x0 + i % width, window.y0 + i / width)
+    }
+
+    /// The surrounding chromaticity at pixel `i` of the window (a pixel of positive weight).
+    fn at(&self, i: usize) -> [f32; 3] {
+        let (x, y) = Self::in_photo(self.window, i);
+        let (x, y) = ((x as f32 + 0.5) / self.cell as f32, (y as f32 + 0.5) / self.cell as f32);
+        let n = self.norm.sample_bilinear(x, y)[0];
+        let colour = self.smoothed.sample_bilinear(x, y).map(|c| c / n.max(1e-12));
+        let l = luminance(colour);
+        if n > 1e-12 && l > 1e-6 {
+            colour.map(|c| c / l)
+        } else {
+            [1.0; 3]
+        }
+    }
 }
 
 /// `pixel` times the detail change `gain`, where a brightening adds light of the
@@ -1988,10 +1952,11 @@ mod tests {
             (0..w * h).map(|i| if face(i % w, i / w) { skin } else { [0.05, 0.1, 0.9] }).collect();
         let weight: Vec<f32> = (0..w * h).map(|i| if face(i % w, i / w) { 1.0 } else { 0.0 }).collect();
         let image = LinearImage { width: w as u32, height: h as u32, pixels };
-        let colour = surrounding_colour(&image, &weight, PixelWindow::whole(w, h), (w, h));
+        let colour = SurroundingColour::new(&image, &weight, PixelWindow::whole(w, h), (w, h));
         let expected = skin.map(|c| c / luminance(skin));
-        for (i, c) in colour.iter().enumerate() {
-            if weight[i] > 0.0 {
+        for (i, &wt) in weight.iter().enumerate() {
+            if wt > 0.0 {
+                let c = colour.at(i);
                 for k in 0..3 {
                     assert!((c[k] - expected[k]).abs() < 1e-4, "pixel {i}: {c:?} against {expected:?}");
                 }
@@ -2001,8 +1966,13 @@ mod tests {
         let pale = [0.6f32, 0.5, 0.45];
         let half: Vec<[f32; 3]> = (0..w * h).map(|i| if i % w < 200 { skin } else { pale }).collect();
         let half = LinearImage { width: w as u32, height: h as u32, pixels: half };
-        let colour = surrounding_colour(&half, &weight, PixelWindow::whole(w, h), (w, h));
-        let left = colour[150 * w + 61];
+        let colour = SurroundingColour::new(&half, &weight, PixelWindow::whole(w, h), (w, h));
+        let left = colour.at(150 * w + 61);
+        // Read on a window of the photo, the same colour to the bit.
+        let window = PixelWindow { x0: 50, y0: 30, w: 300, h: 240 };
+        let part_weight: Vec<f32> = (0..window.len()).map(|j| weight[(30 + j / 300) * w + 50 + j % 300]).collect();
+        let on_window = SurroundingColour::new(&window.crop(&half), &part_weight, window, (w, h));
+        assert_eq!(on_window.at((150 - 30) * 300 + 61 - 50).map(f32::to_bits), left.map(f32::to_bits));
         assert!((left[0] - expected[0]).abs() < 0.05 * expected[0], "{left:?} against {expected:?}");
     }
 

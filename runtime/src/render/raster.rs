@@ -30,6 +30,13 @@ impl Raster {
         y as usize * self.width as usize + x as usize
     }
 
+    /// The index of the image's pixel (`x`, `y`) in the window; `None` outside it.
+    #[inline]
+    pub fn pixel_index(&self, x: u32, y: u32) -> Option<usize> {
+        let (x, y) = (x.checked_sub(self.x0)?, y.checked_sub(self.y0)?);
+        (x < self.width && y < self.height).then(|| self.index(x, y))
+    }
+
     /// True where a triangle covers the pixel.
     #[inline]
     pub fn covered(&self, i: usize) -> bool {
@@ -123,6 +130,32 @@ pub(crate) fn rasterize_in(
             }
         });
     Raster { x0, y0, width, height, depth, triangle, bary }
+}
+
+/// The box `[x0, y0, x1, y1)` (pixels) of what [`rasterize`] draws of `triangles` at
+/// `screen` into a `w × h` image; `None` when it draws nothing there.
+pub(crate) fn drawn_box<'t>(
+    screen: &[[f32; 3]],
+    triangles: impl Iterator<Item = &'t [u32; 3]>,
+    w: usize,
+    h: usize,
+) -> Option<[f32; 4]> {
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for t in triangles {
+        let c = t.map(|i| screen[i as usize]);
+        if c.iter().any(|p| p[2].is_nan() || p[2] <= 0.0 || !p[0].is_finite() || !p[1].is_finite()) {
+            continue; // the rasterizer skips it
+        }
+        // The pixels the rasterizer visits for it, clipped to the image.
+        let left = c[0][0].min(c[1][0]).min(c[2][0]).floor().max(0.0);
+        let right = c[0][0].max(c[1][0]).max(c[2][0]).ceil().min(w as f32 - 1.0);
+        let top = c[0][1].min(c[1][1]).min(c[2][1]).floor().max(0.0);
+        let bottom = c[0][1].max(c[1][1]).max(c[2][1]).ceil().min(h as f32 - 1.0);
+        if left <= right && top <= bottom {
+            (x0, y0, x1, y1) = (x0.min(left), y0.min(top), x1.max(right + 1.0), y1.max(bottom + 1.0));
+        }
+    }
+    (x0 < x1).then_some([x0, y0, x1, y1])
 }
 
 /// Rasterizes a mesh's UV layout into a `width × height` texture: which triangle covers
