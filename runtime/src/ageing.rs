@@ -300,7 +300,7 @@ impl<'m> Ager<'m> {
         };
         let input_contrast = match &model.detail_contrast {
             Some(_) if options.detail_contrast && options.details != DetailMode::Off => {
-                contrast::measure(&photo, landmarks).map(|e| e.face)
+                contrast::measure_face(&photo, landmarks)
             }
             _ => None,
         };

@@ -50,6 +50,37 @@ pub(crate) fn separable_blur(values: &[f32], w: usize, h: usize, kernel: &[f32])
     out
 }
 
+/// The block side of [`low_pass`]'s reduced copy for `sigma` (1: the direct blur), on
+/// an image at least twice as large on each side.
+pub(crate) fn low_pass_block(sigma: f32) -> usize {
+    let d = (sigma / 2.0).floor() as usize;
+    if sigma < DIRECT_SIGMA || d < 2 {
+        1
+    } else {
+        d
+    }
+}
+
+/// How far (pixels) the input reaches into [`low_pass`]'s value at a pixel: a window of
+/// the image that starts a multiple of [`low_pass_block`] pixels from the image's edge and
+/// holds a pixel this far from its own edges (or shares the image's) gives the pixel the
+/// same value, to the bit.
+pub(crate) fn low_pass_reach(sigma: f32) -> usize {
+    let d = low_pass_block(sigma);
+    if d == 1 {
+        return (3.0 * sigma).ceil() as usize;
+    }
+    // The two block centres read, their blur's taps, and a block for partial ones.
+    ((3.0 * reduced_sigma(sigma, d)).ceil() as usize + 2) * d + d
+}
+
+/// σ of the blur of the copy reduced by blocks of `d`, in blocks: block mean, blur and
+/// bilinear enlargement together have variance σ².
+fn reduced_sigma(sigma: f32, d: usize) -> f32 {
+    let d2 = (d * d) as f32;
+    (sigma * sigma - (d2 - 1.0) / 12.0 - d2 / 6.0).max(0.25).sqrt() / d as f32
+}
+
 /// σ (pixels) from which [`low_pass`] works on a reduced copy.
 pub(crate) const DIRECT_SIGMA: f32 = 4.0;
 
@@ -74,19 +105,26 @@ pub(crate) fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f3
             *out = sum / (rows.len() * columns.len()).max(1) as f32;
         }
     });
-    let d2 = (d * d) as f32;
-    let small_sigma = (sigma * sigma - (d2 - 1.0) / 12.0 - d2 / 6.0).max(0.25).sqrt() / d as f32;
-    let small = gaussian_blur(&small, sw, sh, small_sigma);
-    let at = |p: f32, n: usize| -> (usize, usize, f32) {
-        let p = p.clamp(0.0, (n - 1) as f32);
-        let i = p.floor() as usize;
-        (i, (i + 1).min(n - 1), p - i as f32)
+    let small = gaussian_blur(&small, sw, sh, reduced_sigma(sigma, d));
+    // Pixel x lies at (x + ½)/d − ½ = (2x + 1 − d) / 2d between the block centres: its
+    // whole and fractional parts come from integers, so a window that starts whole blocks
+    // later reads the same weights, to the bit.
+    let at = |x: usize, n: usize| -> (usize, usize, f32) {
+        let (num, den) = (2 * x as i64 + 1 - d as i64, 2 * d as i64);
+        let i = num.div_euclid(den);
+        if i < 0 {
+            (0, 1.min(n - 1), 0.0)
+        } else if i as usize >= n - 1 {
+            (n - 1, n - 1, 0.0)
+        } else {
+            (i as usize, i as usize + 1, num.rem_euclid(den) as f32 / den as f32)
+        }
     };
     // The columns' taps once, not per pixel (the enlargement is most of the low-pass).
-    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| at((x as f32 + 0.5) / d as f32 - 0.5, sw)).collect();
+    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| at(x, sw)).collect();
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (y0, y1, ty) = at((y as f32 + 0.5) / d as f32 - 0.5, sh);
+        let (y0, y1, ty) = at(y, sh);
         for (o, &(x0, x1, tx)) in row.iter_mut().zip(&columns) {
             let top = small[y0 * sw + x0] * (1.0 - tx) + small[y0 * sw + x1] * tx;
             let bottom = small[y1 * sw + x0] * (1.0 - tx) + small[y1 * sw + x1] * tx;
@@ -168,5 +206,36 @@ mod tests {
         }
         // Below DIRECT_SIGMA it is the direct blur.
         assert_eq!(low_pass(&values, w, h, 3.0), gaussian_blur(&values, w, h, 3.0));
+    }
+
+    #[test]
+    fn a_window_whole_blocks_in_low_passes_its_inside_to_the_bit() {
+        let (w, h) = (420, 380);
+        let values = pattern(w, h);
+        for sigma in [3.0f32, 6.0, 11.0, 22.0] {
+            let whole = low_pass(&values, w, h, sigma);
+            let (d, reach) = (low_pass_block(sigma), low_pass_reach(sigma));
+            // A window from (3d, 5d) to 17 px short of the right edge and down to the bottom.
+            let (x0, y0) = (3 * d, 5 * d);
+            let (ww, wh) = (w - x0 - 17, h - y0);
+            let part: Vec<f32> = (0..ww * wh).map(|j| values[(y0 + j / ww) * w + x0 + j % ww]).collect();
+            let low = low_pass(&part, ww, wh, sigma);
+            let mut compared = 0;
+            for y in reach..wh {
+                for x in reach..ww - reach {
+                    let (a, b) = (low[y * ww + x], whole[(y0 + y) * w + x0 + x]);
+                    assert_eq!(a.to_bits(), b.to_bits(), "σ {sigma}: ({x}, {y}) {a} against {b}");
+                    compared += 1;
+                }
+            }
+            assert!(compared > 10_000, "σ {sigma}: {compared} pixels compared");
+            // One pixel further out, the window's edge shows (the reach is not too large
+            // by more than a block).
+            let edge_differs = (0..wh).any(|y| {
+                let x = reach.saturating_sub(d + 1);
+                low[y * ww + x].to_bits() != whole[(y0 + y) * w + x0 + x].to_bits()
+            });
+            assert!(edge_differs, "σ {sigma}: nothing differs {} px from the edge", reach.saturating_sub(d + 1));
+        }
     }
 }

@@ -23,7 +23,7 @@ use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{luminance, LinearImage};
 use rayon::prelude::*;
 
-use crate::blur::low_pass;
+use crate::blur::{low_pass, low_pass_block, low_pass_reach};
 use crate::distance::squared_distance_to;
 use crate::pixel_window::PixelWindow;
 use crate::polygon::polygon_mask;
@@ -88,6 +88,38 @@ pub fn measure(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<BandEnergi
         .collect();
     let [face, surround] = Bands::log_energies_of(photo, window, &geometry.sigmas(), [&skin, &surround]);
     Some(BandEnergies { face: face?, surround })
+}
+
+/// [`measure`]'s face energies, to the bit, from the part of its window the skin's bands
+/// read: that window grows the landmarks' box by its size on each side for the surround,
+/// which the runtime does not need (most of a large photo's pixels and its time).
+pub fn measure_face(photo: &LinearImage, landmarks: &[[f32; 2]]) -> Option<Vec<f32>> {
+    let geometry = FaceGeometry::new(landmarks)?;
+    let (w, h) = (photo.width as usize, photo.height as usize);
+    let surround = geometry.grown_box(SURROUND_OUTER_SHARE, w, h);
+    let skin = geometry.skin_box(surround);
+    let sigmas = geometry.sigmas();
+    let reach = sigmas.iter().map(|&s| low_pass_reach(s.max(MIN_SIGMA))).max().unwrap_or(0);
+    // The window starts a common multiple of the bands' block sides after `surround`'s
+    // start, unless it reaches that start.
+    let block = sigmas.iter().map(|&s| low_pass_block(s.max(MIN_SIGMA))).fold(1, lcm);
+    let start = |skin: usize, from: usize| from + (skin.saturating_sub(reach).max(from) - from) / block * block;
+    let (x0, y0) = (start(skin.x0, surround.x0), start(skin.y0, surround.y0));
+    let x1 = (skin.x0 + skin.w + reach).min(surround.x0 + surround.w);
+    let y1 = (skin.y0 + skin.h + reach).min(surround.y0 + surround.h);
+    let window = PixelWindow { x0, y0, w: x1.saturating_sub(x0), h: y1.saturating_sub(y0) };
+    let [face] = Bands::log_energies_of(photo, window, &sigmas, [&geometry.skin_mask(window)]);
+    face
+}
+
+fn lcm(a: usize, b: usize) -> usize {
+    let gcd = |mut a: usize, mut b: usize| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a
+    };
+    a / gcd(a, b).max(1) * b
 }
 
 /// Raises each band of the aged face in `image` to `input` (the photo's [`measure`]d face
@@ -257,6 +289,9 @@ fn log_energy(band: &[f32], mask: &[bool], (count, lum): (usize, f64)) -> f32 {
     ((energy + 1e-12) / (lum * lum)).ln() as f32
 }
 
+/// The narrowest low-pass (pixels).
+const MIN_SIGMA: f32 = 0.3;
+
 /// The Gaussian low-passes of a window's bands, each normalised by how much of its kernel
 /// lies inside the window: where a face reaches the photo's edge, the edge is no step to
 /// zero, which the bands would take for detail and the raise would brighten.
@@ -271,7 +306,7 @@ struct LowPasses {
 impl LowPasses {
     fn new(window: PixelWindow, sigmas: &[f32]) -> Self {
         let (w, h) = (window.w, window.h);
-        let sigmas: Vec<f32> = sigmas.iter().map(|s| s.max(0.3)).collect();
+        let sigmas: Vec<f32> = sigmas.iter().map(|s| s.max(MIN_SIGMA)).collect();
         let ones = vec![1.0f32; w * h];
         let inside = sigmas.iter().map(|&s| low_pass(&ones, w, h, s)).collect();
         Self { w, h, sigmas, inside }
@@ -323,18 +358,25 @@ impl<'a> FaceGeometry<'a> {
         PixelWindow::clipped(x0 - grow, y0 - grow, x1 + grow, y1 + grow, w, h)
     }
 
-    /// The measured skin within `window` (see the module), found in the landmarks' box only
-    /// (it lies inside their outline; a 12-megapixel window is several times larger).
-    fn skin_mask(&self, window: PixelWindow) -> Vec<bool> {
+    /// Where [`FaceGeometry::skin_mask`] looks for the skin within `window`: the landmarks'
+    /// box and 2 px round it (the skin lies inside their outline).
+    fn skin_box(&self, window: PixelWindow) -> PixelWindow {
         let full = self.grown_box(0.0, usize::MAX, usize::MAX);
         let (x0, y0) = (full.x0.saturating_sub(2).max(window.x0), full.y0.saturating_sub(2).max(window.y0));
         let x1 = (full.x0 + full.w + 2).min(window.x0 + window.w);
         let y1 = (full.y0 + full.h + 2).min(window.y0 + window.h);
+        PixelWindow { x0, y0, w: x1.saturating_sub(x0), h: y1.saturating_sub(y0) }
+    }
+
+    /// The measured skin within `window` (see the module), found in the landmarks' box only
+    /// (a 12-megapixel window is several times larger).
+    fn skin_mask(&self, window: PixelWindow) -> Vec<bool> {
+        let inner = self.skin_box(window);
         let mut mask = vec![false; window.len()];
-        if x0 >= x1 || y0 >= y1 {
+        if inner.len() == 0 {
             return mask;
         }
-        let inner = PixelWindow { x0, y0, w: x1 - x0, h: y1 - y0 };
+        let (x0, y0) = (inner.x0, inner.y0);
         let found = self.skin_mask_in(inner);
         for (row, found_row) in found.chunks_exact(inner.w).enumerate() {
             let start = (y0 - window.y0 + row) * window.w + (x0 - window.x0);
@@ -465,6 +507,26 @@ mod tests {
         assert_eq!(bits(a), bits(stored.log_energies(&skin)));
         assert_eq!(bits(b), bits(stored.log_energies(&left_half)));
         assert!(stored.log_energies(&skin).is_some());
+    }
+
+    #[test]
+    fn the_face_alone_measures_what_the_whole_measure_does_to_the_bit() {
+        // Eyes 60 px apart (direct low-passes) and 150 px (reduced ones), the face in the
+        // middle of a large photo, at its left edge, and at its bottom right.
+        for (eyes, centre, size) in [
+            (60.0, [400.0, 330.0], (800, 700)),
+            (150.0, [700.0, 620.0], (1500, 1300)),
+            (150.0, [170.0, 600.0], (1500, 1300)),
+            (150.0, [1380.0, 1200.0], (1500, 1300)),
+        ] {
+            let lm = landmarks(eyes, centre);
+            let photo = noisy(size.0, size.1, 0.05);
+            let whole = measure(&photo, &lm).unwrap().face;
+            let face = measure_face(&photo, &lm).unwrap();
+            let bits = |e: &[f32]| e.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&face), bits(&whole), "eyes {eyes} at {centre:?}");
+        }
+        assert!(measure_face(&noisy(240, 260, 0.05), &landmarks(60.0, [120.0, 130.0])[..60]).is_none());
     }
 
     #[test]
