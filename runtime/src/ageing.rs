@@ -453,8 +453,8 @@ impl<'m> Ager<'m> {
         let aged_raster =
             (changes || raise_contrast.is_some()).then(|| rasterize_in(&visible, triangles, window, true));
         let weight = aged_raster.as_ref().map(|r| self.change_weight(r)).unwrap_or_default();
-        let mut face = aged_raster.as_ref().map(|_| window.crop(&image));
-        if let (Some(aged_raster), Some(face)) = (aged_raster.as_ref().filter(|_| changes), face.as_mut()) {
+        let mut face_pixels = aged_raster.as_ref().map(|_| window.crop(&image));
+        if let (Some(aged_raster), Some(face)) = (aged_raster.as_ref().filter(|_| changes), face_pixels.as_mut()) {
             // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
             let prt_shading = match transfer {
                 Some(old) => {
@@ -561,7 +561,7 @@ impl<'m> Ager<'m> {
             (Some(_), Some(aged_raster)) => Some(self.skin_weight(&aged_raster, weight)),
             _ => None,
         };
-        let detail_contrast_gains = match (raise_contrast, skin_weight, face.as_mut()) {
+        let detail_contrast_gains = match (raise_contrast, skin_weight, face_pixels.as_mut()) {
             (Some((trend, input)), Some(skin_weight), Some(face)) => {
                 let origin = (window.x0, window.y0);
                 contrast::raise_to_trend(face, origin, &aged_landmarks, &skin_weight, input, trend, years)
@@ -569,7 +569,7 @@ impl<'m> Ager<'m> {
             }
             _ => Vec::new(),
         };
-        if let Some(face) = &face {
+        if let Some(face) = &face_pixels {
             window.paste(face, &mut image);
         }
         let shading_seconds = clock.elapsed().as_secs_f64();
@@ -1002,11 +1002,10 @@ fn rendered_displacement(
     let mut known = vec![false; field.len()];
     field.dx.par_iter_mut().zip(field.dy.par_iter_mut()).zip(known.par_iter_mut()).enumerate().for_each(
         |(i, ((dx, dy), known))| {
-            let raster = grid_raster;
-            if raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
+            if grid_raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
                 return;
             }
-            if let Some([x, y]) = raster.interpolate(i, triangles, &motion) {
+            if let Some([x, y]) = grid_raster.interpolate(i, triangles, &motion) {
                 (*dx, *dy, *known) = (x, y, true);
             }
         },

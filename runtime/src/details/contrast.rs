@@ -124,9 +124,9 @@ fn lcm(a: usize, b: usize) -> usize {
 
 /// Raises each band of the aged face in `image` to `input` (the photo's [`measure`]d face
 /// energies) plus `trend` × `years` where it is lower, applied where `weight` (per pixel of
-/// `image`) > 0 and in proportion to it; `landmarks` are the aged face's, in pixels of the
-/// photo whose window from `origin` on `image` is (its top-left pixel; (0, 0) when `image`
-/// is the whole photo). Returns the amplitude gain of each
+/// `image`) > 0 and in proportion to it. `image` holds the window of the photo whose
+/// top-left pixel is `origin` ((0, 0) for the whole photo); `landmarks` are the aged
+/// face's, in the photo's pixels. Returns the amplitude gain of each
 /// band (1 where nothing changed); `None` and no change when the face cannot be measured,
 /// `years` is not positive, or the trend was measured on other bands than [`measure`]'s
 /// (another number of them, or another finest σ).
@@ -473,6 +473,18 @@ mod tests {
         LinearImage { width, height, pixels }
     }
 
+    /// A trend of `log_energy_per_year` in the four bands.
+    fn trend(log_energy_per_year: Vec<f32>) -> DetailContrast {
+        DetailContrast {
+            finest_sigma_share: FINEST_SIGMA_SHARE,
+            log_energy_per_year,
+            standard_error_per_year: vec![0.0; 4],
+            surround_per_year: vec![0.0; 4],
+            photos: 0,
+            subjects: 0,
+        }
+    }
+
     #[test]
     fn band_energy_follows_the_contrast_and_not_the_resolution() {
         let lm = landmarks(60.0, [120.0, 130.0]);
@@ -534,14 +546,7 @@ mod tests {
         let lm = landmarks(80.0, [260.0, 240.0]);
         let photo = noisy(520, 480, 0.05);
         let before = measure(&photo, &lm).unwrap().face;
-        let trend = DetailContrast {
-            finest_sigma_share: FINEST_SIGMA_SHARE,
-            log_energy_per_year: vec![0.03; 4],
-            standard_error_per_year: vec![0.0; 4],
-            surround_per_year: vec![0.0; 4],
-            photos: 0,
-            subjects: 0,
-        };
+        let trend = trend(vec![0.03; 4]);
         let on_face = |x: usize, y: usize| (180..340).contains(&x) && (150..340).contains(&y);
         let weight: Vec<f32> = (0..520 * 480).map(|i| if on_face(i % 520, i / 520) { 0.8 } else { 0.0 }).collect();
         let mut whole = photo.clone();
@@ -567,14 +572,7 @@ mod tests {
         let photo = LinearImage::filled(240, 260, [0.3, 0.24, 0.18]);
         let mut textured = noisy(240, 260, 0.05);
         let before = measure(&textured, &lm).unwrap().face;
-        let trend = DetailContrast {
-            finest_sigma_share: FINEST_SIGMA_SHARE,
-            log_energy_per_year: vec![0.03; 4],
-            standard_error_per_year: vec![0.0; 4],
-            surround_per_year: vec![0.0; 4],
-            photos: 0,
-            subjects: 0,
-        };
+        let trend = trend(vec![0.03; 4]);
         // The weight reaches the photo's left edge.
         let weight: Vec<f32> = (0..240 * 260).map(|i| if i % 240 < 150 { 1.0 } else { 0.0 }).collect();
         let mut aged = photo.clone();
@@ -591,14 +589,7 @@ mod tests {
         let lm = landmarks(60.0, [120.0, 130.0]);
         let photo = noisy(240, 260, 0.05);
         let before = measure(&photo, &lm).unwrap().face;
-        let trend = DetailContrast {
-            finest_sigma_share: FINEST_SIGMA_SHARE,
-            log_energy_per_year: vec![0.02, 0.03, 0.0, -0.01],
-            standard_error_per_year: vec![0.0; 4],
-            surround_per_year: vec![0.0; 4],
-            photos: 0,
-            subjects: 0,
-        };
+        let trend = trend(vec![0.02, 0.03, 0.0, -0.01]);
         let weight = vec![1.0f32; 240 * 260];
         let mut aged = photo.clone();
         let gains = raise_to_trend(&mut aged, (0, 0), &lm, &weight, &before, &trend, 10.0).expect("raised");

@@ -60,7 +60,13 @@ pub fn warp_image(image: &LinearImage, field: &DisplacementField) -> Result<Line
             let mut p = q;
             for _ in 0..INVERSE_ITERATIONS {
                 let d = sample_field(field, p[0], p[1]);
-                p = [q[0] - d[0], q[1] - d[1]];
+                let next = [q[0] - d[0], q[1] - d[1]];
+                // At a fixed point the remaining steps give it again: beyond the warp band,
+                // where nothing moves, that is after the first (most of a large photo).
+                if next == p {
+                    break;
+                }
+                p = next;
             }
             // Where nothing moves (all of the photo beyond the warp band) the pixel is
             // copied: the same value the kernel gives at an integer position, without its
@@ -226,6 +232,37 @@ mod tests {
                 assert!((p[0] - ex).abs() < 1e-3 && (p[1] - ey).abs() < 1e-3, "({x}, {y}): {p:?}");
             }
         }
+    }
+
+    #[test]
+    fn stopping_at_a_fixed_point_gives_every_iterations_bits() {
+        // A field that moves the middle and is zero around it: both kinds of pixel.
+        let (w, h) = (50u32, 40u32);
+        let image = pattern(w, h);
+        let mut field = DisplacementField::zeros(w, h);
+        for y in 10..30u32 {
+            for x in 12..38u32 {
+                let i = (y * w + x) as usize;
+                let (fx, fy) = (x as f32 - 25.0, y as f32 - 20.0);
+                (field.dx[i], field.dy[i]) = (0.6 * (0.3 * fy).sin() + 0.05 * fx, 0.4 * (0.2 * fx).cos() - 0.03 * fy);
+            }
+        }
+        let out = warp_image(&image, &field).unwrap();
+        let mut moved = 0;
+        for y in 0..h {
+            for x in 0..w {
+                let q = [x as f32, y as f32];
+                let mut p = q;
+                for _ in 0..INVERSE_ITERATIONS {
+                    let d = sample_field(&field, p[0], p[1]);
+                    p = [q[0] - d[0], q[1] - d[1]];
+                }
+                let expected = if p == q { image.get(x, y) } else { sample_cubic(&image, p[0], p[1]) };
+                assert_eq!(out.get(x, y).map(f32::to_bits), expected.map(f32::to_bits), "({x}, {y})");
+                moved += (p != q) as usize;
+            }
+        }
+        assert!(moved > 400, "{moved} pixels moved");
     }
 
     #[test]
