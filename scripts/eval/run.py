@@ -630,7 +630,8 @@ def main():
     def targets_of(photo):
         return sorted({photo["age"] + o for o in offsets if args.min_target <= photo["age"] + o <= args.max_target})
 
-    jobs = [(p, targets_of(p)) for p in photos if targets_of(p)]
+    targets_by_photo = {p["name"]: targets_of(p) for p in photos}
+    jobs = [(p, targets_by_photo[p["name"]]) for p in photos if targets_by_photo[p["name"]]]
     aged = {v: age_batch(args, v, jobs, args.out / "aged" / v) for v in variants if VARIANTS[v] is not None and jobs}
     for n, photo in enumerate(photos, 1):
         try:
@@ -645,7 +646,7 @@ def main():
                        "apparent_age_mirrored": ref["apparent_age_mirrored"], "recognised": ref["recognised"],
                        "band_px": ref["band_px"], "background_fraction": float(ref["mask"].mean()),
                        "judge_box": ref["box"], "judge_box_detected": ref["box_detected"]})
-        targets = targets_of(photo)
+        targets = targets_by_photo[photo["name"]]
         if not targets:
             continue
         for variant in variants:
