@@ -10,6 +10,11 @@
 //! orientation) and [`write_png`] encodes it. Any resolution: the fit and the smooth
 //! changes count pixels of a face no larger than [`fit::REFERENCE_SPREAD_PX`]
 //! ([`fit::pixel_scale`]), so a 12-megapixel portrait ages like a smaller copy of itself.
+//! Memory follows the face more than the photo: besides the model, an [`Ager`] holds the
+//! photo (12 bytes per pixel), and [`Ager::age_to`] makes the warped copy and works on
+//! the face's window (a 12-megapixel close-up peaks at about 1.2 GB, a 24-megapixel
+//! portrait with the face in its middle at about 1.6 GB, with FG-NET's 219 MB photo
+//! model).
 //!
 //! # Example
 //!
