@@ -159,7 +159,7 @@ pub(crate) fn drawn_box<'t>(
 }
 
 /// Rasterizes a mesh's UV layout into a `width × height` texture: which triangle covers
-/// each texel and where. `uvs` are in [0,1]² with v = 0 at the top row.
+/// each texel and where. `uvs` are in `[0, 1]²` with v = 0 at the top row.
 pub fn rasterize_uv(uvs: &[[f32; 2]], uv_triangles: &[[u32; 3]], width: u32, height: u32) -> Raster {
     let screen: Vec<[f32; 3]> = uvs.iter().map(|uv| [uv[0] * width as f32, uv[1] * height as f32, 1.0]).collect();
     rasterize(&screen, uv_triangles, width, height, false)
