@@ -279,7 +279,9 @@ impl<'m> Ager<'m> {
             ShadowColour::NEUTRAL
         };
         let warp_grid = warp_grid_step(pixel_scale(landmarks));
-        let grid_raster = warp_grid_samples(raster, warp_grid);
+        let on_face = face_triangles(&model.mesh.triangles, &face);
+        let grid_raster = warp_grid_samples(&raster, warp_grid, &screen, on_face);
+        drop(raster);
         // The full raster is gone before the detail receiver and the contrast measure make
         // their own photo-sized buffers (a large photo's peak memory).
         let has_detail = model.details.as_ref().is_some_and(|d| !d.donors.is_empty() || d.spots.is_some());
@@ -393,9 +395,10 @@ impl<'m> Ager<'m> {
         let aged_screen = self.fit.camera.project_all(&aged_shape);
         let aged_normals = vertex_normals(&aged_shape, triangles);
         let grid = self.warp_grid;
-        let (mut field, mut known) =
-            rendered_displacement(&self.grid_raster, triangles, &self.screen, &aged_screen, &self.face);
-        let spacing = (grid_points(w, grid).1, grid_points(h, grid).1);
+        let ((gw, sx), (gh, sy)) = (grid_points(w, grid), grid_points(h, grid));
+        let screens = (&self.screen[..], &aged_screen[..]);
+        let (mut field, mut known) = rendered_displacement(&self.grid_raster, (gw, gh), triangles, screens, &self.face);
+        let spacing = (sx, sy);
         release_folds(&field, &mut known, spacing);
         smooth_known(&mut field, &known, self.options.field_smoothing_px / grid as f32);
         let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
@@ -595,7 +598,9 @@ impl Ager<'_> {
     #[cfg(test)]
     fn set_warp_grid(&mut self, grid: usize) {
         let (w, h) = (self.photo.width, self.photo.height);
-        self.grid_raster = warp_grid_samples(rasterize(&self.screen, &self.model.mesh.triangles, w, h, true), grid);
+        let triangles = &self.model.mesh.triangles;
+        let raster = rasterize(&self.screen, triangles, w, h, true);
+        self.grid_raster = warp_grid_samples(&raster, grid, &self.screen, face_triangles(triangles, &self.face));
         self.warp_grid = grid;
     }
 
@@ -650,9 +655,8 @@ impl Ager<'_> {
     /// on it.
     fn change_window(&self, visible: &[[f32; 3]], aged_landmarks: &[[f32; 2]]) -> PixelWindow {
         let (w, h) = (self.photo.width as usize, self.photo.height as usize);
-        let on_face = |t: &&[u32; 3]| t.iter().any(|&v| self.face.get(v as usize).is_some_and(|[f]| *f > FACE_EDGE));
-        let face_triangles = self.model.mesh.triangles.iter().filter(on_face);
-        let Some([x0, y0, x1, y1]) = drawn_box(visible, face_triangles, w, h) else {
+        let on_face = face_triangles(&self.model.mesh.triangles, &self.face);
+        let Some([x0, y0, x1, y1]) = drawn_box(visible, on_face, w, h) else {
             return PixelWindow::whole(w, h);
         };
         let smoothing = self.options.change_smoothing_px;
@@ -960,27 +964,48 @@ fn check_age(age: f32) -> Result<(), AgeError> {
 const BORDER_FADE: f32 = 0.05;
 
 /// The fitted `raster` of the photo at the points of the warp grid with cells of about
-/// `grid` pixels (see [`grid_points`]), as a raster with one pixel per grid point (the
-/// raster itself for a grid of 1): a large photo keeps a twenty-fifth of it.
-fn warp_grid_samples(raster: Raster, grid: usize) -> Raster {
+/// `grid` pixels (see [`grid_points`]) round the `face` triangles at `screen` (see
+/// [`face_triangles`]), as a raster whose pixels are those grid points (its origin counts
+/// grid points): all [`rendered_displacement`] reads, which renders the face only. A
+/// large photo keeps a twenty-fifth of its raster, one with a small face its face's box.
+fn warp_grid_samples<'t>(
+    raster: &Raster,
+    grid: usize,
+    screen: &[[f32; 3]],
+    face: impl Iterator<Item = &'t [u32; 3]>,
+) -> Raster {
     let ((gw, sx), (gh, sy)) = (grid_points(raster.width, grid), grid_points(raster.height, grid));
-    if (gw, gh) == (raster.width, raster.height) {
-        return raster;
-    }
-    let pixel = |g: usize| {
-        let (gx, gy) = ((g % gw as usize) as f32, (g / gw as usize) as f32);
-        (gy * sy).round() as usize * raster.width as usize + (gx * sx).round() as usize
+    let (w, h) = (raster.width as usize, raster.height as usize);
+    let Some([x0, y0, x1, y1]) = drawn_box(screen, face, w, h) else {
+        return Raster { x0: 0, y0: 0, width: 0, height: 0, depth: Vec::new(), triangle: Vec::new(), bary: Vec::new() };
     };
-    let points = 0..gw as usize * gh as usize;
+    // The grid points whose pixels can lie in the box (a point's pixel is its position
+    // rounded).
+    let first = |p: f32, s: f32| ((p / s).floor() as usize).saturating_sub(1);
+    let end = |p: f32, s: f32, n: u32| ((p / s).ceil() as usize + 2).min(n as usize);
+    let (gx0, gy0) = (first(x0, sx), first(y0, sy));
+    let (gx1, gy1) = (end(x1, sx, gw), end(y1, sy, gh));
+    let (cols, rows) = (gx1.saturating_sub(gx0), gy1.saturating_sub(gy0));
+    let pixel = |j: usize| {
+        let (gx, gy) = ((gx0 + j % cols.max(1)) as f32, (gy0 + j / cols.max(1)) as f32);
+        (gy * sy).round() as usize * w + (gx * sx).round() as usize
+    };
+    let points = 0..cols * rows;
     Raster {
-        x0: 0,
-        y0: 0,
-        width: gw,
-        height: gh,
-        depth: points.clone().map(|g| raster.depth[pixel(g)]).collect(),
-        triangle: points.clone().map(|g| raster.triangle[pixel(g)]).collect(),
-        bary: points.map(|g| raster.bary[pixel(g)]).collect(),
+        x0: gx0 as u32,
+        y0: gy0 as u32,
+        width: cols as u32,
+        height: rows as u32,
+        depth: points.clone().map(|j| raster.depth[pixel(j)]).collect(),
+        triangle: points.clone().map(|j| raster.triangle[pixel(j)]).collect(),
+        bary: points.map(|j| raster.bary[pixel(j)]).collect(),
     }
+}
+
+/// The triangles with a corner on the face (`face` per vertex above [`FACE_EDGE`]): the
+/// only ones whose pixels the change and the rendered motion take.
+fn face_triangles<'a>(triangles: &'a [[u32; 3]], face: &'a [[f32; 1]]) -> impl Iterator<Item = &'a [u32; 3]> {
+    triangles.iter().filter(|t| t.iter().any(|&v| face.get(v as usize).is_some_and(|[f]| *f > FACE_EDGE)))
 }
 
 /// The rendered 2D displacement (photo pixels) at every point of the warp grid (see
@@ -991,17 +1016,20 @@ fn warp_grid_samples(raster: Raster, grid: usize) -> Raster {
 /// with the Laplace extension.
 fn rendered_displacement(
     grid_raster: &Raster,
+    (gw, gh): (u32, u32),
     triangles: &[[u32; 3]],
-    screen: &[[f32; 3]],
-    aged_screen: &[[f32; 3]],
+    (screen, aged_screen): (&[[f32; 3]], &[[f32; 3]]),
     face: &[[f32; 1]],
 ) -> (DisplacementField, Vec<bool>) {
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
-    let (gw, gh) = (grid_raster.width, grid_raster.height);
     let mut field = DisplacementField::zeros(gw, gh);
     let mut known = vec![false; field.len()];
     field.dx.par_iter_mut().zip(field.dy.par_iter_mut()).zip(known.par_iter_mut()).enumerate().for_each(
-        |(i, ((dx, dy), known))| {
+        |(g, ((dx, dy), known))| {
+            let (gx, gy) = ((g % gw as usize) as u32, (g / gw as usize) as u32);
+            let Some(i) = grid_raster.pixel_index(gx, gy) else {
+                return; // not the face's
+            };
             if grid_raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
                 return;
             }
@@ -1822,6 +1850,35 @@ mod tests {
             assert!(bits(&on_window.image) == bits(&on_photo.image), "age {age}: the window changed the result");
             let changed = on_window.image.pixels.iter().zip(&photo.pixels).filter(|(a, b)| a != b).count();
             assert!(changed > 5000, "age {age}: {changed} pixels changed");
+        }
+    }
+
+    #[test]
+    fn the_warp_grids_samples_hold_every_face_point_of_the_raster() {
+        let model = example_model();
+        let (w, h) = (700u32, 500u32);
+        let screen = Camera::frontal(60.0, 400.0, w, h).project_all(&positions(&model.shape.mean));
+        let triangles = &model.mesh.triangles;
+        let face = face_indicator(&model);
+        let raster = rasterize(&screen, triangles, w, h, true);
+        for grid in [1usize, 3] {
+            let samples = warp_grid_samples(&raster, grid, &screen, face_triangles(triangles, &face));
+            let ((gw, sx), (gh, sy)) = (grid_points(w, grid), grid_points(h, grid));
+            assert!(samples.triangle.len() * 4 < (gw * gh) as usize, "grid {grid}: the samples are most of the grid");
+            let mut on_face = 0;
+            for (gx, gy) in (0..gh).flat_map(|gy| (0..gw).map(move |gx| (gx, gy))) {
+                let i = raster.index((gx as f32 * sx).round() as u32, (gy as f32 * sy).round() as u32);
+                let face_pixel = raster.interpolate(i, triangles, &face).is_some_and(|[f]| f >= 0.5);
+                match samples.pixel_index(gx, gy) {
+                    Some(j) => {
+                        assert_eq!(samples.triangle[j], raster.triangle[i], "grid {grid}: ({gx}, {gy})");
+                        assert_eq!(samples.bary[j].map(f32::to_bits), raster.bary[i].map(f32::to_bits));
+                        on_face += face_pixel as usize;
+                    }
+                    None => assert!(!face_pixel, "grid {grid}: the face point ({gx}, {gy}) was left out"),
+                }
+            }
+            assert!(on_face > 500 / grid, "grid {grid}: {on_face} face points");
         }
     }
 
