@@ -659,8 +659,7 @@ impl Ager<'_> {
         let Some([x0, y0, x1, y1]) = drawn_box(visible, on_face, w, h) else {
             return PixelWindow::whole(w, h);
         };
-        let smoothing = self.options.change_smoothing_px;
-        let blur_reach = if smoothing > 0.0 { (3.0 * smoothing).ceil() as usize } else { 0 };
+        let blur_reach = MaskedBlur::radius(self.options.change_smoothing_px);
         let reach = blur_reach.max(contrast::raise_reach(aged_landmarks)) as f32 + 1.0;
         PixelWindow::clipped(x0 - reach, y0 - reach, x1 + reach, y1 + reach, w, h)
     }
@@ -1179,8 +1178,17 @@ struct MaskedBlur<'a> {
 }
 
 impl<'a> MaskedBlur<'a> {
+    /// How far (pixels) the blur reaches: the `bounds` grow by this much.
+    fn radius(sigma: f32) -> usize {
+        if sigma > 0.0 {
+            (3.0 * sigma).ceil() as usize
+        } else {
+            0
+        }
+    }
+
     fn new(weight: &'a [f32], width: usize, height: usize, sigma: f32) -> Self {
-        let radius = if sigma > 0.0 { (3.0 * sigma).ceil() as usize } else { 0 };
+        let radius = Self::radius(sigma);
         // The direct blur's taps; from DIRECT_SIGMA on the low-pass makes its own.
         let kernel = if sigma > 0.0 && sigma < DIRECT_SIGMA { gaussian_taps(sigma) } else { Vec::new() };
         let (mut x0, mut y0, mut x1, mut y1) = (width, height, 0, 0);

@@ -183,11 +183,7 @@ impl Landmarker {
         face_at: Option<[f32; 2]>,
     ) -> Result<Vec<[f32; 2]>, AgeError> {
         use faceage::landmarking::{auto_landmarks_of, FaceChoice, GrayImage};
-        let clock = std::time::Instant::now();
-        let predictor = match &mut self.predictor {
-            Some(p) => p,
-            slot @ None => slot.insert(faceage::landmarking::ShapePredictor::load(&self.predictor_path)?),
-        };
+        // Refused before the 63 MB predictor is read.
         if let Some([x, y]) = face_at {
             if !(x >= 0.0 && y >= 0.0 && x < photo.width as f32 && y < photo.height as f32) {
                 return Err(AgeError::Invalid(format!(
@@ -196,6 +192,11 @@ impl Landmarker {
                 )));
             }
         }
+        let clock = std::time::Instant::now();
+        let predictor = match &mut self.predictor {
+            Some(p) => p,
+            slot @ None => slot.insert(faceage::landmarking::ShapePredictor::load(&self.predictor_path)?),
+        };
         let choice = face_at.map_or(FaceChoice::Largest, FaceChoice::At);
         let points = auto_landmarks_of(&GrayImage::from_linear(photo), predictor, choice);
         eprintln!("faceage: automatic landmarks in {:.2} s", clock.elapsed().as_secs_f64());
