@@ -46,7 +46,7 @@ use crate::render::{drawn_box, rasterize, rasterize_in, vertex_normals, Raster, 
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
 use crate::warp::{
-    band_weights, extend_warp_field, sample_field, warp_image, DisplacementField, LaplaceOptions, SolveStats,
+    band_weights, extend_warp_field, sample_field, warp_image, DisplacementField, LaplaceOptions, SolveStats, WarpError,
 };
 use crate::AgeError;
 
@@ -79,8 +79,17 @@ pub struct AgeOptions {
     pub change_smoothing_px: f32,
     /// The warp field is kept in full within this fraction of the face's on-screen size
     /// around the face and fades to zero at `warp_band.1` of it: the photo's background
-    /// beyond stays untouched (the Laplace extension alone reaches every pixel).
+    /// beyond stays untouched (the Laplace extension alone reaches the border of its solve
+    /// window, see `warp_solve_margin`).
     pub warp_band: (f32, f32),
+    /// The warp's Laplace extension is solved on the face's box grown by this share of the
+    /// face's on-screen size on each side (at least `warp_band.1`, clipped to the photo),
+    /// with that box's border held at zero like the photo's. The field is zero beyond the
+    /// band anyway. Solved on the whole photo, the field within the band would depend on
+    /// how far the photo's border is, and a small face in a 24-megapixel photo would solve
+    /// for every pixel. FG-NET's photos are cropped closer than one face size round the
+    /// face, so their warp is solved on the whole photo either way.
+    pub warp_solve_margin: f32,
     /// Use the model's self-shadowing (MoMo-PRT) for the shading when it has one.
     pub self_shadowing: bool,
     /// Skin detail: wrinkle growth / detail transfer from a donor (needs model donors).
@@ -143,6 +152,7 @@ impl Default for AgeOptions {
             field_smoothing_px: 3.0,
             change_smoothing_px: 2.0,
             warp_band: (0.15, 0.45),
+            warp_solve_margin: 1.0,
             self_shadowing: true,
             details: DetailMode::Auto,
             spots: true,
@@ -405,12 +415,7 @@ impl<'m> Ager<'m> {
         let render_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        let (mut extended, laplace) = extend_warp_field(&field, &known, &self.options.laplace)?;
-        let band = self.warp_band(&known, field.width, field.height);
-        for (i, &b) in band.iter().enumerate() {
-            extended.dx[i] *= b;
-            extended.dy[i] *= b;
-        }
+        let (extended, laplace) = banded_extension(field, known, &self.options)?;
         let extended = if grid > 1 { upsampled_field(&extended, grid, w, h) } else { extended };
         let mut image = warp_image(&self.photo, &extended)?;
         // All the rest needs of the photo-sized field (freed here: a large photo's memory).
@@ -602,19 +607,6 @@ impl Ager<'_> {
         let raster = rasterize(&self.screen, triangles, w, h, true);
         self.grid_raster = warp_grid_samples(&raster, grid, &self.screen, face_triangles(triangles, &self.face));
         self.warp_grid = grid;
-    }
-
-    /// The weight of the extended warp field per point of its `w × h` grid (see
-    /// [`AgeOptions::warp_band`]), measured from the points where the rendered face defines it.
-    fn warp_band(&self, known: &[bool], w: u32, h: u32) -> Vec<f32> {
-        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
-        for (i, _) in known.iter().enumerate().filter(|(_, &k)| k) {
-            let (x, y) = (i as u32 % w, i as u32 / w);
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-        }
-        let size = x1.saturating_sub(x0).max(y1.saturating_sub(y0)) as f32;
-        let (inner, outer) = self.options.warp_band;
-        band_weights(known, w, h, inner * size, outer * size)
     }
 
     /// Median luminance of the old shading over the face's vertices (per-vertex `prt`
@@ -1096,13 +1088,16 @@ fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: (f32, f
     }
     let size = (x1 - x0).max(y1 - y0) as f32;
     let radius = (FOLD_RADIUS_FRACTION * size).max(MIN_FOLD_RADIUS_PX);
-    // Every known pixel within `radius` of a jump (exact Euclidean distance).
+    // Every known pixel within `radius` of a jump (exact Euclidean distance), measured in
+    // the known pixels' box, where every jump lies.
     let limit = (radius * radius) as f64;
-    let distance = squared_distance_to(&jump, w, h);
+    let known_box = PixelWindow { x0, y0, w: x1 + 1 - x0, h: y1 + 1 - y0 };
+    let distance = squared_distance_to(&known_box.crop_values(&jump, w), known_box.w, known_box.h);
     let mut released = 0;
-    for (k, &d) in known.iter_mut().zip(&distance) {
-        if *k && d <= limit {
-            *k = false;
+    for (j, &d) in distance.iter().enumerate() {
+        let i = (y0 + j / known_box.w) * w + x0 + j % known_box.w;
+        if known[i] && d <= limit {
+            known[i] = false;
             released += 1;
         }
     }
@@ -1149,6 +1144,55 @@ fn upsampled_field(field: &DisplacementField, grid: usize, w: u32, h: u32) -> Di
         },
     );
     out
+}
+
+/// The rendered `field` on the warp grid (`known` where rendered) extended by the
+/// Laplace solve and faded to zero by the warp band ([`AgeOptions::warp_band`]).
+///
+/// The solve runs on the face's box grown by [`AgeOptions::warp_solve_margin`], whose
+/// border is held at zero as the photo's is. The band is zero beyond that box, so a
+/// small face in a large photo solves a small problem, and the photo beyond the box does
+/// not change the field.
+fn banded_extension(
+    field: DisplacementField,
+    known: Vec<bool>,
+    options: &AgeOptions,
+) -> Result<(DisplacementField, SolveStats), AgeError> {
+    let (w, h) = (field.width as usize, field.height as usize);
+    let Some(face) = PixelWindow::around(known.iter().copied(), w, h, 0) else {
+        return Err(WarpError::NoKnownPixels.into());
+    };
+    let size = (face.w - 1).max(face.h - 1) as f32;
+    let (inner, outer) = options.warp_band;
+    // Beyond `outer × size` of the face's box the band is zero (a chamfer distance is
+    // at least the distance along each axis).
+    let margin = options.warp_solve_margin.max(outer) * size;
+    let window = if margin.is_finite() {
+        let (x1, y1) = ((face.x0 + face.w) as f32, (face.y0 + face.h) as f32);
+        PixelWindow::clipped(face.x0 as f32 - margin, face.y0 as f32 - margin, x1 + margin, y1 + margin, w, h)
+    } else {
+        PixelWindow::whole(w, h)
+    };
+    let part = DisplacementField {
+        width: window.w as u32,
+        height: window.h as u32,
+        dx: window.crop_values(&field.dx, w),
+        dy: window.crop_values(&field.dy, w),
+    };
+    let part_known = window.crop_values(&known, w);
+    let (width, height) = (field.width, field.height);
+    // Freed before the photo-sized result is made (a large photo's memory).
+    drop((field, known));
+    let (mut extended, stats) = extend_warp_field(&part, &part_known, &options.laplace)?;
+    let band = band_weights(&part_known, part.width, part.height, inner * size, outer * size);
+    for (i, &b) in band.iter().enumerate() {
+        extended.dx[i] *= b;
+        extended.dy[i] *= b;
+    }
+    let mut out = DisplacementField::zeros(width, height);
+    window.paste_values(&extended.dx, &mut out.dx, w);
+    window.paste_values(&extended.dy, &mut out.dy, w);
+    Ok((out, stats))
 }
 
 /// Normalised Gaussian smoothing of the field over the known pixels only (unknown
@@ -1766,6 +1810,60 @@ mod tests {
         assert!(p99 < 0.3, "p99 {p99} px");
         assert!(largest < 1.5 * grid as f32, "{largest} px");
         assert!(on_grid.stats.laplace.seconds < every_pixel.stats.laplace.seconds);
+    }
+
+    /// A rendered sag (a disc of 20 px radius moving down 3 px, more at its bottom) at
+    /// `centre` of a `w × h` photo.
+    fn sagging_disc(w: u32, h: u32, centre: (f32, f32)) -> (DisplacementField, Vec<bool>) {
+        let mut field = DisplacementField::zeros(w, h);
+        let mut known = vec![false; (w * h) as usize];
+        for (i, known) in known.iter_mut().enumerate() {
+            let (x, y) = ((i % w as usize) as f32 - centre.0, (i / w as usize) as f32 - centre.1);
+            if x.hypot(y) <= 20.0 {
+                (field.dx[i], field.dy[i], *known) = (0.02 * x, 3.0 + 0.05 * y, true);
+            }
+        }
+        (field, known)
+    }
+
+    #[test]
+    fn the_warp_field_does_not_depend_on_the_photo_beyond_the_solve_window() {
+        let options = AgeOptions::default();
+        // The disc's box is 41 px, so the solve window reaches 40 px beyond it: within both
+        // photos, the second showing 30 px more on the left and 20 px more above.
+        let (small, (dx, dy)) = ((240u32, 200u32), (30usize, 20usize));
+        let large = (400u32, 300u32);
+        let (field_s, known_s) = sagging_disc(small.0, small.1, (100.0, 80.0));
+        let (field_l, known_l) = sagging_disc(large.0, large.1, (100.0 + dx as f32, 80.0 + dy as f32));
+        let (warp_s, _) = banded_extension(field_s.clone(), known_s.clone(), &options).unwrap();
+        let (warp_l, _) = banded_extension(field_l.clone(), known_l.clone(), &options).unwrap();
+        let at_l = |x: usize, y: usize| (y + dy) * large.0 as usize + x + dx;
+        let mut moved = 0;
+        for y in 0..small.1 as usize {
+            for x in 0..small.0 as usize {
+                let (i, j) = (y * small.0 as usize + x, at_l(x, y));
+                assert_eq!(
+                    (warp_s.dx[i].to_bits(), warp_s.dy[i].to_bits()),
+                    (warp_l.dx[j].to_bits(), warp_l.dy[j].to_bits()),
+                    "({x}, {y})"
+                );
+                moved += usize::from(warp_s.dy[i] != 0.0);
+            }
+        }
+        assert!(warp_l.dy.iter().filter(|&&v| v != 0.0).count() == moved && moved > 4000, "{moved} moved");
+        // Solved on each whole photo, the band's field differs: the nearer border holds it
+        // nearer zero.
+        let whole = AgeOptions { warp_solve_margin: f32::INFINITY, ..AgeOptions::default() };
+        let (whole_s, _) = banded_extension(field_s.clone(), known_s.clone(), &whole).unwrap();
+        let (whole_l, _) = banded_extension(field_l, known_l, &whole).unwrap();
+        let largest = (0..warp_s.len())
+            .map(|i| (whole_s.dy[i] - whole_l.dy[at_l(i % small.0 as usize, i / small.0 as usize)]).abs())
+            .fold(0.0f32, f32::max);
+        assert!(largest > 0.05, "the whole photos' solves differ by {largest} px only");
+        // The rendered pixels keep their motion, the band ends inside the window.
+        let centre = 80 * small.0 as usize + 100;
+        assert_eq!(warp_s.dy[centre], field_s.dy[centre]);
+        assert_eq!(warp_s.dy[80 * small.0 as usize + 100 + 20 + 20], 0.0, "beyond the band (0.45 × 40 px)");
     }
 
     #[test]

@@ -56,20 +56,30 @@ impl PixelWindow {
 
     /// The window's pixels of `image` (an image of the photo the window is of).
     pub fn crop(&self, image: &LinearImage) -> LinearImage {
-        let width = image.width as usize;
-        let mut pixels = Vec::with_capacity(self.len());
-        for y in self.y0..self.y0 + self.h {
-            pixels.extend_from_slice(&image.pixels[y * width + self.x0..y * width + self.x0 + self.w]);
-        }
+        let pixels = self.crop_values(&image.pixels, image.width as usize);
         LinearImage { width: self.w as u32, height: self.h as u32, pixels }
     }
 
     /// Writes `part`, this window's pixels (as [`PixelWindow::crop`] gives them), back into
     /// `image`.
     pub fn paste(&self, part: &LinearImage, image: &mut LinearImage) {
-        let width = image.width as usize;
-        for (row, y) in part.pixels.chunks_exact(self.w.max(1)).zip(self.y0..self.y0 + self.h) {
-            image.pixels[y * width + self.x0..y * width + self.x0 + self.w].copy_from_slice(row);
+        self.paste_values(&part.pixels, &mut image.pixels, image.width as usize);
+    }
+
+    /// The window's values of a row-major grid `width` values wide.
+    pub fn crop_values<T: Copy>(&self, values: &[T], width: usize) -> Vec<T> {
+        let mut part = Vec::with_capacity(self.len());
+        for y in self.y0..self.y0 + self.h {
+            part.extend_from_slice(&values[y * width + self.x0..y * width + self.x0 + self.w]);
+        }
+        part
+    }
+
+    /// Writes `part`, this window's values (as [`PixelWindow::crop_values`] gives them),
+    /// back into the grid `values`, `width` values wide.
+    pub fn paste_values<T: Copy>(&self, part: &[T], values: &mut [T], width: usize) {
+        for (row, y) in part.chunks_exact(self.w.max(1)).zip(self.y0..self.y0 + self.h) {
+            values[y * width + self.x0..y * width + self.x0 + self.w].copy_from_slice(row);
         }
     }
 }

@@ -8,7 +8,9 @@ an older one, measured in the same run) ages both the photo and its enlargement 
 automatic landmarks; the enlarged output is reduced back to the photo's size and compared
 with the output of the photo itself. With --canvas WxH the enlargement is placed in the
 middle of a larger canvas (a grey gradient), as a face is a small part of a camera's
-portrait; the comparison takes the enlargement's part of the output.
+portrait; the comparison takes the enlargement's part of the output. With
+--photo-landmarks the enlargement is aged with the photo's landmarks, enlarged and moved
+with it (a face the detector cannot find at a large photo's working size).
 
   consistency   mean |reduced enlarged output - output| (0..255 sRGB) over the face box
                 (the saved landmarks' bounding box, grown by 10 %)
@@ -47,10 +49,19 @@ def read_pts(path: Path) -> np.ndarray:
 TIME = Path("/usr/bin/time")
 
 
-def age(faceage: Path, model: Path, image: Path, current: float, target: float, out: Path) -> tuple[dict, float]:
-    """Runs faceage; returns its series.json and its peak memory in MB (NaN without GNU time)."""
+def write_pts(path: Path, points: np.ndarray) -> None:
+    lines = "\n".join(f"{x:.4f} {y:.4f}" for x, y in points)
+    path.write_text(f"version: 1\nn_points: {len(points)}\n{{\n{lines}\n}}\n")
+
+
+def age(faceage: Path, model: Path, image: Path, current: float, target: float, out: Path,
+        landmarks: Path | None = None) -> tuple[dict, float]:
+    """Runs faceage (automatic landmarks unless given); returns its series.json and its peak
+    memory in MB (NaN without GNU time)."""
     command = [str(faceage), "age", "--model", str(model), "--image", str(image), "--age", str(current),
                "--to", str(target), "--out", str(out), "--save-landmarks"]
+    if landmarks is not None:
+        command += ["--landmarks", str(landmarks)]
     timed = [str(TIME), "-f", "peak-kb %M"] + command if TIME.exists() else command
     result = subprocess.run(timed, capture_output=True, text=True)
     if result.returncode != 0:
@@ -71,6 +82,10 @@ def main() -> None:
     ap.add_argument("--zoom", type=int, default=8)
     ap.add_argument("--canvas", help="WxH: place the enlargement in the middle of a canvas this large")
     ap.add_argument("--repeat", type=int, default=1, help="rounds over the binaries (median seconds)")
+    ap.add_argument("--photo-landmarks", action="store_true",
+                    help="age the enlargement with the photo's own automatic landmarks, enlarged and "
+                         "moved with it, instead of detecting its face (a face too small for the "
+                         "detector's working size, or a build that cannot find it)")
     args = ap.parse_args()
     binaries = args.faceage or [ROOT / "target" / "release" / "faceage"]
 
@@ -107,7 +122,14 @@ def main() -> None:
             for index, binary in enumerate(binaries):
                 for name, image in (("photo", args.photo), ("large", large_path)):
                     out = tmp / f"{index}-{name}"
-                    (series, megabytes) = age(binary, args.model, image, args.age, args.to, out)
+                    landmarks = None
+                    if name == "large" and args.photo_landmarks:
+                        # Pixel centres: photo pixel x covers [x - ½, x + ½) and lands on
+                        # zoom of the enlargement's.
+                        points = read_pts(next(outs[index, "photo"].glob("*.pts")))
+                        landmarks = tmp / f"{index}-large.pts"
+                        write_pts(landmarks, (points + 0.5) * args.zoom - 0.5 + np.array(place[:2]))
+                    (series, megabytes) = age(binary, args.model, image, args.age, args.to, out, landmarks)
                     results[index][name].append(series["total_seconds"])
                     if name == "large":
                         results[index]["mb"].append(megabytes)

@@ -1,8 +1,9 @@
-//! The warp band: the Laplace extension reaches every pixel of the photo, decaying only
-//! slowly away from the face, so a jaw that sags moves the far background by fractions of
-//! a pixel and resamples it. Fading the extended field to exactly zero beyond a band
-//! around the face leaves the background untouched, and the fade is smooth, so the warp
-//! stays smooth and invertible.
+//! The warp band: the Laplace extension reaches every pixel of its solve window (the
+//! photo, or a box one face size round the face), decaying only slowly away from the
+//! face, so a jaw that sags moves the far background by fractions of a pixel and
+//! resamples it. Fading the extended field to exactly zero beyond a band around the face
+//! leaves the background untouched, and the fade is smooth, so the warp stays smooth and
+//! invertible.
 
 /// Per pixel, the weight of the warp field: 1 within `inner_px` of a `known` pixel,
 /// 0 beyond `outer_px`, a smoothstep between (distances by a 3-4 chamfer transform).

@@ -56,22 +56,27 @@ pub fn warp_image(image: &LinearImage, field: &DisplacementField) -> Result<Line
     let mut pixels = vec![[0.0f32; 3]; field.len()];
     pixels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (x, out) in row.iter_mut().enumerate() {
+            let i = y * w + x;
+            // Where the field is zero the first step is a fixed point and the pixel is
+            // copied (below): all of the photo beyond the warp band.
+            if field.dx[i] == 0.0 && field.dy[i] == 0.0 {
+                *out = image.pixels[i];
+                continue;
+            }
             let q = [x as f32, y as f32];
             let mut p = q;
             for _ in 0..INVERSE_ITERATIONS {
                 let d = sample_field(field, p[0], p[1]);
                 let next = [q[0] - d[0], q[1] - d[1]];
-                // At a fixed point the remaining steps give it again: beyond the warp band,
-                // where nothing moves, that is after the first (most of a large photo).
+                // At a fixed point the remaining steps give it again.
                 if next == p {
                     break;
                 }
                 p = next;
             }
-            // Where nothing moves (all of the photo beyond the warp band) the pixel is
-            // copied: the same value the kernel gives at an integer position, without its
-            // 16 taps.
-            *out = if p == q { image.pixels[y * w + x] } else { sample_cubic(image, p[0], p[1]) };
+            // Where nothing moves the pixel is copied: the same value the kernel gives at
+            // an integer position, without its 16 taps.
+            *out = if p == q { image.pixels[i] } else { sample_cubic(image, p[0], p[1]) };
         }
     });
     Ok(LinearImage { width: image.width, height: image.height, pixels })
