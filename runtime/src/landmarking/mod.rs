@@ -11,7 +11,7 @@ pub mod shape_predictor;
 use faceage_formats::image::{linear_to_srgb, LinearImage};
 
 use crate::error::AgeError;
-pub use detect::detect_faces_gray;
+pub use detect::{detect_faces_gray, detect_small_faces_gray, smallest_face_px};
 pub use shape_predictor::{ShapePredictor, DEFAULT_MODEL_PATH};
 
 /// An 8-bit grey image stored as f32 values 0–255 (dlib's intensity of an RGB pixel:
@@ -397,6 +397,12 @@ fn found_landmarks(
     if let Some(face) = choice.pick(&upright, None) {
         return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
     }
+    // A large photo may show a face smaller than its working size resolves (upright only:
+    // a photo turned on its side is most often a scanned print, which is small).
+    let small = detect_small_faces_gray(gray)?;
+    if let Some(face) = choice.pick(&small, None) {
+        return Ok((landmarks_in_box(gray, predictor, &face.dlib_like()), 0.0));
+    }
     let mut best: Option<(f64, TurnedFace)> = None;
     for degrees in SEARCH_TURNS {
         if let Some(found) = TurnedFace::find(gray, degrees, choice)? {
@@ -407,14 +413,19 @@ fn found_landmarks(
     }
     let Some((degrees, found)) = best else {
         let size = format!("{}×{}", gray.width, gray.height);
+        let smallest = smallest_face_px(gray);
         return Err(AgeError::Invalid(match choice {
             FaceChoice::Largest => {
-                format!("no face found in the {size} photo, upright or turned in steps of 45° (give a landmark file instead)")
+                format!(
+                    "no face found in the {size} photo, upright (faces down to {smallest} px across) or turned in \
+                     steps of 45° (give a landmark file instead)"
+                )
             }
             FaceChoice::At([x, y]) => format!(
-                "no face found at ({x}, {y}) in the {size} photo, upright or turned in steps of 45°; upright faces \
+                "no face found at ({x}, {y}) in the {size} photo, upright (faces down to {smallest} px across) or \
+                 turned in steps of 45°; upright faces \
                  found: {}",
-                listed_boxes(&upright)
+                listed_boxes(&[upright, small].concat())
             ),
         }));
     };
@@ -597,6 +608,28 @@ mod tests {
         assert_eq!((turned.width, turned.height), (2, 3));
         assert_eq!(turned.pixels, vec![4.0, 1.0, 5.0, 2.0, 6.0, 3.0]);
         assert_eq!(turn.back([0.0, 0.0]), [0.0, 1.0]);
+    }
+
+    /// 041A21's face at its own size in a 6048×4032 photo is too small for the detector's
+    /// working size; the finer search finds it, with the landmarks of the photo alone.
+    #[test]
+    fn a_small_face_in_a_large_photo_is_found() {
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
+        let photo = GrayImage::from_linear(&crate::read_photo(&data.join("images/041A21.JPG")).unwrap());
+        let (w, h, left, top) = (6048u32, 4032u32, 2500u32, 1700u32);
+        let mut pixels = vec![128.0f32; (w * h) as usize];
+        for y in 0..photo.height {
+            let row = &photo.pixels[(y * photo.width) as usize..((y + 1) * photo.width) as usize];
+            let start = ((top + y) * w + left) as usize;
+            pixels[start..start + photo.width as usize].copy_from_slice(row);
+        }
+        let large = GrayImage { width: w, height: h, pixels };
+        assert!(detect_faces_gray(&large).unwrap().is_empty(), "found at the working size: nothing to test");
+        let alone = auto_landmarks_gray(&photo, &predictor).unwrap();
+        let found = auto_landmarks_gray(&large, &predictor).unwrap();
+        let back: Vec<[f32; 2]> = found.iter().map(|p| [p[0] - left as f32, p[1] - top as f32]).collect();
+        let error = faceage_formats::landmarks::nme(&back, &alone);
+        assert!(error < 0.02, "NME {error} against the photo alone's landmarks");
     }
 
     /// Two FG-NET faces side by side: the largest is the default, a pixel inside the
