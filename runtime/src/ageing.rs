@@ -46,7 +46,8 @@ use crate::render::{drawn_box, rasterize, rasterize_in, vertex_normals, Raster, 
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
 use crate::warp::{
-    band_weights, extend_warp_field, sample_field, warp_image, DisplacementField, LaplaceOptions, SolveStats, WarpError,
+    band_weights, extend_warp_field, sample_field, warp_window, DisplacementField, LaplaceOptions, SolveStats,
+    WarpError,
 };
 use crate::AgeError;
 
@@ -417,8 +418,8 @@ impl<'m> Ager<'m> {
         let clock = Instant::now();
         let (extended, laplace) = banded_extension(field, known, &self.options)?;
         let extended = if grid > 1 { upsampled_field(&extended, grid, w, h) } else { extended };
-        let mut image = warp_image(&self.photo, &extended)?;
-        // All the rest needs of the photo-sized field (freed here: a large photo's memory).
+        let mut image = warp_window(&self.photo, &extended.field, (extended.window.x0, extended.window.y0))?;
+        // All the rest needs of the field (freed here: a large photo's memory).
         let aged_landmarks = self.aged_landmarks(&extended);
         drop(extended);
         let warp_seconds = clock.elapsed().as_secs_f64();
@@ -627,13 +628,13 @@ impl Ager<'_> {
     }
 
     /// The photo's landmarks moved by the warp `field` (pixels of the photo).
-    fn aged_landmarks(&self, field: &DisplacementField) -> Vec<[f32; 2]> {
+    fn aged_landmarks(&self, field: &WindowedField) -> Vec<[f32; 2]> {
         let (w, h) = (self.photo.width, self.photo.height);
         self.landmarks
             .iter()
             .map(|p| {
                 let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
-                let d = field.get(x as u32, y as u32).unwrap_or([0.0; 2]);
+                let d = field.get(x as usize, y as usize);
                 [p[0] + d[0], p[1] + d[1]]
             })
             .collect()
@@ -1131,19 +1132,53 @@ fn grid_points(n: u32, grid: usize) -> (u32, f32) {
     (points, (n - 1) as f32 / (points - 1) as f32)
 }
 
+/// A warp field that covers a window of its grid only and is zero beyond it (its
+/// outermost values are zero too, or lie on the photo's border).
+#[derive(Clone)]
+struct WindowedField {
+    window: PixelWindow,
+    /// The window's values.
+    field: DisplacementField,
+}
+
+impl WindowedField {
+    /// The field at point `(x, y)` of the whole grid.
+    fn get(&self, x: usize, y: usize) -> [f32; 2] {
+        let PixelWindow { x0, y0, .. } = self.window;
+        let inside = self.window.contains(x, y);
+        inside.then(|| self.field.get((x - x0) as u32, (y - y0) as u32)).flatten().unwrap_or([0.0; 2])
+    }
+}
+
 /// A field on the warp grid of `w × h` pixels with cells of about `grid` pixels (see
-/// [`grid_points`]) enlarged bilinearly to every pixel.
-fn upsampled_field(field: &DisplacementField, grid: usize, w: u32, h: u32) -> DisplacementField {
+/// [`grid_points`]) enlarged bilinearly to every pixel of its window's part of the photo:
+/// the same bits as enlarging the field pasted into the whole grid (its border values are
+/// zero, so every pixel beyond reads zeros, and one inside reads the same values at the
+/// same fractions).
+fn upsampled_field(field: &WindowedField, grid: usize, w: u32, h: u32) -> WindowedField {
     let ((_, sx), (_, sy)) = (grid_points(w, grid), grid_points(h, grid));
-    let mut out = DisplacementField::zeros(w, h);
-    out.dx.par_chunks_mut(w as usize).zip(out.dy.par_chunks_mut(w as usize)).enumerate().for_each(
+    let g = field.window;
+    let (last_x, last_y) = ((g.x0 + g.w).saturating_sub(1) as f32, (g.y0 + g.h).saturating_sub(1) as f32);
+    let (gx0, gy0) = (g.x0 as f32, g.y0 as f32);
+    let window = PixelWindow::clipped(
+        gx0 * sx - 1.0,
+        gy0 * sy - 1.0,
+        last_x * sx + 2.0,
+        last_y * sy + 2.0,
+        w as usize,
+        h as usize,
+    );
+    let mut out = DisplacementField::zeros(window.w as u32, window.h as u32);
+    out.dx.par_chunks_mut(window.w.max(1)).zip(out.dy.par_chunks_mut(window.w.max(1))).enumerate().for_each(
         |(y, (row_x, row_y))| {
+            let y = (window.y0 + y) as f32;
             for (x, (dx, dy)) in row_x.iter_mut().zip(row_y.iter_mut()).enumerate() {
-                [*dx, *dy] = sample_field(field, x as f32 / sx, y as f32 / sy);
+                let x = (window.x0 + x) as f32;
+                [*dx, *dy] = sample_field(&field.field, x / sx - gx0, y / sy - gy0);
             }
         },
     );
-    out
+    WindowedField { window, field: out }
 }
 
 /// The rendered `field` on the warp grid (`known` where rendered) extended by the
@@ -1157,7 +1192,7 @@ fn banded_extension(
     field: DisplacementField,
     known: Vec<bool>,
     options: &AgeOptions,
-) -> Result<(DisplacementField, SolveStats), AgeError> {
+) -> Result<(WindowedField, SolveStats), AgeError> {
     let (w, h) = (field.width as usize, field.height as usize);
     let Some(face) = PixelWindow::around(known.iter().copied(), w, h, 0) else {
         return Err(WarpError::NoKnownPixels.into());
@@ -1180,8 +1215,7 @@ fn banded_extension(
         dy: window.crop_values(&field.dy, w),
     };
     let part_known = window.crop_values(&known, w);
-    let (width, height) = (field.width, field.height);
-    // Freed before the photo-sized result is made (a large photo's memory).
+    // Freed before the solve (a large photo's memory).
     drop((field, known));
     let (mut extended, stats) = extend_warp_field(&part, &part_known, &options.laplace)?;
     let band = band_weights(&part_known, part.width, part.height, inner * size, outer * size);
@@ -1189,10 +1223,7 @@ fn banded_extension(
         extended.dx[i] *= b;
         extended.dy[i] *= b;
     }
-    let mut out = DisplacementField::zeros(width, height);
-    window.paste_values(&extended.dx, &mut out.dx, w);
-    window.paste_values(&extended.dy, &mut out.dy, w);
-    Ok((out, stats))
+    Ok((WindowedField { window, field: extended }, stats))
 }
 
 /// Normalised Gaussian smoothing of the field over the known pixels only (unknown
@@ -1742,11 +1773,13 @@ mod tests {
             }
         }
         let (w, h) = (33u32, 25u32);
+        let field = WindowedField { window: PixelWindow::whole(gw as usize, gh as usize), field };
         let out = upsampled_field(&field, grid, w, h);
-        for y in 0..h {
-            for x in 0..w {
+        assert_eq!(out.window, PixelWindow::whole(w as usize, h as usize));
+        for y in 0..h as usize {
+            for x in 0..w as usize {
                 let (gx, gy) = (x as f32 / 4.0, y as f32 / 4.0);
-                let d = out.get(x, y).unwrap();
+                let d = out.get(x, y);
                 assert!(
                     (d[0] - (0.5 * gx - 0.25 * gy)).abs() < 1e-5 && (d[1] - (2.0 + 0.1 * gy)).abs() < 1e-5,
                     "({x}, {y})"
@@ -1837,33 +1870,71 @@ mod tests {
         let (field_l, known_l) = sagging_disc(large.0, large.1, (100.0 + dx as f32, 80.0 + dy as f32));
         let (warp_s, _) = banded_extension(field_s.clone(), known_s.clone(), &options).unwrap();
         let (warp_l, _) = banded_extension(field_l.clone(), known_l.clone(), &options).unwrap();
-        let at_l = |x: usize, y: usize| (y + dy) * large.0 as usize + x + dx;
-        let mut moved = 0;
-        for y in 0..small.1 as usize {
-            for x in 0..small.0 as usize {
-                let (i, j) = (y * small.0 as usize + x, at_l(x, y));
-                assert_eq!(
-                    (warp_s.dx[i].to_bits(), warp_s.dy[i].to_bits()),
-                    (warp_l.dx[j].to_bits(), warp_l.dy[j].to_bits()),
-                    "({x}, {y})"
-                );
-                moved += usize::from(warp_s.dy[i] != 0.0);
-            }
-        }
-        assert!(warp_l.dy.iter().filter(|&&v| v != 0.0).count() == moved && moved > 4000, "{moved} moved");
+        assert_eq!(
+            warp_l.window,
+            PixelWindow { x0: warp_s.window.x0 + dx, y0: warp_s.window.y0 + dy, ..warp_s.window }
+        );
+        let bits = |f: &WindowedField| (f.field.dx.iter().chain(&f.field.dy)).map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert!(bits(&warp_s) == bits(&warp_l), "the solve windows' fields differ");
+        let moved = warp_s.field.dy.iter().filter(|&&v| v != 0.0).count();
+        assert!(moved > 4000, "{moved} moved");
         // Solved on each whole photo, the band's field differs: the nearer border holds it
         // nearer zero.
         let whole = AgeOptions { warp_solve_margin: f32::INFINITY, ..AgeOptions::default() };
         let (whole_s, _) = banded_extension(field_s.clone(), known_s.clone(), &whole).unwrap();
         let (whole_l, _) = banded_extension(field_l, known_l, &whole).unwrap();
-        let largest = (0..warp_s.len())
-            .map(|i| (whole_s.dy[i] - whole_l.dy[at_l(i % small.0 as usize, i / small.0 as usize)]).abs())
-            .fold(0.0f32, f32::max);
+        let mut largest = 0.0f32;
+        for y in 0..small.1 as usize {
+            for x in 0..small.0 as usize {
+                largest = largest.max((whole_s.get(x, y)[1] - whole_l.get(x + dx, y + dy)[1]).abs());
+            }
+        }
         assert!(largest > 0.05, "the whole photos' solves differ by {largest} px only");
         // The rendered pixels keep their motion, the band ends inside the window.
         let centre = 80 * small.0 as usize + 100;
-        assert_eq!(warp_s.dy[centre], field_s.dy[centre]);
-        assert_eq!(warp_s.dy[80 * small.0 as usize + 100 + 20 + 20], 0.0, "beyond the band (0.45 × 40 px)");
+        assert_eq!(warp_s.get(100, 80)[1], field_s.dy[centre]);
+        assert_eq!(warp_s.get(100 + 20 + 20, 80), [0.0; 2], "beyond the band (0.45 × 40 px)");
+    }
+
+    /// `field` pasted into a zero field of the whole `w × h` grid.
+    fn pasted(field: &WindowedField, w: u32, h: u32) -> WindowedField {
+        let mut whole = DisplacementField::zeros(w, h);
+        field.window.paste_values(&field.field.dx, &mut whole.dx, w as usize);
+        field.window.paste_values(&field.field.dy, &mut whole.dy, w as usize);
+        WindowedField { window: PixelWindow::whole(w as usize, h as usize), field: whole }
+    }
+
+    #[test]
+    fn the_warp_of_the_solve_window_is_the_warp_of_the_whole_field() {
+        let (gw, gh) = (240u32, 200u32);
+        let (field, known) = sagging_disc(gw, gh, (100.0, 80.0));
+        let (windowed, _) = banded_extension(field, known, &AgeOptions::default()).unwrap();
+        assert!(windowed.window.len() < (gw * gh) as usize / 2, "{:?}", windowed.window);
+        let whole = pasted(&windowed, gw, gh);
+        // As the grid of a photo 3 times larger, and at every pixel.
+        for (grid, (w, h)) in [(3usize, (3 * gw - 2, 3 * gh - 2)), (1, (gw, gh))] {
+            let (enlarged, enlarged_whole) = if grid > 1 {
+                (upsampled_field(&windowed, grid, w, h), upsampled_field(&whole, grid, w, h))
+            } else {
+                (pasted(&windowed, gw, gh), whole.clone())
+            };
+            let photo = LinearImage {
+                width: w,
+                height: h,
+                pixels: (0..w * h)
+                    .map(|i| [(i % w) as f32 / w as f32, (i / w) as f32 / h as f32, (i % 7) as f32 / 7.0])
+                    .collect(),
+            };
+            let warped = warp_window(&photo, &enlarged.field, (enlarged.window.x0, enlarged.window.y0)).unwrap();
+            let reference = crate::warp::warp_image(&photo, &enlarged_whole.field).unwrap();
+            let bits = |image: &LinearImage| image.pixels.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert!(bits(&warped) == bits(&reference), "grid {grid}: the windowed warp differs");
+            let changed = warped.pixels.iter().zip(&photo.pixels).filter(|(a, b)| a != b).count();
+            assert!(changed > 3000 * grid * grid, "grid {grid}: {changed} pixels moved");
+            for (x, y) in [(0, 0), (w as usize / 3, h as usize / 2), (w as usize - 1, h as usize - 1)] {
+                assert_eq!(enlarged.get(x, y), enlarged_whole.get(x, y), "grid {grid}: ({x}, {y})");
+            }
+        }
     }
 
     #[test]

@@ -18,6 +18,7 @@ pub use band::band_weights;
 pub use laplace::{conjugate_gradient_baseline, extend_warp_field, relative_residual};
 pub(crate) use resample::sample_field;
 pub use resample::warp_image;
+pub(crate) use resample::warp_window;
 
 use thiserror::Error;
 

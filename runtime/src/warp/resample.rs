@@ -32,41 +32,65 @@ pub fn warp_image(image: &LinearImage, field: &DisplacementField) -> Result<Line
             height: field.height,
         });
     }
-    if image.pixels.len() != field.len() {
+    warp_window(image, field, (0, 0))
+}
+
+/// [`warp_image`] with a `field` that covers only the window of `image` whose top-left
+/// pixel is `origin`; the photo beyond it is copied. It gives the same bits as the field
+/// pasted into a zero field of the photo's size when the window's outermost pixels are
+/// zero or lie on the photo's border, as those of the warp's solve window do: a sample
+/// beyond the window then reads zeros either way, and one inside reads the same four
+/// values at the same fractions (an integer offset is subtracted exactly).
+pub(crate) fn warp_window(
+    image: &LinearImage,
+    field: &DisplacementField,
+    origin: (usize, usize),
+) -> Result<LinearImage, WarpError> {
+    field.check_size()?;
+    let (w, h) = (image.width as usize, image.height as usize);
+    if image.pixels.len() != w * h {
         return Err(WarpError::SizeMismatch {
             what: "image pixels",
-            expected: field.len(),
+            expected: w * h,
             found: image.pixels.len(),
-            width: field.width,
-            height: field.height,
+            width: image.width,
+            height: image.height,
         });
     }
-    let w = field.width as usize;
+    let (fw, fh) = (field.width as usize, field.height as usize);
+    if origin.0 + fw > w || origin.1 + fh > h {
+        return Err(WarpError::ImageSizeMismatch {
+            image_width: image.width,
+            image_height: image.height,
+            width: (origin.0 + fw) as u32,
+            height: (origin.1 + fh) as u32,
+        });
+    }
     for (i, (&dx, &dy)) in field.dx.iter().zip(&field.dy).enumerate() {
         for value in [dx, dy] {
             if !value.is_finite() {
-                let (x, y) = ((i % w) as u32, (i / w) as u32);
+                let (x, y) = ((origin.0 + i % fw) as u32, (origin.1 + i / fw) as u32);
                 return Err(WarpError::NonFiniteValue { x, y, value });
             }
         }
     }
+    let mut pixels = image.pixels.clone();
     if field.is_empty() {
-        return Ok(image.clone());
+        return Ok(LinearImage { width: image.width, height: image.height, pixels });
     }
-    let mut pixels = vec![[0.0f32; 3]; field.len()];
-    pixels.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate() {
-            let i = y * w + x;
+    let (ox, oy) = (origin.0 as f32, origin.1 as f32);
+    pixels.par_chunks_mut(w).enumerate().skip(origin.1).take(fh).for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate().skip(origin.0).take(fw) {
+            let i = (y - origin.1) * fw + x - origin.0;
             // Where the field is zero the first step is a fixed point and the pixel is
             // copied (below): all of the photo beyond the warp band.
             if field.dx[i] == 0.0 && field.dy[i] == 0.0 {
-                *out = image.pixels[i];
                 continue;
             }
             let q = [x as f32, y as f32];
             let mut p = q;
             for _ in 0..INVERSE_ITERATIONS {
-                let d = sample_field(field, p[0], p[1]);
+                let d = sample_field(field, p[0] - ox, p[1] - oy);
                 let next = [q[0] - d[0], q[1] - d[1]];
                 // At a fixed point the remaining steps give it again.
                 if next == p {
@@ -74,9 +98,11 @@ pub fn warp_image(image: &LinearImage, field: &DisplacementField) -> Result<Line
                 }
                 p = next;
             }
-            // Where nothing moves the pixel is copied: the same value the kernel gives at
-            // an integer position, without its 16 taps.
-            *out = if p == q { image.pixels[i] } else { sample_cubic(image, p[0], p[1]) };
+            // Where nothing moves the pixel keeps its value: the same value the kernel
+            // gives at an integer position, without its 16 taps.
+            if p != q {
+                *out = sample_cubic(image, p[0], p[1]);
+            }
         }
     });
     Ok(LinearImage { width: image.width, height: image.height, pixels })
