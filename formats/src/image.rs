@@ -37,14 +37,7 @@ impl LinearImage {
 
     /// Bilinear sample at continuous pixel coordinates (pixel centres at +0.5), clamped at the edges.
     pub fn sample_bilinear(&self, x: f32, y: f32) -> [f32; 3] {
-        let fx = (x - 0.5).clamp(0.0, (self.width - 1) as f32);
-        let fy = (y - 0.5).clamp(0.0, (self.height - 1) as f32);
-        let x0 = fx.floor() as u32;
-        let y0 = fy.floor() as u32;
-        let x1 = (x0 + 1).min(self.width - 1);
-        let y1 = (y0 + 1).min(self.height - 1);
-        let tx = fx - x0 as f32;
-        let ty = fy - y0 as f32;
+        let BilinearTaps { x0, x1, y0, y1, tx, ty } = BilinearTaps::new(self.width, self.height, x, y);
         let (a, b, c, d) = (self.get(x0, y0), self.get(x1, y0), self.get(x0, y1), self.get(x1, y1));
         let mut out = [0.0; 3];
         for k in 0..3 {
@@ -53,6 +46,30 @@ impl LinearImage {
             out[k] = top + (bottom - top) * ty;
         }
         out
+    }
+}
+
+/// The four pixels [`LinearImage::sample_bilinear`] reads at `(x, y)` (continuous
+/// coordinates, pixel `i` centred at `i + 0.5`, clamped to the image) and their fractions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BilinearTaps {
+    pub x0: u32,
+    pub x1: u32,
+    pub y0: u32,
+    pub y1: u32,
+    pub tx: f32,
+    pub ty: f32,
+}
+
+impl BilinearTaps {
+    /// The taps of a `width × height` image (both at least 1).
+    #[inline]
+    pub fn new(width: u32, height: u32, x: f32, y: f32) -> Self {
+        let fx = (x - 0.5).clamp(0.0, (width - 1) as f32);
+        let fy = (y - 0.5).clamp(0.0, (height - 1) as f32);
+        let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
+        let (x1, y1) = ((x0 + 1).min(width - 1), (y0 + 1).min(height - 1));
+        Self { x0, x1, y0, y1, tx: fx - x0 as f32, ty: fy - y0 as f32 }
     }
 }
 

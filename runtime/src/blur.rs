@@ -6,10 +6,76 @@ use rayon::prelude::*;
 
 /// Separable Gaussian blur (σ in pixels or texels, ±3σ support, zero outside the image).
 pub fn gaussian_blur(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
+    separable_blur(values, w, h, &normalised_taps(sigma))
+}
+
+/// [`gaussian_taps`] scaled to sum to 1.
+fn normalised_taps(sigma: f32) -> Vec<f32> {
     let kernel = gaussian_taps(sigma);
     let sum: f32 = kernel.iter().sum();
-    let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
-    separable_blur(values, w, h, &kernel)
+    kernel.iter().map(|k| k / sum).collect()
+}
+
+/// [`gaussian_blur`] of the `C` channels `value(x, y)` of a `w × h` image, at the `needed`
+/// pixels only (zero elsewhere), each channel to the bit: the same taps summed in the
+/// same order. The rows are blurred only where a needed pixel's column reads them, so a
+/// sparse set of pixels (the texels' reads of a large photo's face) costs a fraction.
+pub(crate) fn gaussian_blur_at<const C: usize>(
+    value: impl Fn(usize, usize) -> [f32; C] + Sync,
+    w: usize,
+    h: usize,
+    sigma: f32,
+    needed: &[bool],
+) -> Vec<[f32; C]> {
+    let kernel = normalised_taps(sigma);
+    let radius = kernel.len() / 2;
+    let read = within_rows(needed, w, h, radius);
+    let mut tmp = vec![[0.0f32; C]; w * h];
+    tmp.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate().filter(|(x, _)| read[y * w + x]) {
+            let first = radius.saturating_sub(x);
+            let last = (w - 1 + radius - x).min(kernel.len() - 1);
+            for (k, &kv) in kernel.iter().enumerate().take(last + 1).skip(first) {
+                let v = value(x + k - radius, y);
+                for c in 0..C {
+                    o[c] += kv * v[c];
+                }
+            }
+        }
+    });
+    let mut out = vec![[0.0f32; C]; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate().filter(|(x, _)| needed[y * w + x]) {
+            for (k, &kv) in kernel.iter().enumerate() {
+                let yy = y as isize + k as isize - radius as isize;
+                if yy >= 0 && (yy as usize) < h {
+                    let v = tmp[yy as usize * w + x];
+                    for c in 0..C {
+                        o[c] += kv * v[c];
+                    }
+                }
+            }
+        }
+    });
+    out
+}
+
+/// Per pixel of a `w × h` grid: whether a `marked` pixel of its column lies within
+/// `radius` rows.
+fn within_rows(marked: &[bool], w: usize, h: usize, radius: usize) -> Vec<bool> {
+    let mut near = vec![false; w * h];
+    for rows in [Box::new(0..h) as Box<dyn Iterator<Item = usize>>, Box::new((0..h).rev())] {
+        // Rows since the last marked pixel of each column, in the direction of the sweep.
+        let mut since = vec![usize::MAX; w];
+        for y in rows {
+            let row = y * w..(y + 1) * w;
+            for ((since, &marked), near) in since.iter_mut().zip(&marked[row.clone()]).zip(&mut near[row]) {
+                *since = if marked { 0 } else { since.saturating_add(1) };
+                *near |= *since <= radius;
+            }
+        }
+    }
+    near
 }
 
 /// The unnormalised Gaussian taps `exp(−d² / 2σ²)` for `d` in ±⌈3σ⌉ (σ > 0).
@@ -182,6 +248,29 @@ mod tests {
             let kernel: Vec<f32> = (0..taps).map(|k| 1.0 + (k as f32 * 0.37).sin()).collect();
             assert_eq!(separable_blur(&values, w, h, &kernel), blur_tested_per_tap(&values, w, h, &kernel), "{w}×{h}");
         }
+    }
+
+    #[test]
+    fn the_blur_at_some_pixels_is_the_whole_blur_there_to_the_bit() {
+        let (w, h, sigma) = (97, 61, 3.3);
+        let values = pattern(w, h);
+        let whole = gaussian_blur(&values, w, h, sigma);
+        let ones = gaussian_blur(&vec![1.0; w * h], w, h, sigma);
+        // Scattered pixels, the image's corners and a pixel beside each edge.
+        let needed: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                (x * 7 + y * 13) % 29 == 0 || ((x == 0 || x + 1 == w) && (y == 0 || y + 1 == h)) || (x, y) == (1, 30)
+            })
+            .collect();
+        let at = gaussian_blur_at(|x, y| [values[y * w + x], 1.0], w, h, sigma, &needed);
+        let mut checked = 0;
+        for i in 0..w * h {
+            let expected = if needed[i] { [whole[i], ones[i]] } else { [0.0; 2] };
+            assert_eq!(at[i].map(f32::to_bits), expected.map(f32::to_bits), "pixel ({}, {})", i % w, i / w);
+            checked += usize::from(needed[i]);
+        }
+        assert!(checked > 150, "{checked} pixels");
     }
 
     #[test]

@@ -3,14 +3,14 @@
 //! projected into the photo and sampled there, with a weight that says how well the
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
-use crate::blur::gaussian_blur;
+use crate::blur::gaussian_blur_at;
 use crate::pixel_window::PixelWindow;
 use crate::render::{
     drawn_box, rasterize, rasterize_in, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE,
 };
 use crate::shading::estimate_light;
 use crate::AgeError;
-use faceage_formats::image::LinearImage;
+use faceage_formats::image::{BilinearTaps, LinearImage};
 use faceage_formats::model::Model;
 use rayon::prelude::*;
 
@@ -207,17 +207,33 @@ impl<'a> Prefiltered<'a> {
         let x1 = ((hi[0] + margin) as u32 + 1).min(photo.width);
         let y1 = ((hi[1] + margin) as u32 + 1).min(photo.height);
         let (cw, ch) = ((x1 - x0) as usize, (y1 - y0) as usize);
-        let channel = |k: usize| -> Vec<f32> {
-            let values: Vec<f32> =
-                (0..cw * ch).map(|j| photo.get(x0 + (j % cw) as u32, y0 + (j / cw) as u32)[k]).collect();
-            gaussian_blur(&values, cw, ch, sigma)
-        };
-        // Normalised by the blurred ones, so a face at the photo's border does not darken.
-        let norm = gaussian_blur(&vec![1.0; cw * ch], cw, ch, sigma);
-        let [r, g, b] = [channel(0), channel(1), channel(2)];
-        let pixels = (0..cw * ch).map(|j| [r[j], g[j], b[j]].map(|v| v / norm[j].max(1e-6))).collect();
+        let (x0, y0) = (x0 as f32, y0 as f32);
+        // The blur is computed only at the pixels the texels' bilinear reads take (the
+        // same bits as blurring the whole crop, a fraction of the time).
+        let mut needed = vec![false; cw * ch];
+        for [x, y] in (0..views.len()).filter_map(at) {
+            let t = BilinearTaps::new(cw as u32, ch as u32, x - x0, y - y0);
+            for (tx, ty) in [(t.x0, t.y0), (t.x1, t.y0), (t.x0, t.y1), (t.x1, t.y1)] {
+                needed[ty as usize * cw + tx as usize] = true;
+            }
+        }
+        let width = photo.width as usize;
+        let (left, top) = (x0 as usize, y0 as usize);
+        // The fourth channel, the blurred ones, normalises: a face at the photo's border
+        // does not darken.
+        let blurred = gaussian_blur_at(
+            |x, y| {
+                let [r, g, b] = photo.pixels[(top + y) * width + left + x];
+                [r, g, b, 1.0]
+            },
+            cw,
+            ch,
+            sigma,
+            &needed,
+        );
+        let pixels = blurred.iter().map(|&[r, g, b, norm]| [r, g, b].map(|v| v / norm.max(1e-6))).collect();
         let crop = LinearImage { width: cw as u32, height: ch as u32, pixels };
-        Self::Blurred { crop, x0: x0 as f32, y0: y0 as f32 }
+        Self::Blurred { crop, x0, y0 }
     }
 
     fn sample(&self, x: f32, y: f32) -> [f32; 3] {
