@@ -13,8 +13,9 @@
 //! Memory follows the face more than the photo: besides the model, an [`Ager`] holds the
 //! photo (12 bytes per pixel), and [`Ager::age_to`] makes the warped copy and works on
 //! the face's window (a 12-megapixel close-up peaks at about 1.2 GB, a 24-megapixel
-//! portrait with the face in its middle at about 1.6 GB, with FG-NET's 219 MB photo
-//! model).
+//! portrait with the face in its middle at about 1.5 GB, and a small face in a
+//! 24-megapixel photo at about 0.95 GB, with FG-NET's 219 MB photo model). The warp field
+//! is solved on the face's box grown by a face size ([`AgeOptions::warp_solve_margin`]).
 //!
 //! # Example
 //!
