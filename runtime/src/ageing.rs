@@ -42,7 +42,9 @@ use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
 use crate::pixel_window::PixelWindow;
 use crate::prt::{estimate_light_prt, local_transfer, shade as shade_prt, transfer_with_expression, Transfer};
-use crate::render::{drawn_box, rasterize, rasterize_in, vertex_normals, Raster, ShLight, NO_TRIANGLE};
+#[cfg(test)]
+use crate::render::rasterize;
+use crate::render::{drawn_box, rasterize_drawn, rasterize_in, vertex_normals, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
 use crate::warp::{
@@ -266,7 +268,8 @@ impl<'m> Ager<'m> {
         let shape = fitted_positions(model, &coefficients, &fit.expression_coefficients);
         let screen = fit.camera.project_all(&shape);
         let normals = vertex_normals(&shape, &model.mesh.triangles);
-        let raster = rasterize(&screen, &model.mesh.triangles, photo.width, photo.height, true);
+        // The face's box of the photo only: every consumer maps its pixels to the photo's.
+        let raster = rasterize_drawn(&screen, &model.mesh.triangles, photo.width, photo.height, true);
         let transfer = if options.self_shadowing {
             prt_transfer_at(model, &coefficients, &fit.expression_coefficients, &normals)?
         } else {
@@ -291,7 +294,7 @@ impl<'m> Ager<'m> {
         };
         let warp_grid = warp_grid_step(pixel_scale(landmarks));
         let on_face = face_triangles(&model.mesh.triangles, &face);
-        let grid_raster = warp_grid_samples(&raster, warp_grid, &screen, on_face);
+        let grid_raster = warp_grid_samples(&raster, (photo.width, photo.height), warp_grid, &screen, on_face);
         drop(raster);
         // The full raster is gone before the detail receiver and the contrast measure make
         // their own photo-sized buffers (a large photo's peak memory).
@@ -606,7 +609,8 @@ impl Ager<'_> {
         let (w, h) = (self.photo.width, self.photo.height);
         let triangles = &self.model.mesh.triangles;
         let raster = rasterize(&self.screen, triangles, w, h, true);
-        self.grid_raster = warp_grid_samples(&raster, grid, &self.screen, face_triangles(triangles, &self.face));
+        let on_face = face_triangles(triangles, &self.face);
+        self.grid_raster = warp_grid_samples(&raster, (w, h), grid, &self.screen, on_face);
         self.warp_grid = grid;
     }
 
@@ -761,9 +765,9 @@ fn region_indicator(model: &Model, names: &[&str]) -> Option<Vec<[f32; 1]>> {
 /// light's shading ratio would tint it; a faded print takes part.
 fn colour_share(photo: &LinearImage, raster: &Raster, triangles: &[[u32; 3]], face: &[[f32; 1]]) -> f32 {
     colour_share_of_pixels(
-        (0..photo.pixels.len())
+        (0..raster.triangle.len())
             .filter(|&i| raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5))
-            .map(|i| photo.pixels[i]),
+            .map(|i| photo.pixels[raster.image_index(i, photo.width)]),
     )
 }
 
@@ -788,9 +792,9 @@ fn skin_shadow_colour(
         raster.interpolate(i, triangles, face).is_some_and(|[f]| f > 0.5)
             && not_skin.as_ref().is_none_or(|r| raster.interpolate(i, triangles, r).is_some_and(|[r]| r <= 0.5))
     };
-    ShadowColour::fit((0..photo.pixels.len()).filter(|&i| on_bare_skin(i)).filter_map(|i| {
+    ShadowColour::fit((0..raster.triangle.len()).filter(|&i| on_bare_skin(i)).filter_map(|i| {
         let normal = unit_or_facing(raster.interpolate(i, triangles, normals)?);
-        Some((photo.pixels[i], luminance(light.shade(normal))))
+        Some((photo.pixels[raster.image_index(i, photo.width)], luminance(light.shade(normal))))
     }))
 }
 
@@ -962,14 +966,14 @@ const BORDER_FADE: f32 = 0.05;
 /// large photo keeps a twenty-fifth of its raster, one with a small face its face's box.
 fn warp_grid_samples<'t>(
     raster: &Raster,
+    (photo_w, photo_h): (u32, u32),
     grid: usize,
     screen: &[[f32; 3]],
     face: impl Iterator<Item = &'t [u32; 3]>,
 ) -> Raster {
-    let ((gw, sx), (gh, sy)) = (grid_points(raster.width, grid), grid_points(raster.height, grid));
-    let (w, h) = (raster.width as usize, raster.height as usize);
-    let Some([x0, y0, x1, y1]) = drawn_box(screen, face, w, h) else {
-        return Raster { x0: 0, y0: 0, width: 0, height: 0, depth: Vec::new(), triangle: Vec::new(), bary: Vec::new() };
+    let ((gw, sx), (gh, sy)) = (grid_points(photo_w, grid), grid_points(photo_h, grid));
+    let Some([x0, y0, x1, y1]) = drawn_box(screen, face, photo_w as usize, photo_h as usize) else {
+        return Raster::empty();
     };
     // The grid points whose pixels can lie in the box (a point's pixel is its position
     // rounded).
@@ -978,9 +982,11 @@ fn warp_grid_samples<'t>(
     let (gx0, gy0) = (first(x0, sx), first(y0, sy));
     let (gx1, gy1) = (end(x1, sx, gw), end(y1, sy, gh));
     let (cols, rows) = (gx1.saturating_sub(gx0), gy1.saturating_sub(gy0));
+    // The raster's index of a point's pixel; none beyond the raster's window, where the
+    // photo is empty.
     let pixel = |j: usize| {
         let (gx, gy) = ((gx0 + j % cols.max(1)) as f32, (gy0 + j / cols.max(1)) as f32);
-        (gy * sy).round() as usize * w + (gx * sx).round() as usize
+        raster.pixel_index((gx * sx).round() as u32, (gy * sy).round() as u32)
     };
     let points = 0..cols * rows;
     Raster {
@@ -988,9 +994,9 @@ fn warp_grid_samples<'t>(
         y0: gy0 as u32,
         width: cols as u32,
         height: rows as u32,
-        depth: points.clone().map(|j| raster.depth[pixel(j)]).collect(),
-        triangle: points.clone().map(|j| raster.triangle[pixel(j)]).collect(),
-        bary: points.map(|j| raster.bary[pixel(j)]).collect(),
+        depth: points.clone().map(|j| pixel(j).map_or(f32::INFINITY, |i| raster.depth[i])).collect(),
+        triangle: points.clone().map(|j| pixel(j).map_or(NO_TRIANGLE, |i| raster.triangle[i])).collect(),
+        bary: points.map(|j| pixel(j).map_or([0.0; 3], |i| raster.bary[i])).collect(),
     }
 }
 
@@ -1434,7 +1440,10 @@ fn fit_light(
         let samples: Vec<(Transfer, [f32; 3], [f32; 3])> = covered
             .iter()
             .step_by(stride)
-            .filter_map(|&i| Some((raster.interpolate(i, triangles, transfer)?, albedo_at(i), photo.pixels[i])))
+            .filter_map(|&i| {
+                let observed = photo.pixels[raster.image_index(i, photo.width)];
+                Some((raster.interpolate(i, triangles, transfer)?, albedo_at(i), observed))
+            })
             .collect();
         if samples.len() < 27 {
             return Err(too_few(samples.len()));
@@ -1444,7 +1453,7 @@ fn fit_light(
     let mut samples = Vec::with_capacity(covered.len() / stride + 1);
     for &i in covered.iter().step_by(stride) {
         let Some(n) = raster.interpolate(i, triangles, normals) else { continue };
-        samples.push((unit_or_facing(n), albedo_at(i), photo.pixels[i]));
+        samples.push((unit_or_facing(n), albedo_at(i), photo.pixels[raster.image_index(i, photo.width)]));
     }
     if samples.len() < 27 {
         return Err(too_few(samples.len()));
@@ -2038,8 +2047,14 @@ mod tests {
         let triangles = &model.mesh.triangles;
         let face = face_indicator(&model);
         let raster = rasterize(&screen, triangles, w, h, true);
+        let drawn = rasterize_drawn(&screen, triangles, w, h, true);
+        assert!(drawn.triangle.len() * 2 < raster.triangle.len(), "the drawn box is most of the photo");
         for grid in [1usize, 3] {
-            let samples = warp_grid_samples(&raster, grid, &screen, face_triangles(triangles, &face));
+            let samples = warp_grid_samples(&raster, (w, h), grid, &screen, face_triangles(triangles, &face));
+            // From the raster of the drawn box only, the same points.
+            let from_drawn = warp_grid_samples(&drawn, (w, h), grid, &screen, face_triangles(triangles, &face));
+            assert_eq!((from_drawn.x0, from_drawn.y0, from_drawn.width), (samples.x0, samples.y0, samples.width));
+            assert!(from_drawn.triangle == samples.triangle && from_drawn.depth == samples.depth, "grid {grid}");
             let ((gw, sx), (gh, sy)) = (grid_points(w, grid), grid_points(h, grid));
             assert!(samples.triangle.len() * 4 < (gw * gh) as usize, "grid {grid}: the samples are most of the grid");
             let mut on_face = 0;

@@ -4,10 +4,7 @@
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
 use crate::blur::gaussian_blur_at;
-use crate::pixel_window::PixelWindow;
-use crate::render::{
-    drawn_box, rasterize, rasterize_in, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE,
-};
+use crate::render::{rasterize, rasterize_drawn, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::AgeError;
 use faceage_formats::image::{BilinearTaps, LinearImage};
@@ -67,13 +64,9 @@ pub fn extract_texture(
     let normals = vertex_normals(shape, triangles);
     let screen = camera.project_all(shape);
     let (w, h) = (photo.width, photo.height);
-    // The raster of what the triangles draw and a pixel round it (so that its edges and
-    // their fade come out as on the whole photo): a large photo's face is a small part.
-    let window = drawn_box(&screen, triangles.iter(), w as usize, h as usize)
-        .map_or(PixelWindow { x0: 0, y0: 0, w: 0, h: 0 }, |[x0, y0, x1, y1]| {
-            PixelWindow::clipped(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0, w as usize, h as usize)
-        });
-    let raster = rasterize_in(&screen, triangles, window, true);
+    // A pixel round what the triangles draw, so that its edges and their fade come out as
+    // on the whole photo.
+    let raster = rasterize_drawn(&screen, triangles, w, h, true);
     let diagonal = bounding_diagonal(shape);
     let tolerance = DEPTH_TOLERANCE * diagonal;
     let fade = edge_fade(&raster, DEPTH_EDGE * diagonal);

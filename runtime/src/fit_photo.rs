@@ -17,7 +17,7 @@ use crate::model_space::fitted_positions;
 #[cfg(test)]
 use crate::model_space::{instance, positions};
 use crate::prt::{estimate_light_prt, local_transfer, transfer_with_expression, Transfer};
-use crate::render::{rasterize, vertex_normals, Raster, ShLight};
+use crate::render::{rasterize_drawn, vertex_normals, Raster, ShLight};
 use faceage_formats::image::LinearImage;
 #[cfg(test)]
 use faceage_formats::model::LinearModel;
@@ -138,7 +138,7 @@ pub fn fit_photometric(
         None => None,
     };
     let normals = vertex_normals(&shape, triangles);
-    let raster = rasterize(&camera.project_all(&shape), triangles, w, h, true);
+    let raster = rasterize_drawn(&camera.project_all(&shape), triangles, w, h, true);
 
     let texture = model.texture.as_ref();
     let k = texture.map_or(0, |t| {
@@ -408,7 +408,9 @@ fn collect_samples(
     options: &PhotoFitOptions,
 ) -> Vec<Sample> {
     let mesh = &model.mesh;
-    let (w, h) = (raster.width as usize, raster.height as usize);
+    // The raster may cover a window of the photo only (its box round the face).
+    let (w, h) = (photo.width as usize, photo.height as usize);
+    let (rw, ox, oy) = (raster.width as usize, raster.x0 as usize, raster.y0 as usize);
     let region = ["face", "skin"].iter().find_map(|name| mesh.regions.iter().find(|r| r.name == *name));
     let mut inside = vec![[region.is_none() as u8 as f32]; shape.len()];
     if let Some(region) = region {
@@ -421,7 +423,7 @@ fn collect_samples(
     let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
     let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
     for &i in &covered {
-        let (x, y) = (i % w, i / w);
+        let (x, y) = (ox + i % rw, oy + i / rw);
         (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
     }
     let extent = if x1 >= x0 { (x1 - x0).max(y1 - y0) } else { 0 };
@@ -432,17 +434,19 @@ fn collect_samples(
 
     let mut samples = Vec::with_capacity(covered.len() / stride + 1);
     for &i in covered.iter().step_by(stride) {
-        let (x, y) = (i % w, i / w);
+        let (x, y) = (ox + i % rw, oy + i / rw);
         if x < margin || y < margin || x + margin >= w || y + margin >= h {
             continue;
         }
         let d = raster.depth[i];
+        // A neighbour beyond the raster's window is empty.
         let near_edge = [(-1isize, 0isize), (1, 0), (0, -1), (0, 1), (-1, -1), (1, 1), (-1, 1), (1, -1)]
             .iter()
             .map(|&(dx, dy)| {
-                (y as isize + dy * margin as isize) as usize * w + (x as isize + dx * margin as isize) as usize
+                let at = |p: usize, d: isize| (p as isize + d * margin as isize) as u32;
+                raster.pixel_index(at(x, dx), at(y, dy))
             })
-            .any(|j| !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge);
+            .any(|j| j.is_none_or(|j| !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge));
         if near_edge {
             continue;
         }
@@ -477,7 +481,7 @@ fn collect_samples(
             }
             None => 0,
         };
-        let observed = photo.pixels[i];
+        let observed = photo.pixels[raster.image_index(i, photo.width)];
         if !observed.iter().all(|v| v.is_finite()) {
             continue;
         }
@@ -491,7 +495,7 @@ mod tests {
     use super::*;
     use crate::example_model;
     use crate::fit::{fit_landmarks, FitOptions};
-    use crate::render::Camera;
+    use crate::render::{rasterize, Camera};
     use faceage_formats::model::TextureModel;
     use faceage_formats::prt::PrtModel;
 

@@ -7,7 +7,7 @@ mod raster;
 mod sh;
 
 pub use camera::Camera;
-pub(crate) use raster::{drawn_box, rasterize_in};
+pub(crate) use raster::{drawn_box, rasterize_drawn, rasterize_in};
 pub use raster::{rasterize, rasterize_uv, Raster, NO_TRIANGLE};
 pub use sh::{sh_basis, ShLight, LAMBERT_BAND_FACTORS, SH_COEFFICIENTS};
 

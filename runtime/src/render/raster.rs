@@ -25,6 +25,11 @@ pub struct Raster {
 }
 
 impl Raster {
+    /// A raster of no pixels.
+    pub fn empty() -> Self {
+        Self { x0: 0, y0: 0, width: 0, height: 0, depth: Vec::new(), triangle: Vec::new(), bary: Vec::new() }
+    }
+
     #[inline]
     pub fn index(&self, x: u32, y: u32) -> usize {
         y as usize * self.width as usize + x as usize
@@ -35,6 +40,13 @@ impl Raster {
     pub fn pixel_index(&self, x: u32, y: u32) -> Option<usize> {
         let (x, y) = (x.checked_sub(self.x0)?, y.checked_sub(self.y0)?);
         (x < self.width && y < self.height).then(|| self.index(x, y))
+    }
+
+    /// The index, in an image `image_width` pixels wide, of the window's pixel `i`.
+    #[inline]
+    pub fn image_index(&self, i: usize, image_width: u32) -> usize {
+        let width = self.width as usize;
+        (self.y0 as usize + i / width) * image_width as usize + self.x0 as usize + i % width
     }
 
     /// True where a triangle covers the pixel.
@@ -156,6 +168,18 @@ pub(crate) fn drawn_box<'t>(
         }
     }
     (x0 < x1).then_some([x0, y0, x1, y1])
+}
+
+/// [`rasterize`] on the box of what the triangles draw in a `w × h` image and a pixel
+/// round it: the same pixels to the bit (every pixel beyond is empty), at the cost of the
+/// face's part of a large photo.
+pub(crate) fn rasterize_drawn(screen: &[[f32; 3]], triangles: &[[u32; 3]], w: u32, h: u32, cull: bool) -> Raster {
+    let (w, h) = (w as usize, h as usize);
+    let window = drawn_box(screen, triangles.iter(), w, h)
+        .map_or(PixelWindow { x0: 0, y0: 0, w: 0, h: 0 }, |[x0, y0, x1, y1]| {
+            PixelWindow::clipped(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0, w, h)
+        });
+    rasterize_in(screen, triangles, window, cull)
 }
 
 /// Rasterizes a mesh's UV layout into a `width × height` texture: which triangle covers
