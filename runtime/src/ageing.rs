@@ -296,8 +296,8 @@ impl<'m> Ager<'m> {
         let on_face = face_triangles(&model.mesh.triangles, &face);
         let grid_raster = warp_grid_samples(&raster, (photo.width, photo.height), warp_grid, &screen, on_face);
         drop(raster);
-        // The full raster is gone before the detail receiver and the contrast measure make
-        // their own photo-sized buffers (a large photo's peak memory).
+        // The raster is gone before the detail receiver and the contrast measure make their
+        // own buffers (a large photo's peak memory).
         let has_detail = model.details.as_ref().is_some_and(|d| !d.donors.is_empty() || d.spots.is_some());
         let receiver = if wants_detail && has_detail {
             let camera = &fit.camera;

@@ -64,8 +64,8 @@ pub(crate) fn gaussian_blur_at<const C: usize>(
 /// `radius` rows.
 fn within_rows(marked: &[bool], w: usize, h: usize, radius: usize) -> Vec<bool> {
     let mut near = vec![false; w * h];
-    for rows in [Box::new(0..h) as Box<dyn Iterator<Item = usize>>, Box::new((0..h).rev())] {
-        // Rows since the last marked pixel of each column, in the direction of the sweep.
+    // Down the columns, then up: rows since the last marked pixel of each column.
+    let mut sweep = |rows: &mut dyn Iterator<Item = usize>| {
         let mut since = vec![usize::MAX; w];
         for y in rows {
             let row = y * w..(y + 1) * w;
@@ -74,7 +74,9 @@ fn within_rows(marked: &[bool], w: usize, h: usize, radius: usize) -> Vec<bool> 
                 *near |= *since <= radius;
             }
         }
-    }
+    };
+    sweep(&mut (0..h));
+    sweep(&mut (0..h).rev());
     near
 }
 

@@ -87,8 +87,8 @@ fn working_min_face(gray: &GrayImage, factor: u32) -> u32 {
 const MIN_FACE_PX: u32 = 24;
 
 /// Smallest face (pixels across, in the photo) [`detect_small_faces_gray`] looks for: a
-/// tenth of the face size the runtime's pixel widths are tuned for, and less than a
-/// third of FG-NET's smallest faces.
+/// third of FG-NET's smallest faces (about 150 px across); a smaller face shows too
+/// little to age.
 const SMALLEST_FACE_PX: u32 = 48;
 
 /// Each search of [`detect_small_faces_gray`] works at this many times the last one's size.

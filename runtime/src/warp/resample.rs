@@ -82,8 +82,8 @@ pub(crate) fn warp_window(
     pixels.par_chunks_mut(w).enumerate().skip(origin.1).take(fh).for_each(|(y, row)| {
         for (x, out) in row.iter_mut().enumerate().skip(origin.0).take(fw) {
             let i = (y - origin.1) * fw + x - origin.0;
-            // Where the field is zero the first step is a fixed point and the pixel is
-            // copied (below): all of the photo beyond the warp band.
+            // Where the field is zero the first step is a fixed point and the pixel keeps
+            // the photo's value (as below): all of the photo beyond the warp band.
             if field.dx[i] == 0.0 && field.dy[i] == 0.0 {
                 continue;
             }
