@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use crate::AgeError;
 
-/// Reads a photo (PNG, JPEG or GIF; 8 or 16 bit) into linear RGB, upright.
+/// Reads a photo (PNG, JPEG, TIFF, WebP, BMP or GIF; 8 or 16 bit) into linear RGB, upright.
 ///
 /// A camera's EXIF orientation tag is applied, so the pixels are the photo as a viewer
 /// shows it (a phone's portrait JPEG is stored sideways); landmark files refer to this
@@ -194,6 +194,26 @@ mod tests {
                 "rgba16.png",
                 image::DynamicImage::ImageRgba16(
                     image::ImageBuffer::from_raw(16, 16, grey16.iter().flat_map(|&v| [v, v, v, 9]).collect()).unwrap(),
+                ),
+            ),
+            // Scans and stimuli also come as TIFF (16 bit), BMP and (lossless) WebP.
+            (
+                "rgb16.tiff",
+                image::DynamicImage::ImageRgb16(
+                    image::ImageBuffer::from_raw(16, 16, grey16.iter().flat_map(|&v| [v, v, v]).collect()).unwrap(),
+                ),
+            ),
+            ("grey8.tiff", image::DynamicImage::ImageLuma8(image::GrayImage::from_raw(16, 16, grey.clone()).unwrap())),
+            (
+                "rgb8.bmp",
+                image::DynamicImage::ImageRgb8(
+                    image::RgbImage::from_raw(16, 16, grey.iter().flat_map(|&v| [v, v, v]).collect()).unwrap(),
+                ),
+            ),
+            (
+                "rgb8.webp",
+                image::DynamicImage::ImageRgb8(
+                    image::RgbImage::from_raw(16, 16, grey.iter().flat_map(|&v| [v, v, v]).collect()).unwrap(),
                 ),
             ),
         ];

@@ -41,7 +41,7 @@ struct AgeArgs {
     /// The model file (from `faceage-build build` or `photos`).
     #[arg(long)]
     model: PathBuf,
-    /// The portrait photo (PNG or JPEG, sRGB).
+    /// The portrait photo (PNG, JPEG, TIFF, WebP or BMP; 8 or 16 bit, sRGB).
     #[arg(long)]
     image: PathBuf,
     /// The photo's landmarks (pixels): iBUG 68-point .pts, FG-NET .pts (with
