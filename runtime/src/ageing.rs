@@ -846,7 +846,7 @@ impl SurroundingColour {
         let mut cell_colour = vec![vec![0.0f32; cells_x * cells_y]; 3];
         for (i, (p, &w)) in image.pixels.iter().zip(weight).enumerate() {
             if w > 0.0 {
-                let (x, y) = Self::in_photo(window, i);
+                let (x, y) = window.pixel(i);
                 let c = (y / cell) * cells_x + x / cell;
                 cell_weight[c] += w;
                 for k in 0..3 {
@@ -863,15 +863,9 @@ impl SurroundingColour {
         Self { smoothed, norm, cell, window }
     }
 
-    /// The pixel of the photo at index `i` of `window`.
-    fn in_photo(window: PixelWindow, i: usize) -> (usize, usize) {
-        let width = window.w.max(1);
-        (window.x0 + i % width, window.y0 + i / width)
-    }
-
     /// The surrounding chromaticity at pixel `i` of the window (a pixel of positive weight).
     fn at(&self, i: usize) -> [f32; 3] {
-        let (x, y) = Self::in_photo(self.window, i);
+        let (x, y) = self.window.pixel(i);
         let (x, y) = ((x as f32 + 0.5) / self.cell as f32, (y as f32 + 0.5) / self.cell as f32);
         let n = self.norm.sample_bilinear(x, y)[0];
         let colour = self.smoothed.sample_bilinear(x, y).map(|c| c / n.max(1e-12));
@@ -1022,36 +1016,39 @@ fn rendered_displacement(
     let motion: Vec<[f32; 2]> = screen.iter().zip(aged_screen).map(|(a, b)| [b[0] - a[0], b[1] - a[1]]).collect();
     let mut field = DisplacementField::zeros(gw, gh);
     let mut known = vec![false; field.len()];
-    field.dx.par_iter_mut().zip(field.dy.par_iter_mut()).zip(known.par_iter_mut()).enumerate().for_each(
-        |(g, ((dx, dy), known))| {
-            let (gx, gy) = ((g % gw as usize) as u32, (g / gw as usize) as u32);
-            let Some(i) = grid_raster.pixel_index(gx, gy) else {
-                return; // not the face's
-            };
-            if grid_raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
-                return;
-            }
-            if let Some([x, y]) = grid_raster.interpolate(i, triangles, &motion) {
-                (*dx, *dy, *known) = (x, y, true);
-            }
-        },
+    let (w, h) = (gw as usize, gh as usize);
+    // Only the grid raster's points can be the face's; the rest stays zero and unknown.
+    let points = grid_raster.window();
+    let points = PixelWindow::clipped(
+        points.x0 as f32,
+        points.y0 as f32,
+        (points.x0 + points.w) as f32,
+        (points.y0 + points.h) as f32,
+        w,
+        h,
     );
+    let rendered: Vec<Option<[f32; 2]>> = (0..points.len())
+        .into_par_iter()
+        .map(|j| {
+            let (gx, gy) = points.pixel(j);
+            let i = grid_raster.pixel_index(gx as u32, gy as u32)?;
+            if grid_raster.interpolate(i, triangles, face).is_none_or(|[f]| f < 0.5) {
+                return None;
+            }
+            grid_raster.interpolate(i, triangles, &motion)
+        })
+        .collect();
     // The image border is the Laplace boundary (zero). A face (or neck) reaching it would
     // jump from its motion to zero within one pixel and tear the photo there, so the
     // rendered motion fades out over a margin along the border.
-    let (w, h) = (gw as usize, gh as usize);
     let margin = (BORDER_FADE * w.max(h) as f32).max(1.0);
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            let to_border = x.min(y).min(w - 1 - x).min(h - 1 - y) as f32;
-            if to_border == 0.0 {
-                known[i] = false;
-            }
-            let fade = (to_border / margin).min(1.0);
-            field.dx[i] *= fade;
-            field.dy[i] *= fade;
-        }
+    for (j, motion) in rendered.iter().enumerate() {
+        let Some([dx, dy]) = motion else { continue };
+        let (x, y) = points.pixel(j);
+        let i = y * w + x;
+        let to_border = x.min(y).min(w - 1 - x).min(h - 1 - y) as f32;
+        let fade = (to_border / margin).min(1.0);
+        (field.dx[i], field.dy[i], known[i]) = (dx * fade, dy * fade, to_border > 0.0);
     }
     (field, known)
 }
@@ -1102,7 +1099,7 @@ fn release_folds(field: &DisplacementField, known: &mut [bool], spacing: (f32, f
     let distance = squared_distance_to(&known_box.crop_values(&jump, w), known_box.w, known_box.h);
     let mut released = 0;
     for (j, &d) in distance.iter().enumerate() {
-        let i = (y0 + j / known_box.w) * w + x0 + j % known_box.w;
+        let i = known_box.photo_index(j, w);
         if known[i] && d <= limit {
             known[i] = false;
             released += 1;

@@ -410,7 +410,7 @@ fn collect_samples(
     let mesh = &model.mesh;
     // The raster may cover a window of the photo only (its box round the face).
     let (w, h) = (photo.width as usize, photo.height as usize);
-    let (rw, ox, oy) = (raster.width as usize, raster.x0 as usize, raster.y0 as usize);
+    let window = raster.window();
     let region = ["face", "skin"].iter().find_map(|name| mesh.regions.iter().find(|r| r.name == *name));
     let mut inside = vec![[region.is_none() as u8 as f32]; shape.len()];
     if let Some(region) = region {
@@ -423,7 +423,7 @@ fn collect_samples(
     let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
     let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
     for &i in &covered {
-        let (x, y) = (ox + i % rw, oy + i / rw);
+        let (x, y) = window.pixel(i);
         (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
     }
     let extent = if x1 >= x0 { (x1 - x0).max(y1 - y0) } else { 0 };
@@ -434,7 +434,7 @@ fn collect_samples(
 
     let mut samples = Vec::with_capacity(covered.len() / stride + 1);
     for &i in covered.iter().step_by(stride) {
-        let (x, y) = (ox + i % rw, oy + i / rw);
+        let (x, y) = window.pixel(i);
         if x < margin || y < margin || x + margin >= w || y + margin >= h {
             continue;
         }

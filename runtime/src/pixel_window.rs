@@ -46,6 +46,18 @@ impl PixelWindow {
         Self { x0, y0, w: x1 - x0, h: y1 - y0 }
     }
 
+    /// The photo's pixel `(x, y)` at index `j` of the window (row by row).
+    pub fn pixel(&self, j: usize) -> (usize, usize) {
+        let w = self.w.max(1);
+        (self.x0 + j % w, self.y0 + j / w)
+    }
+
+    /// The index, in a photo `width` pixels wide, of the window's pixel `j`.
+    pub fn photo_index(&self, j: usize, width: usize) -> usize {
+        let (x, y) = self.pixel(j);
+        y * width + x
+    }
+
     pub fn len(&self) -> usize {
         self.w * self.h
     }

@@ -264,10 +264,7 @@ impl Bands {
 /// The luminance of `window` of `image`.
 fn window_luminance(image: &LinearImage, window: PixelWindow) -> Vec<f32> {
     let width = image.width as usize;
-    (0..window.len())
-        .into_par_iter()
-        .map(|j| luminance(image.pixels[(window.y0 + j / window.w) * width + window.x0 + j % window.w]))
-        .collect()
+    (0..window.len()).into_par_iter().map(|j| luminance(image.pixels[window.photo_index(j, width)])).collect()
 }
 
 /// How many pixels of `window` the `mask` holds and their mean `luminance`; `None` when

@@ -42,11 +42,15 @@ impl Raster {
         (x < self.width && y < self.height).then(|| self.index(x, y))
     }
 
+    /// The window of the image the raster covers.
+    pub(crate) fn window(&self) -> PixelWindow {
+        PixelWindow { x0: self.x0 as usize, y0: self.y0 as usize, w: self.width as usize, h: self.height as usize }
+    }
+
     /// The index, in an image `image_width` pixels wide, of the window's pixel `i`.
     #[inline]
     pub fn image_index(&self, i: usize, image_width: u32) -> usize {
-        let width = self.width as usize;
-        (self.y0 as usize + i / width) * image_width as usize + self.x0 as usize + i % width
+        self.window().photo_index(i, image_width as usize)
     }
 
     /// True where a triangle covers the pixel.
