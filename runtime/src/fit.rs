@@ -9,12 +9,14 @@
 //! square of [`pixel_scale`] (pixels of a face no larger than [`REFERENCE_SPREAD_PX`]).
 //!
 //! Start: a closed-form scaled-orthographic (affine) fit of the mean landmarks, converted
-//! into a perspective camera at the guessed focal length `1.5 · max(width, height)`. Then
+//! into a perspective camera at the guessed focal length and principal point of the
+//! photo's [`Framing`] (by default a crop's: both follow the landmarks' box). Then
 //! alternate (a) Levenberg–Marquardt on rotation (axis-angle increments), translation and
 //! log focal length with the shape fixed, and (b) the regularised linear least squares
 //! for the coefficients with the camera fixed, linearising the projection per landmark.
 
 use crate::error::AgeError;
+use crate::pixel_window::point_box;
 use crate::render::Camera;
 use faceage_formats::model::Model;
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Matrix4, Rotation3, SMatrix, SVector, Vector3, Vector4};
@@ -61,6 +63,47 @@ pub(crate) fn landmark_weights(landmarks: &[[f32; 2]]) -> Vec<f64> {
 /// distance trading off against each other) from drifting.
 const FOCAL_PRIOR_PX2: f64 = 1.0;
 
+/// The initial focal length of a crop, in units of the landmarks' box's larger side. 2.7 is
+/// the median of `1.5 · max(width, height)` over FG-NET's photos, the guess of
+/// [`Framing::WholeFrame`], which all photos had before.
+const FOCAL_PER_FACE_SIZE: f64 = 2.7;
+
+/// The initial focal length of a whole camera frame, in units of its longer side (a normal
+/// lens: about 37° across the longer side).
+const FOCAL_PER_FRAME_SIDE: f64 = 1.5;
+
+/// What a photo's frame says about its camera: where the fit's camera starts, and which
+/// focal length its prior pulls towards.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Framing {
+    /// A crop (the default; most portraits are): the frame says nothing about the lens. The
+    /// optical axis goes through the centre of the landmarks' box and the focal length
+    /// starts at [`FOCAL_PER_FACE_SIZE`] box sizes, so cropping or padding a photo moves the
+    /// fit with the face instead of changing it.
+    #[default]
+    Crop,
+    /// A camera's whole, uncropped frame: the optical axis goes through the photo's centre
+    /// and the focal length starts at [`FOCAL_PER_FRAME_SIDE`] times its longer side. A
+    /// face far off the centre is then seen obliquely, as the camera saw it.
+    WholeFrame,
+}
+
+impl Framing {
+    /// The initial focal length and the principal point, in pixels.
+    fn camera_guess(self, landmarks: &[[f32; 2]], width: u32, height: u32) -> (f64, [f64; 2]) {
+        match self {
+            Framing::Crop => {
+                let (lo, hi) = point_box(landmarks);
+                let size = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0) as f64;
+                (FOCAL_PER_FACE_SIZE * size, [(lo[0] + hi[0]) as f64 * 0.5, (lo[1] + hi[1]) as f64 * 0.5])
+            }
+            Framing::WholeFrame => {
+                (FOCAL_PER_FRAME_SIDE * width.max(height) as f64, [width as f64 * 0.5, height as f64 * 0.5])
+            }
+        }
+    }
+}
+
 /// Tuning of [`fit_landmarks`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitOptions {
@@ -74,8 +117,10 @@ pub struct FitOptions {
     pub regularisation: f32,
     /// Camera/shape alternations. Default 8.
     pub iterations: usize,
-    /// Estimate the focal length; when false it stays at `1.5 · max(width, height)`.
+    /// Estimate the focal length; when false it stays at the guess of `framing`.
     pub fit_focal: bool,
+    /// Whether the photo is a crop (default) or a camera's whole frame.
+    pub framing: Framing,
     /// Expression components fitted jointly with the shape (clamped to what the model
     /// has; 0 without an expression model). Default 10.
     pub expression_components: usize,
@@ -91,6 +136,7 @@ impl Default for FitOptions {
             regularisation: 1.0,
             iterations: 8,
             fit_focal: true,
+            framing: Framing::Crop,
             expression_components: 10,
             expression_regularisation: 1.0,
         }
@@ -278,8 +324,7 @@ pub fn fit_landmarks(
     let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
     let weights = landmark_weights(landmarks);
 
-    let focal0 = 1.5 * width.max(height) as f64;
-    let principal = [width as f64 * 0.5, height as f64 * 0.5];
+    let (focal0, principal) = options.framing.camera_guess(landmarks, width, height);
     let mut c = DVector::<f64>::zeros(lm.k);
     let mut pose = initial_pose(&lm.points(&c), &observed, &weights, focal0, principal)?;
 
@@ -603,6 +648,12 @@ mod tests {
             .collect()
     }
 
+    /// The synthetic photos are whole camera frames: the true optical axis goes through
+    /// the photo's centre, 1.5 · 800 px is a possible focal length.
+    fn whole_frame(options: FitOptions) -> FitOptions {
+        FitOptions { framing: Framing::WholeFrame, ..options }
+    }
+
     fn rotation_error_deg(a: &Matrix3<f32>, b: &Matrix3<f32>) -> f32 {
         let d = a.transpose() * b;
         ((d.trace() - 1.0) * 0.5).clamp(-1.0, 1.0).acos().to_degrees()
@@ -615,7 +666,7 @@ mod tests {
         let truth_c = [1.2f32, -0.8, 0.5, -1.5, 0.9];
         let noise = 0.5;
         // MAP regularisation for this noise level.
-        let options = FitOptions { regularisation: (noise * noise) as f32, ..FitOptions::default() };
+        let options = whole_frame(FitOptions { regularisation: (noise * noise) as f32, ..FitOptions::default() });
         let mut mean_square = 0.0;
         let seeds = [99u64, 100, 101, 102];
         for seed in seeds {
@@ -673,7 +724,7 @@ mod tests {
         let truth_cam = camera(-20.0, -8.0, 45.0, 900.0);
         let truth_c = [-0.6f32, 1.1, 0.0, 0.7, -0.3];
         let observed = observe(&model, &truth_cam, &truth_c, 0.0, &mut Rng(1));
-        let options = FitOptions { regularisation: 1e-6, iterations: 30, ..FitOptions::default() };
+        let options = whole_frame(FitOptions { regularisation: 1e-6, iterations: 30, ..FitOptions::default() });
         let fit = fit_landmarks(&model, &observed, 800, 800, &options).unwrap();
         assert!(fit.rms_px < 0.01, "rms {}", fit.rms_px);
         assert!(rotation_error_deg(&fit.camera.rotation, &truth_cam.rotation) < 0.05);
@@ -690,12 +741,49 @@ mod tests {
         let truth_cam = camera(25.0, 10.0, 50.0, 1200.0);
         let truth_c = [0.4f32, -1.0, 0.8, 0.2, -0.5];
         let observed = observe(&model, &truth_cam, &truth_c, 0.0, &mut Rng(1));
-        let options = FitOptions { fit_focal: false, regularisation: 1e-6, iterations: 30, ..FitOptions::default() };
+        let options =
+            whole_frame(FitOptions { fit_focal: false, regularisation: 1e-6, iterations: 30, ..FitOptions::default() });
         let fit = fit_landmarks(&model, &observed, 800, 800, &options).unwrap();
         assert_eq!(fit.camera.focal, 1200.0);
         assert!(fit.rms_px < 0.01, "rms {}", fit.rms_px);
         assert!(rotation_error_deg(&fit.camera.rotation, &truth_cam.rotation) < 0.05);
         assert!((fit.camera.translation - truth_cam.translation).norm() < 0.05);
+    }
+
+    #[test]
+    fn a_crop_is_fitted_as_the_face_moves() {
+        // The same noisy face in an 800² photo and padded into a 1300×1000 canvas at
+        // (310, 120): as a crop, the fit moves with the face (principal point included) and
+        // is otherwise the same; as a whole frame, the padding changes the perspective.
+        let model = synthetic(500, 5, 7);
+        let observed =
+            observe(&model, &camera(15.0, 5.0, 60.0, 1100.0), &[1.2, -0.8, 0.5, -1.5, 0.9], 0.5, &mut Rng(7));
+        let padded: Vec<[f32; 2]> = observed.iter().map(|p| [p[0] + 310.0, p[1] + 120.0]).collect();
+        let fits = |framing: Framing| {
+            let options = FitOptions { framing, ..FitOptions::default() };
+            (
+                fit_landmarks(&model, &observed, 800, 800, &options).unwrap(),
+                fit_landmarks(&model, &padded, 1300, 1000, &options).unwrap(),
+            )
+        };
+        let difference = |a: &LandmarkFit, b: &LandmarkFit| {
+            let c =
+                a.shape_coefficients.iter().zip(&b.shape_coefficients).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+            let focal = (a.camera.focal / b.camera.focal - 1.0).abs();
+            (c, focal, rotation_error_deg(&a.camera.rotation, &b.camera.rotation))
+        };
+        let (alone, in_canvas) = fits(Framing::Crop);
+        let (c, focal, turn) = difference(&alone, &in_canvas);
+        assert!(c < 1e-3 && focal < 1e-4 && turn < 0.01, "crop: coefficients {c}, focal {focal}, rotation {turn}°");
+        assert!((in_canvas.camera.translation - alone.camera.translation).norm() < 1e-3);
+        for a in 0..2 {
+            let moved = in_canvas.camera.principal[a] - alone.camera.principal[a];
+            assert!((moved - [310.0, 120.0][a]).abs() < 1e-2, "principal point moved by {moved}");
+        }
+        let (alone, in_canvas) = fits(Framing::WholeFrame);
+        let (c, focal, turn) = difference(&alone, &in_canvas);
+        eprintln!("whole frame: coefficients {c:.3}, focal {focal:.3}, rotation {turn:.2}°");
+        assert!(c > 0.01 || turn > 0.1, "the padding should change a whole frame's fit");
     }
 
     /// `k` orthonormal random rows of length `dim` (Gram–Schmidt on normal draws).
@@ -804,7 +892,7 @@ mod tests {
         let truth_c: Vec<f32> = (0..20).map(|i| ((i * 7 % 5) as f32 - 2.0) * 0.4).collect();
         let observed = observe(&model, &truth_cam, &truth_c, 0.5, &mut Rng(4));
         let start = std::time::Instant::now();
-        let fit = fit_landmarks(&model, &observed, 800, 800, &FitOptions::default()).unwrap();
+        let fit = fit_landmarks(&model, &observed, 800, 800, &whole_frame(FitOptions::default())).unwrap();
         let elapsed = start.elapsed();
         eprintln!(
             "25k-vertex, 20-component fit: {:.1} ms, {} alternations, rms {:.3} px",

@@ -397,6 +397,33 @@ fn joint_refinement(
     Ok((to_light(&x), x.rows(27, k).into_owned()))
 }
 
+/// Per triangle, whether the fits sample it: all three corners in the region the model
+/// ages ("ageing", else "face", else "skin"; every triangle when the mesh names none).
+/// The ageing region is what the landmarks constrain; ICT's "face" also holds the ears and
+/// the neck, which hair, a beard or a collar often cover and a crop often cuts.
+pub(crate) fn sampled_triangles(model: &Model) -> Vec<bool> {
+    let mesh = &model.mesh;
+    let region = ["ageing", "face", "skin"].iter().find_map(|name| mesh.regions.iter().find(|r| r.name == *name));
+    let Some(region) = region else { return vec![true; mesh.triangles.len()] };
+    let mut inside = vec![false; mesh.vertex_count as usize];
+    for &v in &region.vertices {
+        if let Some(x) = inside.get_mut(v as usize) {
+            *x = true;
+        }
+    }
+    mesh.triangles.iter().map(|t| t.iter().all(|&v| inside.get(v as usize).copied().unwrap_or(false))).collect()
+}
+
+/// The raster's pixels that show a sampled triangle ([`sampled_triangles`]), in raster
+/// order. The fits take every n-th of them: counted among these, not among everything the
+/// mesh draws, the stride does not change when the neck or the back of the head reaches
+/// beyond the photo's frame in one crop and not in another.
+pub(crate) fn sampled_pixels(raster: &Raster, sampled: &[bool]) -> Vec<usize> {
+    (0..raster.triangle.len())
+        .filter(|&i| raster.covered(i) && sampled.get(raster.triangle[i] as usize).copied().unwrap_or(false))
+        .collect()
+}
+
 /// Visible face pixels away from silhouettes and depth edges, at a deterministic stride.
 fn collect_samples(
     model: &Model,
@@ -411,16 +438,7 @@ fn collect_samples(
     // The raster may cover a window of the photo only (its box round the face).
     let (w, h) = (photo.width as usize, photo.height as usize);
     let window = raster.window();
-    let region = ["face", "skin"].iter().find_map(|name| mesh.regions.iter().find(|r| r.name == *name));
-    let mut inside = vec![[region.is_none() as u8 as f32]; shape.len()];
-    if let Some(region) = region {
-        for &v in &region.vertices {
-            if let Some(x) = inside.get_mut(v as usize) {
-                *x = [1.0];
-            }
-        }
-    }
-    let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
+    let covered = sampled_pixels(raster, &sampled_triangles(model));
     let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
     for &i in &covered {
         let (x, y) = window.pixel(i);
@@ -449,10 +467,6 @@ fn collect_samples(
             .any(|j| j.is_none_or(|j| !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge));
         if near_edge {
             continue;
-        }
-        match raster.interpolate(i, &mesh.triangles, &inside) {
-            Some([m]) if m >= 0.99 => {}
-            _ => continue,
         }
         let transfer = match vertex_transfer {
             Some(t) => match raster.interpolate(i, &mesh.triangles, t) {

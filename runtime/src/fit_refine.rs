@@ -13,9 +13,10 @@
 
 use crate::error::AgeError;
 use crate::extract::bounding_sides;
-use crate::fit::{landmark_weights, FitOptions, LandmarkFit, Pose, LANDMARK_COUNT};
-use crate::fit_photo::PhotoFit;
+use crate::fit::{landmark_weights, pixel_scale, FitOptions, LandmarkFit, Pose, LANDMARK_COUNT};
+use crate::fit_photo::{sampled_pixels, sampled_triangles, PhotoFit};
 use crate::model_space::fitted_positions;
+use crate::pixel_window::PixelWindow;
 use crate::prt::{local_transfer, transfer_with_expression};
 use crate::render::{rasterize, vertex_normals};
 use faceage_formats::image::LinearImage;
@@ -41,8 +42,6 @@ pub struct RefineOptions {
     pub steps: usize,
     /// Surface points sampled per re-render. Default 4000.
     pub max_samples: usize,
-    /// The photo is reduced (area average) so its larger side is at most this. Default 512.
-    pub max_size: u32,
     /// Weight of the mean normalised image error against the landmark px² (pixels of the
     /// tuned scale, [`crate::fit::pixel_scale`]): at the photometric fit's error level the
     /// image counts as much as this many px². Default 1000.
@@ -59,7 +58,6 @@ impl Default for RefineOptions {
             iterations: 3,
             steps: 2,
             max_samples: 4000,
-            max_size: 512,
             image_weight: 1000.0,
             refine_pose: true,
         }
@@ -205,28 +203,27 @@ pub fn refine_shape(
         }
     });
 
-    // Reduced photo and camera (area convention: pixel coordinates scale).
-    let scale = (options.max_size as f64 / w.max(h) as f64).min(1.0);
-    let (ws, hs) = (((w as f64 * scale).round() as u32).max(1), ((h as f64 * scale).round() as u32).max(1));
-    let small = photo.resized(ws, hs);
-    let (sx, sy) = (ws as f64 / w as f64, hs as f64 / h as f64);
+    // The refinement sees the face's surroundings reduced (area average) to the tuned scale
+    // of `pixel_scale`: its window and resolution follow the face, not the photo's frame,
+    // so a crop or a larger canvas of the same face refines alike, and a small face in a
+    // large photo keeps its pixels. Area convention: pixel coordinates scale.
+    // The landmarks' box grown by its larger side on every side holds the whole head.
+    let window = PixelWindow::around_points(landmarks, 1.0, w as usize, h as usize);
+    let scale = 1.0 / pixel_scale(landmarks) as f64;
+    let (ws, hs) =
+        (((window.w as f64 * scale).round() as u32).max(1), ((window.h as f64 * scale).round() as u32).max(1));
+    let small = window.crop(photo).resized(ws, hs);
+    let (sx, sy) = (ws as f64 / window.w.max(1) as f64, hs as f64 / window.h.max(1) as f64);
+    let origin = [window.x0 as f64, window.y0 as f64];
     let mut pose = Pose::from_camera(&fit.camera);
-    let to_small = |u: [f64; 2]| [u[0] * sx, u[1] * sy];
+    let to_small = |u: [f64; 2]| [(u[0] - origin[0]) * sx, (u[1] - origin[1]) * sy];
 
     let texture = model.texture.as_ref();
     let sigma_i = (photo_fit.image_rms as f64).max(1e-3);
     let image_scale = options.image_weight as f64 / (sigma_i * sigma_i);
     let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
     let lm_weights = landmark_weights(landmarks);
-    let region = ["face", "skin"].iter().find_map(|name| model.mesh.regions.iter().find(|r| r.name == *name));
-    let mut inside = vec![[region.is_none() as u8 as f32]; model.mesh.vertex_count as usize];
-    if let Some(region) = region {
-        for &v in &region.vertices {
-            if let Some(x) = inside.get_mut(v as usize) {
-                *x = [1.0];
-            }
-        }
-    }
+    let on_face = sampled_triangles(model);
     let albedo_coefficients = &photo_fit.texture_coefficients;
 
     let mut theta = DVector::from_iterator(
@@ -250,11 +247,15 @@ pub fn refine_shape(
         };
         let mut cam = pose.camera(ws, hs);
         cam.focal *= sx as f32;
-        cam.principal = [cam.principal[0] * sx as f32, cam.principal[1] * sy as f32];
+        let principal = to_small([cam.principal[0] as f64, cam.principal[1] as f64]);
+        cam.principal = [principal[0] as f32, principal[1] as f32];
         let raster = rasterize(&cam.project_all(&positions), triangles, ws, hs, true);
 
-        // Visible face points away from silhouettes and depth edges.
-        let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
+        // Visible face points away from silhouettes and depth edges: every n-th pixel of
+        // the sampled region. (Surface points fixed once on a UV lattice made the result
+        // immune to noise-level changes of the landmarks, which move it now, but on the
+        // test render they lowered the image error far less: 0.059 → 0.057, not → 0.021.)
+        let covered = sampled_pixels(&raster, &on_face);
         let stride = covered.len().div_ceil(options.max_samples).max(1);
         let margin = 2usize;
         let depth_edge = 0.5 * positions_extent(&positions) / 20.0;
@@ -272,7 +273,7 @@ pub fn refine_shape(
                     (y as isize + dy * margin as isize) as usize * wu + (x as isize + dx * margin as isize) as usize;
                 !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge as f32
             });
-            if edge || !matches!(raster.interpolate(i, triangles, &inside), Some([m]) if m >= 0.99) {
+            if edge {
                 continue;
             }
             let tr = match &prt {
@@ -511,6 +512,22 @@ mod tests {
         image
     }
 
+    /// The landmarks of the render of `truth`, too wide by 6 % and jittered by 1 px.
+    fn wide_landmarks(model: &Model, truth: &[f32]) -> Vec<[f32; 2]> {
+        let shape = positions(&instance(&model.shape, truth));
+        model
+            .mesh
+            .landmarks
+            .iter()
+            .enumerate()
+            .map(|(l, &v)| {
+                let p = camera().project(shape[v as usize]);
+                let jitter = if l % 2 == 0 { 1.0 } else { -1.0 };
+                [SIZE as f32 * 0.5 + 1.06 * (p[0] - SIZE as f32 * 0.5) + jitter, p[1] - jitter]
+            })
+            .collect()
+    }
+
     fn shape_error(model: &Model, a: &[f32], b: &[f32]) -> f32 {
         let (x, y) = (instance(&model.shape, a), instance(&model.shape, b));
         (x.iter().zip(&y).map(|(p, q)| (p - q).powi(2)).sum::<f32>() / (x.len() / 3) as f32).sqrt()
@@ -521,20 +538,8 @@ mod tests {
         let model = example_model();
         let truth = [1.2f32, -1.0];
         let photo = render(&model, &truth);
-        let shape = positions(&instance(&model.shape, &truth));
-        // Landmarks with a systematic 3 px error on one side: the landmark fit is off.
-        let landmarks: Vec<[f32; 2]> = model
-            .mesh
-            .landmarks
-            .iter()
-            .enumerate()
-            .map(|(l, &v)| {
-                let p = camera().project(shape[v as usize]);
-                // Too wide by 6 %, and jittered.
-                let jitter = if l % 2 == 0 { 1.0 } else { -1.0 };
-                [SIZE as f32 * 0.5 + 1.06 * (p[0] - SIZE as f32 * 0.5) + jitter, p[1] - jitter]
-            })
-            .collect();
+        // The landmark fit is off: the landmarks are too wide.
+        let landmarks = wide_landmarks(&model, &truth);
         let fit_options = FitOptions { regularisation: 4.0, ..FitOptions::default() };
         let lf = fit_landmarks(&model, &landmarks, SIZE, SIZE, &fit_options).unwrap();
         let photo_options = PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() };
@@ -564,5 +569,42 @@ mod tests {
         assert!(e1 < 0.7 * e0, "shape error {e0} → {e1}");
         // Deterministic.
         assert_eq!(refine_shape(&model, &photo, &landmarks, &lf, &pf, &fit_options, &options).unwrap(), refined);
+    }
+
+    #[test]
+    fn a_padded_photo_is_refined_on_the_same_samples() {
+        // The render alone and inside a 1536×1200 canvas of its background colour at
+        // (700, 500). The fits follow the face, and the refinement looks at the face's
+        // surroundings at the face's own scale, so its first render picks the same samples
+        // with the same image error. (Reducing the whole canvas to 512 px, as before, saw
+        // the face at a third of its pixels.) Only the first render is compared: the steps
+        // that follow amplify rounding (the measurement log, third session of 2026-12-24).
+        let model = example_model();
+        let truth = [1.2f32, -1.0];
+        let photo = render(&model, &truth);
+        let landmarks = wide_landmarks(&model, &truth);
+        let (ox, oy) = (700u32, 500u32);
+        let mut canvas = LinearImage::filled(1536, 1200, [0.05, 0.05, 0.08]);
+        for y in 0..SIZE {
+            for x in 0..SIZE {
+                canvas.set(x + ox, y + oy, photo.get(x, y));
+            }
+        }
+        let moved: Vec<[f32; 2]> = landmarks.iter().map(|p| [p[0] + ox as f32, p[1] + oy as f32]).collect();
+        let refined = |photo: &LinearImage, landmarks: &[[f32; 2]]| {
+            let fit_options = FitOptions { regularisation: 4.0, ..FitOptions::default() };
+            let lf = fit_landmarks(&model, landmarks, photo.width, photo.height, &fit_options).unwrap();
+            let photo_options = PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() };
+            let pf = fit_photometric(&model, photo, &lf, &photo_options).unwrap();
+            let options = RefineOptions { iterations: 1, steps: 0, ..RefineOptions::default() };
+            refine_shape(&model, photo, landmarks, &lf, &pf, &fit_options, &options).unwrap()
+        };
+        let (alone, padded) = (refined(&photo, &landmarks), refined(&canvas, &moved));
+        eprintln!(
+            "alone: {} samples, image rms {}; padded: {} samples, image rms {}",
+            alone.samples, alone.image_rms_before, padded.samples, padded.image_rms_before
+        );
+        assert_eq!(alone.samples, padded.samples);
+        assert!((alone.image_rms_before / padded.image_rms_before - 1.0).abs() < 1e-4);
     }
 }

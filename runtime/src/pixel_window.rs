@@ -13,7 +13,27 @@ pub(crate) struct PixelWindow {
     pub h: usize,
 }
 
+/// The box of `points`: their lowest and their highest x and y.
+pub(crate) fn point_box(points: &[[f32; 2]]) -> ([f32; 2], [f32; 2]) {
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for p in points {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    (lo, hi)
+}
+
 impl PixelWindow {
+    /// The box of `points` grown by `share` of its larger side on each side, clipped to a
+    /// `w × h` photo.
+    pub fn around_points(points: &[[f32; 2]], share: f32, w: usize, h: usize) -> Self {
+        let (lo, hi) = point_box(points);
+        let grow = share * (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        Self::clipped(lo[0] - grow, lo[1] - grow, hi[0] + grow, hi[1] + grow, w, h)
+    }
+
     /// All of a `w × h` photo.
     pub fn whole(w: usize, h: usize) -> Self {
         Self { x0: 0, y0: 0, w, h }

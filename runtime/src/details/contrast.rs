@@ -347,12 +347,7 @@ impl<'a> FaceGeometry<'a> {
 
     /// The landmarks' box grown by `share` of its larger side on each side, clipped.
     fn grown_box(&self, share: f32, w: usize, h: usize) -> PixelWindow {
-        let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
-        for p in self.landmarks {
-            (x0, y0, x1, y1) = (x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1]));
-        }
-        let grow = share * (x1 - x0).max(y1 - y0);
-        PixelWindow::clipped(x0 - grow, y0 - grow, x1 + grow, y1 + grow, w, h)
+        PixelWindow::around_points(self.landmarks, share, w, h)
     }
 
     /// Where [`FaceGeometry::skin_mask`] looks for the skin within `window`: the landmarks'

@@ -11,6 +11,7 @@ pub mod shape_predictor;
 use faceage_formats::image::{linear_to_srgb, LinearImage};
 
 use crate::error::AgeError;
+use crate::pixel_window::point_box;
 pub use detect::{detect_faces_gray, detect_small_faces_gray, smallest_face_px};
 pub use shape_predictor::{ShapePredictor, DEFAULT_MODEL_PATH};
 
@@ -304,13 +305,7 @@ fn predicted_on_turn(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f3
 /// The photo's neighbourhood of `points` (a square 2.5 times their extent) turned by
 /// `degrees`, with the turn.
 fn turned_around(gray: &GrayImage, points: &[[f32; 2]], degrees: f64) -> (Turn, GrayImage) {
-    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
-    for p in points {
-        for k in 0..2 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
+    let (lo, hi) = point_box(points);
     let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
     let turn = Turn::around([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0], (2.5 * extent).ceil() as u32, degrees);
     let turned = gray.turned(&turn);

@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use faceage::details::receiver::{DetailMode, DetailOptions};
 use faceage::details::skin::SkinOptions;
+use faceage::fit::Framing;
 use faceage::{AgeError, AgeOptions, LinearImage};
 use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts};
 
@@ -31,6 +32,11 @@ pub struct Settings {
     /// done when the model has a texture model).
     #[arg(long)]
     pub no_refine: bool,
+    /// The photo is a camera's whole, uncropped frame: the fit's optical axis goes through
+    /// its centre. By default a photo is taken for a crop and the fit's camera follows the
+    /// face, so cropping or padding a photo does not change its fit.
+    #[arg(long)]
+    pub whole_frame: bool,
     /// Skin detail from a donor: auto = wrinkle growth when ageing, full detail transfer
     /// when rejuvenating (the combined model); off; transfer; wrinkles.
     #[arg(long, value_enum, default_value_t = Detail::Auto)]
@@ -97,6 +103,10 @@ impl Settings {
     /// The runtime's options for a series over the target ages `to`.
     pub fn age_options(&self, to: &[f32]) -> AgeOptions {
         AgeOptions {
+            fit: faceage::fit::FitOptions {
+                framing: if self.whole_frame { Framing::WholeFrame } else { Framing::Crop },
+                ..faceage::fit::FitOptions::default()
+            },
             refine: faceage::fit_refine::RefineOptions {
                 enabled: !self.no_refine,
                 ..faceage::fit_refine::RefineOptions::default()
