@@ -18,11 +18,48 @@ use crate::AgeError;
 pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
+    if jpeg_is_cut_off(&bytes) {
+        return Err(photo_error(format!(
+            "the JPEG is cut off: its {} bytes end before the image's end-of-image marker",
+            bytes.len()
+        )));
+    }
     let decoded = decode_upright(&bytes).map_err(|e| photo_error(e.to_string()))?;
     if decoded.width() == 0 || decoded.height() == 0 {
         return Err(photo_error("the image is empty".into()));
     }
     Ok(decoded_srgb_to_linear(decoded))
+}
+
+/// Whether `bytes` start like a JPEG but lack the end-of-image marker (FF D9) after the
+/// main image's first scan. The JPEG decoder fills the rows of a cut-off file with grey
+/// without an error; a face half grey would be aged (or not found) in silence. The
+/// marker segments are walked to that scan, so a thumbnail in the EXIF segment, which has
+/// its own end marker, does not count; data after the end marker (a camera's trailer) is
+/// allowed.
+fn jpeg_is_cut_off(bytes: &[u8]) -> bool {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return false;
+    }
+    let mut i = 2;
+    while i + 4 <= bytes.len() {
+        match (bytes[i], bytes[i + 1]) {
+            // Not a marker: malformed, which the decoder reports better.
+            (b, _) if b != 0xFF => return false,
+            // Fill byte before a marker.
+            (_, 0xFF) => i += 1,
+            (_, marker) => {
+                let length = u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]) as usize;
+                if marker == 0xDA {
+                    let data = bytes.get(i + 2 + length..).unwrap_or(&[]);
+                    return !data.windows(2).any(|w| w == [0xFF, 0xD9]);
+                }
+                i += 2 + length;
+            }
+        }
+    }
+    // The file ends before its first scan.
+    true
 }
 
 /// Decodes an image and applies its EXIF orientation (a missing or unreadable tag
@@ -264,6 +301,36 @@ mod tests {
         assert_eq!((upright.width, upright.height), (2, 3));
         assert!(upright.get(1, 0)[0] > 0.99, "{:?}", upright.get(1, 0));
         assert!(upright.get(0, 0)[0] < 0.01, "{:?}", upright.get(0, 0));
+    }
+
+    #[test]
+    fn a_cut_off_jpeg_is_an_error_naming_the_file() {
+        let mut jpeg = Vec::new();
+        let pixels: Vec<u8> = (0..64 * 48 * 3).map(|i| (i * 7 % 251) as u8).collect();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+            .encode(&pixels, 64, 48, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, bytes: &[u8]| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap();
+            path
+        };
+        assert!(read_photo(&write("whole.jpg", &jpeg)).is_ok());
+        // A camera's trailer after the end marker is fine.
+        let trailer = [jpeg.as_slice(), b"\xff\xda vendor data"].concat();
+        assert!(read_photo(&write("trailer.jpg", &trailer)).is_ok());
+        // Cut in the image data, and cut just before the end marker: the decoder alone
+        // reads both without an error.
+        for cut in [jpeg.len() / 2, jpeg.len() - 2] {
+            let part = &jpeg[..cut];
+            assert!(decode_upright(part).is_ok(), "the decoder now reports a cut at {cut} itself");
+            let err = read_photo(&write("cut.jpg", part)).unwrap_err().to_string();
+            assert!(err.contains("cut.jpg") && err.contains("cut off"), "{err}");
+        }
+        // Cut before the first scan.
+        let err = read_photo(&write("header.jpg", &jpeg[..20])).unwrap_err().to_string();
+        assert!(err.contains("cut off"), "{err}");
     }
 
     #[test]
