@@ -203,11 +203,11 @@ pub fn refine_shape(
         }
     });
 
-    // The refinement sees the face's surroundings reduced (area average) to the tuned scale
-    // of `pixel_scale`: its window and resolution follow the face, not the photo's frame,
-    // so a crop or a larger canvas of the same face refines alike, and a small face in a
-    // large photo keeps its pixels. Area convention: pixel coordinates scale.
-    // The landmarks' box grown by its larger side on every side holds the whole head.
+    // The refinement sees the face's surroundings (the landmarks' box grown by its larger
+    // side on every side: the whole head) reduced (area average) to the tuned scale of
+    // `pixel_scale`. Window and resolution follow the face, not the photo's frame, so a
+    // crop or a larger canvas of the same face refines alike, and a small face in a large
+    // photo keeps its pixels. Area convention: pixel coordinates scale.
     let window = PixelWindow::around_points(landmarks, 1.0, w as usize, h as usize);
     let scale = 1.0 / pixel_scale(landmarks) as f64;
     let (ws, hs) =
