@@ -209,6 +209,9 @@ pub fn refine_shape(
     // crop or a larger canvas of the same face refines alike, and a small face in a large
     // photo keeps its pixels. Area convention: pixel coordinates scale.
     let window = PixelWindow::around_points(landmarks, 1.0, w as usize, h as usize);
+    if window.w < 2 || window.h < 2 {
+        return Err(AgeError::Invalid(format!("the landmarks lie outside the {w}×{h} photo")));
+    }
     let scale = 1.0 / pixel_scale(landmarks) as f64;
     let (ws, hs) =
         (((window.w as f64 * scale).round() as u32).max(1), ((window.h as f64 * scale).round() as u32).max(1));
@@ -606,5 +609,20 @@ mod tests {
         );
         assert_eq!(alone.samples, padded.samples);
         assert!((alone.image_rms_before / padded.image_rms_before - 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn landmarks_outside_the_photo_are_an_error() {
+        let model = example_model();
+        let photo = render(&model, &[0.0, 0.0]);
+        let landmarks = wide_landmarks(&model, &[0.0, 0.0]);
+        let fit_options = FitOptions::default();
+        let lf = fit_landmarks(&model, &landmarks, SIZE, SIZE, &fit_options).unwrap();
+        let pf =
+            fit_photometric(&model, &photo, &lf, &PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() })
+                .unwrap();
+        let far: Vec<[f32; 2]> = landmarks.iter().map(|p| [p[0] + 5000.0, p[1]]).collect();
+        let err = refine_shape(&model, &photo, &far, &lf, &pf, &fit_options, &RefineOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("outside"), "{err}");
     }
 }
