@@ -35,7 +35,7 @@ use crate::details::skin::median;
 use crate::details::transfer::KEEP_REGIONS;
 use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
-use crate::fit_photo::{fit_photometric, PhotoFitOptions};
+use crate::fit_photo::{fit_photometric, sampled_pixels, sampled_triangles, PhotoFitOptions};
 use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
 use crate::model_space::positions;
@@ -1423,7 +1423,9 @@ fn fit_light(
 ) -> Result<ShLight, AgeError> {
     let triangles = &model.mesh.triangles;
     let mean_texture = model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
-    let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
+    // The pixels of the region the model ages, as the fits sample (not the neck, the ears
+    // or the back of the head, which hair or a collar cover and a crop cuts).
+    let covered = sampled_pixels(raster, &sampled_triangles(model));
     // About 20k samples are plenty for 27 unknowns.
     let stride = (covered.len() / 20_000).max(1);
     let albedo_at = |i: usize| match (&mean_texture, uv_at(model, raster, i)) {
