@@ -87,6 +87,12 @@ impl ReferenceMesh {
             .collect()
     }
 
+    /// The first of the regions named `preferred` (in that order) that the mesh has with
+    /// any vertices.
+    pub fn first_region(&self, preferred: &[&str]) -> Option<&Region> {
+        preferred.iter().find_map(|name| self.regions.iter().find(|r| r.name == *name && !r.vertices.is_empty()))
+    }
+
     /// The vertices of the [`TRANSPARENT_REGION`] (none if the mesh has no such region).
     pub fn transparent_vertices(&self) -> Vec<u32> {
         self.vertices_of(&[TRANSPARENT_REGION])

@@ -276,14 +276,10 @@ impl<'m> Ager<'m> {
             None
         };
         let wants_detail = options.details != DetailMode::Off || options.spots;
-        let local_light = if options.shading || wants_detail {
-            fit_light(model, &photo, &raster, &normals, None)?
+        let (local_light, light) = if options.shading || wants_detail {
+            fit_lights(model, &photo, &raster, &normals, transfer.as_deref())?
         } else {
-            ShLight::ambient([1.0; 3])
-        };
-        let light = match &transfer {
-            Some(t) if options.shading || wants_detail => fit_light(model, &photo, &raster, &normals, Some(t))?,
-            _ => local_light,
+            (ShLight::ambient([1.0; 3]), ShLight::ambient([1.0; 3]))
         };
         let face = face_indicator(model);
         let colour_share = colour_share(&photo, &raster, &model.mesh.triangles, &face);
@@ -910,8 +906,7 @@ const FACE_EDGE_RINGS: usize = 12;
 /// move hair and collars with them.
 fn face_indicator(model: &Model) -> Vec<[f32; 1]> {
     let n = model.mesh.vertex_count as usize;
-    let named = |name: &str| model.mesh.regions.iter().find(|r| r.name == name && !r.vertices.is_empty());
-    let Some(face) = named("ageing").or_else(|| named("face")) else {
+    let Some(face) = model.mesh.first_region(&["ageing", "face"]) else {
         return vec![[1.0f32]; n];
     };
     let mut weight = vec![0.0f32; n];
@@ -1412,15 +1407,16 @@ fn uv_at(model: &Model, raster: &Raster, i: usize) -> Option<[f32; 2]> {
 
 /// Estimates the light from the face pixels, with the model's mean albedo when it has
 /// a texture model (otherwise albedo 1: the light then carries the skin colour, which
-/// is all the shading ratio needs).
-/// With `transfer` (MoMo-PRT at the fitted shape) the estimate is shadow-aware (eq 4.8–4.9).
-fn fit_light(
+/// is all the shading ratio needs): the local light, and with `transfer` (MoMo-PRT at the
+/// fitted shape) the shadow-aware one (eq 4.8–4.9; else the local one again). Both take
+/// the same pixels.
+fn fit_lights(
     model: &Model,
     photo: &LinearImage,
     raster: &Raster,
     normals: &[[f32; 3]],
     transfer: Option<&[Transfer]>,
-) -> Result<ShLight, AgeError> {
+) -> Result<(ShLight, ShLight), AgeError> {
     let triangles = &model.mesh.triangles;
     let mean_texture = model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
     // The pixels of the region the model ages, as the fits sample (not the neck, the ears
@@ -1432,32 +1428,29 @@ fn fit_light(
         (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
         _ => [1.0; 3],
     };
-    let too_few = |count: usize| {
-        AgeError::Fit(format!("the fitted face covers only {count} pixels of the photo; too few to estimate the light"))
+    let observed = |i: usize| photo.pixels[raster.image_index(i, photo.width)];
+    let enough = |count: usize| {
+        (count >= 27).then_some(()).ok_or_else(|| {
+            AgeError::Fit(format!(
+                "the fitted face covers only {count} pixels of the photo; too few to estimate the light"
+            ))
+        })
     };
-    if let Some(transfer) = transfer {
-        let samples: Vec<(Transfer, [f32; 3], [f32; 3])> = covered
-            .iter()
-            .step_by(stride)
-            .filter_map(|&i| {
-                let observed = photo.pixels[raster.image_index(i, photo.width)];
-                Some((raster.interpolate(i, triangles, transfer)?, albedo_at(i), observed))
-            })
-            .collect();
-        if samples.len() < 27 {
-            return Err(too_few(samples.len()));
-        }
-        return estimate_light_prt(&samples, 1e-3);
-    }
     let mut samples = Vec::with_capacity(covered.len() / stride + 1);
     for &i in covered.iter().step_by(stride) {
         let Some(n) = raster.interpolate(i, triangles, normals) else { continue };
-        samples.push((unit_or_facing(n), albedo_at(i), photo.pixels[raster.image_index(i, photo.width)]));
+        samples.push((unit_or_facing(n), albedo_at(i), observed(i)));
     }
-    if samples.len() < 27 {
-        return Err(too_few(samples.len()));
-    }
-    estimate_light(&samples, 1e-3)
+    enough(samples.len())?;
+    let local = estimate_light(&samples, 1e-3)?;
+    let Some(transfer) = transfer else { return Ok((local, local)) };
+    let samples: Vec<(Transfer, [f32; 3], [f32; 3])> = covered
+        .iter()
+        .step_by(stride)
+        .filter_map(|&i| Some((raster.interpolate(i, triangles, transfer)?, albedo_at(i), observed(i))))
+        .collect();
+    enough(samples.len())?;
+    Ok((local, estimate_light_prt(&samples, 1e-3)?))
 }
 
 /// The transfer at shape coefficients θ and expression β (None without PRT): MoMo-PRT for

@@ -403,8 +403,7 @@ fn joint_refinement(
 /// the neck, which hair, a beard or a collar often cover and a crop often cuts.
 pub(crate) fn sampled_triangles(model: &Model) -> Vec<bool> {
     let mesh = &model.mesh;
-    let region = ["ageing", "face", "skin"].iter().find_map(|name| mesh.regions.iter().find(|r| r.name == *name));
-    let Some(region) = region else { return vec![true; mesh.triangles.len()] };
+    let Some(region) = mesh.first_region(&["ageing", "face", "skin"]) else { return vec![true; mesh.triangles.len()] };
     let mut inside = vec![false; mesh.vertex_count as usize];
     for &v in &region.vertices {
         if let Some(x) = inside.get_mut(v as usize) {
