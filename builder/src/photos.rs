@@ -1062,12 +1062,11 @@ fn complete_missing_chroma(kept: &mut [(PhotoEntry, Sample)], train: &[usize], n
 }
 
 /// Per texel, how much it belongs to the region (interpolated vertex membership), and the
-/// region's name; all ones when no region of the wanted name (or a fallback) exists.
+/// region's name; all ones when no region of the wanted name (or a fallback) has vertices.
 fn region_mask(model: &Model, size: u32, wanted: Option<&str>) -> (String, Vec<f32>) {
     let n = size as usize * size as usize;
     let Some(wanted) = wanted else { return ("all".into(), vec![1.0; n]) };
-    let regions = &model.mesh.regions;
-    let Some(region) = [wanted, "face", "skin"].iter().find_map(|w| regions.iter().find(|r| r.name == *w)) else {
+    let Some(region) = model.mesh.first_region(&[wanted, "face", "skin"]) else {
         return ("all".into(), vec![1.0; n]);
     };
     let mut member = vec![[0.0f32]; model.mesh.vertex_count as usize];

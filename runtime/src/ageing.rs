@@ -1013,15 +1013,7 @@ fn rendered_displacement(
     let mut known = vec![false; field.len()];
     let (w, h) = (gw as usize, gh as usize);
     // Only the grid raster's points can be the face's; the rest stays zero and unknown.
-    let points = grid_raster.window();
-    let points = PixelWindow::clipped(
-        points.x0 as f32,
-        points.y0 as f32,
-        (points.x0 + points.w) as f32,
-        (points.y0 + points.h) as f32,
-        w,
-        h,
-    );
+    let points = grid_raster.window().within(w, h);
     let rendered: Vec<Option<[f32; 2]>> = (0..points.len())
         .into_par_iter()
         .map(|j| {

@@ -66,6 +66,13 @@ impl PixelWindow {
         Self { x0, y0, w: x1 - x0, h: y1 - y0 }
     }
 
+    /// The part of this window inside a `w × h` photo.
+    pub fn within(&self, w: usize, h: usize) -> Self {
+        let (x0, y0) = (self.x0.min(w), self.y0.min(h));
+        let (x1, y1) = ((self.x0 + self.w).min(w), (self.y0 + self.h).min(h));
+        Self { x0, y0, w: x1 - x0, h: y1 - y0 }
+    }
+
     /// The photo's pixel `(x, y)` at index `j` of the window (row by row).
     pub fn pixel(&self, j: usize) -> (usize, usize) {
         let w = self.w.max(1);
@@ -146,5 +153,12 @@ mod tests {
         let window = PixelWindow::around(mask, 10, 6, 2).unwrap();
         assert_eq!(window, PixelWindow { x0: 1, y0: 0, w: 6, h: 5 });
         assert!(PixelWindow::around(std::iter::repeat_n(false, 60), 10, 6, 2).is_none());
+    }
+
+    #[test]
+    fn within_keeps_the_part_inside_the_photo() {
+        let window = PixelWindow { x0: 3, y0: 2, w: 10, h: 2 };
+        assert_eq!(window.within(8, 6), PixelWindow { x0: 3, y0: 2, w: 5, h: 2 });
+        assert_eq!(window.within(2, 6), PixelWindow { x0: 2, y0: 2, w: 0, h: 2 }, "outside: empty");
     }
 }
