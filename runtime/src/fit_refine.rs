@@ -6,21 +6,22 @@
 //!
 //! in px² like [`crate::fit`]: `p_s` are surface points (triangle + barycentrics) picked
 //! from the z-buffer of the current fit, `a_s` their predicted colour (fitted albedo times
-//! fitted light, held fixed within one re-render), `I` the photo (bilinear), `σ_I` the
-//! photometric fit's RMS error. Points move linearly with the coefficients, so the
-//! Jacobian is analytic: image gradient · projection Jacobian · basis. Each outer
-//! iteration re-renders (visibility, normals, colours) at a reduced resolution.
+//! fitted light, held fixed within one render), `I` the photo (blurred, read bilinearly),
+//! `σ_I` the photometric fit's RMS error. Points move linearly with the coefficients, so
+//! the Jacobian is analytic: image gradient · projection Jacobian · basis. Each outer
+//! iteration renders (visibility, normals, colours) at a reduced resolution.
 
+use crate::blur::gaussian_blur_at;
 use crate::error::AgeError;
 use crate::extract::bounding_sides;
 use crate::fit::{landmark_weights, pixel_scale, FitOptions, LandmarkFit, Pose, LANDMARK_COUNT};
 use crate::fit_photo::{sampled_pixels, sampled_triangles, PhotoFit};
-use crate::model_space::fitted_positions;
+use crate::model_space::{fitted_positions, instance};
 use crate::pixel_window::PixelWindow;
 use crate::prt::{local_transfer, transfer_with_expression};
 use crate::render::{rasterize, vertex_normals};
-use faceage_formats::image::LinearImage;
-use faceage_formats::model::{LinearModel, Model};
+use faceage_formats::image::{BilinearTaps, LinearImage};
+use faceage_formats::model::{LinearModel, Model, TextureModel};
 use nalgebra::{DMatrix, DVector, Matrix2x3, Rotation3, Vector3};
 
 /// Tuning of [`refine_shape`].
@@ -36,11 +37,21 @@ pub struct RefineOptions {
     pub enabled: bool,
     /// Also refine models without a texture model (see `enabled`). Default false.
     pub without_texture: bool,
-    /// Re-renders (visibility and colours); each is followed by `steps` LM steps. Default 3.
+    /// Renders (visibility and colours); each is followed by `steps` LM steps. Default 1:
+    /// with more, the fit hopped between re-renders (a new render's colours changed the
+    /// error its steps had lowered), and where it stopped moved with noise-level landmark
+    /// changes. On the test render one render's converged steps lowered the shape error
+    /// 2.45 → 0.88 mm, three renders of two steps only to 1.38.
     pub iterations: usize,
-    /// LM steps per re-render. Default 2.
+    /// LM steps per render. Default 6 (converged: 10 give the same fit on the test render).
     pub steps: usize,
-    /// Surface points sampled per re-render. Default 4000.
+    /// σ (pixels of the tuned scale) of the Gaussian blur of the photo it is compared with.
+    /// Bilinear reads of the photo have a gradient that jumps at every pixel border; on the
+    /// blurred photo the image error is smooth, so its minimum moves smoothly with the fit,
+    /// and the steps reach it from further away. Default 1.5.
+    pub photo_blur_px: f32,
+    /// Surface points sampled per render (about: the sampled region's pixels on a square
+    /// lattice). Default 4000.
     pub max_samples: usize,
     /// Weight of the mean normalised image error against the landmark px² (pixels of the
     /// tuned scale, [`crate::fit::pixel_scale`]): at the photometric fit's error level the
@@ -55,8 +66,9 @@ impl Default for RefineOptions {
         Self {
             enabled: true,
             without_texture: false,
-            iterations: 3,
-            steps: 2,
+            iterations: 1,
+            steps: 6,
+            photo_blur_px: 1.5,
             max_samples: 4000,
             image_weight: 1000.0,
             refine_pose: true,
@@ -79,7 +91,7 @@ pub struct Refinement {
     /// RMS RGB error of the sampled points at the start and the end (reduced photo).
     pub image_rms_before: f32,
     pub image_rms_after: f32,
-    /// Surface points of the last re-render.
+    /// Surface points of the last render.
     pub samples: usize,
 }
 
@@ -124,26 +136,97 @@ impl Basis<'_> {
     }
 }
 
-/// Bilinear colour and its gradient (∂/∂x, ∂/∂y per channel) at continuous pixel position
-/// `u` (pixel i covers [i, i+1)); None outside.
-fn sample(image: &LinearImage, u: [f64; 2]) -> Option<([f64; 3], [[f64; 2]; 3])> {
-    let (x, y) = (u[0] - 0.5, u[1] - 0.5);
-    let (w, h) = (image.width as i64, image.height as i64);
-    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
-    if x0 < 0 || y0 < 0 || x0 + 1 >= w || y0 + 1 >= h {
-        return None;
+/// The photometric fit's albedo texture, read bilinearly, so that a point's predicted
+/// colour follows the surface point its pixel shows rather than jumping texel to texel.
+struct FittedAlbedo {
+    image: LinearImage,
+    coverage: Vec<u8>,
+}
+
+impl FittedAlbedo {
+    fn new(texture: &TextureModel, coefficients: &[f32]) -> Result<Self, AgeError> {
+        let texels = texture.width as usize * texture.height as usize;
+        let values = instance(&texture.linear, coefficients);
+        if texels == 0 || values.len() != 3 * texels || texture.coverage.len() != texels {
+            return Err(AgeError::Invalid(format!(
+                "the texture model ({}×{}) has dimension {} and coverage {}",
+                texture.width,
+                texture.height,
+                values.len(),
+                texture.coverage.len()
+            )));
+        }
+        let pixels = values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let image = LinearImage { width: texture.width, height: texture.height, pixels };
+        Ok(Self { image, coverage: texture.coverage.clone() })
     }
-    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-    let at = |xx: i64, yy: i64| image.pixels[(yy * w + xx) as usize];
-    let (a, b, c, d) = (at(x0, y0), at(x0 + 1, y0), at(x0, y0 + 1), at(x0 + 1, y0 + 1));
-    let mut value = [0.0; 3];
-    let mut grad = [[0.0; 2]; 3];
-    for ch in 0..3 {
-        let (a, b, c, d) = (a[ch] as f64, b[ch] as f64, c[ch] as f64, d[ch] as f64);
-        value[ch] = (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy;
-        grad[ch] = [(b - a) * (1.0 - fy) + (d - c) * fy, (c - a) * (1.0 - fx) + (d - b) * fx];
+
+    /// The albedo at texture coordinate `uv`; None unless all four texels read are covered.
+    fn at(&self, uv: [f32; 2]) -> Option<[f32; 3]> {
+        let (w, h) = (self.image.width, self.image.height);
+        let (x, y) = (uv[0] * w as f32, uv[1] * h as f32);
+        let taps = BilinearTaps::new(w, h, x, y);
+        let covered = |tx: u32, ty: u32| self.coverage[(ty * w + tx) as usize] != 0;
+        let all = covered(taps.x0, taps.y0) && covered(taps.x1, taps.y0) && covered(taps.x0, taps.y1);
+        (all && covered(taps.x1, taps.y1)).then(|| self.image.sample_bilinear(x, y))
     }
-    Some((value, grad))
+}
+
+/// The reduced photo and its gradient, both read bilinearly.
+struct ComparedPhoto {
+    image: LinearImage,
+    /// ∂/∂x and ∂/∂y per pixel (central differences, one-sided at the border).
+    gradient: Vec<[[f32; 3]; 2]>,
+}
+
+impl ComparedPhoto {
+    fn new(image: LinearImage) -> Self {
+        let (w, h) = (image.width as usize, image.height as usize);
+        let at = |x: usize, y: usize| image.pixels[y * w + x];
+        let difference = |a: [f32; 3], b: [f32; 3], span: usize| std::array::from_fn(|c| (b[c] - a[c]) / span as f32);
+        let gradient = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let (x0, x1, y0, y1) =
+                    (x.saturating_sub(1), (x + 1).min(w - 1), y.saturating_sub(1), (y + 1).min(h - 1));
+                [difference(at(x0, y), at(x1, y), (x1 - x0).max(1)), difference(at(x, y0), at(x, y1), (y1 - y0).max(1))]
+            })
+            .collect();
+        Self { image, gradient }
+    }
+
+    /// Colour and gradient (∂/∂x, ∂/∂y per channel) at continuous pixel position `u`
+    /// (pixel i covers [i, i+1)); None outside. The gradient is interpolated like the
+    /// colour, not the slope of the bilinear colour: that slope jumps at every pixel
+    /// centre, where the samples sit, and a nudge of a thousandth of a pixel then changed
+    /// the first step.
+    fn sample(&self, u: [f64; 2]) -> Option<([f64; 3], [[f64; 2]; 3])> {
+        let (x, y) = (u[0] - 0.5, u[1] - 0.5);
+        let (w, h) = (self.image.width as i64, self.image.height as i64);
+        let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+        if x0 < 0 || y0 < 0 || x0 + 1 >= w || y0 + 1 >= h {
+            return None;
+        }
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let corners = [
+            (x0, y0, (1.0 - fx) * (1.0 - fy)),
+            (x0 + 1, y0, fx * (1.0 - fy)),
+            (x0, y0 + 1, (1.0 - fx) * fy),
+            (x0 + 1, y0 + 1, fx * fy),
+        ];
+        let mut value = [0.0; 3];
+        let mut grad = [[0.0; 2]; 3];
+        for (cx, cy, weight) in corners {
+            let i = (cy * w + cx) as usize;
+            let (v, g) = (self.image.pixels[i], self.gradient[i]);
+            for ch in 0..3 {
+                value[ch] += weight * v[ch] as f64;
+                grad[ch][0] += weight * g[0][ch] as f64;
+                grad[ch][1] += weight * g[1][ch] as f64;
+            }
+        }
+        Some((value, grad))
+    }
 }
 
 impl Pose {
@@ -184,10 +267,13 @@ pub fn refine_shape(
     if landmarks.len() != LANDMARK_COUNT || model.mesh.landmarks.len() != LANDMARK_COUNT {
         return Err(AgeError::Invalid(format!("the refinement needs {LANDMARK_COUNT} landmarks")));
     }
-    if !(options.image_weight.is_finite() && options.image_weight >= 0.0) || options.max_samples < 27 {
+    if !(options.image_weight.is_finite() && options.image_weight >= 0.0)
+        || options.max_samples < 27
+        || !options.photo_blur_px.is_finite()
+    {
         return Err(AgeError::Invalid(format!(
-            "refinement needs a finite image weight ≥ 0 and ≥ 27 samples, got {} and {}",
-            options.image_weight, options.max_samples
+            "refinement needs a finite image weight ≥ 0, ≥ 27 samples and a finite blur, got {}, {} and {}",
+            options.image_weight, options.max_samples, options.photo_blur_px
         )));
     }
     let k_shape = fit.shape_coefficients.len();
@@ -215,7 +301,7 @@ pub fn refine_shape(
     let scale = 1.0 / pixel_scale(landmarks) as f64;
     let (ws, hs) =
         (((window.w as f64 * scale).round() as u32).max(1), ((window.h as f64 * scale).round() as u32).max(1));
-    let small = window.crop(photo).resized(ws, hs);
+    let small = ComparedPhoto::new(blurred(&window.crop(photo).resized(ws, hs), options.photo_blur_px));
     let (sx, sy) = (ws as f64 / window.w.max(1) as f64, hs as f64 / window.h.max(1) as f64);
     let origin = [window.x0 as f64, window.y0 as f64];
     let mut pose = Pose::from_camera(&fit.camera);
@@ -227,13 +313,15 @@ pub fn refine_shape(
     let observed: Vec<[f64; 2]> = landmarks.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
     let lm_weights = landmark_weights(landmarks);
     let on_face = sampled_triangles(model);
-    let albedo_coefficients = &photo_fit.texture_coefficients;
+    let albedo = texture.map(|t| FittedAlbedo::new(t, &photo_fit.texture_coefficients)).transpose()?;
 
     let mut theta = DVector::from_iterator(
         k,
         fit.shape_coefficients.iter().chain(&fit.expression_coefficients[..k_expr]).map(|&v| v as f64),
     );
     let (mut rms_before, mut rms_after, mut n_samples) = (f32::NAN, f32::NAN, 0);
+    // The lattice step of the sampled pixels, chosen at the first render and kept.
+    let mut lattice_step = None;
     for outer in 0..options.iterations {
         let (shape_c, expr_c) = (theta.rows(0, k_shape), theta.rows(k_shape, k_expr));
         let shape_c: Vec<f32> = shape_c.iter().map(|&v| v as f32).collect();
@@ -254,19 +342,19 @@ pub fn refine_shape(
         cam.principal = [principal[0] as f32, principal[1] as f32];
         let raster = rasterize(&cam.project_all(&positions), triangles, ws, hs, true);
 
-        // Visible face points away from silhouettes and depth edges: every n-th pixel of
-        // the sampled region. (Surface points fixed once on a UV lattice made the result
-        // immune to noise-level changes of the landmarks, which move it now, but on the
-        // test render they lowered the image error far less: 0.059 → 0.057, not → 0.021.)
+        // Visible face points away from silhouettes and depth edges: the sampled region's
+        // pixels on a square lattice. A lattice keeps its pixels when the face moves a
+        // little; every n-th pixel in raster order picked a new set whenever one pixel
+        // joined or left the region, and a landmark nudge of 0.001 px moved the result.
         let covered = sampled_pixels(&raster, &on_face);
-        let stride = covered.len().div_ceil(options.max_samples).max(1);
+        let step = *lattice_step.get_or_insert_with(|| lattice_step_for(covered.len(), options.max_samples));
         let margin = 2usize;
         let depth_edge = 0.5 * positions_extent(&positions) / 20.0;
         let (wu, hu) = (ws as usize, hs as usize);
         let mut points = Vec::new();
         let mut colours = Vec::new();
-        for &i in covered.iter().step_by(stride) {
-            let (x, y) = (i % wu, i / wu);
+        for (x, y) in covered.iter().map(|&i| (i % wu, i / wu)).filter(|&(x, y)| x % step == 0 && y % step == 0) {
+            let i = y * wu + x;
             if x < margin || y < margin || x + margin >= wu || y + margin >= hu {
                 continue;
             }
@@ -290,24 +378,11 @@ pub fn refine_shape(
             let shade: [f64; 3] = std::array::from_fn(|ch| {
                 tr.iter().zip(&photo_fit.light.coefficients).map(|(t, l)| *t as f64 * l[ch] as f64).sum()
             });
-            let albedo: [f64; 3] = match texture {
-                Some(t) => {
+            let albedo: [f64; 3] = match &albedo {
+                Some(albedo) => {
                     let Some(uv) = raster.interpolate(i, &model.mesh.uv_triangles, &model.mesh.uvs) else { continue };
-                    let col = ((uv[0] * t.width as f32) as usize).min(t.width as usize - 1);
-                    let row = ((uv[1].max(0.0) * t.height as f32) as usize).min(t.height as usize - 1);
-                    let texel = row * t.width as usize + col;
-                    if t.coverage.get(texel).copied().unwrap_or(0) == 0 {
-                        continue;
-                    }
-                    let dim = t.linear.dim as usize;
-                    std::array::from_fn(|ch| {
-                        let o = 3 * texel + ch;
-                        let mut a = t.linear.mean[o] as f64;
-                        for (c, &v) in albedo_coefficients.iter().enumerate().take(t.linear.std_dev.len()) {
-                            a += v as f64 * t.linear.std_dev[c] as f64 * t.linear.components[c * dim + o] as f64;
-                        }
-                        a
-                    })
+                    let Some(a) = albedo.at(uv) else { continue };
+                    a.map(f64::from)
                 }
                 None => [1.0; 3],
             };
@@ -332,7 +407,7 @@ pub fn refine_shape(
             for (pt, a) in points.iter().zip(&colours) {
                 let p = pt.p0 + &pt.basis * theta;
                 let (u, _) = pose.project(&p)?;
-                let r2 = match sample(&small, to_small(u)) {
+                let r2 = match small.sample(to_small(u)) {
                     Some((v, _)) => (0..3).map(|ch| (v[ch] - a[ch]).powi(2)).sum::<f64>(),
                     None => 9.0 * huber * huber,
                 };
@@ -356,6 +431,7 @@ pub fn refine_shape(
         }
         rms_after = rms as f32;
         let p_all = n_pose + k;
+
         let mut mu = 1e-3;
         for _ in 0..options.steps {
             let mut jtj = DMatrix::<f64>::zeros(p_all, p_all);
@@ -390,7 +466,7 @@ pub fn refine_shape(
                     ok = false;
                     break;
                 };
-                let Some((v, g)) = sample(&small, to_small(u)) else { continue };
+                let Some((v, g)) = small.sample(to_small(u)) else { continue };
                 let r = DVector::from_fn(3, |ch, _| v[ch] - a[ch]);
                 let rn = r.norm();
                 let robust = if rn <= huber { 1.0 } else { huber / rn };
@@ -473,6 +549,21 @@ pub fn refine_shape(
     })
 }
 
+/// The photo blurred by a Gaussian of `sigma` pixels (as it is for `sigma` ≤ 0).
+fn blurred(image: &LinearImage, sigma: f32) -> LinearImage {
+    if sigma <= 0.0 {
+        return image.clone();
+    }
+    let (w, h) = (image.width as usize, image.height as usize);
+    let pixels = gaussian_blur_at(|x, y| image.pixels[y * w + x], w, h, sigma, &vec![true; w * h]);
+    LinearImage { pixels, ..*image }
+}
+
+/// The lattice step that picks about `wanted` of `covered` pixels.
+fn lattice_step_for(covered: usize, wanted: usize) -> usize {
+    ((covered as f64 / wanted.max(1) as f64).sqrt().round() as usize).max(1)
+}
+
 /// Largest side of the bounding box.
 fn positions_extent(p: &[[f32; 3]]) -> f64 {
     bounding_sides(p).iter().map(|&s| s as f64).fold(0.0, f64::max)
@@ -547,7 +638,7 @@ mod tests {
         let lf = fit_landmarks(&model, &landmarks, SIZE, SIZE, &fit_options).unwrap();
         let photo_options = PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() };
         let pf = fit_photometric(&model, &photo, &lf, &photo_options).unwrap();
-        let options = RefineOptions { iterations: 5, steps: 3, ..RefineOptions::default() };
+        let options = RefineOptions::default();
         let refined = refine_shape(&model, &photo, &landmarks, &lf, &pf, &fit_options, &options).unwrap();
         let pf2 = fit_photometric(&model, &photo, &refined.fit, &photo_options).unwrap();
         let (e0, e1) = (
@@ -569,23 +660,23 @@ mod tests {
         );
         assert!(refined.image_rms_after < refined.image_rms_before);
         assert!(pf2.image_rms < pf.image_rms, "image rms {} → {}", pf.image_rms, pf2.image_rms);
-        assert!(e1 < 0.7 * e0, "shape error {e0} → {e1}");
+        assert!(e1 < 0.5 * e0, "shape error {e0} → {e1}");
         // Deterministic.
         assert_eq!(refine_shape(&model, &photo, &landmarks, &lf, &pf, &fit_options, &options).unwrap(), refined);
     }
 
     #[test]
-    fn a_padded_photo_is_refined_on_the_same_samples() {
-        // The render alone and inside a 1536×1200 canvas of its background colour at
-        // (700, 500). The fits follow the face, and the refinement looks at the face's
-        // surroundings at the face's own scale, so its first render picks the same samples
-        // with the same image error. (Reducing the whole canvas to 512 px, as before, saw
-        // the face at a third of its pixels.) Only the first render is compared: the steps
-        // that follow amplify rounding (the measurement log, third session of 2026-12-24).
+    fn a_crop_that_keeps_the_head_is_refined_like_the_whole_canvas() {
+        // The render inside a 1536×1200 canvas of its background colour at (700, 500),
+        // and the crop of the canvas to the face's surroundings (the landmarks' box grown
+        // by its size on every side). The fits follow the face, and the refinement looks
+        // at those surroundings at the face's own scale, so both refine alike. (Reducing
+        // the whole canvas to 512 px, as before, saw the face at a third of its pixels.)
+        // A crop that cuts into the surroundings changes what is compared: its reduced
+        // raster, and so the pixel lattice the samples sit on, is another.
         let model = example_model();
         let truth = [1.2f32, -1.0];
         let photo = render(&model, &truth);
-        let landmarks = wide_landmarks(&model, &truth);
         let (ox, oy) = (700u32, 500u32);
         let mut canvas = LinearImage::filled(1536, 1200, [0.05, 0.05, 0.08]);
         for y in 0..SIZE {
@@ -593,22 +684,43 @@ mod tests {
                 canvas.set(x + ox, y + oy, photo.get(x, y));
             }
         }
-        let moved: Vec<[f32; 2]> = landmarks.iter().map(|p| [p[0] + ox as f32, p[1] + oy as f32]).collect();
-        let refined = |photo: &LinearImage, landmarks: &[[f32; 2]]| {
-            let fit_options = FitOptions { regularisation: 4.0, ..FitOptions::default() };
-            let lf = fit_landmarks(&model, landmarks, photo.width, photo.height, &fit_options).unwrap();
-            let photo_options = PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() };
-            let pf = fit_photometric(&model, photo, &lf, &photo_options).unwrap();
-            let options = RefineOptions { iterations: 1, steps: 0, ..RefineOptions::default() };
-            refine_shape(&model, photo, landmarks, &lf, &pf, &fit_options, &options).unwrap()
-        };
-        let (alone, padded) = (refined(&photo, &landmarks), refined(&canvas, &moved));
-        eprintln!(
-            "alone: {} samples, image rms {}; padded: {} samples, image rms {}",
-            alone.samples, alone.image_rms_before, padded.samples, padded.image_rms_before
-        );
-        assert_eq!(alone.samples, padded.samples);
-        assert!((alone.image_rms_before / padded.image_rms_before - 1.0).abs() < 1e-4);
+        let on_canvas: Vec<[f32; 2]> =
+            wide_landmarks(&model, &truth).iter().map(|p| [p[0] + ox as f32, p[1] + oy as f32]).collect();
+        let window = PixelWindow::around_points(&on_canvas, 1.0, 1536, 1200);
+        assert!(window.w < 1536 && window.h < 1200, "the crop must be smaller than the canvas: {window:?}");
+        let crop = window.crop(&canvas);
+        let in_crop: Vec<[f32; 2]> =
+            on_canvas.iter().map(|p| [p[0] - window.x0 as f32, p[1] - window.y0 as f32]).collect();
+        let (a, b) = (refined_coefficients(&model, &crop, &in_crop), refined_coefficients(&model, &canvas, &on_canvas));
+        let apart = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        eprintln!("crop {a:?}, canvas {b:?}: {apart} σ apart");
+        assert!(apart < 1e-4, "crop {a:?}, canvas {b:?}");
+    }
+
+    /// The refined shape and expression coefficients of `photo` from `landmarks`.
+    fn refined_coefficients(model: &Model, photo: &LinearImage, landmarks: &[[f32; 2]]) -> Vec<f32> {
+        let fit_options = FitOptions { regularisation: 4.0, ..FitOptions::default() };
+        let lf = fit_landmarks(model, landmarks, photo.width, photo.height, &fit_options).unwrap();
+        let pf = fit_photometric(model, photo, &lf, &PhotoFitOptions { use_prt: false, ..PhotoFitOptions::default() })
+            .unwrap();
+        let fit = refine_shape(model, photo, landmarks, &lf, &pf, &fit_options, &RefineOptions::default()).unwrap().fit;
+        fit.shape_coefficients.iter().chain(&fit.expression_coefficients).copied().collect()
+    }
+
+    #[test]
+    fn a_landmark_nudge_barely_moves_the_refined_fit() {
+        // Every landmark moved by 0.001 px. The refinement used to pick a new set of
+        // pixels whenever one joined the face region and hop between re-renders: such a
+        // nudge moved FG-NET fits by up to 0.13 σ.
+        let model = example_model();
+        let truth = [1.2f32, -1.0];
+        let photo = render(&model, &truth);
+        let landmarks = wide_landmarks(&model, &truth);
+        let nudged: Vec<[f32; 2]> = landmarks.iter().map(|p| [p[0] + 0.001, p[1] + 0.001]).collect();
+        let (a, b) = (refined_coefficients(&model, &photo, &landmarks), refined_coefficients(&model, &photo, &nudged));
+        let moved = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        eprintln!("refined {a:?}, nudged {b:?}: moved by {moved} σ");
+        assert!(moved < 2e-3, "a 0.001 px nudge moved the refined fit by {moved} σ");
     }
 
     #[test]
