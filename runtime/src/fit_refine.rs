@@ -29,9 +29,9 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Rotation3, Vector3};
 pub struct RefineOptions {
     /// Run the refinement at all (callers check [`RefineOptions::applies_to`];
     /// [`refine_shape`] ignores it). Default true, but only for models with a texture
-    /// model: with FG-NET's (8 self-shadowed renders, 128 rays) it lowered the shape error
-    /// 2.62 → 1.96 mm and the image error 0.067 → 0.056, and on 20 FG-NET photos the image
-    /// RMS 0.0690 → 0.0672 and the landmark RMS 5.56 → 5.42 px. Without one (albedo 1) the
+    /// model: with the FG-NET photo model (`fit-eval`, 20 self-shadowed renders) it lowers
+    /// the shape error 3.45 → 2.59 mm, and on 20 FG-NET photos the image RMS 0.0609 →
+    /// 0.0587 and the landmark RMS 5.51 → 5.35 px. Without one (albedo 1) the
     /// image term is dominated by the albedo the model cannot explain: on the ICT import's
     /// renders it doubled the shape error (2.3 → 4.5 mm).
     pub enabled: bool,
@@ -40,15 +40,16 @@ pub struct RefineOptions {
     /// Renders (visibility and colours); each is followed by `steps` LM steps. Default 1:
     /// with more, the fit hopped between re-renders (a new render's colours changed the
     /// error its steps had lowered), and where it stopped moved with noise-level landmark
-    /// changes. On the test render one render's converged steps lowered the shape error
-    /// 2.45 → 0.88 mm, three renders of two steps only to 1.38.
+    /// changes. More renders did not lower the shape error of the `fit-eval` renders
+    /// (2 renders of 6 steps: 2.60 mm, as one).
     pub iterations: usize,
     /// LM steps per render. Default 6 (converged: 10 give the same fit on the test render).
     pub steps: usize,
-    /// σ (pixels of the tuned scale) of the Gaussian blur of the photo it is compared with.
-    /// Bilinear reads of the photo have a gradient that jumps at every pixel border; on the
-    /// blurred photo the image error is smooth, so its minimum moves smoothly with the fit,
-    /// and the steps reach it from further away. Default 1.5.
+    /// σ (pixels of the tuned scale) of the Gaussian blur of the photo it is compared with:
+    /// the steps reach the minimum from further away. Default 0.7. On the test render
+    /// (landmarks 6 % too wide) the shape error falls 2.45 → 1.09 mm (unblurred → 2.60,
+    /// no better than the landmark fit; 1.5 px → 0.91); on 20 renders of the FG-NET photo
+    /// model (`fit-eval`, MoMo-PRT) 3.45 → 2.60 mm (unblurred 2.61, 1.5 px 2.76).
     pub photo_blur_px: f32,
     /// Surface points sampled per render (about: the sampled region's pixels on a square
     /// lattice). Default 4000.
@@ -68,7 +69,7 @@ impl Default for RefineOptions {
             without_texture: false,
             iterations: 1,
             steps: 6,
-            photo_blur_px: 1.5,
+            photo_blur_px: 0.7,
             max_samples: 4000,
             image_weight: 1000.0,
             refine_pose: true,
