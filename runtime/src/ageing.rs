@@ -35,7 +35,7 @@ use crate::details::skin::median;
 use crate::details::transfer::KEEP_REGIONS;
 use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
-use crate::fit_photo::{fit_photometric, sampled_pixels, sampled_triangles, PhotoFitOptions};
+use crate::fit_photo::{fit_photometric, lattice_pixels, sampled_pixels, sampled_triangles, PhotoFitOptions};
 use crate::fit_refine::{refine_shape, RefineOptions};
 #[cfg(test)]
 use crate::model_space::positions;
@@ -1413,9 +1413,8 @@ fn fit_lights(
     let mean_texture = model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
     // The pixels of the region the model ages, as the fits sample (not the neck, the ears
     // or the back of the head, which hair or a collar cover and a crop cuts).
-    let covered = sampled_pixels(raster, &sampled_triangles(model));
     // About 20k samples are plenty for 27 unknowns.
-    let stride = (covered.len() / 20_000).max(1);
+    let picked = lattice_pixels(raster, &sampled_pixels(raster, &sampled_triangles(model)), 20_000);
     let albedo_at = |i: usize| match (&mean_texture, uv_at(model, raster, i)) {
         (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
         _ => [1.0; 3],
@@ -1428,17 +1427,16 @@ fn fit_lights(
             ))
         })
     };
-    let mut samples = Vec::with_capacity(covered.len() / stride + 1);
-    for &i in covered.iter().step_by(stride) {
+    let mut samples = Vec::with_capacity(picked.len());
+    for &i in &picked {
         let Some(n) = raster.interpolate(i, triangles, normals) else { continue };
         samples.push((unit_or_facing(n), albedo_at(i), observed(i)));
     }
     enough(samples.len())?;
     let local = estimate_light(&samples, 1e-3)?;
     let Some(transfer) = transfer else { return Ok((local, local)) };
-    let samples: Vec<(Transfer, [f32; 3], [f32; 3])> = covered
+    let samples: Vec<(Transfer, [f32; 3], [f32; 3])> = picked
         .iter()
-        .step_by(stride)
         .filter_map(|&i| Some((raster.interpolate(i, triangles, transfer)?, albedo_at(i), observed(i))))
         .collect();
     enough(samples.len())?;

@@ -48,7 +48,8 @@ pub struct PhotoFitOptions {
     pub iterations: usize,
     /// Shadow-aware fit with the model's MoMo-PRT maps (ignored when it has none).
     pub use_prt: bool,
-    /// At most this many pixels are used (a deterministic stride over the face). Default 20 000.
+    /// At most this many pixels are used (a lattice over the face, see `lattice_pixels`).
+    /// Default 20 000.
     pub max_samples: usize,
 }
 
@@ -414,12 +415,41 @@ pub(crate) fn sampled_triangles(model: &Model) -> Vec<bool> {
 }
 
 /// The raster's pixels that show a sampled triangle ([`sampled_triangles`]), in raster
-/// order. The fits take every n-th of them: counted among these, not among everything the
-/// mesh draws, the stride does not change when the neck or the back of the head reaches
-/// beyond the photo's frame in one crop and not in another.
+/// order.
 pub(crate) fn sampled_pixels(raster: &Raster, sampled: &[bool]) -> Vec<usize> {
     (0..raster.triangle.len())
         .filter(|&i| raster.covered(i) && sampled.get(raster.triangle[i] as usize).copied().unwrap_or(false))
+        .collect()
+}
+
+/// About `wanted` of the raster's `pixels` (e.g. [`sampled_pixels`]): those on the
+/// lattice of `sx × sy` pixels with the smallest `sx · sy ≥ pixels / wanted` (`sy` is
+/// `sx` or `sx + 1`), its corner at the top-left of the pixels' box.
+///
+/// The fits sample these. A lattice keeps its pixels when the face moves a little, and
+/// moves with the face when the photo is cropped or padded. Every n-th pixel in raster
+/// order, as before, picked another set whenever one pixel joined or left the region,
+/// so a nudge of the landmarks by 0.001 px changed the fits.
+pub(crate) fn lattice_pixels(raster: &Raster, pixels: &[usize], wanted: usize) -> Vec<usize> {
+    let share = pixels.len() as f64 / wanted.max(1) as f64;
+    let mut sx = 1;
+    while ((sx + 1) * (sx + 1)) as f64 <= share {
+        sx += 1;
+    }
+    let sy = if ((sx * sx) as f64) < share { sx + 1 } else { sx };
+    let (sx, sy) = if ((sx * sy) as f64) < share { (sx + 1, sx + 1) } else { (sx, sy) };
+    let window = raster.window();
+    let (x0, y0) = pixels.iter().fold((usize::MAX, usize::MAX), |(x0, y0), &i| {
+        let (x, y) = window.pixel(i);
+        (x0.min(x), y0.min(y))
+    });
+    pixels
+        .iter()
+        .copied()
+        .filter(|&i| {
+            let (x, y) = window.pixel(i);
+            (x - x0) % sx == 0 && (y - y0) % sy == 0
+        })
         .collect()
 }
 
@@ -447,10 +477,10 @@ fn collect_samples(
     let margin = ((SILHOUETTE_FRACTION * extent as f32).round() as usize).max(1);
     let depth_edge = DEPTH_EDGE * bounding_diagonal(shape);
     let texture = model.texture.as_ref();
-    let stride = covered.len().div_ceil(options.max_samples).max(1);
+    let picked = lattice_pixels(raster, &covered, options.max_samples);
 
-    let mut samples = Vec::with_capacity(covered.len() / stride + 1);
-    for &i in covered.iter().step_by(stride) {
+    let mut samples = Vec::with_capacity(picked.len());
+    for &i in &picked {
         let (x, y) = window.pixel(i);
         if x < margin || y < margin || x + margin >= w || y + margin >= h {
             continue;
@@ -727,6 +757,32 @@ mod tests {
         // Albedo 1: the light carries the mean skin tone, red > green > blue.
         let l0 = result.light.coefficients[0];
         assert!(l0[0] > l0[1] && l0[1] > l0[2], "{l0:?}");
+    }
+
+    #[test]
+    fn the_lattice_keeps_its_pixels_as_the_face_moves_a_little_and_moves_with_a_crop() {
+        use crate::pixel_window::PixelWindow;
+        use crate::render::rasterize_in;
+        // A quad of 2 triangles, about 60 × 50 px, drawn at `(dx, dy)` into a window of a
+        // photo: its pixel count, and the photo pixels of the lattice of about `wanted`.
+        let drawn = |dx: f32, dy: f32, window: PixelWindow, wanted: usize| {
+            let corners = [[10.3, 12.7], [70.1, 11.9], [69.6, 62.2], [9.8, 61.5]];
+            let screen: Vec<[f32; 3]> = corners.iter().map(|p| [p[0] + dx, p[1] + dy, 5.0]).collect();
+            let raster = rasterize_in(&screen, &[[0, 1, 2], [0, 2, 3]], window, false);
+            let all = sampled_pixels(&raster, &[true, true]);
+            let picked = lattice_pixels(&raster, &all, wanted);
+            (all.len(), picked.iter().map(|&i| raster.window().pixel(i)).collect::<Vec<_>>())
+        };
+        let whole = PixelWindow::whole(200, 150);
+        let (count, picked) = drawn(0.0, 0.0, whole, 700);
+        assert!(picked.len() <= 700 && picked.len() >= 350, "{} of {count}", picked.len());
+        // A nudge of a thousandth of a pixel leaves the lattice as it was.
+        assert_eq!(drawn(0.001, 0.001, whole, 700).1, picked);
+        // Drawn 37, 21 px further (a padded photo) into another window: the same pixels, moved.
+        let moved: Vec<(usize, usize)> = picked.iter().map(|&(x, y)| (x + 37, y + 21)).collect();
+        assert_eq!(drawn(37.0, 21.0, PixelWindow { x0: 30, y0: 20, w: 120, h: 100 }, 700).1, moved);
+        // Wanting as many as there are: all of them.
+        assert_eq!(drawn(0.0, 0.0, whole, count).1.len(), count);
     }
 
     #[test]
