@@ -682,7 +682,7 @@ mod tests {
         let in_crop: Vec<[f32; 2]> =
             on_canvas.iter().map(|p| [p[0] - window.x0 as f32, p[1] - window.y0 as f32]).collect();
         let (a, b) = (refined_coefficients(&model, &crop, &in_crop), refined_coefficients(&model, &canvas, &on_canvas));
-        let apart = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        let apart = largest_difference(&a, &b);
         eprintln!("crop {a:?}, canvas {b:?}: {apart} σ apart");
         assert!(apart < 1e-4, "crop {a:?}, canvas {b:?}");
     }
@@ -697,18 +697,23 @@ mod tests {
         fit.shape_coefficients.iter().chain(&fit.expression_coefficients).copied().collect()
     }
 
+    fn largest_difference(a: &[f32], b: &[f32]) -> f32 {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
     #[test]
     fn a_landmark_nudge_barely_moves_the_refined_fit() {
         // Every landmark moved by 0.001 px. The refinement used to pick a new set of
-        // pixels whenever one joined the face region and hop between re-renders: such a
-        // nudge moved FG-NET fits by up to 0.13 σ.
+        // pixels whenever one joined the face region, read the photo's slope where it
+        // jumps and hop between re-renders: such a nudge moved this fit by 0.10 σ and
+        // FG-NET fits by up to 0.59 σ.
         let model = example_model();
         let truth = [1.2f32, -1.0];
         let photo = render(&model, &truth);
         let landmarks = wide_landmarks(&model, &truth);
         let nudged: Vec<[f32; 2]> = landmarks.iter().map(|p| [p[0] + 0.001, p[1] + 0.001]).collect();
         let (a, b) = (refined_coefficients(&model, &photo, &landmarks), refined_coefficients(&model, &photo, &nudged));
-        let moved = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        let moved = largest_difference(&a, &b);
         eprintln!("refined {a:?}, nudged {b:?}: moved by {moved} σ");
         assert!(moved < 2e-3, "a 0.001 px nudge moved the refined fit by {moved} σ");
     }
