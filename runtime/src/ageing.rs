@@ -1411,9 +1411,9 @@ fn fit_lights(
 ) -> Result<(ShLight, ShLight), AgeError> {
     let triangles = &model.mesh.triangles;
     let mean_texture = model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
-    // The pixels of the region the model ages, as the fits sample (not the neck, the ears
-    // or the back of the head, which hair or a collar cover and a crop cuts).
-    // About 20k samples are plenty for 27 unknowns.
+    // The pixels of the region the model ages, as the fits sample them (not the neck, the
+    // ears or the back of the head, which hair or a collar cover and a crop cuts); about
+    // 20k are plenty for 27 unknowns.
     let picked = lattice_pixels(raster, &sampled_pixels(raster, &sampled_triangles(model)), 20_000);
     let albedo_at = |i: usize| match (&mean_texture, uv_at(model, raster, i)) {
         (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),

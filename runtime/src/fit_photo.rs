@@ -431,13 +431,16 @@ pub(crate) fn sampled_pixels(raster: &Raster, sampled: &[bool]) -> Vec<usize> {
 /// order, as before, picked another set whenever one pixel joined or left the region,
 /// so a nudge of the landmarks by 0.001 px changed the fits.
 pub(crate) fn lattice_pixels(raster: &Raster, pixels: &[usize], wanted: usize) -> Vec<usize> {
+    // The smallest cell of 1 × 1, 1 × 2, 2 × 2, 2 × 3, 3 × 3, … pixels holding `share` of them.
     let share = pixels.len() as f64 / wanted.max(1) as f64;
-    let mut sx = 1;
-    while ((sx + 1) * (sx + 1)) as f64 <= share {
-        sx += 1;
+    let (mut sx, mut sy) = (1usize, 1usize);
+    while ((sx * sy) as f64) < share {
+        if sy == sx {
+            sy += 1;
+        } else {
+            sx += 1;
+        }
     }
-    let sy = if ((sx * sx) as f64) < share { sx + 1 } else { sx };
-    let (sx, sy) = if ((sx * sy) as f64) < share { (sx + 1, sx + 1) } else { (sx, sy) };
     let window = raster.window();
     let (x0, y0) = pixels.iter().fold((usize::MAX, usize::MAX), |(x0, y0), &i| {
         let (x, y) = window.pixel(i);
@@ -453,7 +456,7 @@ pub(crate) fn lattice_pixels(raster: &Raster, pixels: &[usize], wanted: usize) -
         .collect()
 }
 
-/// Visible face pixels away from silhouettes and depth edges, at a deterministic stride.
+/// Visible face pixels away from silhouettes and depth edges, on a lattice ([`lattice_pixels`]).
 fn collect_samples(
     model: &Model,
     photo: &LinearImage,
