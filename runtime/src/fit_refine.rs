@@ -302,7 +302,7 @@ pub fn refine_shape(
     let scale = 1.0 / pixel_scale(landmarks) as f64;
     let (ws, hs) =
         (((window.w as f64 * scale).round() as u32).max(1), ((window.h as f64 * scale).round() as u32).max(1));
-    let small = ComparedPhoto::new(blurred(&window.crop(photo).resized(ws, hs), options.photo_blur_px));
+    let small = ComparedPhoto::new(blurred(window.crop(photo).resized(ws, hs), options.photo_blur_px));
     let (sx, sy) = (ws as f64 / window.w.max(1) as f64, hs as f64 / window.h.max(1) as f64);
     let origin = [window.x0 as f64, window.y0 as f64];
     let mut pose = Pose::from_camera(&fit.camera);
@@ -545,13 +545,13 @@ pub fn refine_shape(
 }
 
 /// The photo blurred by a Gaussian of `sigma` pixels (as it is for `sigma` ≤ 0).
-fn blurred(image: &LinearImage, sigma: f32) -> LinearImage {
+fn blurred(image: LinearImage, sigma: f32) -> LinearImage {
     if sigma <= 0.0 {
-        return image.clone();
+        return image;
     }
     let (w, h) = (image.width as usize, image.height as usize);
     let pixels = gaussian_blur_at(|x, y| image.pixels[y * w + x], w, h, sigma, &vec![true; w * h]);
-    LinearImage { pixels, ..*image }
+    LinearImage { pixels, ..image }
 }
 
 /// Largest side of the bounding box.
