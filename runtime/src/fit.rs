@@ -16,7 +16,7 @@
 //! for the coefficients with the camera fixed, linearising the projection per landmark.
 
 use crate::error::AgeError;
-use crate::pixel_window::point_box;
+use crate::pixel_window::PointBox;
 use crate::render::Camera;
 use faceage_formats::model::Model;
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Matrix4, Rotation3, SMatrix, SVector, Vector3, Vector4};
@@ -93,9 +93,10 @@ impl Framing {
     fn camera_guess(self, landmarks: &[[f32; 2]], width: u32, height: u32) -> (f64, [f64; 2]) {
         match self {
             Framing::Crop => {
-                let (lo, hi) = point_box(landmarks);
-                let size = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0) as f64;
-                (FOCAL_PER_FACE_SIZE * size, [(lo[0] + hi[0]) as f64 * 0.5, (lo[1] + hi[1]) as f64 * 0.5])
+                let landmark_box = PointBox::of(landmarks);
+                let size = landmark_box.larger_side().max(1.0) as f64;
+                let [cx, cy] = landmark_box.centre();
+                (FOCAL_PER_FACE_SIZE * size, [cx as f64, cy as f64])
             }
             Framing::WholeFrame => {
                 (FOCAL_PER_FRAME_SIDE * width.max(height) as f64, [width as f64 * 0.5, height as f64 * 0.5])

@@ -16,6 +16,7 @@ use crate::fit::LandmarkFit;
 use crate::model_space::fitted_positions;
 #[cfg(test)]
 use crate::model_space::{instance, positions};
+use crate::pixel_window::PixelWindow;
 use crate::prt::{estimate_light_prt, local_transfer, transfer_with_expression, Transfer};
 use crate::render::{rasterize_drawn, vertex_normals, Raster, ShLight};
 use faceage_formats::image::LinearImage;
@@ -442,10 +443,7 @@ pub(crate) fn lattice_pixels(raster: &Raster, pixels: &[usize], wanted: usize) -
         }
     }
     let window = raster.window();
-    let (x0, y0) = pixels.iter().fold((usize::MAX, usize::MAX), |(x0, y0), &i| {
-        let (x, y) = window.pixel(i);
-        (x0.min(x), y0.min(y))
-    });
+    let Some(PixelWindow { x0, y0, .. }) = pixels_box(raster, pixels) else { return Vec::new() };
     pixels
         .iter()
         .copied()
@@ -454,6 +452,17 @@ pub(crate) fn lattice_pixels(raster: &Raster, pixels: &[usize], wanted: usize) -
             (x - x0) % sx == 0 && (y - y0) % sy == 0
         })
         .collect()
+}
+
+/// The photo's smallest window holding `pixels` (indices of the raster's window), if any.
+fn pixels_box(raster: &Raster, pixels: &[usize]) -> Option<PixelWindow> {
+    let window = raster.window();
+    let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
+    for &i in pixels {
+        let (x, y) = window.pixel(i);
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    (!pixels.is_empty()).then(|| PixelWindow { x0, y0, w: x1 - x0 + 1, h: y1 - y0 + 1 })
 }
 
 /// Visible face pixels away from silhouettes and depth edges, on a lattice ([`lattice_pixels`]).
@@ -471,12 +480,7 @@ fn collect_samples(
     let (w, h) = (photo.width as usize, photo.height as usize);
     let window = raster.window();
     let covered = sampled_pixels(raster, &sampled_triangles(model));
-    let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
-    for &i in &covered {
-        let (x, y) = window.pixel(i);
-        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-    }
-    let extent = if x1 >= x0 { (x1 - x0).max(y1 - y0) } else { 0 };
+    let extent = pixels_box(raster, &covered).map_or(0, |b| b.w.max(b.h) - 1);
     let margin = ((SILHOUETTE_FRACTION * extent as f32).round() as usize).max(1);
     let depth_edge = DEPTH_EDGE * bounding_diagonal(shape);
     let texture = model.texture.as_ref();
@@ -764,7 +768,6 @@ mod tests {
 
     #[test]
     fn the_lattice_keeps_its_pixels_as_the_face_moves_a_little_and_moves_with_a_crop() {
-        use crate::pixel_window::PixelWindow;
         use crate::render::rasterize_in;
         // A quad of 2 triangles, about 60 × 50 px, drawn at `(dx, dy)` into a window of a
         // photo: its pixel count, and the photo pixels of the lattice of about `wanted`.

@@ -13,25 +13,43 @@ pub(crate) struct PixelWindow {
     pub h: usize,
 }
 
-/// The box of `points`: their lowest and their highest x and y.
-pub(crate) fn point_box(points: &[[f32; 2]]) -> ([f32; 2], [f32; 2]) {
-    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-    for p in points {
-        for a in 0..2 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
+/// The box of some points: their lowest and their highest x and y.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct PointBox {
+    pub lo: [f32; 2],
+    pub hi: [f32; 2],
+}
+
+impl PointBox {
+    pub fn of(points: &[[f32; 2]]) -> Self {
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        for p in points {
+            for a in 0..2 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
         }
+        Self { lo, hi }
     }
-    (lo, hi)
+
+    /// The longer of the box's width and height: the face's size in the photo when the
+    /// points are its landmarks.
+    pub fn larger_side(&self) -> f32 {
+        (self.hi[0] - self.lo[0]).max(self.hi[1] - self.lo[1])
+    }
+
+    pub fn centre(&self) -> [f32; 2] {
+        [(self.lo[0] + self.hi[0]) * 0.5, (self.lo[1] + self.hi[1]) * 0.5]
+    }
 }
 
 impl PixelWindow {
     /// The box of `points` grown by `share` of its larger side on each side, clipped to a
     /// `w × h` photo.
     pub fn around_points(points: &[[f32; 2]], share: f32, w: usize, h: usize) -> Self {
-        let (lo, hi) = point_box(points);
-        let grow = share * (hi[0] - lo[0]).max(hi[1] - lo[1]);
-        Self::clipped(lo[0] - grow, lo[1] - grow, hi[0] + grow, hi[1] + grow, w, h)
+        let b = PointBox::of(points);
+        let grow = share * b.larger_side();
+        Self::clipped(b.lo[0] - grow, b.lo[1] - grow, b.hi[0] + grow, b.hi[1] + grow, w, h)
     }
 
     /// All of a `w × h` photo.

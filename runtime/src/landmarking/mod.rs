@@ -11,7 +11,7 @@ pub mod shape_predictor;
 use faceage_formats::image::{linear_to_srgb, LinearImage};
 
 use crate::error::AgeError;
-use crate::pixel_window::point_box;
+use crate::pixel_window::PointBox;
 pub use detect::{detect_faces_gray, detect_small_faces_gray, smallest_face_px};
 pub use shape_predictor::{ShapePredictor, DEFAULT_MODEL_PATH};
 
@@ -305,9 +305,9 @@ fn predicted_on_turn(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f3
 /// The photo's neighbourhood of `points` (a square 2.5 times their extent) turned by
 /// `degrees`, with the turn.
 fn turned_around(gray: &GrayImage, points: &[[f32; 2]], degrees: f64) -> (Turn, GrayImage) {
-    let (lo, hi) = point_box(points);
-    let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
-    let turn = Turn::around([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0], (2.5 * extent).ceil() as u32, degrees);
+    let point_box = PointBox::of(points);
+    let extent = point_box.larger_side().max(1.0);
+    let turn = Turn::around(point_box.centre(), (2.5 * extent).ceil() as u32, degrees);
     let turned = gray.turned(&turn);
     (turn, turned)
 }
