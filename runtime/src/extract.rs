@@ -4,6 +4,7 @@
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
 use crate::blur::gaussian_blur_at;
+use crate::fit_photo::lattice_pixels;
 use crate::render::{rasterize, rasterize_drawn, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
 use crate::AgeError;
@@ -265,9 +266,10 @@ pub fn estimate_photo_light(
         }
     }
     let covered: Vec<usize> = (0..raster.triangle.len()).filter(|&i| raster.covered(i)).collect();
-    let stride = (covered.len() / 20_000).max(1);
+    // A lattice, as in the fits: a stride in raster order re-picks every sample when one
+    // pixel joins the face.
     let mut samples = Vec::new();
-    for &i in covered.iter().step_by(stride) {
+    for i in lattice_pixels(&raster, &covered, 20_000) {
         let (Some([m]), Some(n)) =
             (raster.interpolate(i, triangles, &inside), raster.interpolate(i, triangles, &normals))
         else {
