@@ -15,6 +15,15 @@ use crate::pixel_window::PointBox;
 pub use detect::{detect_faces_gray, detect_small_faces_gray, smallest_face_px};
 pub use shape_predictor::{ShapePredictor, DEFAULT_MODEL_PATH};
 
+/// The share of the pixels at either end of the grey levels that
+/// [`GrayImage::stretched_if_dim`] lets go to black or white.
+pub const STRETCH_TAIL: f64 = 0.005;
+
+/// Fewer grey levels than this between the darkest and the brightest pixels (less their
+/// [`STRETCH_TAIL`]) make a photo dim: FG-NET's 041A21 scaled to 0.3 of its levels (76
+/// levels) still shows its face to the detector, scaled to 0.2 (51 levels) it does not.
+pub const DIM_PHOTO_LEVELS: usize = 96;
+
 /// An 8-bit grey image stored as f32 values 0–255 (dlib's intensity of an RGB pixel:
 /// the integer mean of its three 8-bit sRGB values).
 #[derive(Clone, Debug, PartialEq)]
@@ -30,6 +39,34 @@ impl GrayImage {
         let byte = |v: f32| (linear_to_srgb(v).clamp(0.0, 1.0) * 255.0).round() as u32;
         let pixels = image.pixels.iter().map(|p| ((byte(p[0]) + byte(p[1]) + byte(p[2])) / 3) as f32).collect();
         GrayImage { width: image.width, height: image.height, pixels }
+    }
+
+    /// The grey levels stretched so that the darkest and the brightest [`STRETCH_TAIL`] of
+    /// the pixels span 0–255, if the levels between them span fewer than
+    /// [`DIM_PHOTO_LEVELS`] (an underexposed or washed-out photo, in which the detector
+    /// finds no face); `None` for a photo with enough contrast.
+    pub fn stretched_if_dim(&self) -> Option<GrayImage> {
+        let mut histogram = [0usize; 256];
+        for &v in &self.pixels {
+            histogram[v.round().clamp(0.0, 255.0) as usize] += 1;
+        }
+        let tail = (self.pixels.len() as f64 * STRETCH_TAIL) as usize;
+        // The first level, walking from one end, past the tail's pixels.
+        let past_tail = |levels: Vec<usize>| {
+            let mut seen = 0;
+            levels.into_iter().find(|&level| {
+                seen += histogram[level];
+                seen > tail
+            })
+        };
+        let lo = past_tail((0..256).collect())?;
+        let hi = past_tail((0..256).rev().collect())?;
+        if hi <= lo || hi - lo >= DIM_PHOTO_LEVELS {
+            return None;
+        }
+        let scale = 255.0 / (hi - lo) as f32;
+        let pixels = self.pixels.iter().map(|&v| ((v - lo as f32) * scale).clamp(0.0, 255.0)).collect();
+        Some(GrayImage { width: self.width, height: self.height, pixels })
     }
 
     /// Box-filters by an integer `factor` (1 = copy); partial edge blocks are averaged too.
@@ -268,8 +305,25 @@ pub fn auto_landmarks_gray(gray: &GrayImage, predictor: &ShapePredictor) -> Resu
     auto_landmarks_of(gray, predictor, FaceChoice::Largest)
 }
 
-/// [`auto_landmarks_gray`] of the face `choice` names.
+/// [`auto_landmarks_gray`] of the face `choice` names. A dim photo in which no face is
+/// found is searched again with its grey levels stretched ([`GrayImage::stretched_if_dim`]).
 pub fn auto_landmarks_of(
+    gray: &GrayImage,
+    predictor: &ShapePredictor,
+    choice: FaceChoice,
+) -> Result<Vec<[f32; 2]>, AgeError> {
+    let not_found = match landmarks_of_face(gray, predictor, choice) {
+        Err(AgeError::Invalid(message)) => AgeError::Invalid(message),
+        found => return found,
+    };
+    match gray.stretched_if_dim() {
+        Some(stretched) => landmarks_of_face(&stretched, predictor, choice).map_err(|_| not_found),
+        None => Err(not_found),
+    }
+}
+
+/// [`auto_landmarks_of`] on the grey levels as they are.
+fn landmarks_of_face(
     gray: &GrayImage,
     predictor: &ShapePredictor,
     choice: FaceChoice,
@@ -536,6 +590,31 @@ mod tests {
             reboxed += nme(&landmarks_in_box(&gray, &predictor, &moved), &landmarks_in_box(&gray, &predictor, &face));
         }
         assert!(reboxed < 0.7 * one_pass, "re-boxed {reboxed} against one pass {one_pass}");
+    }
+
+    /// An underexposed photo and a washed-out one, in which the detector finds no face,
+    /// give about the landmarks of the photo itself; one with enough contrast is not
+    /// stretched.
+    #[test]
+    fn dim_photos_are_landmarked_with_their_levels_stretched() {
+        let Some((data, predictor)) = fgnet_and_predictor() else { return };
+        for name in ["003A35", "041A21", "045A32"] {
+            let photo = GrayImage::from_linear(&crate::read_photo(&data.join(format!("images/{name}.JPG"))).unwrap());
+            assert!(photo.stretched_if_dim().is_none(), "{name}");
+            let truth = auto_landmarks_gray(&photo, &predictor).unwrap();
+            let dimmed = |level: &dyn Fn(f32) -> f32| GrayImage {
+                pixels: photo.pixels.iter().map(|&v| level(v).round()).collect(),
+                ..photo.clone()
+            };
+            for (what, dim) in [("dark", dimmed(&|v| 0.15 * v)), ("washed out", dimmed(&|v| 128.0 + 0.2 * (v - 128.0)))]
+            {
+                assert!(detect_faces_gray(&dim).unwrap().is_empty(), "{name} {what}: a face found, nothing to test");
+                let found = auto_landmarks_gray(&dim, &predictor).unwrap();
+                let error = faceage_formats::landmarks::nme(&found, &truth);
+                eprintln!("{name} {what}: NME {error}");
+                assert!(error < 0.03, "{name} {what}: NME {error} against the photo's own landmarks");
+            }
+        }
     }
 
     /// A photo lying on its side, upside down or turned by 135° gives the landmarks of the
