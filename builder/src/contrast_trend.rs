@@ -20,7 +20,7 @@ pub struct ContrastSample<'a> {
 /// Fewest photos (of subjects seen at least twice) a trend is fitted on.
 const MIN_PHOTOS: usize = 10;
 
-/// The per-band trend; `None` with fewer than [`MIN_PHOTOS`] usable photos or when their
+/// The per-band trend; `None` with fewer than `MIN_PHOTOS` usable photos or when their
 /// ages do not vary within subjects.
 pub fn fit(samples: &[ContrastSample]) -> Option<DetailContrast> {
     let usable: Vec<&ContrastSample> = samples

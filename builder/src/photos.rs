@@ -72,7 +72,7 @@ pub struct PhotosArgs {
     /// Folder of landmark files (.pts).
     #[arg(long)]
     pub landmarks: PathBuf,
-    /// FG-NET layout: images NNNAyy[x].JPG, landmarks NNNayy[x].pts in FG-NET order,
+    /// FG-NET layout: images `NNNAyy[x].JPG`, landmarks `NNNayy[x].pts` in FG-NET order,
     /// subject NNN, age yy.
     #[arg(long)]
     pub fgnet: bool,
@@ -504,7 +504,7 @@ pub struct PhotosOptions {
     pub texture_size: u32,
     pub texture_variance: f64,
     pub delight: bool,
-    /// Skin test of the extracted textures (see [`process`]).
+    /// Skin test of the extracted textures (see `process`).
     pub skin_test: Option<SkinOptions>,
     /// Landmark files are in FG-NET order (else iBUG .pts).
     pub fgnet_landmarks: bool,
@@ -520,7 +520,7 @@ pub struct PhotosOptions {
     /// texel starts to count as unseen (see [`typical_weights`]); `None`: no such test.
     pub typical_tolerance: Option<f32>,
     /// A photo's missing colour (black and white, faded) counts as unseen chroma (see
-    /// [`complete_missing_chroma`]).
+    /// `complete_missing_chroma`).
     pub grey_chroma_unseen: bool,
     /// Donor candidates with a larger print-lattice share lose to clean ones (see
     /// [`crate::print_pattern`]).
@@ -529,7 +529,7 @@ pub struct PhotosOptions {
     /// (see [`crate::glasses`]).
     pub glasses_limit: f32,
     /// Photos whose beard zone is greyer than their cheeks by more than this count as
-    /// unseen there (see [`drop_facial_hair`]).
+    /// unseen there (see `drop_facial_hair`).
     pub facial_hair_limit: f32,
     pub progress: bool,
 }

@@ -37,12 +37,12 @@ pub struct TexelSample<'a> {
 }
 
 /// Per texel and channel, the slope (albedo per year) of the confidence-weighted median
-/// regression of colour on age; 0 where fewer than [`MIN_SUPPORT`] photos' worth of
+/// regression of colour on age; 0 where fewer than `MIN_SUPPORT` photos' worth of
 /// weight sees the texel.
 ///
 /// With `subjects` (a subject index per photo) the regression is within subjects: each
 /// photo's age and colour are taken relative to its subject's (see
-/// [`within_subject_points`]), so only how each person changes over the years counts, not
+/// `within_subject_points`), so only how each person changes over the years counts, not
 /// who the older photos show. Across photos, the older FG-NET photos show more men with
 /// a moustache or stubble, and the trend darkens every aged upper lip; a woman's own photos
 /// do not.
@@ -260,7 +260,7 @@ const MIN_TYPICAL_SPREAD: [f32; 3] = [0.1, 0.04, 0.04];
 /// Colours are compared after removing each photo's own median skin colour (over texels
 /// where `reference`, e.g. skin region × confidence, is at least ½), so skin tone, exposure
 /// and colour cast do not count. Per texel the population's median and robust spread
-/// (1.4826 · MAD, floored at [`MIN_TYPICAL_SPREAD`]) of ln L, ln(R/G), ln(B/G) are taken
+/// (1.4826 · MAD, floored at `MIN_TYPICAL_SPREAD`) of ln L, ln(R/G), ln(B/G) are taken
 /// over photos with confidence ≥ ½; a photo's texel at robust distance d gets
 /// `clamp(2 − d / tolerance, 0, 1)`. A moustache, a beard or the frames of glasses, which
 /// most photos do not show at that place, fall out; ageing changes of the skin, a few

@@ -78,12 +78,12 @@ const FOCAL_PER_FRAME_SIDE: f64 = 1.5;
 pub enum Framing {
     /// A crop (the default; most portraits are): the frame says nothing about the lens. The
     /// optical axis goes through the centre of the landmarks' box and the focal length
-    /// starts at [`FOCAL_PER_FACE_SIZE`] box sizes, so cropping or padding a photo moves the
+    /// starts at `FOCAL_PER_FACE_SIZE` box sizes, so cropping or padding a photo moves the
     /// fit with the face instead of changing it.
     #[default]
     Crop,
     /// A camera's whole, uncropped frame: the optical axis goes through the photo's centre
-    /// and the focal length starts at [`FOCAL_PER_FRAME_SIDE`] times its longer side. A
+    /// and the focal length starts at `FOCAL_PER_FRAME_SIDE` times its longer side. A
     /// face far off the centre is then seen obliquely, as the camera saw it.
     WholeFrame,
 }

@@ -20,7 +20,7 @@
 //! # Example
 //!
 //! Age a photo by 30 years and write the result. Here the model is the built-in
-//! [`example_model`] and the photo a flat grey image; a real program calls
+//! [`example_model()`] and the photo a flat grey image; a real program calls
 //! `load_model("model.faceage")`, `read_photo("photo.png")` and `read_pts("photo.pts")`.
 //!
 //! ```

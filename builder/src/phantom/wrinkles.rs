@@ -335,7 +335,7 @@ fn polyline_distance(points: &[[f32; 2]], p: [f32; 2]) -> (f32, f32) {
 /// Darkens `albedo` along one subject's wrinkle lines at `age` and returns the 0/1
 /// mask of texels darkened by at least [`VISIBLE_DARKENING`]. A region's lines have
 /// depth `depth_per_year · (age − onset)` (clamped to [0, [`MAX_DEPTH`]]), fade in with
-/// the region's soft weight, and grow in length and width over [`MATURING_YEARS`];
+/// the region's soft weight, and grow in length and width over `MATURING_YEARS`;
 /// unknown region names are ignored.
 pub fn paint_wrinkles(
     map: &TexelMap,

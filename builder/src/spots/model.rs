@@ -289,7 +289,7 @@ pub fn build_spot_model(folder: &ScanFolder, options: &SpotOptions) -> Result<Sp
 /// At most this many training scans choose the detector thresholds.
 const DETECTOR_SCANS: usize = 12;
 
-/// The texture-only detector's thresholds from up to [`DETECTOR_SCANS`] training scans.
+/// The texture-only detector's thresholds from up to `DETECTOR_SCANS` training scans.
 pub fn train_detector(folder: &ScanFolder, map: &TexelMap) -> Result<SpotDetector, BuildError> {
     let n = folder.scans.len();
     let m = n.clamp(1, DETECTOR_SCANS);

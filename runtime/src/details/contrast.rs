@@ -9,14 +9,14 @@
 //! measures the trend on its training photos ([`measure`], stored as
 //! [`DetailContrast`]); ageing raises each band of the aged face, uniformly over the
 //! face, to the input's energy plus the trend where the other stages left it lower
-//! ([`raise_to_trend`]).
+//! (`raise_to_trend`).
 //!
 //! Bands are differences of Gaussian low-passes of the luminance: band `l` is the image
 //! low-passed at σ_{l−1} less at σ_l = σ_0 · 2^l (band 0: the image less its σ_0
 //! low-pass), σ_0 = [`FINEST_SIGMA_SHARE`] × the distance between the eye centres, so a
 //! band is the same part of the face at any resolution. Energy is measured on the upper
 //! face's skin between the 68 landmarks (from the nose's base to the brows: cheeks, nose,
-//! round the eyes, without the eyes and the brows; [`UPPER_FACE`]) as
+//! round the eyes, without the eyes and the brows; `UPPER_FACE`) as
 //! `ln(mean band² / mean luminance²)`; the raise applies to all of the face's skin.
 
 use faceage_formats::details::DetailContrast;
@@ -175,13 +175,13 @@ pub(crate) fn raise_to_trend(
     Some(total)
 }
 
-/// How far beyond the weighted pixels [`raise_to_trend`] reads the photo (pixels; 0
+/// How far beyond the weighted pixels `raise_to_trend` reads the photo (pixels; 0
 /// when `landmarks` cannot be measured): 3σ of its widest low-pass.
 pub(crate) fn raise_reach(landmarks: &[[f32; 2]]) -> usize {
     FaceGeometry::new(landmarks).map_or(0, |g| g.reach())
 }
 
-/// Rounds of [`raise_to_trend`].
+/// Rounds of `raise_to_trend`.
 const RAISE_ROUNDS: usize = 5;
 
 /// A band gain this close to 1 is not applied.

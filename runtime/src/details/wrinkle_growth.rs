@@ -97,7 +97,7 @@ fn grid_weight(prop: &WrinklePropagation, age: f32, donor_age: f32) -> Result<Ve
 }
 
 /// Eq 6.5 on the texture: `w(α, x) = l(α, x) · s(α, α_donor)`, as a running maximum over
-/// the window ages ≤ α (see [`grid_weight`]), bilinearly upsampled from the grid (row 0
+/// the window ages ≤ α (see `grid_weight`), bilinearly upsampled from the grid (row 0
 /// at v = 0) to `width × height` texels, in [0, 1].
 pub fn wrinkle_weight(
     prop: &WrinklePropagation,

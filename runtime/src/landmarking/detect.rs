@@ -28,7 +28,7 @@ fn model() -> Result<rustface::Model, AgeError> {
 /// Detects faces in an 8-bit grey image; boxes in the image's pixel coordinates, most
 /// confident first. Boxes are SeetaFace's; [`FaceBox::dlib_like`] converts them to the
 /// framing dlib's shape predictor was trained with. The image is searched at a working
-/// size of [`DETECT_MAX_SIDE`], for faces of at least a tenth of its shorter side there:
+/// size of `DETECT_MAX_SIDE`, for faces of at least a tenth of its shorter side there:
 /// [`detect_small_faces_gray`] looks for smaller ones.
 pub fn detect_faces_gray(gray: &GrayImage) -> Result<Vec<FaceBox>, AgeError> {
     let factor = working_factor(gray);
@@ -39,7 +39,7 @@ pub fn detect_faces_gray(gray: &GrayImage) -> Result<Vec<FaceBox>, AgeError> {
 /// (a face in a group photo or a wide shot: 041A21's face, 200 px across, in a 6048×4032
 /// photo is 15 px at that size). The photo is searched again at three times the working
 /// size for faces smaller than the last search looked for, then three times that, down
-/// to [`SMALLEST_FACE_PX`] of the photo's pixels; the first search that finds a face
+/// to `SMALLEST_FACE_PX` of the photo's pixels; the first search that finds a face
 /// returns what it found, most confident first. Empty when the photo is no larger than
 /// the working size.
 pub fn detect_small_faces_gray(gray: &GrayImage) -> Result<Vec<FaceBox>, AgeError> {
@@ -94,7 +94,7 @@ const SMALLEST_FACE_PX: u32 = 48;
 /// Each search of [`detect_small_faces_gray`] works at this many times the last one's size.
 const FINER_SEARCH_STEP: u32 = 3;
 
-/// The integer reduction that brings the image's longest side to at most [`DETECT_MAX_SIDE`].
+/// The integer reduction that brings the image's longest side to at most `DETECT_MAX_SIDE`.
 fn working_factor(gray: &GrayImage) -> u32 {
     (gray.width.max(gray.height) as f32 / DETECT_MAX_SIDE as f32).ceil().max(1.0) as u32
 }
@@ -136,7 +136,7 @@ fn detect_at(gray: &GrayImage, factor: u32, min_face: u32, max_face: Option<u32>
 mod tests {
     use super::*;
 
-    /// The searches reach down to [`SMALLEST_FACE_PX`] without a gap in face size.
+    /// The searches reach down to `SMALLEST_FACE_PX` without a gap in face size.
     #[test]
     fn the_finer_searches_cover_every_face_size_down_to_the_smallest() {
         for (w, h) in [(6048u32, 4032u32), (4000, 6000), (1000, 800), (481, 300), (12000, 9000)] {

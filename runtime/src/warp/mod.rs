@@ -4,9 +4,9 @@
 //! the image border), and the photo is then warped by it.
 //!
 //! * [`extend_warp_field`] solves the discrete problem with geometric multigrid
-//!   ([`laplace`]); [`conjugate_gradient_baseline`] solves the same system with plain
+//!   (`laplace`); [`conjugate_gradient_baseline`] solves the same system with plain
 //!   CG and serves as the reference in tests and in `examples/laplace_bench.rs`.
-//! * [`warp_image`] resamples the photo ([`resample`]); see there for the sign
+//! * [`warp_image`] resamples the photo (`resample`); see there for the sign
 //!   convention of a [`DisplacementField`].
 //! * [`band_weights`] fades the extended field to zero beyond a band around the face.
 
