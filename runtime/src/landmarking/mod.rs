@@ -155,29 +155,62 @@ fn sin_cos(degrees: f64) -> (f64, f64) {
 }
 
 impl GrayImage {
-    /// The image turned by `turn` (bilinear; the canvas outside the image is mid-grey).
+    /// The image turned by `turn` (see [`TurnedView`]).
     fn turned(&self, turn: &Turn) -> GrayImage {
+        let view = TurnedView { image: self, turn };
         let [width, height] = turn.turned_size;
+        let pixels = (0..height).flat_map(|y| (0..width).map(move |x| (x, y))).map(|(x, y)| view.at(x, y)).collect();
+        GrayImage { width, height, pixels }
+    }
+}
+
+/// Grey pixels the shape predictor reads: an image, or a view of one turned.
+pub trait GreyPixels {
+    /// Width and height in pixels.
+    fn size(&self) -> [u32; 2];
+    /// The grey value (0–255) of the pixel `(x, y)`, which lies inside [`GreyPixels::size`].
+    fn at(&self, x: u32, y: u32) -> f32;
+}
+
+impl GreyPixels for GrayImage {
+    fn size(&self) -> [u32; 2] {
+        [self.width, self.height]
+    }
+
+    fn at(&self, x: u32, y: u32) -> f32 {
+        self.pixels[y as usize * self.width as usize + x as usize]
+    }
+}
+
+/// An image turned by a [`Turn`], each pixel resampled when read (bilinear; the canvas
+/// outside the image is mid-grey). The predictor reads a few thousand pixels of a face's
+/// turned neighbourhood, which in a large photo has tens of millions.
+struct TurnedView<'a> {
+    image: &'a GrayImage,
+    turn: &'a Turn,
+}
+
+impl GreyPixels for TurnedView<'_> {
+    fn size(&self) -> [u32; 2] {
+        self.turn.turned_size
+    }
+
+    fn at(&self, x: u32, y: u32) -> f32 {
+        let image = self.image;
         let at = |x: i64, y: i64| {
-            if x >= 0 && y >= 0 && x < self.width as i64 && y < self.height as i64 {
-                self.pixels[(y * self.width as i64 + x) as usize]
+            if x >= 0 && y >= 0 && x < image.width as i64 && y < image.height as i64 {
+                image.pixels[(y * image.width as i64 + x) as usize]
             } else {
                 128.0
             }
         };
-        let mut pixels = Vec::with_capacity(width as usize * height as usize);
-        for y in 0..height {
-            for x in 0..width {
-                let [sx, sy] = turn.back([x as f32, y as f32]);
-                let (x0, y0) = (sx.floor(), sy.floor());
-                let (fx, fy) = (sx - x0, sy - y0);
-                let (x0, y0) = (x0 as i64, y0 as i64);
-                let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
-                let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
-                pixels.push(top * (1.0 - fy) + bottom * fy);
-            }
-        }
-        GrayImage { width, height, pixels }
+        let [sx, sy] = self.turn.back([x as f32, y as f32]);
+        let (x0, y0) = (sx.floor(), sy.floor());
+        let (fx, fy) = (sx - x0, sy - y0);
+        let (x0, y0) = (x0 as i64, y0 as i64);
+        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+        let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+        top * (1.0 - fy) + bottom * fy
     }
 }
 
@@ -351,19 +384,18 @@ fn landmarks_of_face(
 /// `points` predicted again, from their own box, on their neighbourhood of the photo
 /// turned by `degrees` ([`turned_around`]), in the photo's coordinates.
 fn predicted_on_turn(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f32; 2]], degrees: f64) -> Vec<[f32; 2]> {
-    let (turn, turned) = turned_around(gray, points, degrees);
+    let turn = turn_around(points, degrees);
+    let turned = TurnedView { image: gray, turn: &turn };
     let start = predictor.box_for(&points.iter().map(|&p| turn.forward(p)).collect::<Vec<_>>());
     landmarks_in_box(&turned, predictor, &start).into_iter().map(|p| turn.back(p)).collect()
 }
 
-/// The photo's neighbourhood of `points` (a square 2.5 times their extent) turned by
-/// `degrees`, with the turn.
-fn turned_around(gray: &GrayImage, points: &[[f32; 2]], degrees: f64) -> (Turn, GrayImage) {
+/// The turn by `degrees` of the photo's neighbourhood of `points`: a square 2.5 times
+/// their extent.
+fn turn_around(points: &[[f32; 2]], degrees: f64) -> Turn {
     let point_box = PointBox::of(points);
     let extent = point_box.larger_side().max(1.0);
-    let turn = Turn::around(point_box.centre(), (2.5 * extent).ceil() as u32, degrees);
-    let turned = gray.turned(&turn);
-    (turn, turned)
+    Turn::around(point_box.centre(), (2.5 * extent).ceil() as u32, degrees)
 }
 
 /// How far landmarks move (NME) when predicted again, from their own box, on the photo
@@ -522,7 +554,7 @@ impl TurnedFace {
 pub const PREDICTOR_PASSES: usize = 4;
 
 /// Landmarks of the face in `face` after [`PREDICTOR_PASSES`] re-boxed passes.
-pub fn landmarks_in_box(gray: &GrayImage, predictor: &ShapePredictor, face: &FaceBox) -> Vec<[f32; 2]> {
+pub fn landmarks_in_box(gray: &impl GreyPixels, predictor: &ShapePredictor, face: &FaceBox) -> Vec<[f32; 2]> {
     let mut points = predictor.predict_parts(gray, face);
     for _ in 1..PREDICTOR_PASSES {
         points = predictor.predict_parts(gray, &predictor.box_for(&points));

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use super::{FaceBox, GrayImage};
+use super::{FaceBox, GrayImage, GreyPixels};
 use crate::error::AgeError;
 
 /// Debian's `libdlib-data` puts the 68-point model here.
@@ -255,12 +255,12 @@ impl ShapePredictor {
     }
 
     /// Predicts all parts of the model (any count).
-    pub fn predict_parts(&self, image: &GrayImage, face: &FaceBox) -> Vec<[f32; 2]> {
+    pub fn predict_parts(&self, image: &impl GreyPixels, face: &FaceBox) -> Vec<[f32; 2]> {
         let mut shape = self.initial.clone();
         let mut features = Vec::new();
         let (left, top) = (face.left as f64, face.top as f64);
         let (sx, sy) = ((face.right() - face.left) as f64, (face.bottom() - face.top) as f64);
-        let (w, h) = (image.width as i64, image.height as i64);
+        let [w, h] = image.size().map(i64::from);
         for level in &self.levels {
             let m = similarity(&self.initial, &shape);
             features.clear();
@@ -271,7 +271,7 @@ impl ShapePredictor {
                 let px = (left + sx * u as f64 + 0.5).floor() as i64;
                 let py = (top + sy * v as f64 + 0.5).floor() as i64;
                 if px >= 0 && py >= 0 && px < w && py < h {
-                    image.pixels[(py * w + px) as usize]
+                    image.at(px as u32, py as u32)
                 } else {
                     0.0
                 }
