@@ -133,16 +133,13 @@ pub fn write_gif(path: &Path, frames: &[&LinearImage], frame_ms: u32) -> Result<
 
 /// The series side by side, each scaled to `cell_height` pixels high, with its age
 /// printed underneath.
+/// Images already reduced with [`contact_sheet_cell`] are placed as they are, so a series
+/// can keep its cells instead of its full-size images.
 pub fn contact_sheet(images: &[(f32, &LinearImage)], cell_height: u32) -> LinearImage {
     const LABEL_HEIGHT: u32 = 28;
     const GAP: u32 = 8;
-    let cells: Vec<(f32, LinearImage)> = images
-        .iter()
-        .map(|(age, img)| {
-            let width = ((img.width as f32 * cell_height as f32 / img.height.max(1) as f32).round() as u32).max(1);
-            (*age, img.resized(width, cell_height))
-        })
-        .collect();
+    let cells: Vec<(f32, LinearImage)> =
+        images.iter().map(|(age, img)| (*age, contact_sheet_cell(img, cell_height))).collect();
     let width = cells.iter().map(|(_, c)| c.width + GAP).sum::<u32>() + GAP;
     let height = cell_height + LABEL_HEIGHT + 2 * GAP;
     let mut sheet = LinearImage::filled(width.max(1), height, [1.0; 3]);
@@ -161,6 +158,12 @@ pub fn contact_sheet(images: &[(f32, &LinearImage)], cell_height: u32) -> Linear
         x0 += cell.width + GAP;
     }
     sheet
+}
+
+/// `image` scaled to `cell_height` pixels high, as [`contact_sheet`] places it.
+pub fn contact_sheet_cell(image: &LinearImage, cell_height: u32) -> LinearImage {
+    let width = ((image.width as f32 * cell_height as f32 / image.height.max(1) as f32).round() as u32).max(1);
+    image.resized(width, cell_height)
 }
 
 /// 5×7 bitmaps of the digits and '-', one row per byte, bit 4 = leftmost column.

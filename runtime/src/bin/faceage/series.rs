@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use faceage::details::receiver::DetailMode;
-use faceage::output::write_gif;
+use faceage::output::{contact_sheet_cell, write_gif};
 use faceage::{contact_sheet, read_photo, write_png, AgeError, Ager, Components, LinearImage, Model};
 use faceage_formats::container::write_atomically;
 use faceage_formats::landmarks::write_pts;
@@ -89,7 +89,10 @@ pub fn age_photo(
     if settings.save_landmarks {
         write_pts(&job.out.join("landmarks.pts"), &landmarks)?;
     }
-    let mut series = Vec::new();
+    // Each aged image is written and let go: the contact sheet and the GIF keep reduced
+    // copies only (a 24-megapixel series would hold 290 MB per target age).
+    let mut sheet_cells = vec![(job.age, contact_sheet_cell(ager.photo(), SHEET_CELL_HEIGHT))];
+    let mut previews = Vec::new();
     let mut report = Vec::new();
     for &target in &job.to {
         bar.set_message(format!("ageing {} to {target}", job.image.file_name().unwrap_or_default().to_string_lossy()));
@@ -129,18 +132,17 @@ pub fn age_photo(
                 "contrast_gains": aged.stats.detail_contrast_gains,
             },
         }));
-        series.push(aged);
+        sheet_cells.push((target, contact_sheet_cell(&aged.image, SHEET_CELL_HEIGHT)));
+        previews.push(preview(&aged.image));
     }
     if let Some(dir) = &job.stages {
         let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
         bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model))?;
     }
-    let mut cells = vec![(job.age, ager.photo())];
-    cells.extend(series.iter().map(|a| (a.target_age, &a.image)));
-    write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, 384))?;
+    let cells: Vec<(f32, &LinearImage)> = sheet_cells.iter().map(|(age, cell)| (*age, cell)).collect();
+    write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, SHEET_CELL_HEIGHT))?;
     // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
     // megabytes each, and the PNGs keep the full resolution.
-    let previews: Vec<LinearImage> = series.iter().map(|a| preview(&a.image)).collect();
     write_gif(&job.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700)?;
     let summary = serde_json::json!({
         "model": model_path,
@@ -168,6 +170,9 @@ fn about_photo(image: &Path) -> impl Fn(AgeError) -> AgeError + '_ {
         }
     }
 }
+
+/// Height of the contact sheet's images, in pixels.
+const SHEET_CELL_HEIGHT: u32 = 384;
 
 /// Longer side of the GIF preview's frames, in pixels.
 const PREVIEW_SIDE: u32 = 1024;
