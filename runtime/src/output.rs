@@ -368,4 +368,20 @@ mod tests {
             (40 + 8..sheet.height).flat_map(|y| (0..28).map(move |x| (x, y))).any(|(x, y)| sheet.get(x, y)[0] == 0.0);
         assert!(dark);
     }
+
+    /// A series keeps only its cells; the sheet made from them is the sheet of the
+    /// full-size images.
+    #[test]
+    fn a_contact_sheet_of_cells_is_the_sheet_of_the_images() {
+        let image = |w: u32, h: u32, seed: f32| LinearImage {
+            width: w,
+            height: h,
+            pixels: (0..w * h).map(|i| [(i as f32 * 0.37 + seed).sin().abs(), 0.5, (i % 7) as f32 / 7.0]).collect(),
+        };
+        let (a, b) = (image(301, 397, 0.0), image(640, 480, 1.0));
+        let full = contact_sheet(&[(30.0, &a), (70.0, &b)], 96);
+        let (ca, cb) = (contact_sheet_cell(&a, 96), contact_sheet_cell(&b, 96));
+        assert_eq!((ca.height, cb.width), (96, 128));
+        assert_eq!(contact_sheet(&[(30.0, &ca), (70.0, &cb)], 96), full);
+    }
 }
