@@ -133,6 +133,7 @@ pub fn write_gif(path: &Path, frames: &[&LinearImage], frame_ms: u32) -> Result<
 
 /// The series side by side, each scaled to `cell_height` pixels high, with its age
 /// printed underneath.
+///
 /// Images already reduced with [`contact_sheet_cell`] are placed as they are, so a series
 /// can keep its cells instead of its full-size images.
 pub fn contact_sheet(images: &[(f32, &LinearImage)], cell_height: u32) -> LinearImage {

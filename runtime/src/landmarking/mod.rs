@@ -51,16 +51,8 @@ impl GrayImage {
             histogram[v.round().clamp(0.0, 255.0) as usize] += 1;
         }
         let tail = (self.pixels.len() as f64 * STRETCH_TAIL) as usize;
-        // The first level, walking from one end, past the tail's pixels.
-        let past_tail = |levels: Vec<usize>| {
-            let mut seen = 0;
-            levels.into_iter().find(|&level| {
-                seen += histogram[level];
-                seen > tail
-            })
-        };
-        let lo = past_tail((0..256).collect())?;
-        let hi = past_tail((0..256).rev().collect())?;
+        let lo = level_past_tail(&histogram, tail, 0..256)?;
+        let hi = level_past_tail(&histogram, tail, (0..256).rev())?;
         if hi <= lo || hi - lo >= DIM_PHOTO_LEVELS {
             return None;
         }
@@ -152,6 +144,16 @@ impl Turn {
 fn sin_cos(degrees: f64) -> (f64, f64) {
     let snap = |v: f64| if v.abs() < 1e-12 { 0.0 } else { v };
     (snap(degrees.to_radians().sin()), snap(degrees.to_radians().cos()))
+}
+
+/// The first of `levels` (walking from one end of the grey levels) at which more than
+/// `tail` pixels of `histogram` have been passed.
+fn level_past_tail(histogram: &[usize; 256], tail: usize, mut levels: impl Iterator<Item = usize>) -> Option<usize> {
+    let mut seen = 0;
+    levels.find(|&level| {
+        seen += histogram[level];
+        seen > tail
+    })
 }
 
 impl GrayImage {
@@ -382,7 +384,7 @@ fn landmarks_of_face(
 }
 
 /// `points` predicted again, from their own box, on their neighbourhood of the photo
-/// turned by `degrees` ([`turned_around`]), in the photo's coordinates.
+/// turned by `degrees` ([`turn_around`]), in the photo's coordinates.
 fn predicted_on_turn(gray: &GrayImage, predictor: &ShapePredictor, points: &[[f32; 2]], degrees: f64) -> Vec<[f32; 2]> {
     let turn = turn_around(points, degrees);
     let turned = TurnedView { image: gray, turn: &turn };
