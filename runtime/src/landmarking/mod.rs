@@ -348,7 +348,7 @@ pub fn auto_landmarks_of(
     choice: FaceChoice,
 ) -> Result<Vec<[f32; 2]>, AgeError> {
     let not_found = match landmarks_of_face(gray, predictor, choice) {
-        Err(AgeError::Invalid(message)) => AgeError::Invalid(message),
+        Err(not_found @ AgeError::Invalid(_)) => not_found,
         found => return found,
     };
     match gray.stretched_if_dim() {
