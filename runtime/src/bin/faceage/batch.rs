@@ -141,7 +141,7 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
     let done: Vec<bool> = entries.iter().map(|e| args.skip_done && finished(&e.job)).collect();
     let targets: usize = entries.iter().zip(&done).filter(|(_, &d)| !d).map(|(e, _)| e.job.to.len()).sum();
     let bar = progress_bar(targets as u64, "target ages");
-    let mut landmarker = Landmarker::new(&args.settings);
+    let landmarker = Landmarker::new(args.settings.landmark_format, &args.settings.predictor);
     let mut outcomes = Vec::with_capacity(entries.len());
     let mut failed = 0;
     for (entry, &done) in entries.iter().zip(&done) {
@@ -150,7 +150,7 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
             ("skipped", None)
         } else {
             let position = bar.position();
-            match age_photo(&model, &args.model, &entry.job, &args.settings, &mut landmarker, &bar) {
+            match age_photo(&model, &args.model, &entry.job, &args.settings, &landmarker, &bar) {
                 Ok(_) => ("done", None),
                 Err(e) => {
                     failed += 1;

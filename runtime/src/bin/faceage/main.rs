@@ -1,6 +1,7 @@
 //! `faceage`: age or rejuvenate the face in a portrait photo with a faceage model.
 
 mod batch;
+mod landmarks;
 mod series;
 mod settings;
 
@@ -13,6 +14,7 @@ use faceage::{load_model, AgeError};
 use faceage_formats::container::inspect;
 
 use crate::batch::{batch, BatchArgs};
+use crate::landmarks::{landmarks, LandmarksArgs};
 use crate::series::{age_photo, check_ages, parse_face_at, progress_bar, PhotoJob};
 use crate::settings::{Landmarker, Settings};
 
@@ -29,6 +31,9 @@ enum Command {
     Age(AgeArgs),
     /// Age every photo of a CSV manifest, loading the model once.
     Batch(BatchArgs),
+    /// Find the 68 landmarks of photos automatically and write them as .pts files, to
+    /// check or correct before ageing or building a photo model (no model needed).
+    Landmarks(LandmarksArgs),
     /// Print the header and sections of a model file.
     Inspect {
         /// The model file.
@@ -76,6 +81,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Age(args) => age(args),
         Command::Batch(args) => batch(args),
+        Command::Landmarks(args) => landmarks(args),
         Command::Inspect { model } => inspect(model).map(|s| println!("{s:#?}")).map_err(AgeError::from),
     };
     match result {
@@ -101,8 +107,8 @@ fn age(args: &AgeArgs) -> Result<(), AgeError> {
         stages: args.stages.clone(),
     };
     let bar = progress_bar(args.to.len() as u64, "target ages");
-    let mut landmarker = Landmarker::new(&args.settings);
-    age_photo(&model, &args.model, &job, &args.settings, &mut landmarker, &bar)?;
+    let landmarker = Landmarker::new(args.settings.landmark_format, &args.settings.predictor);
+    age_photo(&model, &args.model, &job, &args.settings, &landmarker, &bar)?;
     bar.finish_and_clear();
     eprintln!("faceage: done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())

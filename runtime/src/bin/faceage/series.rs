@@ -66,18 +66,23 @@ pub fn age_photo(
     model_path: &Path,
     job: &PhotoJob,
     settings: &Settings,
-    landmarker: &mut Landmarker,
+    landmarker: &Landmarker,
     bar: &ProgressBar,
 ) -> Result<serde_json::Value, AgeError> {
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
     let photo = read_photo(&job.image)?;
     let about = about_photo(&job.image);
+    let landmarking = Instant::now();
     let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref(), job.face_at).map_err(&about)?;
+    let found = match job.landmarks {
+        Some(_) => String::new(),
+        None => format!(" (found automatically in {:.2} s)", landmarking.elapsed().as_secs_f64()),
+    };
     let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to)).map_err(&about)?;
     bar.suspend(|| {
         eprintln!(
-            "faceage: {}: fitted {} landmarks, rms {:.2} px, in {:.2} s",
+            "faceage: {}: fitted {} landmarks{found}, rms {:.2} px, in {:.2} s",
             job.image.display(),
             landmarks.len(),
             ager.fit().rms_px,
@@ -160,7 +165,7 @@ pub fn age_photo(
 
 /// Names the photo in an error whose message does not say which file it is about (the
 /// fit's and the face search's; in a batch, many photos share one model).
-fn about_photo(image: &Path) -> impl Fn(AgeError) -> AgeError + '_ {
+pub fn about_photo(image: &Path) -> impl Fn(AgeError) -> AgeError + '_ {
     move |err| {
         let named = |m: String| format!("{}: {m}", image.display());
         match err {

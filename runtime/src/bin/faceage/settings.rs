@@ -8,13 +8,16 @@ use faceage::fit::Framing;
 use faceage::{AgeError, AgeOptions, LinearImage};
 use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts};
 
+/// Where Debian's libdlib-data puts dlib's 68-point shape predictor.
+pub const DEFAULT_PREDICTOR: &str = "/usr/share/dlib/shape_predictor_68_face_landmarks.dat";
+
 #[derive(clap::Args)]
 pub struct Settings {
     /// Point order of a .pts landmark file.
     #[arg(long, value_enum, default_value_t = LandmarkFormat::Ibug)]
     pub landmark_format: LandmarkFormat,
     /// dlib's 68-point shape predictor, for automatic landmarks.
-    #[arg(long, default_value = "/usr/share/dlib/shape_predictor_68_face_landmarks.dat")]
+    #[arg(long, default_value = DEFAULT_PREDICTOR)]
     pub predictor: PathBuf,
     /// Also write the landmarks used (given or automatic) as iBUG .pts into the output folder.
     #[arg(long)]
@@ -138,30 +141,31 @@ impl Settings {
 }
 
 /// Finds a photo's 68 iBUG landmarks: read from its landmark file, or found automatically
-/// with dlib's shape predictor, which is loaded once for all photos.
+/// with dlib's shape predictor, which is loaded once, at its first use, for all photos
+/// (and all threads: `faceage landmarks` landmarks photos in parallel).
 pub struct Landmarker {
     format: LandmarkFormat,
-    #[cfg(feature = "auto-landmarks")]
+    #[cfg_attr(not(feature = "auto-landmarks"), allow(dead_code))]
     predictor_path: PathBuf,
     #[cfg(feature = "auto-landmarks")]
-    predictor: Option<faceage::landmarking::ShapePredictor>,
+    predictor: std::sync::OnceLock<faceage::landmarking::ShapePredictor>,
 }
 
 impl Landmarker {
-    pub fn new(settings: &Settings) -> Self {
+    /// Reads `.pts` files in `format`; finds landmarks with the predictor at `predictor_path`.
+    pub fn new(format: LandmarkFormat, predictor_path: &Path) -> Self {
         Self {
-            format: settings.landmark_format,
+            format,
+            predictor_path: predictor_path.to_path_buf(),
             #[cfg(feature = "auto-landmarks")]
-            predictor_path: settings.predictor.clone(),
-            #[cfg(feature = "auto-landmarks")]
-            predictor: None,
+            predictor: std::sync::OnceLock::new(),
         }
     }
 
     /// The landmarks of `photo` (read from `image`): from `file` in any supported format,
     /// else found automatically, of the face at the pixel `face_at` if given.
     pub fn landmarks(
-        &mut self,
+        &self,
         image: &Path,
         photo: &LinearImage,
         file: Option<&Path>,
@@ -185,44 +189,53 @@ impl Landmarker {
         Ok(points)
     }
 
-    #[cfg(feature = "auto-landmarks")]
-    fn automatic(
-        &mut self,
-        _image: &Path,
+    /// The automatic landmarks of the largest face of `photo`, or of the face at the pixel
+    /// `face_at`; an error naming `image` when this faceage was built without them.
+    pub fn automatic(
+        &self,
+        image: &Path,
         photo: &LinearImage,
         face_at: Option<[f32; 2]>,
     ) -> Result<Vec<[f32; 2]>, AgeError> {
-        use faceage::landmarking::{auto_landmarks_of, FaceChoice, GrayImage};
-        // Refused before the 63 MB predictor is read.
         if let Some([x, y]) = face_at {
             if !(x >= 0.0 && y >= 0.0 && x < photo.width as f32 && y < photo.height as f32) {
                 return Err(AgeError::Invalid(format!(
-                    "the face's pixel ({x}, {y}) lies outside the {}×{} photo",
-                    photo.width, photo.height
+                    "{}: the face's pixel ({x}, {y}) lies outside the {}×{} photo",
+                    image.display(),
+                    photo.width,
+                    photo.height
                 )));
             }
         }
-        let clock = std::time::Instant::now();
-        let predictor = match &mut self.predictor {
-            Some(p) => p,
-            slot @ None => slot.insert(faceage::landmarking::ShapePredictor::load(&self.predictor_path)?),
-        };
-        let choice = face_at.map_or(FaceChoice::Largest, FaceChoice::At);
-        let points = auto_landmarks_of(&GrayImage::from_linear(photo), predictor, choice);
-        eprintln!("faceage: automatic landmarks in {:.2} s", clock.elapsed().as_secs_f64());
-        points
-    }
-
-    #[cfg(not(feature = "auto-landmarks"))]
-    fn automatic(
-        &mut self,
-        image: &Path,
-        _photo: &LinearImage,
-        _face_at: Option<[f32; 2]>,
-    ) -> Result<Vec<[f32; 2]>, AgeError> {
+        #[cfg(feature = "auto-landmarks")]
+        {
+            use faceage::landmarking::{auto_landmarks_of, FaceChoice, GrayImage};
+            let choice = face_at.map_or(FaceChoice::Largest, FaceChoice::At);
+            auto_landmarks_of(&GrayImage::from_linear(photo), self.predictor()?, choice)
+        }
+        #[cfg(not(feature = "auto-landmarks"))]
         Err(AgeError::Invalid(format!(
             "{}: no landmarks given and this faceage was built without the auto-landmarks feature",
             image.display()
         )))
+    }
+
+    /// Loads the shape predictor now, if not yet loaded: a missing predictor file is then
+    /// reported before any photo is read. Does nothing for a faceage without the
+    /// auto-landmarks feature (its [`Landmarker::automatic`] says so per photo).
+    pub fn load_predictor(&self) -> Result<(), AgeError> {
+        #[cfg(feature = "auto-landmarks")]
+        self.predictor()?;
+        Ok(())
+    }
+
+    #[cfg(feature = "auto-landmarks")]
+    fn predictor(&self) -> Result<&faceage::landmarking::ShapePredictor, AgeError> {
+        if let Some(p) = self.predictor.get() {
+            return Ok(p);
+        }
+        // Threads that get here together each load it; one copy is kept.
+        let loaded = faceage::landmarking::ShapePredictor::load(&self.predictor_path)?;
+        Ok(self.predictor.get_or_init(|| loaded))
     }
 }
