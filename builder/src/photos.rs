@@ -15,7 +15,7 @@
 //! (`id % K == R`, default `4:0`; `none` for no split) are left out of every fit and only
 //! used to measure the texture age prediction of unseen people.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use faceage::details::contrast::BandEnergies;
@@ -139,6 +139,13 @@ pub struct PhotosArgs {
     /// subjects even less (MAE 14.57 against 11.36).
     #[arg(long, value_enum, default_value_t = DirectionKind::Ridge)]
     pub shape_direction: DirectionKind,
+    /// What the ridge regressions' λ search leaves out: `subject` (default) every photo of
+    /// one person at a time; `photo` one photo at a time (the thesis' leave-one-out, whose
+    /// scans showed each person once). With a person's other photos kept, a weakly
+    /// regularised fit recognises the person instead of reading the age, so leave-one-out
+    /// picks too small a λ and the age step (eq 3.6) falls short (see `ridge`).
+    #[arg(long, value_enum, default_value_t = LeftOut::Subject)]
+    pub lambda_left_out: LeftOut,
     /// Robust standard deviations from the training photos' typical colour at a skin texel
     /// within which a photo's texel is used fully (at twice this, not at all): a moustache,
     /// a beard or glasses are left out of the texture model, the age direction and donors.
@@ -183,6 +190,57 @@ pub enum DirectionKind {
     SubjectTrend,
     /// Ridge regression of age on the coefficients (the thesis, eq 3.4–3.6).
     Ridge,
+}
+
+/// `requested`, or the median trend when it is the ridge direction and `fit` finds no age
+/// signal: that direction would be noise, stepped ever farther (see
+/// [`ridge::RidgeFit::no_age_signal`]). On FG-NET with automatic landmarks the shape's
+/// ridge, its subjects left out, predicts no better than the mean age, and the trend ages
+/// the faces as much as the leave-one-photo-out ridge did, with a third of its background
+/// change.
+fn usable_direction(requested: DirectionKind, fit: &ridge::RidgeFit, what: &str, say: bool) -> DirectionKind {
+    if requested != DirectionKind::Ridge || !fit.no_age_signal {
+        return requested;
+    }
+    if say {
+        eprintln!(
+            "faceage-build: warning: the {what} coefficients predict age no better than the mean age \
+             (cross-validated error {:.2} years at the largest λ); the {what} age direction is their median trend instead",
+            fit.direction.loo_mae
+        );
+    }
+    DirectionKind::Trend
+}
+
+/// The error of predicting each training photo's age by the mean age of the others, left
+/// out as the ridge regressions' λ search leaves them (`subjects[i]` is photo i's subject):
+/// the scale their cross-validated errors are read against.
+fn mean_age_left_out_mae(ages: &[f64], subjects: &[usize], left_out: LeftOut) -> f64 {
+    let (n, total) = (ages.len(), ages.iter().sum::<f64>());
+    let group_of = |i: usize| match left_out {
+        LeftOut::Subject => subjects[i],
+        LeftOut::Photo => usize::MAX - i,
+    };
+    let mut sums: HashMap<usize, (f64, usize)> = HashMap::new();
+    for (i, &a) in ages.iter().enumerate() {
+        let entry = sums.entry(group_of(i)).or_default();
+        *entry = (entry.0 + a, entry.1 + 1);
+    }
+    let residual = |i: usize| {
+        let (sum, count) = sums[&group_of(i)];
+        (ages[i] - (total - sum) / (n - count).max(1) as f64).abs()
+    };
+    (0..n).map(residual).sum::<f64>() / n.max(1) as f64
+}
+
+/// What the λ search of a ridge regression leaves out, to measure its error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LeftOut {
+    /// All photos of one subject at a time.
+    Subject,
+    /// One photo at a time.
+    Photo,
 }
 
 /// One photo to use.
@@ -406,9 +464,12 @@ pub struct PhotosReport {
     pub shape_components: usize,
     pub shape_loo_mae_years: f64,
     pub shape_lambda: f64,
+    /// What the λ searches left out (the `*_loo_mae_years` are that error).
+    pub lambda_left_out: LeftOut,
     pub texture_loo_mae_years: f64,
     pub texture_lambda: f64,
-    /// MAE of always predicting the training mean age (LOO), for scale.
+    /// MAE of predicting each training photo's age by the mean age of the others, left out
+    /// as `lambda_left_out` says, for scale.
     pub mean_age_loo_mae_years: f64,
     pub test_mae_texture_years: Option<f64>,
     /// The texture age direction the model stores (the ridge one above, or the median trend).
@@ -423,6 +484,10 @@ pub struct PhotosReport {
     pub test_mae_shape_years: Option<f64>,
     /// The shape age direction the model stores.
     pub shape_direction: DirectionKind,
+    /// The ridge regressions (`texture`, `shape`) that predict age no better than the mean
+    /// age (their λ search ends at the largest λ); a ridge direction asked for there is
+    /// replaced by the median trend, and `texture_direction` / `shape_direction` say so.
+    pub ridge_without_age_signal: Vec<String>,
     /// Length (shape σ) of ten years' step along the ridge and the trend direction.
     pub shape_step_per_decade_ridge: f64,
     pub shape_step_per_decade_trend: Option<f64>,
@@ -459,6 +524,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         donor_size: args.donor_size,
         texture_direction: args.texture_direction,
         shape_direction: args.shape_direction,
+        lambda_left_out: args.lambda_left_out,
         typical_tolerance: (!args.no_typical_test).then_some(args.typical_tolerance),
         grey_chroma_unseen: !args.keep_grey_chroma,
         print_lattice_limit: args.print_lattice_limit,
@@ -472,11 +538,15 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
     save_model(&model, &args.out)?;
     crate::commands::write_json(&args.report, &report)?;
     eprintln!(
-        "faceage-build: wrote {} ({} training / {} test photos, {} texture components; LOO MAE shape {:.2}, texture {:.2}, mean-age {:.2} years; test MAE texture {})",
+        "faceage-build: wrote {} ({} training / {} test photos, {} texture components; cross-validated MAE ({} left out) shape {:.2}, texture {:.2}, mean age {:.2} years; test MAE texture {})",
         args.out.display(),
         report.training_photos,
         report.test_photos,
         report.texture_components,
+        match report.lambda_left_out {
+            LeftOut::Subject => "subjects",
+            LeftOut::Photo => "photos",
+        },
         report.shape_loo_mae_years,
         report.texture_loo_mae_years,
         report.mean_age_loo_mae_years,
@@ -516,6 +586,8 @@ pub struct PhotosOptions {
     pub donor_size: u32,
     pub texture_direction: DirectionKind,
     pub shape_direction: DirectionKind,
+    /// What the ridge regressions' λ search leaves out.
+    pub lambda_left_out: LeftOut,
     /// Robust distance from the population's colour beyond which a training photo's skin
     /// texel starts to count as unseen (see [`typical_weights`]); `None`: no such test.
     pub typical_tolerance: Option<f32>,
@@ -631,20 +703,26 @@ pub fn build_from_photos(
         &PcaOptions { variance_fraction: options.texture_variance, max_components: None },
         "texture PCA",
     )?;
-    let ridge_options = RidgeOptions::default();
-    let texture_fit = ridge::fit(&pca.coefficients, &ages, &ridge_options)?;
-    let k_shape = kept[train[0]].1.shape.len();
-    let shape_w = DMatrix::from_fn(train.len(), k_shape, |r, c| kept[train[r]].1.shape[c] as f64);
-    let shape_fit = ridge::fit(&shape_w, &ages, &ridge_options)?;
-    let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
-    // Subject index of each training photo, for trends within subjects.
+    // Subject index of each training photo, for trends within subjects and the λ search.
     let train_subjects: Vec<usize> = {
         let names: BTreeSet<&str> = train.iter().map(|&i| kept[i].0.subject.as_str()).collect();
         let index = |name: &str| names.iter().position(|&n| n == name).unwrap_or(0);
         train.iter().map(|&i| index(&kept[i].0.subject)).collect()
     };
+    let ridge_options = RidgeOptions::default();
+    let regress = |w: &DMatrix<f64>| match options.lambda_left_out {
+        LeftOut::Subject => ridge::fit_leaving_out(w, &ages, &train_subjects, &ridge_options),
+        LeftOut::Photo => ridge::fit(w, &ages, &ridge_options),
+    };
+    let texture_fit = regress(&pca.coefficients)?;
+    let k_shape = kept[train[0]].1.shape.len();
+    let shape_w = DMatrix::from_fn(train.len(), k_shape, |r, c| kept[train[r]].1.shape[c] as f64);
+    let shape_fit = regress(&shape_w)?;
+    let mean_age = ages.iter().sum::<f64>() / ages.len() as f64;
+    let texture_kind = usable_direction(options.texture_direction, &texture_fit, "texture", options.progress);
+    let shape_kind = usable_direction(options.shape_direction, &shape_fit, "shape", options.progress);
     let mut texture_trend_in_model = None;
-    let texture_direction = match options.texture_direction {
+    let texture_direction = match texture_kind {
         DirectionKind::Ridge => texture_fit.direction.clone(),
         DirectionKind::Trend | DirectionKind::SubjectTrend => {
             let confidences: Vec<Vec<f32>> = train
@@ -656,16 +734,14 @@ pub fn build_from_photos(
                 .zip(&confidences)
                 .map(|(&i, c)| TexelSample { texture: &kept[i].1.texture, confidence: c, age: kept[i].0.age as f64 })
                 .collect();
-            let within = (options.texture_direction == DirectionKind::SubjectTrend).then_some(&train_subjects[..]);
+            let within = (texture_kind == DirectionKind::SubjectTrend).then_some(&train_subjects[..]);
             let per_year = median_slopes(&samples, n_tex, within)?;
             let mean_coefficients: Vec<f64> = pca.coefficients.column_iter().map(|c| c.mean()).collect();
             texture_trend_in_model = Some(share_in_model(&pca.model, &per_year));
             direction_from_trend(&pca.model, &per_year, &mean_coefficients, mean_age)?
         }
     };
-    let n = ages.len() as f64;
-    // LOO of the mean: the left-out photo's residual grows by n / (n − 1).
-    let mean_loo = ages.iter().map(|a| (a - mean_age).abs() * n / (n - 1.0)).sum::<f64>() / n;
+    let mean_loo = mean_age_left_out_mae(&ages, &train_subjects, options.lambda_left_out);
 
     let predict = |d: &AgeDirection, c: &[f64]| -> f32 {
         (d.omega.iter().zip(c).map(|(&w, &x)| w as f64 * x).sum::<f64>() + d.intercept as f64) as f32
@@ -717,7 +793,7 @@ pub fn build_from_photos(
     let shape_rows: Vec<Vec<f64>> =
         train.iter().map(|&i| kept[i].1.shape.iter().map(|&v| v as f64).collect()).collect();
     let shape_trend = coefficient_trend(&shape_rows, &ages, None);
-    let mut shape_direction = match options.shape_direction {
+    let mut shape_direction = match shape_kind {
         DirectionKind::Ridge => Some(shape_fit.direction.clone()),
         DirectionKind::Trend => shape_trend.clone(),
         DirectionKind::SubjectTrend => coefficient_trend(&shape_rows, &ages, Some(&train_subjects)),
@@ -843,12 +919,18 @@ pub fn build_from_photos(
         shape_components: k_shape,
         shape_loo_mae_years: shape_fit.direction.loo_mae,
         shape_lambda: shape_fit.direction.lambda,
+        lambda_left_out: options.lambda_left_out,
         texture_loo_mae_years: texture_fit.direction.loo_mae,
         texture_lambda: texture_fit.direction.lambda,
         mean_age_loo_mae_years: mean_loo,
         test_mae_texture_years: mean(&err_tex),
-        texture_direction: options.texture_direction,
-        shape_direction: options.shape_direction,
+        texture_direction: texture_kind,
+        shape_direction: shape_kind,
+        ridge_without_age_signal: [("texture", &texture_fit), ("shape", &shape_fit)]
+            .iter()
+            .filter(|(_, fit)| fit.no_age_signal)
+            .map(|(name, _)| name.to_string())
+            .collect(),
         shape_step_per_decade_ridge: per_decade(&shape_fit.direction),
         shape_step_per_decade_trend: shape_trend.as_ref().map(per_decade),
         test_mae_stored_texture_direction_years: mean(&err_trend),
@@ -1102,6 +1184,24 @@ fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_mean_age_is_left_out_as_the_lambda_search_leaves_photos_out() {
+        let ages = [20.0, 30.0, 40.0, 50.0, 70.0];
+        let subjects = [0, 0, 1, 1, 2];
+        let n = ages.len() as f64;
+        let mean = ages.iter().sum::<f64>() / n;
+        let by_photo = ages.iter().map(|a| (a - mean).abs() * n / (n - 1.0)).sum::<f64>() / n;
+        assert!((mean_age_left_out_mae(&ages, &subjects, LeftOut::Photo) - by_photo).abs() < 1e-12);
+        // Subject 0 is predicted by the mean of 40, 50, 70; subject 1 by 20, 30, 70; 2 by 20…50.
+        let others = [160.0 / 3.0, 120.0 / 3.0, 35.0];
+        let by_subject = [(20.0, 0), (30.0, 0), (40.0, 1), (50.0, 1), (70.0, 2)]
+            .iter()
+            .map(|&(a, s): &(f64, usize)| (a - others[s]).abs())
+            .sum::<f64>()
+            / n;
+        assert!((mean_age_left_out_mae(&ages, &subjects, LeftOut::Subject) - by_subject).abs() < 1e-12);
+    }
 
     fn sample(texture: Vec<f32>, colour_share: f32) -> (PhotoEntry, Sample) {
         let texels = texture.len() / 3;

@@ -8,6 +8,12 @@
 //! squares the leave-one-out residual is exactly (α_i − α̂_i)/(1 − h_i), so the whole
 //! LOO curve needs no refits.
 //!
+//! When the samples come in groups (several photos of one person), a sample's own group
+//! still in the training set lets a weakly regularised fit recognise the person rather
+//! than read the age, and leave-one-out then picks too small a λ. [`fit_leaving_out`]
+//! leaves each group out instead: its residuals are exactly (I − H_GG)⁻¹ (α_G − α̂_G),
+//! with H_GG the group's block of the hat matrix, again without refits.
+//!
 //! λ grid: `grid_len` values log-spaced over `10^-decades … 10^+decades` times the mean
 //! non-zero eigenvalue of W_cᵀW_c (= trace / rank). That scale is where the shrinkage
 //! s²/(s²+λ) of a typical direction is ½, so the grid runs from "no regularisation" to
@@ -41,6 +47,9 @@ pub struct RidgeFit {
     pub lambda_inside_range: bool,
     /// The eigenvalue scale the grid is relative to.
     pub lambda_scale: f64,
+    /// The best λ is the grid's largest: the coefficients predict age no better than the
+    /// mean age does, and eq 3.6's step, 1/‖ω‖ per year, grows with λ without bound.
+    pub no_age_signal: bool,
 }
 
 /// Centred data and the thin SVD of the centred coefficients.
@@ -119,6 +128,36 @@ impl Decomposition {
         total / self.n as f64
     }
 
+    /// Leave-one-group-out MAE at λ, per sample, for `groups` (each a list of rows; ∞ when
+    /// some group determines its own fit, I − H_GG singular).
+    fn group_out_mae(&self, lambda: f64, groups: &[Vec<usize>]) -> f64 {
+        let shrink: Vec<f64> = self.s.iter().map(|s| s * s / (s * s + lambda)).collect();
+        let hat = |i: usize, k: usize| -> f64 {
+            1.0 / self.n as f64
+                + shrink.iter().enumerate().map(|(j, f)| self.u[(i, j)] * self.u[(k, j)] * f).sum::<f64>()
+        };
+        let mut total = 0.0;
+        for group in groups {
+            let m = group.len();
+            let block = DMatrix::from_fn(m, m, |p, q| f64::from(u8::from(p == q)) - hat(group[p], group[q]));
+            let residuals = DVector::from_iterator(
+                m,
+                group.iter().map(|&i| {
+                    let fitted: f64 =
+                        shrink.iter().enumerate().map(|(j, f)| self.u[(i, j)] * f * self.u_t_age[j]).sum();
+                    self.age_centred[i] - fitted
+                }),
+            );
+            let lu = block.lu();
+            let smallest_pivot = lu.u().diagonal().iter().fold(f64::INFINITY, |a, &v| a.min(v.abs()));
+            match lu.solve(&residuals) {
+                Some(left_out) if smallest_pivot > 1e-12 => total += left_out.iter().map(|e| e.abs()).sum::<f64>(),
+                _ => return f64::INFINITY,
+            }
+        }
+        total / self.n as f64
+    }
+
     /// (ω, intercept) at λ.
     fn solve(&self, lambda: f64) -> (DVector<f64>, f64) {
         let gains = DVector::from_iterator(
@@ -150,16 +189,73 @@ pub fn lambda_grid(scale: f64, options: &RidgeOptions) -> Vec<f64> {
     (0..g).map(|i| scale * 10f64.powf(-options.decades + 2.0 * options.decades * i as f64 / (g - 1) as f64)).collect()
 }
 
+/// Closed-form leave-one-group-out MAE for each λ; `groups[i]` is row i's group.
+pub fn group_out_mae(
+    w: &DMatrix<f64>,
+    ages: &[f64],
+    groups: &[usize],
+    lambdas: &[f64],
+) -> Result<Vec<f64>, BuildError> {
+    let d = decompose(w, ages)?;
+    let rows = rows_by_group(groups, w.nrows())?;
+    Ok(lambdas.iter().map(|&l| d.group_out_mae(l, &rows)).collect())
+}
+
+/// The rows of each group, in order of first appearance.
+fn rows_by_group(groups: &[usize], n: usize) -> Result<Vec<Vec<usize>>, BuildError> {
+    if groups.len() != n {
+        return Err(BuildError::Invalid(format!("ridge regression: {n} coefficient rows but {} groups", groups.len())));
+    }
+    let mut rows: Vec<Vec<usize>> = Vec::new();
+    let mut slot = std::collections::HashMap::new();
+    for (i, &g) in groups.iter().enumerate() {
+        let k = *slot.entry(g).or_insert_with(|| {
+            rows.push(Vec::new());
+            rows.len() - 1
+        });
+        rows[k].push(i);
+    }
+    if rows.len() < 3 {
+        return Err(BuildError::Invalid(format!(
+            "ridge regression: leaving one group out needs at least 3 groups, got {}",
+            rows.len()
+        )));
+    }
+    Ok(rows)
+}
+
 /// Regresses `ages` on the rows of `w` (n × k), sweeping λ and keeping the one with the
 /// smallest leave-one-out MAE.
 pub fn fit(w: &DMatrix<f64>, ages: &[f64], options: &RidgeOptions) -> Result<RidgeFit, BuildError> {
+    fit_choosing_lambda(w, ages, None, options)
+}
+
+/// [`fit`] with λ chosen by leaving out each group (`groups[i]` is row i's, e.g. the
+/// person a photo shows) instead of each row; `loo_mae` and `loo_curve` are then that
+/// error. With every row its own group this is [`fit`].
+pub fn fit_leaving_out(
+    w: &DMatrix<f64>,
+    ages: &[f64],
+    groups: &[usize],
+    options: &RidgeOptions,
+) -> Result<RidgeFit, BuildError> {
+    fit_choosing_lambda(w, ages, Some(rows_by_group(groups, w.nrows())?), options)
+}
+
+fn fit_choosing_lambda(
+    w: &DMatrix<f64>,
+    ages: &[f64],
+    groups: Option<Vec<Vec<usize>>>,
+    options: &RidgeOptions,
+) -> Result<RidgeFit, BuildError> {
     let d = decompose(w, ages)?;
     let scale = d.scale();
     if scale.is_nan() || scale <= 0.0 {
         return Err(BuildError::Invalid("ridge regression: the coefficients do not vary".into()));
     }
     let grid = lambda_grid(scale, options);
-    let curve: Vec<(f64, f64)> = grid.iter().map(|&l| (l, d.loo_mae(l))).collect();
+    let error = |l: f64| groups.as_ref().map_or_else(|| d.loo_mae(l), |g| d.group_out_mae(l, g));
+    let curve: Vec<(f64, f64)> = grid.iter().map(|&l| (l, error(l))).collect();
     let (best, &(lambda, mae)) = curve
         .iter()
         .enumerate()
@@ -167,7 +263,7 @@ pub fn fit(w: &DMatrix<f64>, ages: &[f64], options: &RidgeOptions) -> Result<Rid
         .min_by(|a, b| a.1 .1.total_cmp(&b.1 .1))
         .ok_or_else(|| BuildError::Numerical {
             stage: "ridge regression",
-            message: "leave-one-out error is undefined for every λ".into(),
+            message: "the left-out error is undefined for every λ".into(),
         })?;
     let (omega, intercept) = d.solve(lambda);
     Ok(RidgeFit {
@@ -180,6 +276,7 @@ pub fn fit(w: &DMatrix<f64>, ages: &[f64], options: &RidgeOptions) -> Result<Rid
         },
         lambda_inside_range: best > 0 && best + 1 < grid.len(),
         lambda_scale: scale,
+        no_age_signal: best + 1 == grid.len(),
     })
 }
 
@@ -234,6 +331,97 @@ mod tests {
             let brute = total / w.nrows() as f64;
             assert!((closed - brute).abs() < 1e-6, "λ {lambda}: closed {closed}, brute {brute}");
         }
+    }
+
+    #[test]
+    fn closed_form_group_out_equals_brute_force_and_singletons_are_loo() {
+        let (w, ages, _) = problem(4, 18, 5, 1.0);
+        let groups: Vec<usize> = (0..18).map(|i| [0, 0, 1, 2, 2, 2][i % 6] + 3 * (i / 6)).collect();
+        let lambdas = [1e-3, 0.1, 1.0, 10.0, 300.0];
+        let closed = group_out_mae(&w, &ages, &groups, &lambdas).unwrap();
+        for (&lambda, &closed) in lambdas.iter().zip(&closed) {
+            let mut total = 0.0;
+            for g in 0..9 {
+                let keep: Vec<usize> = (0..w.nrows()).filter(|&j| groups[j] != g).collect();
+                let (omega, intercept) =
+                    fit_fixed(&w.select_rows(&keep), &keep.iter().map(|&j| ages[j]).collect::<Vec<_>>(), lambda)
+                        .unwrap();
+                for i in (0..w.nrows()).filter(|&i| groups[i] == g) {
+                    let predicted = intercept + w.row(i).iter().zip(&omega).map(|(c, o)| c * o).sum::<f64>();
+                    total += (ages[i] - predicted).abs();
+                }
+            }
+            let brute = total / w.nrows() as f64;
+            assert!((closed - brute).abs() < 1e-6, "λ {lambda}: closed {closed}, brute {brute}");
+        }
+        let singletons: Vec<usize> = (0..18).collect();
+        let by_group = group_out_mae(&w, &ages, &singletons, &lambdas).unwrap();
+        let by_row = loo_mae(&w, &ages, &lambdas).unwrap();
+        for (a, b) in by_group.iter().zip(&by_row) {
+            assert!((a - b).abs() < 1e-9, "{a} against {b}");
+        }
+    }
+
+    /// Several photos of each person: a large identity part (the person's face) and a small
+    /// age part along `truth`; each person's photos span a few years around their own age.
+    fn people(seed: u64, persons: usize, photos: usize, k: usize) -> (DMatrix<f64>, Vec<f64>, Vec<usize>, Vec<f64>) {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut g = || -> f64 { StandardNormal.sample(&mut rng) };
+        let truth: Vec<f64> = (0..k).map(|j| if j < 3 { 1.0 } else { 0.0 }).collect();
+        let mut rows = Vec::new();
+        let (mut ages, mut groups) = (Vec::new(), Vec::new());
+        for person in 0..persons {
+            let identity: Vec<f64> = (0..k).map(|_| g()).collect();
+            let own_age = 20.0 + 40.0 * (person as f64 + 0.5) / persons as f64;
+            for _ in 0..photos {
+                let age = own_age + 4.0 * g();
+                rows.extend((0..k).map(|j| identity[j] + 0.05 * (age - 40.0) * truth[j] + 0.1 * g()));
+                ages.push(age);
+                groups.push(person);
+            }
+        }
+        (DMatrix::from_row_slice(persons * photos, k, &rows), ages, groups, truth)
+    }
+
+    /// How far eq 3.6's step per year goes along `truth` (unit length), as a ratio to
+    /// `per_year`, the true change per year along it.
+    fn step_along(fit: &RidgeFit, truth: &[f64], per_year: f64) -> f64 {
+        let omega: Vec<f64> = fit.direction.omega.iter().map(|&v| v as f64).collect();
+        let norm2: f64 = omega.iter().map(|x| x * x).sum();
+        omega.iter().zip(truth).map(|(o, t)| o * t).sum::<f64>() / norm2 / per_year
+    }
+
+    #[test]
+    fn leaving_people_out_steps_as_far_as_people_age() {
+        // Leave-one-out keeps a person's other photos and predicts their age from the face
+        // (MAE ~1.4 years where the age is barely in the data), so it picks a tiny λ whose
+        // step goes half as far as the faces age; leaving people out does not.
+        let (mut by_photo_error, mut by_person_error) = (0.0, 0.0);
+        for seed in 0..5 {
+            let (w, ages, groups, truth) = people(20 + seed, 30, 6, 60);
+            let unit: Vec<f64> = truth.iter().map(|t| t / 3f64.sqrt()).collect();
+            let per_year = 0.05 * 3f64.sqrt();
+            let by_photo = fit(&w, &ages, &RidgeOptions::default()).unwrap();
+            let by_person = fit_leaving_out(&w, &ages, &groups, &RidgeOptions::default()).unwrap();
+            assert!(by_person.direction.lambda > by_photo.direction.lambda);
+            assert!(by_photo.direction.loo_mae < 0.5 * by_person.direction.loo_mae);
+            by_photo_error += step_along(&by_photo, &unit, per_year).ln().abs() / 5.0;
+            by_person_error += step_along(&by_person, &unit, per_year).ln().abs() / 5.0;
+        }
+        assert!(
+            by_person_error < 0.3 && by_photo_error > 0.5,
+            "|ln step / truth| {by_person_error} against {by_photo_error}"
+        );
+    }
+
+    #[test]
+    fn ages_the_coefficients_do_not_hold_are_no_age_signal() {
+        let (w, ages, groups, _) = people(30, 30, 6, 60);
+        assert!(!fit_leaving_out(&w, &ages, &groups, &RidgeOptions::default()).unwrap().no_age_signal);
+        // The same faces with the ages of other people's photos.
+        let shuffled: Vec<f64> = (0..ages.len()).map(|i| ages[(i * 37 + 11) % ages.len()]).collect();
+        let fit = fit_leaving_out(&w, &shuffled, &groups, &RidgeOptions::default()).unwrap();
+        assert!(fit.no_age_signal, "λ {} of scale {}", fit.direction.lambda, fit.lambda_scale);
     }
 
     #[test]

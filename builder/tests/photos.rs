@@ -5,8 +5,8 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use faceage_builder::photos::{
-    build_from_photos, list_fgnet, parse_fgnet_name, split_by_subject, DirectionKind, PhotoEntry, PhotosOptions,
-    SplitRule,
+    build_from_photos, list_fgnet, parse_fgnet_name, split_by_subject, DirectionKind, LeftOut, PhotoEntry,
+    PhotosOptions, SplitRule,
 };
 
 fn data() -> PathBuf {
@@ -109,6 +109,7 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         donor_size: 96,
         texture_direction: DirectionKind::SubjectTrend,
         shape_direction: DirectionKind::Ridge,
+        lambda_left_out: LeftOut::Subject,
         typical_tolerance: Some(3.0),
         grey_chroma_unseen: true,
         print_lattice_limit: faceage_builder::print_pattern::DEFAULT_LIMIT,
