@@ -106,6 +106,47 @@ pub struct AgeOptions {
     /// photo's own plus the model's age trend ([`crate::details::contrast`]; needs a
     /// model with a `detail_contrast` section, which photo models have).
     pub detail_contrast: bool,
+    /// How far the shape, the colour and the fine-detail contrast move per year asked for.
+    pub cue_scales: CueScales,
+}
+
+/// How far each cue of the combined model moves, as a multiple of the requested change of
+/// age: 1 as the model learnt it, 0 not at all, 2 twice as far. For studies of which cue
+/// carries apparent age, or to exaggerate one; detail from a donor and spots follow the
+/// target age itself.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CueScales {
+    /// The shape's age step: the warp, and the change of shading that follows the shape.
+    pub shape: f32,
+    /// The skin colour's age step (the texture age direction).
+    pub colour: f32,
+    /// The fine-detail contrast's age trend (ageing only).
+    pub detail_contrast: f32,
+}
+
+/// The largest [`CueScales`] value: far beyond it the model's linear steps leave the
+/// faces it learnt from.
+pub const MAX_CUE_SCALE: f32 = 4.0;
+
+impl Default for CueScales {
+    fn default() -> Self {
+        Self { shape: 1.0, colour: 1.0, detail_contrast: 1.0 }
+    }
+}
+
+impl CueScales {
+    /// The error [`Ager::new`] gives for a scale outside 0…[`MAX_CUE_SCALE`].
+    pub fn check(&self) -> Result<(), AgeError> {
+        for (name, value) in [("shape", self.shape), ("colour", self.colour), ("detail contrast", self.detail_contrast)]
+        {
+            if !(0.0..=MAX_CUE_SCALE).contains(&value) {
+                return Err(AgeError::Invalid(format!(
+                    "the {name} cue's scale {value} lies outside 0…{MAX_CUE_SCALE}"
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The parts of the combined model one rendering uses (the `--stages` figure renders
@@ -161,6 +202,7 @@ impl Default for AgeOptions {
             spots: true,
             detail: DetailOptions::default(),
             detail_contrast: true,
+            cue_scales: CueScales::default(),
         }
     }
 }
@@ -249,6 +291,7 @@ impl<'m> Ager<'m> {
         options: AgeOptions,
     ) -> Result<Self, AgeError> {
         check_age(current_age)?;
+        options.cue_scales.check()?;
         if model.age.is_none() {
             return Err(AgeError::ModelLacks { what: "age direction" });
         }
@@ -399,7 +442,8 @@ impl<'m> Ager<'m> {
         let triangles = &self.model.mesh.triangles;
 
         let clock = Instant::now();
-        let step = age_step(&age.shape, years);
+        let scales = self.options.cue_scales;
+        let step = age_step(&age.shape, years * scales.shape);
         let aged_coefficients: Vec<f32> = self.coefficients.iter().zip(&step).map(|(c, s)| c + s).collect();
         let aged_shape = fitted_positions(self.model, &aged_coefficients, &self.fit.expression_coefficients);
         let aged_screen = self.fit.camera.project_all(&aged_shape);
@@ -440,13 +484,17 @@ impl<'m> Ager<'m> {
         };
         let colour_change = match (&self.model.texture, &age.texture) {
             (Some(texture), Some(direction)) if parts.colour => {
-                let step = age_step(direction, years);
+                let step = age_step(direction, years * scales.colour);
                 Some(albedo_ratio(texture, &step))
             }
             _ => None,
         };
         let raise_contrast = match (&self.model.detail_contrast, &self.input_contrast) {
-            (Some(trend), Some(input)) if parts.detail_contrast && parts.details != DetailMode::Off && years > 0.0 => {
+            (Some(trend), Some(input))
+                if parts.detail_contrast
+                    && parts.details != DetailMode::Off
+                    && years * scales.detail_contrast > 0.0 =>
+            {
                 Some((trend, input.as_slice()))
             }
             _ => None,
@@ -572,8 +620,16 @@ impl<'m> Ager<'m> {
         let detail_contrast_gains = match (raise_contrast, skin_weight, face_pixels.as_mut()) {
             (Some((trend, input)), Some(skin_weight), Some(face)) => {
                 let origin = (window.x0, window.y0);
-                contrast::raise_to_trend(face, origin, &aged_landmarks, &skin_weight, input, trend, years)
-                    .unwrap_or_default()
+                contrast::raise_to_trend(
+                    face,
+                    origin,
+                    &aged_landmarks,
+                    &skin_weight,
+                    input,
+                    trend,
+                    years * scales.detail_contrast,
+                )
+                .unwrap_or_default()
             }
             _ => Vec::new(),
         };
@@ -1983,6 +2039,54 @@ mod tests {
         assert_eq!(at_centre(&screen), 2, "the card covers the skin");
         let shown = at_centre(&without(&screen, &[4, 5, 6]));
         assert!(shown == 0 || shown == 1, "the skin behind the hidden card: triangle {shown}");
+    }
+
+    /// The example face, frontal, on a patterned 320 × 320 photo, and its landmarks.
+    fn patterned_example_photo(model: &Model) -> (LinearImage, Vec<[f32; 2]>) {
+        let (w, h) = (320u32, 320u32);
+        let camera = Camera::frontal(60.0, 400.0, w, h);
+        let mean = positions(&model.shape.mean);
+        let landmarks: Vec<[f32; 2]> =
+            model.mesh.landmarks.iter().map(|&v| camera.project(mean[v as usize])).map(|p| [p[0], p[1]]).collect();
+        let pixels = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                [0.3 + 0.02 * ((7 * x + 3 * y) % 11) as f32, 0.2 + 0.01 * ((x * y) % 13) as f32, 0.15]
+            })
+            .collect();
+        (LinearImage { width: w, height: h, pixels }, landmarks)
+    }
+
+    #[test]
+    fn each_cue_moves_as_far_as_its_scale_says() {
+        let model = example_model();
+        let (photo, landmarks) = patterned_example_photo(&model);
+        let aged = |scales: CueScales, colour: bool| {
+            let options = AgeOptions { cue_scales: scales, colour, ..AgeOptions::default() };
+            Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap().age_to(70.0).unwrap()
+        };
+        let scaled = |shape: f32, colour: f32| CueScales { shape, colour, ..CueScales::default() };
+        let one = aged(CueScales::default(), true);
+        let twice = aged(scaled(2.0, 1.0), true);
+        let ratio = twice.stats.max_displacement_px / one.stats.max_displacement_px;
+        assert!(one.stats.max_displacement_px > 1.0 && (ratio - 2.0).abs() < 0.1, "the warp grew {ratio} times");
+        // No shape step: no warp, and no shading change, which only the shape moves.
+        let no_shape = aged(scaled(0.0, 1.0), false);
+        assert_eq!(no_shape.stats.max_displacement_px, 0.0);
+        let largest_change = no_shape
+            .image
+            .pixels
+            .iter()
+            .zip(&photo.pixels)
+            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max))
+            .fold(0.0f32, f32::max);
+        assert!(largest_change < 1e-5, "a change of {largest_change} without the shape's and the colour's");
+        // (The example model has no texture model; the colour's scale is tested end to end.)
+        for bad in [-0.5, f32::NAN, MAX_CUE_SCALE + 1.0] {
+            let options = AgeOptions { cue_scales: scaled(1.0, bad), ..AgeOptions::default() };
+            let refused = Ager::new(&model, photo.clone(), &landmarks, 40.0, options);
+            assert!(matches!(refused, Err(AgeError::Invalid(m)) if m.contains("colour cue's scale")));
+        }
     }
 
     #[test]

@@ -62,7 +62,7 @@ pub mod shading;
 mod shadow_colour;
 pub mod warp;
 
-pub use ageing::{AgeOptions, AgeStats, AgedPhoto, Ager, Components, AGE_RANGE};
+pub use ageing::{AgeOptions, AgeStats, AgedPhoto, Ager, Components, CueScales, AGE_RANGE, MAX_CUE_SCALE};
 pub use error::AgeError;
 pub use example_model::{example_landmarks, example_model};
 pub use faceage_formats::container::load_model;

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use faceage::model_space::{age_step, instance, positions, project};
-use faceage::{AgeOptions, Ager};
+use faceage::{AgeOptions, Ager, CueScales};
 use faceage_builder::build::{build_model, BuildOptions, BuildReport};
 use faceage_builder::phantom::population::{generate, Generator, PhantomArgs};
 use faceage_formats::container::{load_model, save_model};
@@ -168,6 +168,32 @@ fn the_demo_portrait_ages_and_the_current_age_is_the_identity() {
     for x in 0..w {
         assert_eq!(older.image.get(x, 0), photo.get(x, 0));
     }
+}
+
+#[test]
+fn the_colour_cue_moves_the_skin_colour_as_far_as_its_scale_says() {
+    let f = fixture();
+    // The colour's step alone: no shape step (and so no shading change), no detail.
+    let colour_change = |colour: f32| {
+        let options = AgeOptions {
+            cue_scales: CueScales { shape: 0.0, colour, detail_contrast: 1.0 },
+            details: faceage::details::receiver::DetailMode::Off,
+            spots: false,
+            ..AgeOptions::default()
+        };
+        let (ager, photo, _, current) = demo_ager(f, options);
+        let aged = ager.age_to(current + 30.0).unwrap();
+        assert_eq!(aged.stats.max_displacement_px, 0.0);
+        aged.image
+            .pixels
+            .iter()
+            .zip(&photo.pixels)
+            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).sum::<f32>())
+            .sum::<f32>()
+    };
+    let (none, one, two) = (colour_change(0.0), colour_change(1.0), colour_change(2.0));
+    assert!(none < 1e-3 * one, "no colour step changed the photo by {none} against {one}");
+    assert!(one > 1.0 && (two / one - 2.0).abs() < 0.2, "twice the step changed {} times as much", two / one);
 }
 
 #[test]

@@ -156,6 +156,11 @@ pub fn age_photo(
         "fit_rms_px": ager.fit().rms_px,
         "fit_seconds": ager.fit_seconds,
         "predicted_age": ager.predicted_age(),
+        "cue_scales": {
+            "shape": settings.shape_scale,
+            "colour": settings.colour_scale,
+            "detail_contrast": settings.detail_contrast_scale,
+        },
         "series": report,
         "total_seconds": started.elapsed().as_secs_f64(),
     });

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use faceage::details::receiver::{DetailMode, DetailOptions};
 use faceage::details::skin::SkinOptions;
 use faceage::fit::Framing;
-use faceage::{AgeError, AgeOptions, LinearImage};
+use faceage::{AgeError, AgeOptions, CueScales, LinearImage};
 use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts};
 
 /// Where Debian's libdlib-data puts dlib's 68-point shape predictor.
@@ -65,6 +65,17 @@ pub struct Settings {
     /// plus the model's age trend (photo models learn it; see `details::contrast`).
     #[arg(long)]
     pub no_detail_contrast: bool,
+    /// How far the shape moves per year asked for, as a multiple of the model's step (0:
+    /// not at all, 2: twice as far; up to 4). The warp and the change of shading follow it.
+    #[arg(long, default_value_t = 1.0)]
+    pub shape_scale: f32,
+    /// How far the skin colour moves per year asked for, as a multiple of the model's step.
+    #[arg(long, default_value_t = 1.0)]
+    pub colour_scale: f32,
+    /// How far the fine-detail contrast rises per year asked for, as a multiple of the
+    /// model's trend.
+    #[arg(long, default_value_t = 1.0)]
+    pub detail_contrast_scale: f32,
     /// The donor (its id in the model, e.g. `006A69`; an unknown id lists them) instead of
     /// the nearest face of suitable age.
     #[arg(long)]
@@ -120,6 +131,11 @@ impl Settings {
             details: self.details.into(),
             spots: !self.no_spots,
             detail_contrast: !self.no_detail_contrast,
+            cue_scales: CueScales {
+                shape: self.shape_scale,
+                colour: self.colour_scale,
+                detail_contrast: self.detail_contrast_scale,
+            },
             detail: DetailOptions {
                 texture_size: self.detail_size,
                 seed: self.seed,
