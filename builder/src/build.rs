@@ -7,6 +7,7 @@
 //! carries phantom ground truth, the report compares the recovered age directions with
 //! the true ones.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -15,7 +16,7 @@ use faceage_formats::container::save_model;
 use faceage_formats::details::{DetailModel, SpotModel};
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::{AgeDirection, AgeModel, LinearModel, Model, ModelMeta, TextureModel};
-use faceage_formats::scan::{load_mesh, load_texture, open_scan_folder, ScanFolder};
+use faceage_formats::scan::{load_mesh, load_texture, open_scan_folder, ScanFolder, ScanRecord};
 use faceage_formats::truth::PhantomTruth;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -158,8 +159,28 @@ pub struct PcaSummary {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct AgeReport {
+    /// What the λ searches leave out: `subject` (all scans of one person at a time) when
+    /// some subject was scanned more than once, else `scan`.
+    pub left_out: &'static str,
     pub shape: RegressionSummary,
     pub texture: Option<RegressionSummary>,
+}
+
+/// The group of each scan for the λ search, when some subject was scanned at several ages:
+/// its subject, or the scan itself without one. `None` when every scan shows a person of
+/// its own, where leaving out a scan is leaving out a person.
+fn subject_groups(scans: &[ScanRecord]) -> Option<Vec<usize>> {
+    // Subjects and scan ids are kept apart: a subject named like another scan's id.
+    let mut index: HashMap<(bool, &str), usize> = HashMap::new();
+    let groups: Vec<usize> = scans
+        .iter()
+        .map(|scan| {
+            let key = (scan.subject.is_some(), scan.subject.as_deref().unwrap_or(&scan.id));
+            let next = index.len();
+            *index.entry(key).or_insert(next)
+        })
+        .collect();
+    (index.len() < scans.len()).then_some(groups)
 }
 
 /// How the λ sweep of one age regression went.
@@ -321,9 +342,14 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
     };
 
     let clock = Instant::now();
-    let shape_fit = ridge::fit(&shape_pca.coefficients, &ages, &options.ridge)?;
+    let subjects = subject_groups(&folder.scans);
+    let regress = |w: &nalgebra::DMatrix<f64>| match &subjects {
+        Some(groups) => ridge::fit_leaving_out(w, &ages, groups, &options.ridge),
+        None => ridge::fit(w, &ages, &options.ridge),
+    };
+    let shape_fit = regress(&shape_pca.coefficients)?;
     let texture_fit = match &texture {
-        Some((_, pca)) => Some(ridge::fit(&pca.coefficients, &ages, &options.ridge)?),
+        Some((_, pca)) => Some(regress(&pca.coefficients)?),
         None => None,
     };
     stages.push(StageTime { stage: "age regression", seconds: clock.elapsed().as_secs_f64() });
@@ -398,7 +424,11 @@ pub fn build_model(folder: &ScanFolder, options: &BuildOptions) -> Result<(Model
         alignment,
         shape: summary(&shape_pca),
         texture: texture.as_ref().map(|(_, p)| summary(p)),
-        age: AgeReport { shape: regression_summary(&shape_fit), texture: texture_fit.as_ref().map(regression_summary) },
+        age: AgeReport {
+            left_out: if subjects.is_some() { "subject" } else { "scan" },
+            shape: regression_summary(&shape_fit),
+            texture: texture_fit.as_ref().map(regression_summary),
+        },
         truth,
         spots: spot_report,
     };
@@ -620,4 +650,31 @@ fn check_truth(
         shape_per_year_rms_error,
         shape_per_year_rms_true,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scan(id: &str, subject: Option<&str>) -> ScanRecord {
+        ScanRecord {
+            id: id.into(),
+            age: 40.0,
+            sex: None,
+            mesh: PathBuf::new(),
+            texture: PathBuf::new(),
+            wrinkle_mask: None,
+            spot_mask: None,
+            subject: subject.map(str::to_string),
+        }
+    }
+
+    #[test]
+    fn scans_of_one_subject_are_left_out_together_and_others_alone() {
+        let one_each = [scan("a", None), scan("b", Some("bob")), scan("c", None)];
+        assert_eq!(subject_groups(&one_each), None);
+        // "a" is also the name of a subject: a subject and a scan id are not one group.
+        let twice = [scan("a", None), scan("b", Some("bob")), scan("c", Some("a")), scan("d", Some("bob"))];
+        assert_eq!(subject_groups(&twice), Some(vec![0, 1, 2, 1]));
+    }
 }

@@ -57,6 +57,8 @@ fn rec(id: &str, age: f32, sex: Option<Sex>, tex_ext: &str, masks: bool) -> Scan
         texture: PathBuf::from(format!("textures/{id}.{tex_ext}")),
         wrinkle_mask: masks.then(|| PathBuf::from(format!("masks/{id}_wrinkles.png"))),
         spot_mask: masks.then(|| PathBuf::from(format!("masks/{id}_spots.png"))),
+        // Two scans of one person (one subject name needs quoting).
+        subject: masks.then(|| "ann, 1951".to_string()),
     }
 }
 
@@ -355,12 +357,12 @@ fn missing_column_or_header() {
     assert_eq!(p, csv);
     assert!(problem.contains("line 1") && problem.contains("lacks column \"age\""), "{problem}");
     // No header row at all: the first data row is read as a header and rejected.
-    let (p, problem, csv) = manifest_error("id,age,sex,mesh,texture,wrinkle_mask,spot_mask\n", "");
+    let (p, problem, csv) = manifest_error("id,age,sex,mesh,texture,wrinkle_mask,spot_mask,subject\n", "");
     assert_eq!(p, csv);
     assert!(problem.contains("line 1") && problem.contains("unknown column \"s0001\""), "{problem}");
     // A row with a field missing.
     let (_, problem, _) = manifest_error(",71,M,", ",71,");
-    assert!(problem.contains("line 3") && problem.contains("6 fields") && problem.contains("7 columns"), "{problem}");
+    assert!(problem.contains("line 3") && problem.contains("7 fields") && problem.contains("8 columns"), "{problem}");
 }
 
 #[test]

@@ -274,6 +274,7 @@ fn write_subject(generator: &Generator, out: &Path, index: u64) -> Result<ScanRe
         texture: PathBuf::from(format!("textures/{id}.png")),
         wrinkle_mask: Some(PathBuf::from(format!("masks/{id}_wrinkles.png"))),
         spot_mask: Some(PathBuf::from(format!("masks/{id}_spots.png"))),
+        subject: None,
     };
     let posed = pose_jitter(&subject.positions, generator.seed, index);
     write_ply_positions(&out.join(&record.mesh), &posed)?;

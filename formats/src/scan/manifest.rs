@@ -8,8 +8,8 @@ use super::{create_parent, scan_err, ScanRecord, Sex, MANIFEST_CSV, MAX_AGE};
 use crate::container::{write_atomically, FormatError};
 
 /// The columns of `scans.csv`, in the order the writer uses. The reader accepts
-/// them in any order; `wrinkle_mask` and `spot_mask` may be left out.
-pub const MANIFEST_COLUMNS: [&str; 7] = ["id", "age", "sex", "mesh", "texture", "wrinkle_mask", "spot_mask"];
+/// them in any order; `wrinkle_mask`, `spot_mask` and `subject` may be left out.
+pub const MANIFEST_COLUMNS: [&str; 8] = ["id", "age", "sex", "mesh", "texture", "wrinkle_mask", "spot_mask", "subject"];
 
 const REQUIRED: [&str; 5] = ["id", "age", "sex", "mesh", "texture"];
 
@@ -162,6 +162,7 @@ fn parse_manifest(text: &str, root: &Path, path: &Path) -> Result<Vec<ScanRecord
             texture: file("texture", true)?.unwrap_or_default(),
             wrinkle_mask: file("wrinkle_mask", false)?,
             spot_mask: file("spot_mask", false)?,
+            subject: Some(get("subject")).filter(|s| !s.is_empty()).map(str::to_string),
         };
         first_line.insert(record.id.clone(), n);
         scans.push(record);
@@ -219,6 +220,7 @@ pub fn write_manifest(root: &Path, scans: &[ScanRecord]) -> Result<(), FormatErr
             csv_field(path_text(&path, &s.texture)?),
             opt(&s.wrinkle_mask)?,
             opt(&s.spot_mask)?,
+            s.subject.as_deref().map(csv_field).unwrap_or_default(),
         ];
         if fields.iter().any(|f| f.contains(['\n', '\r'])) {
             return Err(scan_err(&path, format!("a field of scan \"{}\" holds a line break", s.id)));

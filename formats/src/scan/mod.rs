@@ -71,6 +71,9 @@ pub struct ScanRecord {
     pub texture: PathBuf,
     pub wrinkle_mask: Option<PathBuf>,
     pub spot_mask: Option<PathBuf>,
+    /// Who the scan shows, when one person was scanned at several ages (`None`: a person of
+    /// their own). The builder's λ search leaves out all scans of one subject at a time.
+    pub subject: Option<String>,
 }
 
 impl ScanFolder {
