@@ -37,6 +37,14 @@
 //! let dir = std::env::temp_dir().join("faceage-doc-example");
 //! std::fs::create_dir_all(&dir).unwrap();
 //! faceage::write_png(&dir.join("age_70.png"), &older.image)?;
+//!
+//! // Each cue can be steered: here the shape moves twice as far per year, and the
+//! // colour not at all ([`CueScales`]).
+//! let cue_scales = faceage::CueScales { shape: 2.0, colour: 0.0, ..Default::default() };
+//! let options = AgeOptions { cue_scales, ..AgeOptions::default() };
+//! let photo = LinearImage::filled(256, 256, [0.3, 0.2, 0.15]);
+//! let steered = Ager::new(&model, photo, &landmarks, 40.0, options)?.age_to(70.0)?;
+//! assert!(steered.stats.max_displacement_px > 1.5 * older.stats.max_displacement_px);
 //! # Ok::<(), faceage::AgeError>(())
 //! ```
 
