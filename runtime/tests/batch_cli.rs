@@ -118,6 +118,20 @@ fn a_batch_writes_what_age_writes_reports_a_failed_photo_and_resumes() {
     assert!(batch_files == single_files, "batch and age wrote different bytes");
     assert!(files(&out.join("ann")).iter().any(|f| f.0 == "age_070.png"));
 
+    // Three photos at once: the same outcomes, in manifest order, and the same bytes.
+    let parallel = root.join("parallel");
+    let run = batch(&["--jobs", "3"], &model, &manifest, &parallel);
+    assert!(!run.status.success());
+    let again: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(parallel.join("batch.json")).unwrap()).unwrap();
+    let status_of = |r: &serde_json::Value| -> Vec<String> {
+        r["photos"].as_array().unwrap().iter().map(|p| format!("{} {}", p["name"], p["status"])).collect()
+    };
+    assert_eq!(status_of(&again), status_of(&report));
+    for name in ["ann", "robert"] {
+        assert!(files(&parallel.join(name)) == files(&out.join(name)), "{name}: other bytes with --jobs 3");
+    }
+
     // Resuming leaves the finished photos alone and tries the failed one again.
     let before = std::fs::metadata(out.join("ann").join("age_070.png")).unwrap().modified().unwrap();
     let run = batch(&["--skip-done"], &model, &manifest, &out);

@@ -34,6 +34,11 @@ pub struct BatchArgs {
     /// folder's `stages/`.
     #[arg(long)]
     pub stages: bool,
+    /// Photos aged at once. Each photo's own work is parallel already, but much of a small
+    /// photo's is not; more at once costs memory in proportion (about 1.6 GB per
+    /// 24-megapixel photo). The outputs are the same bytes whatever the number.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: u16,
     #[command(flatten)]
     pub settings: Settings,
 }
@@ -143,34 +148,31 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
     let targets: usize = entries.iter().zip(&done).filter(|(_, &d)| !d).map(|(e, _)| e.job.to.len()).sum();
     let bar = progress_bar(targets as u64, "target ages");
     let landmarker = Landmarker::new(args.settings.landmark_format, &args.settings.predictor);
-    let mut outcomes = Vec::with_capacity(entries.len());
-    let mut failed = 0;
-    for (entry, &done) in entries.iter().zip(&done) {
+    let age_entry = |entry: &Entry, done: bool| -> serde_json::Value {
         let clock = Instant::now();
         let (status, error) = if done {
             ("skipped", None)
         } else {
-            let position = bar.position();
             match age_photo(&model, &args.model, &entry.job, &args.settings, &landmarker, &bar) {
                 Ok(_) => ("done", None),
                 Err(e) => {
-                    failed += 1;
-                    bar.set_position(position + entry.job.to.len() as u64);
                     let message = e.to_string();
                     bar.suspend(|| eprintln!("faceage: {} (manifest line {}): {message}", entry.name, entry.line));
                     ("failed", Some(message))
                 }
             }
         };
-        outcomes.push(serde_json::json!({
+        serde_json::json!({
             "name": entry.name,
             "line": entry.line,
             "image": entry.job.image,
             "status": status,
             "error": error,
             "seconds": clock.elapsed().as_secs_f64(),
-        }));
-    }
+        })
+    };
+    let outcomes = in_order_on_workers(entries.len(), args.jobs as usize, |i| age_entry(&entries[i], done[i]));
+    let failed = outcomes.iter().filter(|o| o["status"] == "failed").count();
     bar.finish_and_clear();
     let total = started.elapsed().as_secs_f64();
     let summary = serde_json::json!({
@@ -194,9 +196,41 @@ pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
     Ok(())
 }
 
+/// `work(0..count)` on `workers` threads, each taking the next index when done (each call
+/// still has rayon's pool for its own parallel work); the results in index order.
+fn in_order_on_workers<T: Send>(count: usize, workers: usize, work: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new((0..count).map(|_| None).collect::<Vec<Option<T>>>());
+    std::thread::scope(|scope| {
+        for _ in 0..workers.clamp(1, count.max(1)) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= count {
+                    break;
+                }
+                let result = work(i);
+                results.lock().unwrap_or_else(|poisoned| poisoned.into_inner())[i] = Some(result);
+            });
+        }
+    });
+    results.into_inner().unwrap_or_else(|poisoned| poisoned.into_inner()).into_iter().flatten().collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn workers_give_every_result_in_order() {
+        for workers in [1, 2, 5, 40] {
+            let results = in_order_on_workers(23, workers, |i| {
+                std::thread::sleep(std::time::Duration::from_millis((i % 3) as u64));
+                i * i
+            });
+            assert_eq!(results, (0..23).map(|i| i * i).collect::<Vec<_>>(), "{workers} workers");
+        }
+        assert!(in_order_on_workers(0, 3, |i| i).is_empty());
+    }
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let path = dir.join(name);

@@ -60,7 +60,8 @@ pub fn check_ages(age: f32, to: &[f32]) -> Result<(), AgeError> {
 
 /// Ages `job`'s photo with `model` (read from `model_path`) to each target age and writes
 /// one PNG per target, `contact_sheet.png`, `series.gif` and, last, [`SUMMARY_FILE`];
-/// `bar` advances by one per target age. Returns the summary.
+/// `bar` advances by one per target age, by all of them when the photo fails. Returns the
+/// summary.
 pub fn age_photo(
     model: &Model,
     model_path: &Path,
@@ -68,6 +69,24 @@ pub fn age_photo(
     settings: &Settings,
     landmarker: &Landmarker,
     bar: &ProgressBar,
+) -> Result<serde_json::Value, AgeError> {
+    let targets_done = std::cell::Cell::new(0);
+    let result = age_photo_counting(model, model_path, job, settings, landmarker, bar, &targets_done);
+    if result.is_err() {
+        bar.inc(job.to.len().saturating_sub(targets_done.get()) as u64);
+    }
+    result
+}
+
+/// [`age_photo`], counting the target ages done in `targets_done`.
+fn age_photo_counting(
+    model: &Model,
+    model_path: &Path,
+    job: &PhotoJob,
+    settings: &Settings,
+    landmarker: &Landmarker,
+    bar: &ProgressBar,
+    targets_done: &std::cell::Cell<usize>,
 ) -> Result<serde_json::Value, AgeError> {
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
@@ -103,6 +122,7 @@ pub fn age_photo(
         bar.set_message(format!("ageing {} to {target}", job.image.file_name().unwrap_or_default().to_string_lossy()));
         let aged = ager.age_to(target).map_err(&about)?;
         bar.inc(1);
+        targets_done.set(targets_done.get() + 1);
         let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
         write_png(&path, &aged.image)?;
         bar.suspend(|| {
