@@ -233,6 +233,46 @@ fn mean_age_left_out_mae(ages: &[f64], subjects: &[usize], left_out: LeftOut) ->
     (0..n).map(residual).sum::<f64>() / n.max(1) as f64
 }
 
+/// The pooled within-subject slope, per year, of the rows of `coefficients` projected onto
+/// `direction`'s step, over that step's length: how far a person's photos move along the
+/// direction per year against how far ageing moves a face (`None` when no subject's
+/// photos differ in age).
+fn rate_within_subjects(
+    direction: &AgeDirection,
+    coefficients: &DMatrix<f64>,
+    ages: &[f64],
+    subjects: &[usize],
+) -> Option<f64> {
+    let step: Vec<f64> = faceage::model_space::age_step(direction, 1.0).iter().map(|&v| v as f64).collect();
+    let length = step.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if length <= 0.0 {
+        return None;
+    }
+    let along: Vec<f64> = (0..coefficients.nrows())
+        .map(|r| {
+            step.iter()
+                .enumerate()
+                .filter(|(c, _)| *c < coefficients.ncols())
+                .map(|(c, s)| coefficients[(r, c)] * s)
+                .sum::<f64>()
+                / length
+        })
+        .collect();
+    let mut by_subject: HashMap<usize, (f64, f64, usize)> = HashMap::new();
+    for ((&s, &a), &p) in subjects.iter().zip(ages).zip(&along) {
+        let e = by_subject.entry(s).or_default();
+        *e = (e.0 + a, e.1 + p, e.2 + 1);
+    }
+    let (mut covariance, mut variance) = (0.0, 0.0);
+    for ((&s, &a), &p) in subjects.iter().zip(ages).zip(&along) {
+        let (sum_a, sum_p, n) = by_subject[&s];
+        let (da, dp) = (a - sum_a / n as f64, p - sum_p / n as f64);
+        covariance += da * dp;
+        variance += da * da;
+    }
+    (variance > 0.0).then(|| covariance / variance / length)
+}
+
 /// What the λ search of a ridge regression leaves out, to measure its error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -491,6 +531,11 @@ pub struct PhotosReport {
     /// Length (shape σ) of ten years' step along the ridge and the trend direction.
     pub shape_step_per_decade_ridge: f64,
     pub shape_step_per_decade_trend: Option<f64>,
+    /// How fast the training photos of one subject move along the stored shape and texture
+    /// directions per year, as a share of the step per year the runtime takes along them
+    /// (1: as far as people's photos move; `None` without subjects seen at two ages).
+    pub shape_rate_within_subjects: Option<f64>,
+    pub texture_rate_within_subjects: Option<f64>,
     /// MAE on test photos of predicting the training mean age.
     pub test_mae_mean_age_years: Option<f64>,
     pub donors: Vec<DonorRecord>,
@@ -803,6 +848,9 @@ pub fn build_from_photos(
     let per_decade = |d: &AgeDirection| {
         faceage::model_space::age_step(d, 10.0).iter().map(|&s| (s as f64).powi(2)).sum::<f64>().sqrt()
     };
+    let shape_rate_within_subjects = rate_within_subjects(&shape_direction, &shape_w, &ages, &train_subjects);
+    let texture_rate_within_subjects =
+        rate_within_subjects(&texture_direction, &pca.coefficients, &ages, &train_subjects);
     shape_direction.omega.resize(base.shape.std_dev.len(), 0.0);
     let mut model = base.clone();
     model.meta.source = format!("{} + texture/age from {} photos", base.meta.source, train.len());
@@ -933,6 +981,8 @@ pub fn build_from_photos(
             .collect(),
         shape_step_per_decade_ridge: per_decade(&shape_fit.direction),
         shape_step_per_decade_trend: shape_trend.as_ref().map(per_decade),
+        shape_rate_within_subjects,
+        texture_rate_within_subjects,
         test_mae_stored_texture_direction_years: mean(&err_trend),
         texture_trend_in_model,
         test_mae_shape_years: mean(&err_shape),
@@ -1184,6 +1234,26 @@ fn progress(enabled: bool, len: usize, message: &'static str) -> ProgressBar {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn photos_moving_half_the_step_per_year_have_rate_one_half() {
+        // Each subject's own offset plus 1 × v per year; the direction steps 2 × v per year.
+        let v = [0.3, -0.4, 0.0];
+        let norm2: f64 = v.iter().map(|x| x * x).sum();
+        let direction = AgeDirection {
+            omega: v.iter().map(|x| (x / (2.0 * norm2)) as f32).collect(),
+            intercept: 0.0,
+            lambda: 1.0,
+            loo_mae: 0.0,
+            loo_curve: Vec::new(),
+        };
+        let (ages, subjects) = ([20.0, 30.0, 45.0, 25.0, 60.0], [0, 0, 0, 1, 1]);
+        let offsets = [[5.0, 1.0, -2.0], [-3.0, 7.0, 4.0]];
+        let w = DMatrix::from_fn(5, 3, |r, c| offsets[subjects[r]][c] + ages[r] * v[c]);
+        let rate = rate_within_subjects(&direction, &w, &ages, &subjects).unwrap();
+        assert!((rate - 0.5).abs() < 1e-5, "rate {rate}");
+        assert_eq!(rate_within_subjects(&direction, &w, &[30.0; 5], &subjects), None);
+    }
 
     #[test]
     fn the_mean_age_is_left_out_as_the_lambda_search_leaves_photos_out() {
