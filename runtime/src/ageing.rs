@@ -2041,9 +2041,8 @@ mod tests {
         assert!(shown == 0 || shown == 1, "the skin behind the hidden card: triangle {shown}");
     }
 
-    /// The example face, frontal, on a patterned 320 × 320 photo, and its landmarks.
-    fn patterned_example_photo(model: &Model) -> (LinearImage, Vec<[f32; 2]>) {
-        let (w, h) = (320u32, 320u32);
+    /// The example face, frontal, on a patterned `w` × `h` photo, and its landmarks.
+    fn patterned_example_photo(model: &Model, w: u32, h: u32) -> (LinearImage, Vec<[f32; 2]>) {
         let camera = Camera::frontal(60.0, 400.0, w, h);
         let mean = positions(&model.shape.mean);
         let landmarks: Vec<[f32; 2]> =
@@ -2060,7 +2059,7 @@ mod tests {
     #[test]
     fn each_cue_moves_as_far_as_its_scale_says() {
         let model = example_model();
-        let (photo, landmarks) = patterned_example_photo(&model);
+        let (photo, landmarks) = patterned_example_photo(&model, 320, 320);
         let aged = |scales: CueScales, colour: bool| {
             let options = AgeOptions { cue_scales: scales, colour, ..AgeOptions::default() };
             Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap().age_to(70.0).unwrap()
@@ -2094,18 +2093,7 @@ mod tests {
         // The example face small in a wide photo with a pattern, so that every stage's
         // change differs from pixel to pixel.
         let model = example_model();
-        let (w, h) = (700u32, 500u32);
-        let camera = Camera::frontal(60.0, 400.0, w, h);
-        let mean = positions(&model.shape.mean);
-        let landmarks: Vec<[f32; 2]> =
-            model.mesh.landmarks.iter().map(|&v| camera.project(mean[v as usize])).map(|p| [p[0], p[1]]).collect();
-        let pixels = (0..w * h)
-            .map(|i| {
-                let (x, y) = (i % w, i / w);
-                [0.3 + 0.02 * ((7 * x + 3 * y) % 11) as f32, 0.2 + 0.01 * ((x * y) % 13) as f32, 0.15]
-            })
-            .collect();
-        let photo = LinearImage { width: w, height: h, pixels };
+        let (photo, landmarks) = patterned_example_photo(&model, 700, 500);
         // A wide change smoothing takes the reduced low-pass, whose blocks start at the
         // edge of what it blurs: the window must hold all of that.
         let options = AgeOptions { change_smoothing_px: 20.0, ..AgeOptions::default() };

@@ -70,24 +70,8 @@ pub fn age_photo(
     landmarker: &Landmarker,
     bar: &ProgressBar,
 ) -> Result<serde_json::Value, AgeError> {
-    let targets_done = std::cell::Cell::new(0);
-    let result = age_photo_counting(model, model_path, job, settings, landmarker, bar, &targets_done);
-    if result.is_err() {
-        bar.inc(job.to.len().saturating_sub(targets_done.get()) as u64);
-    }
-    result
-}
-
-/// [`age_photo`], counting the target ages done in `targets_done`.
-fn age_photo_counting(
-    model: &Model,
-    model_path: &Path,
-    job: &PhotoJob,
-    settings: &Settings,
-    landmarker: &Landmarker,
-    bar: &ProgressBar,
-    targets_done: &std::cell::Cell<usize>,
-) -> Result<serde_json::Value, AgeError> {
+    // Whatever returns early, the bar ends past all of this photo's target ages.
+    let unfinished = UnfinishedTargets { bar, count: std::cell::Cell::new(job.to.len() as u64) };
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
     let photo = read_photo(&job.image)?;
@@ -121,8 +105,7 @@ fn age_photo_counting(
     for &target in &job.to {
         bar.set_message(format!("ageing {} to {target}", job.image.file_name().unwrap_or_default().to_string_lossy()));
         let aged = ager.age_to(target).map_err(&about)?;
-        bar.inc(1);
-        targets_done.set(targets_done.get() + 1);
+        unfinished.done_one();
         let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
         write_png(&path, &aged.image)?;
         bar.suspend(|| {
@@ -186,6 +169,25 @@ fn age_photo_counting(
     });
     write_json(&job.out.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
+}
+
+/// The target ages of a photo not yet counted on the bar; counted when dropped.
+struct UnfinishedTargets<'a> {
+    bar: &'a ProgressBar,
+    count: std::cell::Cell<u64>,
+}
+
+impl UnfinishedTargets<'_> {
+    fn done_one(&self) {
+        self.bar.inc(1);
+        self.count.set(self.count.get().saturating_sub(1));
+    }
+}
+
+impl Drop for UnfinishedTargets<'_> {
+    fn drop(&mut self) {
+        self.bar.inc(self.count.get());
+    }
 }
 
 /// Names the photo in an error whose message does not say which file it is about (the
