@@ -219,6 +219,7 @@ fn mean_age_left_out_mae(ages: &[f64], subjects: &[usize], left_out: LeftOut) ->
     let (n, total) = (ages.len(), ages.iter().sum::<f64>());
     let group_of = |i: usize| match left_out {
         LeftOut::Subject => subjects[i],
+        // Each photo a group of its own, apart from every subject index.
         LeftOut::Photo => usize::MAX - i,
     };
     let mut sums: HashMap<usize, (f64, usize)> = HashMap::new();
