@@ -51,7 +51,10 @@ fn landmarks_are_written_per_photo_near_the_manual_ones_and_a_faceless_photo_is_
     let run = landmarks(&["--preview"], &[&photos[0], &extra, &photos[1]], &out);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success(), "a photo without a face fails the run: {stderr}");
-    assert!(stderr.contains("blank.png: no face found") && stderr.contains("1 photos have no landmarks"), "{stderr}");
+    assert!(
+        stderr.contains("blank.png: no face found") && stderr.contains("1 of 3 photos have no landmarks"),
+        "{stderr}"
+    );
     assert!(stderr.contains("wrote the landmarks of 2 of 3 photos"), "{stderr}");
     // The faces' files, and nothing for the blank photo or half written.
     assert_eq!(names_in(&out), ["003A35.pts", "003A35_landmarks.png", "041A21.pts", "041A21_landmarks.png"]);
@@ -101,4 +104,7 @@ fn photos_that_would_share_a_file_are_refused_before_any_is_read() {
     assert!(!out.exists(), "nothing is written");
     let run = landmarks(&["--face-at", "10,10"], &[&data.join("images/041A21.JPG"), &copy], &out);
     assert!(String::from_utf8_lossy(&run.stderr).contains("--face-at names a pixel of one photo"));
+    let run = landmarks(&["--predictor", "/nonexistent.dat"], &[&data.join("images/041A21.JPG")], &out);
+    assert!(String::from_utf8_lossy(&run.stderr).contains("/nonexistent.dat: cannot read the dlib shape predictor"));
+    assert!(!out.exists(), "nothing is written without the predictor");
 }

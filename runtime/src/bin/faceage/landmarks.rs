@@ -59,10 +59,10 @@ pub fn landmarks(args: &LandmarksArgs) -> Result<(), AgeError> {
         )));
     }
     let outputs = output_paths(&photos, &args.out)?;
-    std::fs::create_dir_all(&args.out)
-        .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
     let landmarker = Landmarker::new(LandmarkFormat::Ibug, &args.predictor);
     landmarker.load_predictor()?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| AgeError::Output { path: args.out.clone(), message: e.to_string() })?;
     let bar = progress_bar(photos.len() as u64, "photos");
     bar.set_message("finding faces and landmarks");
     let outcomes: Vec<Outcome> = photos
@@ -103,7 +103,12 @@ pub fn landmarks(args: &LandmarksArgs) -> Result<(), AgeError> {
     if failed.is_empty() {
         return Ok(());
     }
-    Err(AgeError::Invalid(format!("{} photos have no landmarks: {}", failed.len(), failed.join(", "))))
+    Err(AgeError::Invalid(format!(
+        "{} of {} photos have no landmarks: {}",
+        failed.len(),
+        photos.len(),
+        failed.join(", ")
+    )))
 }
 
 /// Landmarks `photo` and writes them to `pts` (and the preview beside it).
