@@ -136,7 +136,9 @@ pub struct PhotosArgs {
     /// `texel_trend::coefficient_trend`). On FG-NET the trend aged faces less in the eyes of
     /// the evaluation's age model (30-photo subset, full variant: MAE 15.3 against 11.7
     /// years), although its step is as long (1.42 against 1.58 σ per decade); the trend within
-    /// subjects even less (MAE 14.57 against 11.36).
+    /// subjects even less (MAE 14.57 against 11.36). `base` keeps the base model's own shape
+    /// age direction (one `faceage-build build` learnt from 3D scans with ages), for photos
+    /// whose 68 landmarks hold little of the shape's ageing.
     #[arg(long, value_enum, default_value_t = DirectionKind::Ridge)]
     pub shape_direction: DirectionKind,
     /// What the ridge regressions' λ search leaves out: `subject` (default) every photo of
@@ -190,6 +192,10 @@ pub enum DirectionKind {
     SubjectTrend,
     /// Ridge regression of age on the coefficients (the thesis, eq 3.4–3.6).
     Ridge,
+    /// Shape only: the base model's own shape age direction, e.g. one `faceage-build build`
+    /// learnt from 3D scans with ages (the thesis' ch. 3), instead of one learnt from the
+    /// photos' 68 landmarks.
+    Base,
 }
 
 /// `requested`, or the median trend when it is the ridge direction and `fit` finds no age
@@ -662,6 +668,17 @@ pub fn build_from_photos(
     if size == 0 {
         return Err(BuildError::Invalid("--texture-size must be at least 1".into()));
     }
+    if options.texture_direction == DirectionKind::Base {
+        return Err(BuildError::Invalid(
+            "--texture-direction base: the photo model's texture model is its own, not the base's".into(),
+        ));
+    }
+    if options.shape_direction == DirectionKind::Base && base.age.is_none() {
+        return Err(BuildError::Invalid(format!(
+            "--shape-direction base: the base model ({}) has no age direction; build it from scans with ages",
+            base.meta.source
+        )));
+    }
     let mut skipped = Vec::new();
     let mut used: Vec<&PhotoEntry> = Vec::new();
     for e in entries {
@@ -769,7 +786,8 @@ pub fn build_from_photos(
     let shape_kind = usable_direction(options.shape_direction, &shape_fit, "shape", options.progress);
     let mut texture_trend_in_model = None;
     let texture_direction = match texture_kind {
-        DirectionKind::Ridge => texture_fit.direction.clone(),
+        // (`Base` was refused for the texture above.)
+        DirectionKind::Ridge | DirectionKind::Base => texture_fit.direction.clone(),
         DirectionKind::Trend | DirectionKind::SubjectTrend => {
             let confidences: Vec<Vec<f32>> = train
                 .iter()
@@ -843,6 +861,7 @@ pub fn build_from_photos(
         DirectionKind::Ridge => Some(shape_fit.direction.clone()),
         DirectionKind::Trend => shape_trend.clone(),
         DirectionKind::SubjectTrend => coefficient_trend(&shape_rows, &ages, Some(&train_subjects)),
+        DirectionKind::Base => base.age.as_ref().map(|age| age.shape.clone()),
     }
     .ok_or_else(|| BuildError::Invalid("the training photos' shapes show no age trend".into()))?;
     // The length of the step the runtime takes for ten years.

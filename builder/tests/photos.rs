@@ -8,6 +8,7 @@ use faceage_builder::photos::{
     build_from_photos, list_fgnet, parse_fgnet_name, split_by_subject, DirectionKind, LeftOut, PhotoEntry,
     PhotosOptions, SplitRule,
 };
+use faceage_formats::model::{AgeDirection, AgeModel};
 
 fn data() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
@@ -214,6 +215,26 @@ fn fgnet_build_runs_and_holds_out_test_subjects() {
         f[f.len() / 2]
     };
     assert!((0.5..2.0).contains(&median), "median delit red of the mean texture {median}");
+
+    // The base's own shape age direction, when asked for and the base has one (here one
+    // made up along the second shape component); refused where it cannot be.
+    let refused =
+        build_from_photos(&base, &few, &PhotosOptions { shape_direction: DirectionKind::Base, ..options.clone() });
+    assert!(refused.err().is_some_and(|e| e.to_string().contains("has no age direction")));
+    let texture_base = PhotosOptions { texture_direction: DirectionKind::Base, ..options.clone() };
+    assert!(build_from_photos(&base, &few, &texture_base).err().is_some_and(|e| e.to_string().contains("its own")));
+    let mut aged_base = base.clone();
+    let mut omega = vec![0.0f32; base.shape.std_dev.len()];
+    omega[1] = 0.25;
+    aged_base.age = Some(AgeModel {
+        shape: AgeDirection { omega: omega.clone(), intercept: 30.0, ..age.shape.clone() },
+        texture: None,
+    });
+    let from_base = PhotosOptions { shape_direction: DirectionKind::Base, donors: 0, ..options.clone() };
+    let (model, report) = build_from_photos(&aged_base, &few, &from_base).unwrap();
+    assert_eq!(model.age.as_ref().unwrap().shape.omega, omega);
+    assert_eq!(report.shape_direction, DirectionKind::Base);
+    assert!(model.age.as_ref().unwrap().texture.is_some());
 }
 
 /// Diagnostic (run with `--ignored`, `PHOTO=004A30`): fit, light and extraction of one
