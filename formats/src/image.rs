@@ -24,6 +24,19 @@ impl LinearImage {
         Self { width, height, pixels: values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() }
     }
 
+    /// The largest absolute difference of any channel of any pixel from `other`'s;
+    /// infinite when the two differ in size.
+    pub fn largest_difference(&self, other: &LinearImage) -> f32 {
+        if (self.width, self.height, self.pixels.len()) != (other.width, other.height, other.pixels.len()) {
+            return f32::INFINITY;
+        }
+        self.pixels
+            .iter()
+            .zip(&other.pixels)
+            .flat_map(|(p, q)| (0..3).map(move |k| (p[k] - q[k]).abs()))
+            .fold(0.0, f32::max)
+    }
+
     #[inline]
     pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
         self.pixels[y as usize * self.width as usize + x as usize]

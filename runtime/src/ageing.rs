@@ -114,7 +114,7 @@ pub struct AgeOptions {
 /// age: 1 as the model learnt it, 0 not at all, 2 twice as far. For studies of which cue
 /// carries apparent age, or to exaggerate one; detail from a donor and spots follow the
 /// target age itself.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct CueScales {
     /// The shape's age step: the warp, and the change of shading that follows the shape.
     pub shape: f32,
@@ -2072,13 +2072,7 @@ mod tests {
         // No shape step: no warp, and no shading change, which only the shape moves.
         let no_shape = aged(scaled(0.0, 1.0), false);
         assert_eq!(no_shape.stats.max_displacement_px, 0.0);
-        let largest_change = no_shape
-            .image
-            .pixels
-            .iter()
-            .zip(&photo.pixels)
-            .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max))
-            .fold(0.0f32, f32::max);
+        let largest_change = no_shape.image.largest_difference(&photo);
         assert!(largest_change < 1e-5, "a change of {largest_change} without the shape's and the colour's");
         // (The example model has no texture model; the colour's scale is tested end to end.)
         for bad in [-0.5, f32::NAN, MAX_CUE_SCALE + 1.0] {

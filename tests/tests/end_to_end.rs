@@ -140,13 +140,7 @@ fn the_demo_portrait_ages_and_the_current_age_is_the_identity() {
     assert!(ager.fit().rms_px < 0.01 * photo.width as f32, "landmark fit rms {} px", ager.fit().rms_px);
 
     let same = ager.age_to(current).unwrap();
-    let max_same = same
-        .image
-        .pixels
-        .iter()
-        .zip(&photo.pixels)
-        .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max))
-        .fold(0.0f32, f32::max);
+    let max_same = same.image.largest_difference(&photo);
     assert!(max_same < 1e-3, "ageing to the current age changed a pixel by {max_same}");
 
     let older = ager.age_to(current + 40.0).unwrap();

@@ -262,18 +262,13 @@ pub(crate) mod tests {
         LinearImage { width: w, height: h, pixels: v.chunks(3).map(|c| [c[0], c[1], c[2]]).collect() }
     }
 
-    fn max_abs_diff(a: &LinearImage, b: &LinearImage) -> f32 {
-        assert_eq!((a.width, a.height), (b.width, b.height));
-        a.pixels.iter().zip(&b.pixels).flat_map(|(p, q)| (0..3).map(move |k| (p[k] - q[k]).abs())).fold(0.0, f32::max)
-    }
-
     #[test]
     fn collapse_inverts_laplacian_for_odd_and_even_sizes() {
         for (w, h, levels) in [(97, 64, 6), (128, 128, 6), (1, 7, 4), (3, 2, 10), (255, 33, 8)] {
             let image = random_image(w, h, w as u64 * 1000 + h as u64);
             let pyramid = laplacian_pyramid(&image, levels);
             let back = collapse(&pyramid);
-            let err = max_abs_diff(&image, &back);
+            let err = image.largest_difference(&back);
             assert!(err < 1e-5, "{w}×{h}: max error {err}");
             // Sizes halve rounding up; the pyramid stops at 1×1.
             let mut size = (w, h);

@@ -137,7 +137,7 @@ fn finished(job: &PhotoJob) -> bool {
 /// the others go on. Fails at the end when any photo failed.
 pub fn batch(args: &BatchArgs) -> Result<(), AgeError> {
     let started = Instant::now();
-    args.settings.age_options(&[]).cue_scales.check()?;
+    args.settings.cue_scales().check()?;
     let entries = read_entries(&args.manifest, &args.out, args.stages)?;
     let model = load_model(&args.model)?;
     let model_seconds = started.elapsed().as_secs_f64();

@@ -96,7 +96,7 @@ fn main() -> ExitCode {
 fn age(args: &AgeArgs) -> Result<(), AgeError> {
     let started = Instant::now();
     check_ages(args.age, &args.to)?;
-    args.settings.age_options(&args.to).cue_scales.check()?;
+    args.settings.cue_scales().check()?;
     let model = load_model(&args.model)?;
     let job = PhotoJob {
         image: args.image.clone(),

@@ -159,11 +159,7 @@ pub fn age_photo(
         "fit_rms_px": ager.fit().rms_px,
         "fit_seconds": ager.fit_seconds,
         "predicted_age": ager.predicted_age(),
-        "cue_scales": {
-            "shape": settings.shape_scale,
-            "colour": settings.colour_scale,
-            "detail_contrast": settings.detail_contrast_scale,
-        },
+        "cue_scales": settings.cue_scales(),
         "series": report,
         "total_seconds": started.elapsed().as_secs_f64(),
     });

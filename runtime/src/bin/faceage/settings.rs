@@ -114,6 +114,11 @@ pub enum LandmarkFormat {
 }
 
 impl Settings {
+    /// The cue scales of `--shape-scale`, `--colour-scale` and `--detail-contrast-scale`.
+    pub fn cue_scales(&self) -> CueScales {
+        CueScales { shape: self.shape_scale, colour: self.colour_scale, detail_contrast: self.detail_contrast_scale }
+    }
+
     /// The runtime's options for a series over the target ages `to`.
     pub fn age_options(&self, to: &[f32]) -> AgeOptions {
         AgeOptions {
@@ -131,11 +136,7 @@ impl Settings {
             details: self.details.into(),
             spots: !self.no_spots,
             detail_contrast: !self.no_detail_contrast,
-            cue_scales: CueScales {
-                shape: self.shape_scale,
-                colour: self.colour_scale,
-                detail_contrast: self.detail_contrast_scale,
-            },
+            cue_scales: self.cue_scales(),
             detail: DetailOptions {
                 texture_size: self.detail_size,
                 seed: self.seed,
