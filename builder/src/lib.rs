@@ -10,6 +10,7 @@ pub mod error;
 pub mod facial_hair;
 pub mod figures;
 pub mod fit_eval;
+pub mod fixture_folder;
 pub mod glasses;
 pub mod ict;
 pub mod pca;

@@ -2,10 +2,12 @@
 //! scan textures are albedo × occlusion, so after dividing out the traced shading the
 //! textures' log-luminance should no longer follow the true occlusion.
 
+use std::path::Path;
 use std::sync::OnceLock;
 use std::time::Instant;
 
 use faceage_builder::build::{build_model, BuildOptions};
+use faceage_builder::fixture_folder::FixtureFolder;
 use faceage_builder::phantom::population::{train_test_phantom, Generator};
 use faceage_builder::prt::delight::MIN_SHADING;
 use faceage_builder::prt::{delit_texture, DelightOptions};
@@ -20,7 +22,7 @@ const AO_RAYS: usize = 64;
 const IDENTITY_MODES: usize = 20;
 
 struct Fixture {
-    _dir: tempfile::TempDir,
+    _dir: FixtureFolder,
     folder: ScanFolder,
     generator: Generator,
     /// Per scan, the generator's per-texel ambient occlusion (what the texture carries).
@@ -30,7 +32,8 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().expect("tempdir");
+        let dir =
+            FixtureFolder::new(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("delight_build")).expect("fixture folder");
         let (folder, _) = train_test_phantom(dir.path(), SCANS, 0, SEED, TEXTURE, AO_RAYS).expect("phantom");
         let generator = Generator::new(SEED, TEXTURE, IDENTITY_MODES, AO_RAYS).expect("generator");
         let true_ao = (0..SCANS as u64)

@@ -1,9 +1,11 @@
 //! The pigment-spot model against the phantom's known spots: segmentation count,
 //! count slope, mean density, and the proposed model beating the mean-density baseline.
 
+use std::path::Path;
 use std::sync::OnceLock;
 use std::time::Instant;
 
+use faceage_builder::fixture_folder::FixtureFolder;
 use faceage_builder::phantom::fields::{purpose, stream};
 use faceage_builder::phantom::population::{train_test_phantom, Generator};
 use faceage_builder::phantom::spots::sample_spots;
@@ -18,7 +20,7 @@ const TEST: usize = 20;
 const TEXTURE: u32 = 256;
 
 struct Fixture {
-    _dir: tempfile::TempDir,
+    _dir: FixtureFolder,
     train: ScanFolder,
     test: ScanFolder,
     model: SpotModel,
@@ -27,7 +29,7 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().expect("tempdir");
+        let dir = FixtureFolder::new(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("spots")).expect("fixture folder");
         let t = Instant::now();
         let (train, test) = train_test_phantom(dir.path(), TRAIN, TEST, SEED, TEXTURE, 4).expect("phantom");
         eprintln!("phantom: {:.1} s", t.elapsed().as_secs_f64());

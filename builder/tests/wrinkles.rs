@@ -2,9 +2,11 @@
 //! scans, the propagation order of the true schedule, nested location maps, and bad
 //! input named in the errors.
 
+use std::path::Path;
 use std::sync::OnceLock;
 use std::time::Instant;
 
+use faceage_builder::fixture_folder::FixtureFolder;
 use faceage_builder::phantom::population::train_test_phantom;
 use faceage_builder::phantom::wrinkles::wrinkle_schedule;
 use faceage_builder::wrinkles::{
@@ -19,8 +21,7 @@ const TEST: usize = 15;
 const TEXTURE: u32 = 256;
 
 struct Fixture {
-    // Keeps the temporary phantom alive.
-    _dir: tempfile::TempDir,
+    _dir: FixtureFolder,
     train: ScanFolder,
     test: ScanFolder,
     build: WrinkleBuild,
@@ -29,7 +30,7 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().expect("tempdir");
+        let dir = FixtureFolder::new(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("wrinkles")).expect("fixture folder");
         let t = Instant::now();
         let (train, test) = phantom(dir.path());
         eprintln!("phantom: {:.1} s", t.elapsed().as_secs_f64());

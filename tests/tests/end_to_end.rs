@@ -9,6 +9,7 @@ use std::sync::OnceLock;
 use faceage::model_space::{age_step, instance, positions, project};
 use faceage::{AgeOptions, Ager, CueScales};
 use faceage_builder::build::{build_model, BuildOptions, BuildReport};
+use faceage_builder::fixture_folder::FixtureFolder;
 use faceage_builder::phantom::population::{generate, Generator, PhantomArgs};
 use faceage_formats::container::{load_model, save_model};
 use faceage_formats::model::Model;
@@ -20,7 +21,7 @@ const TEXTURE: u32 = 64;
 const AO_RAYS: usize = 16;
 
 struct Fixture {
-    _dir: tempfile::TempDir,
+    _dir: FixtureFolder,
     root: PathBuf,
     model: Model,
     report: BuildReport,
@@ -38,7 +39,8 @@ fn small_args(out: PathBuf, count: usize, seed: u64, portrait: u32) -> PhantomAr
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
-        let dir = tempfile::tempdir().expect("temporary folder");
+        let dir =
+            FixtureFolder::new(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("end_to_end")).expect("fixture folder");
         let root = dir.path().join("phantom");
         generate(&small_args(root.clone(), COUNT, SEED, 384)).expect("phantom generation");
         let folder = open_scan_folder(&root).expect("the phantom folder opens");
