@@ -154,7 +154,7 @@ impl FormatError {
 }
 
 /// One section as listed in the header.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct SectionInfo {
     pub name: String,
     /// Byte offset from the start of the payload.
@@ -590,6 +590,10 @@ pub fn load_truth(path: &Path) -> Result<PhantomTruth, FormatError> {
 /// Reads the header of any faceage container file and verifies its checksum, for
 /// the `inspect` command; section contents are not decoded.
 pub fn inspect(path: &Path) -> Result<FileSummary, FormatError> {
-    let bytes = read_file(path)?;
-    Ok(parse(&bytes, path, None)?.summary)
+    inspect_bytes(&read_file(path)?, path)
+}
+
+/// [`inspect`] of a file already in memory; `path_for_messages` only names it in errors.
+pub fn inspect_bytes(bytes: &[u8], path_for_messages: &Path) -> Result<FileSummary, FormatError> {
+    Ok(parse(bytes, path_for_messages, None)?.summary)
 }

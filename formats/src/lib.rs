@@ -6,6 +6,7 @@
 //! - [`landmarks`]: readers of 68-point landmark files.
 //! - [`manifest`]: the comma-separated photo lists of the builder and the runtime.
 //! - [`prt`], [`details`]: the self-shadowing and detail sections of a model.
+//! - [`summary`]: what a model file holds, for `faceage inspect`.
 //! - [`truth`]: ground truth of the phantom population.
 //! - [`scan`] (feature `scans`): readers of the scan folder.
 
@@ -19,4 +20,5 @@ pub mod prt;
 pub mod raw;
 #[cfg(feature = "scans")]
 pub mod scan;
+pub mod summary;
 pub mod truth;

@@ -201,3 +201,62 @@ fn truth_files_older_than_their_oldest_readable_version_are_refused() {
     std::fs::write(&path, &bytes).unwrap();
     assert!(matches!(load_truth(&path).unwrap_err(), FormatError::UnsupportedVersion { .. }));
 }
+
+fn summary_of(model: &Model) -> faceage_formats::summary::ModelSummary {
+    use faceage_formats::summary::{inspect_file, Inspection};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.faceage");
+    save_model(model, &path).unwrap();
+    match inspect_file(&path).unwrap() {
+        Inspection::Model(summary) => *summary,
+        other => panic!("a model file inspected as {other:?}"),
+    }
+}
+
+#[test]
+fn inspect_summarises_what_a_model_holds_and_what_it_ages() {
+    let model = small_model();
+    let summary = summary_of(&model);
+    assert_eq!((summary.shape.count, summary.shape.largest_std_dev, summary.shape.smallest_std_dev), (2, 2.0, 1.0));
+    let texture = summary.texture.as_ref().expect("texture");
+    assert_eq!((texture.width, texture.covered), (2, 0.75));
+    let age = summary.age_shape.as_ref().expect("shape age");
+    // λ 0.01 is the lowest of the sweep: the error curve has no minimum inside it.
+    assert_eq!((age.lambda, age.left_out_mae_years, age.lambda_at_sweep_end), (Some(0.01), Some(4.25), true));
+    // No texture direction: the colour does not age.
+    assert_eq!(summary.ages_with, ["shape", "detail contrast"]);
+    let text = summary.to_string();
+    assert!(text.contains("ridge, λ 0.010 (at the sweep's end"), "{text}");
+    assert!(text.contains("ages with:       shape, detail contrast"), "{text}");
+    assert_eq!(summary.file_bytes, model_to_bytes(&model).unwrap().len() as u64);
+
+    // A median trend stores no λ; with it the colour ages.
+    let mut trend = small_model();
+    let shape_age = trend.age.as_ref().unwrap().shape.clone();
+    trend.age.as_mut().unwrap().texture =
+        Some(AgeDirection { lambda: f64::NAN, loo_mae: f64::NAN, loo_curve: Vec::new(), ..shape_age });
+    let summary = summary_of(&trend);
+    let colour = summary.age_texture.as_ref().expect("colour age");
+    assert_eq!((colour.lambda, colour.left_out_mae_years, colour.lambda_at_sweep_end), (None, None, false));
+    assert_eq!(summary.ages_with, ["shape", "colour", "detail contrast"]);
+    assert!(summary.to_string().contains("colour age:      median age trend, mean face aged 41.5"));
+
+    // Without an age direction nothing ages, whatever else the model has.
+    let mut ageless = small_model();
+    ageless.age = None;
+    let summary = summary_of(&ageless);
+    assert!(summary.ages_with.is_empty());
+    assert!(summary.to_string().contains("shape age:       none (the model cannot age)"));
+}
+
+#[test]
+fn inspect_gives_the_header_of_other_faceage_files() {
+    use faceage_formats::summary::{inspect_file, Inspection};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("truth.bin");
+    save_truth(&small_truth(), &path).unwrap();
+    match inspect_file(&path).unwrap() {
+        Inspection::Other(file) => assert_eq!(file.kind, FileKind::Truth),
+        other => panic!("a truth file inspected as {other:?}"),
+    }
+}

@@ -5,13 +5,14 @@ mod landmarks;
 mod series;
 mod settings;
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
 use faceage::{load_model, AgeError};
-use faceage_formats::container::inspect;
+use faceage_formats::summary::{inspect_file, Inspection};
 
 use crate::batch::{batch, BatchArgs};
 use crate::landmarks::{landmarks, LandmarksArgs};
@@ -34,10 +35,14 @@ enum Command {
     /// Find the 68 landmarks of photos automatically and write them as .pts files, to
     /// check or correct before ageing or building a photo model (no model needed).
     Landmarks(LandmarksArgs),
-    /// Print the header and sections of a model file.
+    /// Print what a model file holds: its PCA models, age directions, self-shadowing,
+    /// donors, wrinkle and spot models, and the cues `faceage age` changes with it.
     Inspect {
-        /// The model file.
+        /// The model file (or another faceage file, whose header is printed).
         model: PathBuf,
+        /// Print it as JSON, for programs.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -82,7 +87,7 @@ fn main() -> ExitCode {
         Command::Age(args) => age(args),
         Command::Batch(args) => batch(args),
         Command::Landmarks(args) => landmarks(args),
-        Command::Inspect { model } => inspect(model).map(|s| println!("{s:#?}")).map_err(AgeError::from),
+        Command::Inspect { model, json } => inspect(model, *json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -90,6 +95,31 @@ fn main() -> ExitCode {
             eprintln!("faceage: error: {err}");
             ExitCode::FAILURE
         }
+    }
+}
+
+fn inspect(path: &std::path::Path, json: bool) -> Result<(), AgeError> {
+    let text = match inspect_file(path)? {
+        Inspection::Model(summary) if json => serde_json::to_string_pretty(&summary)
+            .map_err(|e| AgeError::Output { path: "standard output".into(), message: e.to_string() })?,
+        Inspection::Model(summary) => format!("{}\n{summary}", path.display()),
+        Inspection::Other(file) => {
+            let sections: Vec<&str> = file.sections.iter().map(|s| s.name.as_str()).collect();
+            format!(
+                "{}: {:?} file, format {}, sections: {}",
+                path.display(),
+                file.kind,
+                file.format_version,
+                sections.join(", ")
+            )
+        }
+    };
+    // A reader that stops early (`| head`) is no error.
+    match writeln!(std::io::stdout().lock(), "{text}") {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(AgeError::Output { path: "standard output".into(), message: e.to_string() })
+        }
+        _ => Ok(()),
     }
 }
 
