@@ -17,6 +17,7 @@ use faceage_formats::details::{DetailModel, SpotModel};
 use faceage_formats::image::LinearImage;
 use faceage_formats::model::{AgeDirection, AgeModel, LinearModel, Model, ModelMeta, TextureModel};
 use faceage_formats::scan::{load_mesh, load_texture, open_scan_folder, ScanFolder, ScanRecord};
+use faceage_formats::summary::ageing_cues;
 use faceage_formats::truth::PhantomTruth;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -243,6 +244,7 @@ pub fn run(args: &BuildArgs) -> Result<(), BuildError> {
         report.age.shape.loo_mae_years,
         started.elapsed().as_secs_f64()
     );
+    eprintln!("faceage-build: the model ages with: {}", ageing_cues(&model).join(", "));
     if let Some(truth) = &report.truth {
         eprintln!(
             "faceage-build: truth check: age shape cosine {:.4}, texture cosine {}",

@@ -33,6 +33,7 @@ use faceage_formats::image::{colour_share, luminance, resized_scalar, LinearImag
 use faceage_formats::landmarks::{read_fgnet_pts, read_pts};
 use faceage_formats::manifest::read_manifest_lines;
 use faceage_formats::model::{AgeDirection, AgeModel, Model, TextureModel};
+use faceage_formats::summary::ageing_cues;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
@@ -604,6 +605,7 @@ pub fn run(args: &PhotosArgs) -> Result<(), BuildError> {
         report.mean_age_loo_mae_years,
         report.test_mae_texture_years.map_or("-".into(), |m| format!("{m:.2}")),
     );
+    eprintln!("faceage-build: the model ages with: {}", ageing_cues(&model).join(", "));
     if let Some(c) = &report.detail_contrast {
         let per_decade = |v: &[f32]| v.iter().map(|x| format!("{:+.3}", 10.0 * x)).collect::<Vec<_>>().join(" ");
         eprintln!(
@@ -875,6 +877,8 @@ pub fn build_from_photos(
     let mut model = base.clone();
     model.meta.source = format!("{} + texture/age from {} photos", base.meta.source, train.len());
     model.meta.scan_count = train.len() as u32;
+    model.meta.producer =
+        format!("faceage-build {} photos, on a base by {}", env!("CARGO_PKG_VERSION"), base.meta.producer);
     model.texture = Some(TextureModel { width: size, height: size, linear: pca.model.clone(), coverage });
     model.age = Some(AgeModel { shape: shape_direction, texture: Some(texture_direction) });
     // Donors: real skin detail of training photos. The texels a photo does not show are

@@ -135,29 +135,7 @@ impl ModelSummary {
         let wrinkle_training_scans = details.and_then(|d| d.wrinkles.as_ref()).map(|w| w.training_scans);
         let spot_training_scans = details.and_then(|d| d.spots.as_ref()).map(|s| s.training_scans);
         let age = model.age.as_ref();
-        // Without an age direction nothing moves: no cue changes.
-        let mut ages_with = Vec::new();
-        if age.is_some() {
-            ages_with.push("shape");
-        }
-        if age.is_some_and(|a| a.texture.is_some()) && model.texture.is_some() {
-            ages_with.push("colour");
-        }
-        if age.is_some() && model.prt.is_some() {
-            ages_with.push("self-shadowing");
-        }
-        if age.is_some() && !donors.is_empty() {
-            ages_with.push("donor detail");
-        }
-        if age.is_some() && wrinkle_training_scans.is_some() && donors.iter().any(|d| d.has_wrinkle_detection) {
-            ages_with.push("wrinkles");
-        }
-        if age.is_some() && spot_training_scans.is_some() {
-            ages_with.push("spots");
-        }
-        if age.is_some() && model.detail_contrast.is_some() {
-            ages_with.push("detail contrast");
-        }
+        let ages_with = ageing_cues(model);
         Self {
             format_version: file.format_version,
             file_bytes: file.file_bytes,
@@ -199,6 +177,35 @@ impl ModelSummary {
             sections: file.sections.clone(),
         }
     }
+}
+
+/// What `faceage age` changes with `model`, by its option names ("shape", "colour",
+/// "self-shadowing", "donor detail", "wrinkles", "spots", "detail contrast").
+pub fn ageing_cues(model: &Model) -> Vec<&'static str> {
+    let details = model.details.as_ref();
+    let donors = details.map_or(&[][..], |d| &d.donors[..]);
+    // Without an age direction nothing moves: no cue changes.
+    let Some(age) = &model.age else { return Vec::new() };
+    let mut cues = vec!["shape"];
+    if age.texture.is_some() && model.texture.is_some() {
+        cues.push("colour");
+    }
+    if model.prt.is_some() {
+        cues.push("self-shadowing");
+    }
+    if !donors.is_empty() {
+        cues.push("donor detail");
+    }
+    if details.is_some_and(|d| d.wrinkles.is_some()) && donors.iter().any(|d| !d.wrinkles.is_empty()) {
+        cues.push("wrinkles");
+    }
+    if details.is_some_and(|d| d.spots.is_some()) {
+        cues.push("spots");
+    }
+    if model.detail_contrast.is_some() {
+        cues.push("detail contrast");
+    }
+    cues
 }
 
 impl Components {
