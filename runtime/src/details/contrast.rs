@@ -17,7 +17,8 @@
 //! band is the same part of the face at any resolution. Energy is measured on the upper
 //! face's skin between the 68 landmarks (from the nose's base to the brows: cheeks, nose,
 //! round the eyes, without the eyes and the brows; `UPPER_FACE`) as
-//! `ln(mean band² / mean luminance²)`; the raise applies to all of the face's skin.
+//! `ln(mean band² / mean luminance²)`; the raise applies to all of the face's skin but the
+//! lids round the eyes (`FaceGeometry::eye_fade`).
 
 use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{luminance, LinearImage};
@@ -38,6 +39,11 @@ pub const FINEST_SIGMA_SHARE: f32 = 0.7 / 60.0;
 /// The measured skin keeps this share of the eye distance from its outline and the eyes
 /// (their landmarks lie on their edges).
 const EDGE_MARGIN_SHARE: f32 = 0.07;
+
+/// The raise leaves the face's detail as it is within this share of the eye distance of
+/// the eyes' outlines, and raises it fully from [`EYE_FADE_SHARE`] on.
+const EYE_KEEP_SHARE: f32 = 0.1;
+const EYE_FADE_SHARE: f32 = 0.3;
 
 /// … and this share from the brows' landmarks, which mark the brows' upper edge.
 const BROW_MARGIN_SHARE: f32 = 0.2;
@@ -153,6 +159,7 @@ pub(crate) fn raise_to_trend(
     let window = PixelWindow::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
     // The skin is found in the photo's pixels, where the landmarks are.
     let mask = geometry.skin_mask(PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window });
+    let eye_fade = geometry.eye_fade(PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window });
     let low_passes = LowPasses::new(window, &sigmas);
     let target: Vec<f32> = input.iter().zip(&trend.log_energy_per_year).map(|(e, t)| e + t * years).collect();
     // The bands overlap in frequency: scaling a band moves its own measured energy by less
@@ -169,7 +176,7 @@ pub(crate) fn raise_to_trend(
         if gains.iter().all(|&g| (g - 1.0).abs() < CLOSE_ENOUGH) {
             break;
         }
-        bands.amplify(image, weight, &gains);
+        bands.amplify(image, weight, &eye_fade, &gains);
         total.iter_mut().zip(&gains).for_each(|(t, g)| *t *= g);
     }
     Some(total)
@@ -236,13 +243,15 @@ impl Bands {
     }
 
     /// Scales each band of `image`'s luminance in the window by its gain, where `weight`
-    /// (per photo pixel) is positive and in proportion to it; the pixel keeps its colour.
-    fn amplify(&self, image: &mut LinearImage, weight: &[f32], gains: &[f32]) {
+    /// (per photo pixel) times `fade` (per window pixel) is positive and in proportion to
+    /// it; the pixel keeps its colour.
+    fn amplify(&self, image: &mut LinearImage, weight: &[f32], fade: &[f32], gains: &[f32]) {
         let w = image.width as usize;
         let PixelWindow { x0, y0, w: ww, h: wh } = self.window;
         image.pixels.par_chunks_mut(w).enumerate().skip(y0).take(wh).for_each(|(y, row)| {
             for x in x0..x0 + ww {
-                let (wt, j) = (weight[y * w + x], (y - y0) * ww + (x - x0));
+                let j = (y - y0) * ww + (x - x0);
+                let wt = weight[y * w + x] * fade[j];
                 let lum = self.luminance[j];
                 if wt <= 0.0 || lum <= 1e-6 {
                     continue;
@@ -375,6 +384,30 @@ impl<'a> FaceGeometry<'a> {
             mask[start..start + inner.w].copy_from_slice(found_row);
         }
         mask
+    }
+
+    /// Per pixel of `window` (photo pixels): 0 within [`EYE_KEEP_SHARE`] of the eye
+    /// distance from either eye's outline (landmarks 36–41, 42–47) or inside it, rising
+    /// smoothly to 1 at [`EYE_FADE_SHARE`]. The lash lines and lid creases are the
+    /// strongest detail there; raised, every band's overshoot drew dark rings round the
+    /// eyes like spectacle frames (FG-NET 025A18 at +30).
+    fn eye_fade(&self, window: PixelWindow) -> Vec<f32> {
+        let (w, h) = (window.w, window.h);
+        let mut eyes = vec![false; w * h];
+        for ids in [36..42, 42..48] {
+            let outline: Vec<[f32; 2]> = ids
+                .map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32])
+                .collect();
+            eyes.iter_mut().zip(polygon_mask(&outline, w, h)).for_each(|(e, i)| *e |= i);
+        }
+        let (inner, outer) = (EYE_KEEP_SHARE * self.eye_distance, EYE_FADE_SHARE * self.eye_distance);
+        squared_distance_to(&eyes, w, h)
+            .into_iter()
+            .map(|d2| {
+                let t = ((d2.sqrt() as f32 - inner) / (outer - inner)).clamp(0.0, 1.0);
+                t * t * (3.0 - 2.0 * t)
+            })
+            .collect()
     }
 
     fn skin_mask_in(&self, window: PixelWindow) -> Vec<bool> {
@@ -600,5 +633,44 @@ mod tests {
         let mut same = photo.clone();
         assert!(raise_to_trend(&mut same, (0, 0), &lm, &vec![0.0; 240 * 260], &before, &trend, 10.0).is_none());
         assert_eq!(same, photo);
+    }
+
+    #[test]
+    fn the_raise_leaves_the_lids_round_the_eyes_as_they_are() {
+        let (eyes, centre) = (60.0, [120.0f32, 130.0]);
+        let lm = landmarks(eyes, centre);
+        let photo = noisy(240, 260, 0.05);
+        let before = measure(&photo, &lm).unwrap().face;
+        let mut aged = photo.clone();
+        raise_to_trend(&mut aged, (0, 0), &lm, &vec![1.0; 240 * 260], &before, &trend(vec![0.03; 4]), 20.0)
+            .expect("raised");
+        // Largest change of the pixels within `from..to` eye distances of the left eye's
+        // outline (a hexagon 0.36 × 0.14 eye distances about (−0.5, −0.1)).
+        let eye: Vec<[f32; 2]> = lm[36..42].to_vec();
+        let change_between = |from: f32, to: f32| {
+            let mut worst = 0.0f32;
+            for y in 0..260usize {
+                for x in 0..240usize {
+                    let p = [x as f32 + 0.5, y as f32 + 0.5];
+                    let d = (0..6).map(|i| segment_distance(p, eye[i], eye[(i + 1) % 6])).fold(f32::INFINITY, f32::min)
+                        / eyes;
+                    if d >= from && d < to {
+                        worst = worst.max((aged.pixels[y * 240 + x][0] - photo.pixels[y * 240 + x][0]).abs());
+                    }
+                }
+            }
+            worst
+        };
+        // The lids within 0.08 eye distances (the fade keeps 0.1), the cheek from 0.32 (it
+        // raises fully from 0.3).
+        let (lids, cheek) = (change_between(0.0, 0.08), change_between(0.32, 0.45));
+        assert!(lids < 1e-6, "the lids changed by {lids}");
+        assert!(cheek > 1e-3, "the skin beyond the fade changed by only {cheek}");
+    }
+
+    fn segment_distance(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
+        let (ab, ap) = ([b[0] - a[0], b[1] - a[1]], [p[0] - a[0], p[1] - a[1]]);
+        let t = ((ap[0] * ab[0] + ap[1] * ab[1]) / (ab[0] * ab[0] + ab[1] * ab[1]).max(1e-9)).clamp(0.0, 1.0);
+        (p[0] - a[0] - t * ab[0]).hypot(p[1] - a[1] - t * ab[1])
     }
 }
