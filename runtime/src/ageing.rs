@@ -258,6 +258,8 @@ pub struct Ager<'m> {
     /// [`KEEP_REGIONS`] (which keep their own detail contrast); `None` without such regions.
     not_skin: Option<Vec<[f32; 1]>>,
     kept_regions: Option<Vec<[f32; 1]>>,
+    /// Per vertex 1 in [`HAIR_REGIONS`], whose colour change is one of brightness only.
+    hair: Option<Vec<[f32; 1]>>,
     /// Vertices of [`THIN_MESHES`], hidden where the change is computed and applied.
     thin: Vec<u32>,
     /// How much of the change's colour the photo takes (see [`colour_share`]).
@@ -376,6 +378,7 @@ impl<'m> Ager<'m> {
             face,
             not_skin: region_indicator(model, &NOT_SKIN),
             kept_regions: region_indicator(model, &KEEP_REGIONS),
+            hair: region_indicator(model, &HAIR_REGIONS),
             thin: model.mesh.vertices_of(&THIN_MESHES),
             colour_share,
             shadow_colour,
@@ -561,7 +564,12 @@ impl<'m> Ager<'m> {
                 }
                 if let Some(change) = &colour_change {
                     if let Some(uv) = uv_at(self.model, aged_raster, i) {
-                        let r = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
+                        let mut r = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
+                        let hair = self.hair.as_ref().and_then(|h| aged_raster.interpolate(i, triangles, h));
+                        if let Some([hair]) = hair.filter(|&[h]| h > 0.0) {
+                            let grey = luminance(r);
+                            r = r.map(|v| v + hair * (grey - v));
+                        }
                         for k in 0..3 {
                             ratio[k] *= r[k];
                         }
@@ -773,6 +781,11 @@ const FACE_EDGE: f32 = 0.05;
 /// and shading change would reach into the gaps between the model's teeth and tint the
 /// photo's teeth in their outline; the change fades out over `feather_px` around them.
 const MOUTH_INTERIOR: [&str; 3] = ["teeth", "gums_tongue", "mouth_socket"];
+
+/// Mesh regions of hair, whose colour change is one of brightness only: hair greys, it does
+/// not take the skin's tint (the texture direction's tint, taken from the skin round them,
+/// turned aged brows blue-grey).
+const HAIR_REGIONS: [&str; 1] = ["brows"];
 
 /// Mesh regions whose change is not skin's: the eyes (a photo's eyeballs do not age like
 /// skin) and the mouth's inside.

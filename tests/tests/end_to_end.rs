@@ -494,3 +494,47 @@ fn ageing_raises_the_fine_detail_contrast_to_the_models_trend() {
         assert_eq!(raised.image.pixels[i], plain.image.pixels[i], "pixel {i} far from the face changed");
     }
 }
+
+#[test]
+fn aged_brows_change_brightness_and_keep_their_hue() {
+    let f = fixture();
+    let options = AgeOptions {
+        cue_scales: CueScales { shape: 0.0, colour: 1.0, detail_contrast: 1.0 },
+        details: faceage::details::receiver::DetailMode::Off,
+        spots: false,
+        ..AgeOptions::default()
+    };
+    let (ager, photo, landmarks, current) = demo_ager(f, options);
+    let aged = ager.age_to(current + 40.0).unwrap();
+    let w = photo.width as usize;
+    // How far a pixel's change departs from a change of brightness: the spread of the
+    // channels' log ratios.
+    let tint = |i: usize| {
+        let logs: Vec<f32> =
+            (0..3).map(|k| (aged.image.pixels[i][k].max(1e-4) / photo.pixels[i][k].max(1e-4)).ln()).collect();
+        let mean = logs.iter().sum::<f32>() / 3.0;
+        logs.iter().map(|l| (l - mean).abs()).fold(0.0f32, f32::max)
+    };
+    // Mean tint of the pixels within 1 px of the polyline through landmarks `ids`, or of
+    // the segment's points pushed `down` eye distances below it.
+    let along = |ids: std::ops::Range<usize>, down: f32| {
+        let eyes = (landmarks[36][0] - landmarks[45][0]).abs();
+        let (mut sum, mut n) = (0.0f32, 0usize);
+        for pair in ids.collect::<Vec<_>>().windows(2) {
+            let (a, b) = (landmarks[pair[0]], landmarks[pair[1]]);
+            for s in 0..=20 {
+                let t = s as f32 / 20.0;
+                let (x, y) = (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]) + down * eyes);
+                let i = y.round() as usize * w + x.round() as usize;
+                sum += tint(i);
+                n += 1;
+            }
+        }
+        sum / n as f32
+    };
+    // The brows, and the skin a tenth of the eye distance below them (the lids).
+    let (brows, lids) = (along(17..22, 0.0) + along(22..27, 0.0), along(17..22, 0.1) + along(22..27, 0.1));
+    eprintln!("tint: brows {brows:.5}, lids {lids:.5}");
+    assert!(lids > 0.05, "the lids took no tint ({lids}): the test cannot tell");
+    assert!(brows < 0.05 * lids, "the brows took a tint of {brows} against the lids' {lids}");
+}
