@@ -158,8 +158,8 @@ pub(crate) fn raise_to_trend(
     let pad = geometry.reach();
     let window = PixelWindow::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
     // The skin is found in the photo's pixels, where the landmarks are.
-    let mask = geometry.skin_mask(PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window });
-    let eye_fade = geometry.eye_fade(PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window });
+    let in_photo = PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window };
+    let (mask, eye_fade) = (geometry.skin_mask(in_photo), geometry.eye_fade(in_photo));
     let low_passes = LowPasses::new(window, &sigmas);
     let target: Vec<f32> = input.iter().zip(&trend.log_energy_per_year).map(|(e, t)| e + t * years).collect();
     // The bands overlap in frequency: scaling a band moves its own measured energy by less
@@ -395,10 +395,7 @@ impl<'a> FaceGeometry<'a> {
         let (w, h) = (window.w, window.h);
         let mut eyes = vec![false; w * h];
         for ids in [36..42, 42..48] {
-            let outline: Vec<[f32; 2]> = ids
-                .map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32])
-                .collect();
-            eyes.iter_mut().zip(polygon_mask(&outline, w, h)).for_each(|(e, i)| *e |= i);
+            eyes.iter_mut().zip(polygon_mask(&self.local(ids, window), w, h)).for_each(|(e, i)| *e |= i);
         }
         let (inner, outer) = (EYE_KEEP_SHARE * self.eye_distance, EYE_FADE_SHARE * self.eye_distance);
         squared_distance_to(&eyes, w, h)
@@ -410,10 +407,13 @@ impl<'a> FaceGeometry<'a> {
             .collect()
     }
 
+    /// The landmarks `ids` in `window`'s pixels.
+    fn local(&self, ids: impl Iterator<Item = usize>, window: PixelWindow) -> Vec<[f32; 2]> {
+        ids.map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32]).collect()
+    }
+
     fn skin_mask_in(&self, window: PixelWindow) -> Vec<bool> {
-        let local = |ids: &mut dyn Iterator<Item = usize>| -> Vec<[f32; 2]> {
-            ids.map(|i| [self.landmarks[i][0] - window.x0 as f32, self.landmarks[i][1] - window.y0 as f32]).collect()
-        };
+        let local = |ids: &mut dyn Iterator<Item = usize>| self.local(ids, window);
         let (w, h) = (window.w, window.h);
         let outline = polygon_mask(&local(&mut UPPER_FACE.iter().copied().chain((17..27).rev())), w, h);
         let mut features = vec![false; w * h];
