@@ -26,7 +26,7 @@ use rayon::prelude::*;
 
 use crate::blur::{low_pass, low_pass_block, low_pass_reach};
 use crate::distance::squared_distance_to;
-use crate::pixel_window::PixelWindow;
+use crate::pixel_window::{PixelWindow, PointBox};
 use crate::polygon::polygon_mask;
 
 /// Bands measured and raised, fine to coarse.
@@ -158,8 +158,8 @@ pub(crate) fn raise_to_trend(
     let pad = geometry.reach();
     let window = PixelWindow::around(weight.iter().map(|&v| v > 0.0), w, h, pad)?;
     // The skin is found in the photo's pixels, where the landmarks are.
-    let in_photo = PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window };
-    let (mask, eye_fade) = (geometry.skin_mask(in_photo), geometry.eye_fade(in_photo));
+    let mask = geometry.skin_mask(PixelWindow { x0: window.x0 + origin.0, y0: window.y0 + origin.1, ..window });
+    let eye_fade = geometry.eye_fade(origin, w, h);
     let low_passes = LowPasses::new(window, &sigmas);
     let target: Vec<f32> = input.iter().zip(&trend.log_energy_per_year).map(|(e, t)| e + t * years).collect();
     // The bands overlap in frequency: scaling a band moves its own measured energy by less
@@ -243,15 +243,14 @@ impl Bands {
     }
 
     /// Scales each band of `image`'s luminance in the window by its gain, where `weight`
-    /// (per photo pixel) times `fade` (per window pixel) is positive and in proportion to
-    /// it; the pixel keeps its colour.
-    fn amplify(&self, image: &mut LinearImage, weight: &[f32], fade: &[f32], gains: &[f32]) {
+    /// (per pixel of `image`) times `fade` is positive and in proportion to it; the pixel
+    /// keeps its colour.
+    fn amplify(&self, image: &mut LinearImage, weight: &[f32], fade: &EyeFade, gains: &[f32]) {
         let w = image.width as usize;
         let PixelWindow { x0, y0, w: ww, h: wh } = self.window;
         image.pixels.par_chunks_mut(w).enumerate().skip(y0).take(wh).for_each(|(y, row)| {
             for x in x0..x0 + ww {
-                let j = (y - y0) * ww + (x - x0);
-                let wt = weight[y * w + x] * fade[j];
+                let (wt, j) = (weight[y * w + x] * fade.at(x, y), (y - y0) * ww + (x - x0));
                 let lum = self.luminance[j];
                 if wt <= 0.0 || lum <= 1e-6 {
                     continue;
@@ -324,6 +323,23 @@ impl LowPasses {
     }
 }
 
+/// [`FaceGeometry::eye_fade`]: stored round the eyes (`near`, in the image's pixels), 1
+/// everywhere else.
+struct EyeFade {
+    near: PixelWindow,
+    values: Vec<f32>,
+}
+
+impl EyeFade {
+    fn at(&self, x: usize, y: usize) -> f32 {
+        if self.near.contains(x, y) {
+            self.values[(y - self.near.y0) * self.near.w + (x - self.near.x0)]
+        } else {
+            1.0
+        }
+    }
+}
+
 /// The 68 landmarks and the scale they give.
 struct FaceGeometry<'a> {
     landmarks: &'a [[f32; 2]],
@@ -386,25 +402,39 @@ impl<'a> FaceGeometry<'a> {
         mask
     }
 
-    /// Per pixel of `window` (photo pixels): 0 within [`EYE_KEEP_SHARE`] of the eye
-    /// distance from either eye's outline (landmarks 36–41, 42–47) or inside it, rising
-    /// smoothly to 1 at [`EYE_FADE_SHARE`]. The lash lines and lid creases are the
-    /// strongest detail there; raised, every band's overshoot drew dark rings round the
-    /// eyes like spectacle frames (FG-NET 025A18 at +30).
-    fn eye_fade(&self, window: PixelWindow) -> Vec<f32> {
-        let (w, h) = (window.w, window.h);
-        let mut eyes = vec![false; w * h];
-        for ids in [36..42, 42..48] {
-            eyes.iter_mut().zip(polygon_mask(&self.local(ids, window), w, h)).for_each(|(e, i)| *e |= i);
-        }
+    /// For an image of `w × h` pixels whose top-left pixel is the photo's `origin`: 0
+    /// within [`EYE_KEEP_SHARE`] of the eye distance from either eye's outline (landmarks
+    /// 36–41, 42–47) or inside it, rising smoothly to 1 at [`EYE_FADE_SHARE`]. The lash
+    /// lines and lid creases are the strongest detail there; raised, every band's overshoot
+    /// drew dark rings round the eyes like spectacle frames (FG-NET 025A18 at +30).
+    fn eye_fade(&self, origin: (usize, usize), w: usize, h: usize) -> EyeFade {
         let (inner, outer) = (EYE_KEEP_SHARE * self.eye_distance, EYE_FADE_SHARE * self.eye_distance);
-        squared_distance_to(&eyes, w, h)
+        // Only the eyes' box grown by the fade's reach is stored: a large photo's window is
+        // many times larger.
+        let eyes = PointBox::of(&self.landmarks[36..48]);
+        let (reach, (ox, oy)) = (outer + 1.0, (origin.0 as f32, origin.1 as f32));
+        let near = PixelWindow::clipped(
+            eyes.lo[0] - ox - reach,
+            eyes.lo[1] - oy - reach,
+            eyes.hi[0] - ox + reach,
+            eyes.hi[1] - oy + reach,
+            w,
+            h,
+        );
+        let in_photo = PixelWindow { x0: near.x0 + origin.0, y0: near.y0 + origin.1, ..near };
+        let mut inside = vec![false; near.len()];
+        for ids in [36..42, 42..48] {
+            let outline = self.local(ids, in_photo);
+            inside.iter_mut().zip(polygon_mask(&outline, near.w, near.h)).for_each(|(e, i)| *e |= i);
+        }
+        let values = squared_distance_to(&inside, near.w, near.h)
             .into_iter()
             .map(|d2| {
                 let t = ((d2.sqrt() as f32 - inner) / (outer - inner)).clamp(0.0, 1.0);
                 t * t * (3.0 - 2.0 * t)
             })
-            .collect()
+            .collect();
+        EyeFade { near, values }
     }
 
     /// The landmarks `ids` in `window`'s pixels.
