@@ -273,84 +273,74 @@ impl fmt::Display for AgeFit {
 
 impl fmt::Display for ModelSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let none = "none";
-        writeln!(f, "file:            format {}, {}, checksum verified", self.format_version, size(self.file_bytes))?;
-        writeln!(f, "made by:         {}", self.producer)?;
+        // Each part the model lacks reads "none".
+        let or_none = |text: Option<String>| text.unwrap_or_else(|| "none".to_string());
+        let list = |items: Vec<String>| or_none((!items.is_empty()).then(|| items.join(", ")));
         let seed = self.seed.map_or_else(|| "no seed".to_string(), |s| format!("seed {s}"));
-        writeln!(f, "from:            {} ({} scans, {seed}; lengths in {})", self.source, self.scan_count, self.units)?;
-        writeln!(
-            f,
-            "mesh:            {} vertices, {} triangles, {} landmarks, regions: {}",
-            self.vertices,
-            self.triangles,
-            self.landmarks,
-            if self.regions.is_empty() { none.to_string() } else { self.regions.join(", ") }
-        )?;
-        writeln!(f, "shape:           {}", self.shape)?;
-        match &self.expression {
-            Some(e) => writeln!(f, "expression:      {e}")?,
-            None => writeln!(f, "expression:      {none}")?,
-        }
-        match &self.texture {
-            Some(t) => writeln!(
-                f,
-                "texture:         {}×{}, {}, {:.0} % of texels covered",
-                t.width,
-                t.height,
-                t.components,
-                100.0 * t.covered
-            )?,
-            None => writeln!(f, "texture:         {none}")?,
-        }
-        match &self.age_shape {
-            Some(a) => writeln!(f, "shape age:       {a}")?,
-            None => writeln!(f, "shape age:       {none} (the model cannot age)")?,
-        }
-        match &self.age_texture {
-            Some(a) => writeln!(f, "colour age:      {a}")?,
-            None => writeln!(f, "colour age:      {none}")?,
-        }
-        match &self.self_shadowing {
-            Some(p) => writeln!(
-                f,
-                "self-shadowing:  {} SH bands, maps of {} shape + {} expression coefficients, from {} ray-traced shapes ({} rays per vertex)",
-                p.bands, p.shape_components, p.expression_components, p.training_shapes, p.rays_per_vertex
-            )?,
-            None => writeln!(f, "self-shadowing:  {none}")?,
-        }
-        if self.donors.is_empty() {
-            writeln!(f, "donors:          {none}")?;
-        } else {
-            let ages = self.donors.iter().map(|d| d.age);
-            let (youngest, oldest) =
-                ages.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), a| (lo.min(a), hi.max(a)));
+        let donors = (!self.donors.is_empty()).then(|| {
+            let (youngest, oldest) = self
+                .donors
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), d| (lo.min(d.age), hi.max(d.age)));
             let detected = self.donors.iter().filter(|d| d.has_wrinkle_detection).count();
-            writeln!(
-                f,
-                "donors:          {} aged {youngest:.0}–{oldest:.0} ({detected} with wrinkle detections)",
-                self.donors.len()
-            )?;
+            format!("{} aged {youngest:.0}–{oldest:.0} ({detected} with wrinkle detections)", self.donors.len())
+        });
+        let rows = [
+            ("file", format!("format {}, {}, checksum verified", self.format_version, size(self.file_bytes))),
+            ("made by", self.producer.clone()),
+            ("from", format!("{} ({} scans, {seed}; lengths in {})", self.source, self.scan_count, self.units)),
+            (
+                "mesh",
+                format!(
+                    "{} vertices, {} triangles, {} landmarks, regions: {}",
+                    self.vertices,
+                    self.triangles,
+                    self.landmarks,
+                    list(self.regions.clone())
+                ),
+            ),
+            ("shape", self.shape.to_string()),
+            ("expression", or_none(self.expression.as_ref().map(|e| e.to_string()))),
+            (
+                "texture",
+                or_none(self.texture.as_ref().map(|t| {
+                    format!("{}×{}, {}, {:.0} % of texels covered", t.width, t.height, t.components, 100.0 * t.covered)
+                })),
+            ),
+            (
+                "shape age",
+                self.age_shape.as_ref().map_or_else(|| "none (the model cannot age)".to_string(), |a| a.to_string()),
+            ),
+            ("colour age", or_none(self.age_texture.as_ref().map(|a| a.to_string()))),
+            (
+                "self-shadowing",
+                or_none(self.self_shadowing.as_ref().map(|p| {
+                    format!(
+                        "{} SH bands, maps of {} shape + {} expression coefficients, from {} ray-traced shapes ({} rays per vertex)",
+                        p.bands, p.shape_components, p.expression_components, p.training_shapes, p.rays_per_vertex
+                    )
+                })),
+            ),
+            ("donors", or_none(donors)),
+            (
+                "wrinkles",
+                or_none(self.wrinkle_training_scans.map(|n| format!("detector and propagation maps from {n} scans"))),
+            ),
+            ("pigment spots", or_none(self.spot_training_scans.map(|n| format!("model from {n} scans")))),
+            (
+                "detail contrast",
+                or_none(self.detail_contrast.as_ref().map(|c| {
+                    format!("age trend of {} bands from {} photos of {} subjects", c.bands, c.photos, c.subjects)
+                })),
+            ),
+            ("ages with", list(self.ages_with.iter().map(|c| c.to_string()).collect())),
+            ("sections", list(self.sections.iter().map(|s| format!("{} {}", s.name, size(s.length))).collect())),
+        ];
+        for (k, (label, text)) in rows.iter().enumerate() {
+            let end = if k + 1 < rows.len() { "\n" } else { "" };
+            write!(f, "{:<17}{text}{end}", format!("{label}:"))?;
         }
-        match self.wrinkle_training_scans {
-            Some(n) => writeln!(f, "wrinkles:        detector and propagation maps from {n} scans")?,
-            None => writeln!(f, "wrinkles:        {none}")?,
-        }
-        match self.spot_training_scans {
-            Some(n) => writeln!(f, "pigment spots:   model from {n} scans")?,
-            None => writeln!(f, "pigment spots:   {none}")?,
-        }
-        match &self.detail_contrast {
-            Some(c) => writeln!(
-                f,
-                "detail contrast: age trend of {} bands from {} photos of {} subjects",
-                c.bands, c.photos, c.subjects
-            )?,
-            None => writeln!(f, "detail contrast: {none}")?,
-        }
-        let ages_with = if self.ages_with.is_empty() { none.to_string() } else { self.ages_with.join(", ") };
-        writeln!(f, "ages with:       {ages_with}")?;
-        let sections: Vec<String> = self.sections.iter().map(|s| format!("{} {}", s.name, size(s.length))).collect();
-        write!(f, "sections:        {}", sections.join(", "))
+        Ok(())
     }
 }
 
