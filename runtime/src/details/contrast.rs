@@ -244,7 +244,11 @@ impl Bands {
 
     /// Scales each band of `image`'s luminance in the window by its gain, where `weight`
     /// (per pixel of `image`) times `fade` is positive and in proportion to it; the pixel
-    /// keeps its colour.
+    /// keeps its colour. A band is scaled as a contrast: its value over the low-pass it
+    /// rides on, the pixel multiplied by `exp` of the scaled contrasts' change. Scaling the
+    /// band's luminance itself (`lum + Σ (g − 1) · band`) took a dark pixel's whole
+    /// luminance away where the shading stage had deepened a shadow (the sides of an aged
+    /// nose fell to a fifth of their brightness, black blotches).
     fn amplify(&self, image: &mut LinearImage, weight: &[f32], fade: &EyeFade, gains: &[f32]) {
         let w = image.width as usize;
         let PixelWindow { x0, y0, w: ww, h: wh } = self.window;
@@ -255,8 +259,14 @@ impl Bands {
                 if wt <= 0.0 || lum <= 1e-6 {
                     continue;
                 }
-                let added: f32 = self.bands.iter().zip(gains).map(|(b, g)| (g - 1.0) * b[j]).sum();
-                let ratio = ((lum + wt * added) / lum).clamp(0.5, 2.0);
+                // Band l rides on the low-pass at σ_l: the luminance less the bands up to l.
+                let mut low = lum;
+                let mut contrast_change = 0.0f32;
+                for (band, gain) in self.bands.iter().zip(gains) {
+                    low -= band[j];
+                    contrast_change += (gain - 1.0) * band[j] / low.max(1e-6);
+                }
+                let ratio = (wt * contrast_change).exp().clamp(0.5, 2.0);
                 row[x] = row[x].map(|v| v * ratio);
             }
         });
@@ -696,6 +706,34 @@ mod tests {
         let (lids, cheek) = (change_between(0.0, 0.08), change_between(0.32, 0.45));
         assert!(lids < 1e-6, "the lids changed by {lids}");
         assert!(cheek > 1e-3, "the skin beyond the fade changed by only {cheek}");
+    }
+
+    #[test]
+    fn the_raise_deepens_a_dark_crease_without_crushing_it() {
+        let (eyes, centre) = (60.0, [120.0f32, 130.0]);
+        let lm = landmarks(eyes, centre);
+        let mut photo = noisy(240, 260, 0.05);
+        // A crease at a third of the skin's brightness, 3 px wide, across the left cheek
+        // (what the shading stage leaves beside an aged nose).
+        let crease_y = (centre[1] + 0.3 * eyes) as usize;
+        let crease_x = (centre[0] - 0.6 * eyes) as usize..(centre[0] - 0.2 * eyes) as usize;
+        for y in crease_y - 1..=crease_y + 1 {
+            for x in crease_x.clone() {
+                photo.pixels[y * 240 + x] = photo.pixels[y * 240 + x].map(|v| v / 3.0);
+            }
+        }
+        let before = measure(&photo, &lm).unwrap().face;
+        let mut aged = photo.clone();
+        let gains = raise_to_trend(&mut aged, (0, 0), &lm, &vec![1.0; 240 * 260], &before, &trend(vec![0.03; 4]), 20.0)
+            .expect("raised");
+        assert!(gains.iter().all(|&g| g > 1.2), "{gains:?}");
+        let darkest = crease_x
+            .map(|x| aged.pixels[crease_y * 240 + x][0] / photo.pixels[crease_y * 240 + x][0])
+            .fold(f32::INFINITY, f32::min);
+        // Raised as a contrast, the crease keeps 0.56 of its brightness here; with its
+        // luminance scaled as a band it kept 0.31.
+        assert!(darkest < 0.95, "the crease was not deepened: {darkest}");
+        assert!(darkest > 0.5, "the crease was crushed to {darkest} of its brightness");
     }
 
     fn segment_distance(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
