@@ -121,12 +121,7 @@ pub(crate) fn separable_blur(values: &[f32], w: usize, h: usize, kernel: &[f32])
 /// The block side of [`low_pass`]'s reduced copy for `sigma` (1: the direct blur), on
 /// an image at least twice as large on each side.
 pub(crate) fn low_pass_block(sigma: f32) -> usize {
-    let d = (sigma / 2.0).floor() as usize;
-    if sigma < DIRECT_SIGMA || d < 2 {
-        1
-    } else {
-        d
-    }
+    reduction_block(usize::MAX, usize::MAX, sigma).unwrap_or(1)
 }
 
 /// How far (pixels) the input reaches into [`low_pass`]'s value at a pixel: a window of
@@ -152,16 +147,39 @@ fn reduced_sigma(sigma: f32, d: usize) -> f32 {
 /// σ (pixels) from which [`low_pass`] works on a reduced copy.
 pub(crate) const DIRECT_SIGMA: f32 = 4.0;
 
+/// The block side of [`low_pass`]'s reduced copy of a `w × h` image, `None` for the
+/// direct blur.
+fn reduction_block(w: usize, h: usize, sigma: f32) -> Option<usize> {
+    let d = (sigma / 2.0).floor() as usize;
+    (sigma >= DIRECT_SIGMA && d >= 2 && w / 2 >= d && h / 2 >= d).then_some(d)
+}
+
+/// The two block centres (of `n`) between which [`low_pass`] enlarges pixel `x` from its
+/// copy reduced by blocks of `d`, and the second one's weight. Pixel x lies at
+/// (x + ½)/d − ½ = (2x + 1 − d) / 2d between the block centres: its whole and fractional
+/// parts come from integers, so a window that starts whole blocks later reads the same
+/// weights, to the bit.
+fn enlargement_taps(x: usize, n: usize, d: usize) -> (usize, usize, f32) {
+    let (num, den) = (2 * x as i64 + 1 - d as i64, 2 * d as i64);
+    let i = num.div_euclid(den);
+    if i < 0 {
+        (0, 1.min(n - 1), 0.0)
+    } else if i as usize >= n - 1 {
+        (n - 1, n - 1, 0.0)
+    } else {
+        (i as usize, i as usize + 1, num.rem_euclid(den) as f32 / den as f32)
+    }
+}
+
 /// A Gaussian low-pass of width `sigma` (pixels, zero outside): direct for small σ, else
 /// on a copy reduced by block means of `d = ⌊σ / 2⌋` pixels, blurred so that the block
 /// mean, the blur and the bilinear enlargement back together have variance σ². Near the
 /// image's edge it departs from the direct blur (the enlargement clamps); callers that
 /// divide by the low-pass of their weights cancel that.
 pub(crate) fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f32> {
-    let d = (sigma / 2.0).floor() as usize;
-    if sigma < DIRECT_SIGMA || d < 2 || w < 2 * d || h < 2 * d {
+    let Some(d) = reduction_block(w, h, sigma) else {
         return gaussian_blur(values, w, h, sigma);
-    }
+    };
     let (sw, sh) = (w.div_ceil(d), h.div_ceil(d));
     let mut small = vec![0.0f32; sw * sh];
     small.par_chunks_mut(sw).enumerate().for_each(|(sy, row)| {
@@ -174,25 +192,11 @@ pub(crate) fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f3
         }
     });
     let small = gaussian_blur(&small, sw, sh, reduced_sigma(sigma, d));
-    // Pixel x lies at (x + ½)/d − ½ = (2x + 1 − d) / 2d between the block centres: its
-    // whole and fractional parts come from integers, so a window that starts whole blocks
-    // later reads the same weights, to the bit.
-    let at = |x: usize, n: usize| -> (usize, usize, f32) {
-        let (num, den) = (2 * x as i64 + 1 - d as i64, 2 * d as i64);
-        let i = num.div_euclid(den);
-        if i < 0 {
-            (0, 1.min(n - 1), 0.0)
-        } else if i as usize >= n - 1 {
-            (n - 1, n - 1, 0.0)
-        } else {
-            (i as usize, i as usize + 1, num.rem_euclid(den) as f32 / den as f32)
-        }
-    };
     // The columns' taps once, not per pixel (the enlargement is most of the low-pass).
-    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| at(x, sw)).collect();
+    let columns: Vec<(usize, usize, f32)> = (0..w).map(|x| enlargement_taps(x, sw, d)).collect();
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (y0, y1, ty) = at(y, sh);
+        let (y0, y1, ty) = enlargement_taps(y, sh, d);
         for (o, &(x0, x1, tx)) in row.iter_mut().zip(&columns) {
             let top = small[y0 * sw + x0] * (1.0 - tx) + small[y0 * sw + x1] * tx;
             let bottom = small[y1 * sw + x0] * (1.0 - tx) + small[y1 * sw + x1] * tx;
@@ -200,6 +204,41 @@ pub(crate) fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f3
         }
     });
     out
+}
+
+/// [`low_pass`] of 1 over a `w × h` image as two factors, along x and along y, whose
+/// product is the low-pass at each pixel up to rounding: the low-pass of a constant is
+/// separable, and a caller that divides by it keeps two lines instead of an image.
+pub(crate) fn low_pass_of_ones(w: usize, h: usize, sigma: f32) -> (Vec<f32>, Vec<f32>) {
+    // The taps of a line's blur that fall inside it, summed.
+    let blurred_ones = |n: usize, kernel: &[f32]| -> Vec<f32> {
+        let radius = kernel.len() / 2;
+        (0..n)
+            .map(|x| {
+                let (first, last) = (radius.saturating_sub(x), (n - 1 + radius - x).min(kernel.len() - 1));
+                kernel[first..=last].iter().sum()
+            })
+            .collect()
+    };
+    let line = |n: usize| -> Vec<f32> {
+        match reduction_block(w, h, sigma) {
+            None => blurred_ones(n, &normalised_taps(sigma)),
+            // The block means of ones are ones.
+            Some(d) => {
+                let small = blurred_ones(n.div_ceil(d), &normalised_taps(reduced_sigma(sigma, d)));
+                (0..n)
+                    .map(|x| {
+                        let (a, b, t) = enlargement_taps(x, small.len(), d);
+                        small[a] * (1.0 - t) + small[b] * t
+                    })
+                    .collect()
+            }
+        }
+    };
+    if w == 0 || h == 0 {
+        return (vec![0.0; w], vec![0.0; h]);
+    }
+    (line(w), line(h))
 }
 
 #[cfg(test)]
@@ -297,6 +336,23 @@ mod tests {
         }
         // Below DIRECT_SIGMA it is the direct blur.
         assert_eq!(low_pass(&values, w, h, 3.0), gaussian_blur(&values, w, h, 3.0));
+    }
+
+    #[test]
+    fn the_low_pass_of_ones_is_the_product_of_its_factors() {
+        // Direct and reduced, partial blocks at the far edges, and a window too small to
+        // reduce along one side.
+        for (w, h, sigma) in [(97, 61, 3.0f32), (131, 77, 6.0), (203, 150, 11.5), (300, 19, 22.0), (1, 5, 2.0)] {
+            let ones = vec![1.0f32; w * h];
+            let whole = low_pass(&ones, w, h, sigma);
+            let (along_x, along_y) = low_pass_of_ones(w, h, sigma);
+            for (i, &v) in whole.iter().enumerate() {
+                let product = along_x[i % w] * along_y[i / w];
+                assert!((product - v).abs() <= 1e-6 * v, "{w}×{h}, σ {sigma}, pixel {i}: {product} against {v}");
+            }
+            // The edges lose what the blur takes outside the image.
+            assert!(along_x[0] < 0.9 && along_y[0] < 0.9, "{w}×{h}, σ {sigma}: {} {}", along_x[0], along_y[0]);
+        }
     }
 
     #[test]

@@ -24,7 +24,7 @@ use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{luminance, LinearImage};
 use rayon::prelude::*;
 
-use crate::blur::{low_pass, low_pass_block, low_pass_reach};
+use crate::blur::{low_pass, low_pass_block, low_pass_of_ones, low_pass_reach};
 use crate::distance::squared_distance_to;
 use crate::pixel_window::{PixelWindow, PointBox};
 use crate::polygon::polygon_mask;
@@ -314,22 +314,26 @@ struct LowPasses {
     w: usize,
     h: usize,
     sigmas: Vec<f32>,
-    /// Per band, the low-pass of 1 inside the window.
-    inside: Vec<Vec<f32>>,
+    /// Per band, the low-pass of 1 inside the window, as its factors along x and y (held
+    /// as a window of floats per band, they added 50 MB to a 24-MP portrait's peak).
+    inside: Vec<(Vec<f32>, Vec<f32>)>,
 }
 
 impl LowPasses {
     fn new(window: PixelWindow, sigmas: &[f32]) -> Self {
         let (w, h) = (window.w, window.h);
         let sigmas: Vec<f32> = sigmas.iter().map(|s| s.max(MIN_SIGMA)).collect();
-        let ones = vec![1.0f32; w * h];
-        let inside = sigmas.iter().map(|&s| low_pass(&ones, w, h, s)).collect();
+        let inside = sigmas.iter().map(|&s| low_pass_of_ones(w, h, s)).collect();
         Self { w, h, sigmas, inside }
     }
 
     fn apply(&self, band: usize, values: &[f32]) -> Vec<f32> {
-        let low = low_pass(values, self.w, self.h, self.sigmas[band]);
-        low.iter().zip(&self.inside[band]).map(|(v, n)| v / n.max(1e-6)).collect()
+        let mut low = low_pass(values, self.w, self.h, self.sigmas[band]);
+        let (along_x, along_y) = &self.inside[band];
+        low.par_chunks_mut(self.w.max(1)).zip(along_y).for_each(|(row, &fy)| {
+            row.iter_mut().zip(along_x).for_each(|(v, &fx)| *v /= (fx * fy).max(1e-6));
+        });
+        low
     }
 }
 
