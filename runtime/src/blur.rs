@@ -210,9 +210,16 @@ pub(crate) fn low_pass(values: &[f32], w: usize, h: usize, sigma: f32) -> Vec<f3
 /// product is the low-pass at each pixel up to rounding: the low-pass of a constant is
 /// separable, and a caller that divides by it keeps two lines instead of an image.
 pub(crate) fn low_pass_of_ones(w: usize, h: usize, sigma: f32) -> (Vec<f32>, Vec<f32>) {
+    if w == 0 || h == 0 {
+        return (vec![0.0; w], vec![0.0; h]);
+    }
+    let block = reduction_block(w, h, sigma);
+    // The direct blur's taps, or those of the reduced copy's blur (its block means of ones
+    // are ones).
+    let kernel = normalised_taps(block.map_or(sigma, |d| reduced_sigma(sigma, d)));
+    let radius = kernel.len() / 2;
     // The taps of a line's blur that fall inside it, summed.
-    let blurred_ones = |n: usize, kernel: &[f32]| -> Vec<f32> {
-        let radius = kernel.len() / 2;
+    let blurred_ones = |n: usize| -> Vec<f32> {
         (0..n)
             .map(|x| {
                 let (first, last) = (radius.saturating_sub(x), (n - 1 + radius - x).min(kernel.len() - 1));
@@ -221,11 +228,10 @@ pub(crate) fn low_pass_of_ones(w: usize, h: usize, sigma: f32) -> (Vec<f32>, Vec
             .collect()
     };
     let line = |n: usize| -> Vec<f32> {
-        match reduction_block(w, h, sigma) {
-            None => blurred_ones(n, &normalised_taps(sigma)),
-            // The block means of ones are ones.
+        match block {
+            None => blurred_ones(n),
             Some(d) => {
-                let small = blurred_ones(n.div_ceil(d), &normalised_taps(reduced_sigma(sigma, d)));
+                let small = blurred_ones(n.div_ceil(d));
                 (0..n)
                     .map(|x| {
                         let (a, b, t) = enlargement_taps(x, small.len(), d);
@@ -235,9 +241,6 @@ pub(crate) fn low_pass_of_ones(w: usize, h: usize, sigma: f32) -> (Vec<f32>, Vec
             }
         }
     };
-    if w == 0 || h == 0 {
-        return (vec![0.0; w], vec![0.0; h]);
-    }
     (line(w), line(h))
 }
 

@@ -457,18 +457,17 @@ impl<'a> FaceGeometry<'a> {
     }
 
     fn skin_mask_in(&self, window: PixelWindow) -> Vec<bool> {
-        let local = |ids: &mut dyn Iterator<Item = usize>| self.local(ids, window);
         let (w, h) = (window.w, window.h);
-        let outline = polygon_mask(&local(&mut UPPER_FACE.iter().copied().chain((17..27).rev())), w, h);
+        let outline = polygon_mask(&self.local(UPPER_FACE.iter().copied().chain((17..27).rev()), window), w, h);
         let mut features = vec![false; w * h];
         for ids in [36..42, 42..48] {
-            let inside = polygon_mask(&local(&mut ids.clone()), w, h);
+            let inside = polygon_mask(&self.local(ids, window), w, h);
             features.iter_mut().zip(inside).for_each(|(f, i)| *f |= i);
         }
         // The brows as their landmark polylines, sampled every half pixel.
         let mut brows = vec![false; w * h];
         for ids in [17..22, 22..27] {
-            let points = local(&mut ids.clone());
+            let points = self.local(ids, window);
             for pair in points.windows(2) {
                 let steps = (2.0 * (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1])).ceil().max(1.0) as usize;
                 for s in 0..=steps {
