@@ -50,15 +50,8 @@ impl LinearImage {
 
     /// Bilinear sample at continuous pixel coordinates (pixel centres at +0.5), clamped at the edges.
     pub fn sample_bilinear(&self, x: f32, y: f32) -> [f32; 3] {
-        let BilinearTaps { x0, x1, y0, y1, tx, ty } = BilinearTaps::new(self.width, self.height, x, y);
-        let (a, b, c, d) = (self.get(x0, y0), self.get(x1, y0), self.get(x0, y1), self.get(x1, y1));
-        let mut out = [0.0; 3];
-        for k in 0..3 {
-            let top = a[k] + (b[k] - a[k]) * tx;
-            let bottom = c[k] + (d[k] - c[k]) * tx;
-            out[k] = top + (bottom - top) * ty;
-        }
-        out
+        let t = BilinearTaps::new(self.width, self.height, x, y);
+        t.blend(self.get(t.x0, t.y0), self.get(t.x1, t.y0), self.get(t.x0, t.y1), self.get(t.x1, t.y1))
     }
 }
 
@@ -83,6 +76,23 @@ impl BilinearTaps {
         let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
         let (x1, y1) = ((x0 + 1).min(width - 1), (y0 + 1).min(height - 1));
         Self { x0, x1, y0, y1, tx: fx - x0 as f32, ty: fy - y0 as f32 }
+    }
+
+    /// The bilinear mix of the values at the taps (`x0, y0`), (`x1, y0`), (`x0, y1`) and
+    /// (`x1, y1`).
+    #[inline]
+    pub fn blend(
+        &self,
+        top_left: [f32; 3],
+        top_right: [f32; 3],
+        bottom_left: [f32; 3],
+        bottom_right: [f32; 3],
+    ) -> [f32; 3] {
+        std::array::from_fn(|k| {
+            let top = top_left[k] + (top_right[k] - top_left[k]) * self.tx;
+            let bottom = bottom_left[k] + (bottom_right[k] - bottom_left[k]) * self.tx;
+            top + (bottom - top) * self.ty
+        })
     }
 }
 

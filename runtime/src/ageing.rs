@@ -29,6 +29,7 @@ use faceage_formats::model::{Model, TextureModel, TRANSPARENT_REGION};
 use rayon::prelude::*;
 
 use crate::blur::{gaussian_blur, gaussian_taps, low_pass, separable_blur, DIRECT_SIGMA};
+use crate::change_cells::ChangeCells;
 use crate::details::contrast;
 use crate::details::receiver::{DetailMode, DetailOptions, DetailReport, Receiver};
 use crate::details::skin::median;
@@ -271,6 +272,9 @@ pub struct Ager<'m> {
     /// Pixels per side of the grid cell the warp field is computed on (1: every pixel; see
     /// [`warp_grid_step`]).
     warp_grid: usize,
+    /// Pixels per side of the cells the smooth change (shading, colour) is computed on:
+    /// one tuned pixel, as the warp grid's (see [`ChangeCells`]).
+    change_cell: usize,
     /// The photo's fine-detail band energies on the face, when the model has a
     /// contrast trend to raise them along.
     input_contrast: Option<Vec<f32>>,
@@ -384,6 +388,7 @@ impl<'m> Ager<'m> {
             shadow_colour,
             landmarks: landmarks.to_vec(),
             warp_grid,
+            change_cell: warp_grid,
             input_contrast,
             options,
             fit_seconds,
@@ -530,7 +535,6 @@ impl<'m> Ager<'m> {
             };
             let dim_shading =
                 DIM_SHADING_SHARE * self.median_face_shading(prt_shading.as_ref().map(|(old, _)| old), light);
-            let n = face.pixels.len();
             // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
             // computed on the face and then low-passed: the model predicts smooth changes,
             // and a mesh that fits a real face only approximately would otherwise print its
@@ -577,12 +581,14 @@ impl<'m> Ager<'m> {
                 }
                 ratio
             };
-            let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; n]);
+            // On a large photo the smooth change is sampled on cells of one tuned pixel.
+            let cells = ChangeCells::new(window, self.change_cell, &weight);
+            let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
             let [red, green, blue] = &mut ratio;
             red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
-                |(i, ((r, g), b))| {
-                    if weight[i] > 0.0 {
-                        [*r, *g, *b] = smooth_ratio(i);
+                |(j, ((r, g), b))| {
+                    if cells.weight[j] > 0.0 {
+                        [*r, *g, *b] = smooth_ratio(cells.centre[j]);
                     }
                 },
             );
@@ -592,7 +598,8 @@ impl<'m> Ager<'m> {
                 Some(uv) => change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32),
                 None => [1.0; 3],
             };
-            let blur = MaskedBlur::new(&weight, window.w, window.h, self.options.change_smoothing_px);
+            let sigma = self.options.change_smoothing_px / cells.cell as f32;
+            let blur = MaskedBlur::new(&cells.weight, cells.w, cells.h, sigma);
             for channel in ratio.iter_mut() {
                 blur.apply(channel);
             }
@@ -606,7 +613,8 @@ impl<'m> Ager<'m> {
             face.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
                 let wt = weight[i];
                 if wt > 0.0 {
-                    let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k][i] - 1.0));
+                    let ratio = cells.at(&ratio, i);
+                    let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k] - 1.0));
                     let gain = with_colour_share(*pixel, gain, share);
                     let smooth: [f32; 3] = std::array::from_fn(|k| (pixel[k] * gain[k]).max(0.0));
                     *pixel = match &skin_colour {

@@ -27,12 +27,34 @@ pub(crate) fn gaussian_blur_at<const C: usize>(
     sigma: f32,
     needed: &[bool],
 ) -> Vec<[f32; C]> {
+    gaussian_blur_rows_at(value, w, h, 0..h, sigma, needed)
+}
+
+/// [`gaussian_blur_at`] for the image's rows `rows` only: `needed` and the result hold
+/// those rows (`rows.len() × w`), and the values are those of the whole image's blur, to
+/// the bit (the rows above and below are read as far as the kernel reaches). A large
+/// image blurred a band of rows at a time keeps only a band's buffers.
+pub(crate) fn gaussian_blur_rows_at<const C: usize>(
+    value: impl Fn(usize, usize) -> [f32; C] + Sync,
+    w: usize,
+    h: usize,
+    rows: std::ops::Range<usize>,
+    sigma: f32,
+    needed: &[bool],
+) -> Vec<[f32; C]> {
     let kernel = normalised_taps(sigma);
     let radius = kernel.len() / 2;
-    let read = within_rows(needed, w, h, radius);
-    let mut tmp = vec![[0.0f32; C]; w * h];
-    tmp.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate().filter(|(x, _)| read[y * w + x]) {
+    let rows = rows.start.min(h)..rows.end.min(h);
+    // The row pass covers the band and the rows its column pass reads.
+    let (top, bottom) = (rows.start.saturating_sub(radius), (rows.end + radius).min(h));
+    let mut marked = vec![false; (bottom - top) * w];
+    marked[(rows.start - top) * w..(rows.end - top) * w].copy_from_slice(&needed[..rows.len() * w]);
+    let read = within_rows(&marked, w, bottom - top, radius);
+    drop(marked);
+    let mut tmp = vec![[0.0f32; C]; (bottom - top) * w];
+    tmp.par_chunks_mut(w.max(1)).enumerate().for_each(|(row, out)| {
+        let y = top + row;
+        for (x, o) in out.iter_mut().enumerate().filter(|(x, _)| read[row * w + x]) {
             let first = radius.saturating_sub(x);
             let last = (w - 1 + radius - x).min(kernel.len() - 1);
             for (k, &kv) in kernel.iter().enumerate().take(last + 1).skip(first) {
@@ -43,13 +65,14 @@ pub(crate) fn gaussian_blur_at<const C: usize>(
             }
         }
     });
-    let mut out = vec![[0.0f32; C]; w * h];
-    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate().filter(|(x, _)| needed[y * w + x]) {
+    let mut out = vec![[0.0f32; C]; rows.len() * w];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(row, out)| {
+        let y = rows.start + row;
+        for (x, o) in out.iter_mut().enumerate().filter(|(x, _)| needed[row * w + x]) {
             for (k, &kv) in kernel.iter().enumerate() {
                 let yy = y as isize + k as isize - radius as isize;
                 if yy >= 0 && (yy as usize) < h {
-                    let v = tmp[yy as usize * w + x];
+                    let v = tmp[(yy as usize - top) * w + x];
                     for c in 0..C {
                         o[c] += kv * v[c];
                     }
@@ -315,6 +338,18 @@ mod tests {
             checked += usize::from(needed[i]);
         }
         assert!(checked > 150, "{checked} pixels");
+        // Band by band (bands of 1, 10 and 25 rows, the last one partial), the same bits.
+        for band in [1usize, 10, 25] {
+            for start in (0..h).step_by(band) {
+                let rows = start..(start + band).min(h);
+                let part = &needed[rows.start * w..rows.end * w];
+                let at_rows = gaussian_blur_rows_at(|x, y| [values[y * w + x], 1.0], w, h, rows.clone(), sigma, part);
+                for (j, value) in at_rows.iter().enumerate() {
+                    let i = rows.start * w + j;
+                    assert_eq!(value.map(f32::to_bits), at[i].map(f32::to_bits), "band {band}, pixel {i}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! projected into the photo and sampled there, with a weight that says how well the
 //! photo sees it (visibility, foreshortening, distance from the silhouette).
 
-use crate::blur::gaussian_blur_at;
+use crate::blur::gaussian_blur_rows_at;
 use crate::fit_photo::lattice_pixels;
 use crate::render::{rasterize, rasterize_drawn, rasterize_uv, vertex_normals, Camera, Raster, ShLight, NO_TRIANGLE};
 use crate::shading::estimate_light;
@@ -123,7 +123,7 @@ pub fn extract_texture(
                 if !seen {
                     continue;
                 }
-                let mut c = source.sample(x, y);
+                let mut c = source.sample(row * size as usize + col, x, y);
                 if let (Some(light), Some(floor)) = (light, floor) {
                     let s = light.shade(n);
                     if s.iter().zip(&floor).any(|(&v, &f)| !(v > f && v > 0.0)) {
@@ -160,6 +160,10 @@ struct TexelView {
 /// aliasing is stronger than anything FG-NET has.
 const PREFILTER_FROM_PX: f32 = 3.0;
 
+/// Rows of the photo's face blurred at a time for [`Prefiltered`]: a band's buffers, not
+/// the face's (on a 24-megapixel photo the whole face's took 490 MB).
+const BLUR_BAND_ROWS: usize = 128;
+
 /// The photo as the texels read it. Where one texel spans more than
 /// [`PREFILTER_FROM_PX`] pixels (a 12-megapixel portrait has about 7 at 512²), point
 /// reads would alias pores, noise and JPEG blocks into texel-sized speckle, so the face's
@@ -167,7 +171,8 @@ const PREFILTER_FROM_PX: f32 = 3.0;
 /// per texel (the median over the texels), which tends to half a texel.
 enum Prefiltered<'a> {
     Photo(&'a LinearImage),
-    Blurred { crop: LinearImage, x0: f32, y0: f32 },
+    /// The low-passed photo read bilinearly at each texel's pixel, by texel.
+    Read(Vec<[f32; 3]>),
 }
 
 impl<'a> Prefiltered<'a> {
@@ -201,39 +206,65 @@ impl<'a> Prefiltered<'a> {
         let x1 = ((hi[0] + margin) as u32 + 1).min(photo.width);
         let y1 = ((hi[1] + margin) as u32 + 1).min(photo.height);
         let (cw, ch) = ((x1 - x0) as usize, (y1 - y0) as usize);
-        let (x0, y0) = (x0 as f32, y0 as f32);
-        // The blur is computed only at the pixels the texels' bilinear reads take (the
-        // same bits as blurring the whole crop, a fraction of the time).
-        let mut needed = vec![false; cw * ch];
-        for [x, y] in (0..views.len()).filter_map(at) {
-            let t = BilinearTaps::new(cw as u32, ch as u32, x - x0, y - y0);
-            for (tx, ty) in [(t.x0, t.y0), (t.x1, t.y0), (t.x0, t.y1), (t.x1, t.y1)] {
-                needed[ty as usize * cw + tx as usize] = true;
-            }
-        }
-        let width = photo.width as usize;
         let (left, top) = (x0 as usize, y0 as usize);
+        let width = photo.width as usize;
         // The fourth channel, the blurred ones, normalises: a face at the photo's border
         // does not darken.
-        let blurred = gaussian_blur_at(
-            |x, y| {
-                let [r, g, b] = photo.pixels[(top + y) * width + left + x];
-                [r, g, b, 1.0]
-            },
-            cw,
-            ch,
-            sigma,
-            &needed,
-        );
-        let pixels = blurred.iter().map(|&[r, g, b, norm]| [r, g, b].map(|v| v / norm.max(1e-6))).collect();
-        let crop = LinearImage { width: cw as u32, height: ch as u32, pixels };
-        Self::Blurred { crop, x0, y0 }
+        let value = |x: usize, y: usize| {
+            let [r, g, b] = photo.pixels[(top + y) * width + left + x];
+            [r, g, b, 1.0]
+        };
+        // Each texel's bilinear read of the crop, grouped by the band of its upper row.
+        let taps: Vec<Option<BilinearTaps>> = (0..views.len())
+            .map(|i| at(i).map(|[x, y]| BilinearTaps::new(cw as u32, ch as u32, x - x0 as f32, y - y0 as f32)))
+            .collect();
+        let mut in_band: Vec<Vec<usize>> = vec![Vec::new(); ch.div_ceil(BLUR_BAND_ROWS)];
+        for (i, t) in taps.iter().enumerate() {
+            if let Some(t) = t {
+                in_band[t.y0 as usize / BLUR_BAND_ROWS].push(i);
+            }
+        }
+        // The blur is computed only at the pixels the reads take (the same bits as
+        // blurring the whole crop, a fraction of the time), a band of rows at a time and
+        // one row beyond it, where the band's lower taps may lie.
+        let reads: Vec<Vec<(usize, [f32; 3])>> = in_band
+            .par_iter()
+            .enumerate()
+            .filter(|(_, texels)| !texels.is_empty())
+            .map(|(band, texels)| {
+                let start = band * BLUR_BAND_ROWS;
+                let rows = start..(start + BLUR_BAND_ROWS + 1).min(ch);
+                let band_taps = || texels.iter().filter_map(|&i| Some((i, taps[i]?)));
+                let mut needed = vec![false; rows.len() * cw];
+                for (_, t) in band_taps() {
+                    for (tx, ty) in [(t.x0, t.y0), (t.x1, t.y0), (t.x0, t.y1), (t.x1, t.y1)] {
+                        needed[(ty as usize - start) * cw + tx as usize] = true;
+                    }
+                }
+                let blurred = gaussian_blur_rows_at(value, cw, ch, rows, sigma, &needed);
+                let pixel = |x: u32, y: u32| {
+                    let [r, g, b, norm] = blurred[(y as usize - start) * cw + x as usize];
+                    [r, g, b].map(|v| v / norm.max(1e-6))
+                };
+                band_taps()
+                    .map(|(i, t)| {
+                        (i, t.blend(pixel(t.x0, t.y0), pixel(t.x1, t.y0), pixel(t.x0, t.y1), pixel(t.x1, t.y1)))
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut samples = vec![[0.0f32; 3]; views.len()];
+        for (i, colour) in reads.into_iter().flatten() {
+            samples[i] = colour;
+        }
+        Self::Read(samples)
     }
 
-    fn sample(&self, x: f32, y: f32) -> [f32; 3] {
+    /// The colour texel `texel` reads at its pixel (`x`, `y`).
+    fn sample(&self, texel: usize, x: f32, y: f32) -> [f32; 3] {
         match self {
             Self::Photo(photo) => photo.sample_bilinear(x, y),
-            Self::Blurred { crop, x0, y0 } => crop.sample_bilinear(x - x0, y - y0),
+            Self::Read(samples) => samples[texel],
         }
     }
 }

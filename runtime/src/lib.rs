@@ -50,6 +50,7 @@
 
 pub mod ageing;
 pub mod blur;
+mod change_cells;
 pub mod details;
 mod distance;
 pub mod error;
