@@ -49,8 +49,7 @@ use crate::render::{drawn_box, rasterize_drawn, rasterize_in, vertex_normals, Ra
 use crate::shading::estimate_light;
 use crate::shadow_colour::ShadowColour;
 use crate::warp::{
-    band_weights, extend_warp_field, sample_field, warp_window, DisplacementField, LaplaceOptions, SolveStats,
-    WarpError,
+    band_weights, extend_warp_field, sample_field, warp_by, DisplacementField, LaplaceOptions, SolveStats, WarpError,
 };
 use crate::AgeError;
 
@@ -468,10 +467,10 @@ impl<'m> Ager<'m> {
 
         let clock = Instant::now();
         let (extended, laplace) = banded_extension(field, known, &self.options)?;
-        let extended = if grid > 1 { upsampled_field(&extended, grid, w, h) } else { extended };
-        let mut image = warp_window(&self.photo, &extended.field, (extended.window.x0, extended.window.y0))?;
-        // All the rest needs of the field (freed here: a large photo's memory).
-        let aged_landmarks = self.aged_landmarks(&extended);
+        let photo_field = PhotoField::new(&extended, grid, w, h)?;
+        let mut image = photo_field.warp(&self.photo);
+        // All the rest needs of the field.
+        let aged_landmarks = self.aged_landmarks(&photo_field);
         drop(extended);
         let warp_seconds = clock.elapsed().as_secs_f64();
 
@@ -700,13 +699,13 @@ impl Ager<'_> {
     }
 
     /// The photo's landmarks moved by the warp `field` (pixels of the photo).
-    fn aged_landmarks(&self, field: &WindowedField) -> Vec<[f32; 2]> {
+    fn aged_landmarks(&self, field: &PhotoField) -> Vec<[f32; 2]> {
         let (w, h) = (self.photo.width, self.photo.height);
         self.landmarks
             .iter()
             .map(|p| {
                 let (x, y) = (p[0].round().clamp(0.0, (w - 1) as f32), p[1].round().clamp(0.0, (h - 1) as f32));
-                let d = field.get(x as usize, y as usize);
+                let d = field.at(x, y);
                 [p[0] + d[0], p[1] + d[1]]
             })
             .collect()
@@ -1208,6 +1207,7 @@ struct WindowedField {
     field: DisplacementField,
 }
 
+#[cfg(test)]
 impl WindowedField {
     /// The field at point `(x, y)` of the whole grid.
     fn get(&self, x: usize, y: usize) -> [f32; 2] {
@@ -1217,35 +1217,62 @@ impl WindowedField {
     }
 }
 
-/// A field on the warp grid of `w × h` pixels with cells of about `grid` pixels (see
-/// [`grid_points`]) enlarged bilinearly to every pixel of its window's part of the photo:
-/// the same bits as enlarging the field pasted into the whole grid (its border values are
+/// A field on the warp grid of a `w × h` photo with cells of about `grid` pixels (see
+/// [`grid_points`]), read bilinearly at any point of the photo. At a pixel it gives the
+/// same bits as the field pasted into the whole grid and enlarged (its border values are
 /// zero, so every pixel beyond reads zeros, and one inside reads the same values at the
-/// same fractions).
-fn upsampled_field(field: &WindowedField, grid: usize, w: u32, h: u32) -> WindowedField {
-    let ((_, sx), (_, sy)) = (grid_points(w, grid), grid_points(h, grid));
-    let g = field.window;
-    let (last_x, last_y) = ((g.x0 + g.w).saturating_sub(1) as f32, (g.y0 + g.h).saturating_sub(1) as f32);
-    let (gx0, gy0) = (g.x0 as f32, g.y0 as f32);
-    let window = PixelWindow::clipped(
-        gx0 * sx - 1.0,
-        gy0 * sy - 1.0,
-        last_x * sx + 2.0,
-        last_y * sy + 2.0,
-        w as usize,
-        h as usize,
-    );
-    let mut out = DisplacementField::zeros(window.w as u32, window.h as u32);
-    out.dx.par_chunks_mut(window.w.max(1)).zip(out.dy.par_chunks_mut(window.w.max(1))).enumerate().for_each(
-        |(y, (row_x, row_y))| {
-            let y = (window.y0 + y) as f32;
-            for (x, (dx, dy)) in row_x.iter_mut().zip(row_y.iter_mut()).enumerate() {
-                let x = (window.x0 + x) as f32;
-                [*dx, *dy] = sample_field(&field.field, x / sx - gx0, y / sy - gy0);
-            }
-        },
-    );
-    WindowedField { window, field: out }
+/// same fractions); the warp reads it at the fixed-point iteration's points directly, so
+/// no field of every pixel is held (96 MB on a 24-megapixel portrait).
+struct PhotoField<'a> {
+    field: &'a WindowedField,
+    /// Pixels per grid step along x and y.
+    spacing: (f32, f32),
+    /// The photo's pixels the field can move (beyond them it is zero).
+    pixels: PixelWindow,
+}
+
+impl<'a> PhotoField<'a> {
+    /// The field of the warp grid `field` of a `w × h` photo; an error names the photo's
+    /// pixel of a grid point whose value is not finite.
+    fn new(field: &'a WindowedField, grid: usize, w: u32, h: u32) -> Result<Self, WarpError> {
+        let ((_, sx), (_, sy)) = (grid_points(w, grid), grid_points(h, grid));
+        let g = field.window;
+        field.field.check_finite((g.x0, g.y0)).map_err(|e| match e {
+            WarpError::NonFiniteValue { x, y, value } => WarpError::NonFiniteValue {
+                x: (x as f32 * sx).round() as u32,
+                y: (y as f32 * sy).round() as u32,
+                value,
+            },
+            e => e,
+        })?;
+        let pixels = if grid <= 1 {
+            g
+        } else {
+            let (last_x, last_y) = ((g.x0 + g.w).saturating_sub(1) as f32, (g.y0 + g.h).saturating_sub(1) as f32);
+            let (gx0, gy0) = (g.x0 as f32, g.y0 as f32);
+            PixelWindow::clipped(
+                gx0 * sx - 1.0,
+                gy0 * sy - 1.0,
+                last_x * sx + 2.0,
+                last_y * sy + 2.0,
+                w as usize,
+                h as usize,
+            )
+        };
+        Ok(Self { field, spacing: (sx, sy), pixels })
+    }
+
+    /// The displacement at the photo's point `(x, y)` (pixel coordinates).
+    fn at(&self, x: f32, y: f32) -> [f32; 2] {
+        let (gx0, gy0) = (self.field.window.x0 as f32, self.field.window.y0 as f32);
+        // With one pixel per step the division is exact: the warp of the whole field.
+        sample_field(&self.field.field, x / self.spacing.0 - gx0, y / self.spacing.1 - gy0)
+    }
+
+    /// The photo warped by the field.
+    fn warp(&self, photo: &LinearImage) -> LinearImage {
+        warp_by(photo, self.pixels, |x, y| self.at(x, y))
+    }
 }
 
 /// The rendered `field` on the warp grid (`known` where rendered) extended by the
@@ -1842,12 +1869,14 @@ mod tests {
         }
         let (w, h) = (33u32, 25u32);
         let field = WindowedField { window: PixelWindow::whole(gw as usize, gh as usize), field };
-        let out = upsampled_field(&field, grid, w, h);
-        assert_eq!(out.window, PixelWindow::whole(w as usize, h as usize));
-        for y in 0..h as usize {
-            for x in 0..w as usize {
-                let (gx, gy) = (x as f32 / 4.0, y as f32 / 4.0);
-                let d = out.get(x, y);
+        let out = PhotoField::new(&field, grid, w, h).unwrap();
+        assert_eq!(out.pixels, PixelWindow::whole(w as usize, h as usize));
+        // At every pixel and between pixels.
+        for y in 0..2 * h as usize - 1 {
+            for x in 0..2 * w as usize - 1 {
+                let (x, y) = (0.5 * x as f32, 0.5 * y as f32);
+                let (gx, gy) = (x / 4.0, y / 4.0);
+                let d = out.at(x, y);
                 assert!(
                     (d[0] - (0.5 * gx - 0.25 * gy)).abs() < 1e-5 && (d[1] - (2.0 + 0.1 * gy)).abs() < 1e-5,
                     "({x}, {y})"
@@ -1981,11 +2010,8 @@ mod tests {
         let whole = pasted(&windowed, gw, gh);
         // As the grid of a photo 3 times larger, and at every pixel.
         for (grid, (w, h)) in [(3usize, (3 * gw - 2, 3 * gh - 2)), (1, (gw, gh))] {
-            let (enlarged, enlarged_whole) = if grid > 1 {
-                (upsampled_field(&windowed, grid, w, h), upsampled_field(&whole, grid, w, h))
-            } else {
-                (pasted(&windowed, gw, gh), whole.clone())
-            };
+            let (part, all) =
+                (PhotoField::new(&windowed, grid, w, h).unwrap(), PhotoField::new(&whole, grid, w, h).unwrap());
             let photo = LinearImage {
                 width: w,
                 height: h,
@@ -1993,14 +2019,30 @@ mod tests {
                     .map(|i| [(i % w) as f32 / w as f32, (i / w) as f32 / h as f32, (i % 7) as f32 / 7.0])
                     .collect(),
             };
-            let warped = warp_window(&photo, &enlarged.field, (enlarged.window.x0, enlarged.window.y0)).unwrap();
-            let reference = crate::warp::warp_image(&photo, &enlarged_whole.field).unwrap();
+            let warped = part.warp(&photo);
             let bits = |image: &LinearImage| image.pixels.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
-            assert!(bits(&warped) == bits(&reference), "grid {grid}: the windowed warp differs");
+            assert!(bits(&warped) == bits(&all.warp(&photo)), "grid {grid}: the windowed warp differs");
             let changed = warped.pixels.iter().zip(&photo.pixels).filter(|(a, b)| a != b).count();
             assert!(changed > 3000 * grid * grid, "grid {grid}: {changed} pixels moved");
-            for (x, y) in [(0, 0), (w as usize / 3, h as usize / 2), (w as usize - 1, h as usize - 1)] {
-                assert_eq!(enlarged.get(x, y), enlarged_whole.get(x, y), "grid {grid}: ({x}, {y})");
+            for (x, y) in [(0.0, 0.0), (w as f32 / 3.0 + 0.3, h as f32 / 2.0 - 0.6), ((w - 1) as f32, (h - 1) as f32)] {
+                assert_eq!(part.at(x, y), all.at(x, y), "grid {grid}: ({x}, {y})");
+            }
+            // The field enlarged to every pixel and the whole photo warped by it: the same
+            // bits on a grid of one pixel; on a coarser grid the fixed-point steps read the
+            // grid's field between pixels where the enlarged field is bilinear between its
+            // pixels' values, which differs by rounding only.
+            let mut enlarged = DisplacementField::zeros(w, h);
+            for (i, (dx, dy)) in enlarged.dx.iter_mut().zip(enlarged.dy.iter_mut()).enumerate() {
+                [*dx, *dy] = all.at((i % w as usize) as f32, (i / w as usize) as f32);
+            }
+            let reference = crate::warp::warp_image(&photo, &enlarged).unwrap();
+            let largest =
+                warped.pixels.iter().flatten().zip(reference.pixels.iter().flatten()).map(|(a, b)| (a - b).abs());
+            let largest = largest.fold(0.0f32, f32::max);
+            if grid == 1 {
+                assert!(bits(&warped) == bits(&reference), "grid 1: differs from the warp of the pasted field");
+            } else {
+                assert!(largest < 2e-3, "grid {grid}: {largest} from the warp of the enlarged field");
             }
         }
     }

@@ -17,8 +17,8 @@ mod resample;
 pub use band::band_weights;
 pub use laplace::{conjugate_gradient_baseline, extend_warp_field, relative_residual};
 pub(crate) use resample::sample_field;
+pub(crate) use resample::warp_by;
 pub use resample::warp_image;
-pub(crate) use resample::warp_window;
 
 use thiserror::Error;
 
@@ -58,6 +58,21 @@ impl DisplacementField {
         }
         let i = y as usize * self.width as usize + x as usize;
         Some([*self.dx.get(i)?, *self.dy.get(i)?])
+    }
+
+    /// Checks that every value is finite; the error names the first pixel that is not,
+    /// at its place in a grid where this field's top-left pixel is `origin`.
+    pub(crate) fn check_finite(&self, origin: (usize, usize)) -> Result<(), WarpError> {
+        let w = (self.width as usize).max(1);
+        for (i, (&dx, &dy)) in self.dx.iter().zip(&self.dy).enumerate() {
+            for value in [dx, dy] {
+                if !value.is_finite() {
+                    let (x, y) = ((origin.0 + i % w) as u32, (origin.1 + i / w) as u32);
+                    return Err(WarpError::NonFiniteValue { x, y, value });
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Checks that both channels hold `width * height` values.

@@ -17,35 +17,13 @@ use faceage_formats::image::LinearImage;
 use rayon::prelude::*;
 
 use super::{DisplacementField, WarpError};
+use crate::pixel_window::PixelWindow;
 
 /// Fixed-point steps of the inverse map; the error shrinks by ~‖∇d‖ per step.
 const INVERSE_ITERATIONS: usize = 5;
 
 /// The photo with every point moved by `field` (forward semantics, see the module).
 pub fn warp_image(image: &LinearImage, field: &DisplacementField) -> Result<LinearImage, WarpError> {
-    field.check_size()?;
-    if image.width != field.width || image.height != field.height {
-        return Err(WarpError::ImageSizeMismatch {
-            image_width: image.width,
-            image_height: image.height,
-            width: field.width,
-            height: field.height,
-        });
-    }
-    warp_window(image, field, (0, 0))
-}
-
-/// [`warp_image`] with a `field` that covers only the window of `image` whose top-left
-/// pixel is `origin`; the photo beyond it is copied. It gives the same bits as the field
-/// pasted into a zero field of the photo's size when the window's outermost pixels are
-/// zero or lie on the photo's border, as those of the warp's solve window do: a sample
-/// beyond the window then reads zeros either way, and one inside reads the same four
-/// values at the same fractions (an integer offset is subtracted exactly).
-pub(crate) fn warp_window(
-    image: &LinearImage,
-    field: &DisplacementField,
-    origin: (usize, usize),
-) -> Result<LinearImage, WarpError> {
     field.check_size()?;
     let (w, h) = (image.width as usize, image.height as usize);
     if image.pixels.len() != w * h {
@@ -57,40 +35,43 @@ pub(crate) fn warp_window(
             height: image.height,
         });
     }
-    let (fw, fh) = (field.width as usize, field.height as usize);
-    if origin.0 + fw > w || origin.1 + fh > h {
+    if image.width != field.width || image.height != field.height {
         return Err(WarpError::ImageSizeMismatch {
             image_width: image.width,
             image_height: image.height,
-            width: (origin.0 + fw) as u32,
-            height: (origin.1 + fh) as u32,
+            width: field.width,
+            height: field.height,
         });
     }
-    for (i, (&dx, &dy)) in field.dx.iter().zip(&field.dy).enumerate() {
-        for value in [dx, dy] {
-            if !value.is_finite() {
-                let (x, y) = ((origin.0 + i % fw) as u32, (origin.1 + i / fw) as u32);
-                return Err(WarpError::NonFiniteValue { x, y, value });
-            }
-        }
-    }
-    let mut pixels = image.pixels.clone();
-    if field.is_empty() {
-        return Ok(LinearImage { width: image.width, height: image.height, pixels });
-    }
-    let (ox, oy) = (origin.0 as f32, origin.1 as f32);
-    pixels.par_chunks_mut(w).enumerate().skip(origin.1).take(fh).for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate().skip(origin.0).take(fw) {
-            let i = (y - origin.1) * fw + x - origin.0;
+    field.check_finite((0, 0))?;
+    Ok(warp_by(image, PixelWindow::whole(w, h), |x, y| sample_field(field, x, y)))
+}
+
+/// The photo with every point moved by the displacement `at(x, y)` (photo pixel
+/// coordinates), which is zero beyond `pixels` (a window of the photo): those pixels are
+/// copied. A large photo's warp reads its field from the warp grid through `at`, so the
+/// field is never enlarged to every pixel.
+pub(crate) fn warp_by(
+    image: &LinearImage,
+    pixels: PixelWindow,
+    at: impl Fn(f32, f32) -> [f32; 2] + Sync,
+) -> LinearImage {
+    let w = image.width as usize;
+    let mut out = image.pixels.clone();
+    out.par_chunks_mut(w.max(1)).enumerate().skip(pixels.y0).take(pixels.h).for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate().skip(pixels.x0).take(pixels.w) {
+            let q = [x as f32, y as f32];
             // Where the field is zero the first step is a fixed point and the pixel keeps
             // the photo's value (as below): all of the photo beyond the warp band.
-            if field.dx[i] == 0.0 && field.dy[i] == 0.0 {
+            let mut d = at(q[0], q[1]);
+            if d == [0.0; 2] {
                 continue;
             }
-            let q = [x as f32, y as f32];
             let mut p = q;
-            for _ in 0..INVERSE_ITERATIONS {
-                let d = sample_field(field, p[0] - ox, p[1] - oy);
+            for step in 0..INVERSE_ITERATIONS {
+                if step > 0 {
+                    d = at(p[0], p[1]);
+                }
                 let next = [q[0] - d[0], q[1] - d[1]];
                 // At a fixed point the remaining steps give it again.
                 if next == p {
@@ -105,7 +86,7 @@ pub(crate) fn warp_window(
             }
         }
     });
-    Ok(LinearImage { width: image.width, height: image.height, pixels })
+    LinearImage { width: image.width, height: image.height, pixels: out }
 }
 
 /// Keys' cubic convolution weight (a = −½) at offset `t` from a tap.
