@@ -1222,7 +1222,7 @@ impl WindowedField {
 /// same bits as the field pasted into the whole grid and enlarged (its border values are
 /// zero, so every pixel beyond reads zeros, and one inside reads the same values at the
 /// same fractions); the warp reads it at the fixed-point iteration's points directly, so
-/// no field of every pixel is held (96 MB on a 24-megapixel portrait).
+/// no field of every pixel is held (about 100 MB on a 24-megapixel portrait).
 struct PhotoField<'a> {
     field: &'a WindowedField,
     /// Pixels per grid step along x and y.
@@ -1264,6 +1264,9 @@ impl<'a> PhotoField<'a> {
 
     /// The displacement at the photo's point `(x, y)` (pixel coordinates).
     fn at(&self, x: f32, y: f32) -> [f32; 2] {
+        if self.field.field.is_empty() {
+            return [0.0; 2];
+        }
         let (gx0, gy0) = (self.field.window.x0 as f32, self.field.window.y0 as f32);
         // With one pixel per step the division is exact: the warp of the whole field.
         sample_field(&self.field.field, x / self.spacing.0 - gx0, y / self.spacing.1 - gy0)
@@ -1999,6 +2002,18 @@ mod tests {
         field.window.paste_values(&field.field.dx, &mut whole.dx, w as usize);
         field.window.paste_values(&field.field.dy, &mut whole.dy, w as usize);
         WindowedField { window: PixelWindow::whole(w as usize, h as usize), field: whole }
+    }
+
+    #[test]
+    fn an_empty_field_moves_nothing() {
+        let field =
+            WindowedField { window: PixelWindow { x0: 4, y0: 2, w: 0, h: 0 }, field: DisplacementField::zeros(0, 0) };
+        for grid in [1, 3] {
+            let photo_field = PhotoField::new(&field, grid, 30, 20).unwrap();
+            assert_eq!(photo_field.at(5.0, 3.0), [0.0; 2]);
+            let photo = LinearImage::filled(30, 20, [0.25, 0.5, 0.75]);
+            assert_eq!(photo_field.warp(&photo), photo);
+        }
     }
 
     #[test]
