@@ -271,9 +271,6 @@ pub struct Ager<'m> {
     /// Pixels per side of the grid cell the warp field is computed on (1: every pixel; see
     /// [`warp_grid_step`]).
     warp_grid: usize,
-    /// Pixels per side of the cells the smooth change (shading, colour) is computed on:
-    /// one tuned pixel, as the warp grid's (see [`ChangeCells`]).
-    change_cell: usize,
     /// The photo's fine-detail band energies on the face, when the model has a
     /// contrast trend to raise them along.
     input_contrast: Option<Vec<f32>>,
@@ -387,7 +384,6 @@ impl<'m> Ager<'m> {
             shadow_colour,
             landmarks: landmarks.to_vec(),
             warp_grid,
-            change_cell: warp_grid,
             input_contrast,
             options,
             fit_seconds,
@@ -580,8 +576,9 @@ impl<'m> Ager<'m> {
                 }
                 ratio
             };
-            // On a large photo the smooth change is sampled on cells of one tuned pixel.
-            let cells = ChangeCells::new(window, self.change_cell, &weight);
+            // On a large photo the smooth change is sampled on cells of one tuned pixel,
+            // the warp grid's.
+            let cells = ChangeCells::new(window, self.warp_grid, &weight);
             let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
             let [red, green, blue] = &mut ratio;
             red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(

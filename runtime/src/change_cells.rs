@@ -38,6 +38,9 @@ impl ChangeCells {
             let to = ((c + 1) * cell).min(start + len) - start;
             (from, to)
         };
+        // The window pixel at a cell's centre, or the nearest one in the window.
+        let mid =
+            |c: usize, start: usize, len: usize| ((c * cell + cell / 2).clamp(start, start + len.max(1) - 1)) - start;
         let mut cell_weight = vec![0.0f32; w * h];
         let mut centre = vec![0usize; w * h];
         for cy in 0..h {
@@ -45,18 +48,9 @@ impl ChangeCells {
             for cx in 0..w {
                 let (x_from, x_to) = span(first.0 + cx, window.x0, window.w);
                 let j = cy * w + cx;
-                let (mut sum, mut count) = (0.0f32, 0usize);
-                for y in y_from..y_to {
-                    for &v in &weight[y * window.w + x_from..y * window.w + x_to] {
-                        sum += v;
-                        count += 1;
-                    }
-                }
+                let count = (y_to - y_from) * (x_to - x_from);
+                let sum: f32 = (y_from..y_to).flat_map(|y| &weight[y * window.w + x_from..y * window.w + x_to]).sum();
                 cell_weight[j] = if count > 0 { sum / count as f32 } else { 0.0 };
-                // The pixel at the cell's centre, or the nearest one in the window.
-                let mid = |c: usize, start: usize, len: usize| {
-                    ((c * cell + cell / 2).clamp(start, start + len.max(1) - 1)) - start
-                };
                 centre[j] = mid(first.1 + cy, window.y0, window.h) * window.w + mid(first.0 + cx, window.x0, window.w);
             }
         }
