@@ -38,6 +38,7 @@ use crate::distance::{city_block_depth, squared_distance_to};
 use crate::fit::{fit_landmarks, pixel_scale, FitOptions, LandmarkFit};
 use crate::fit_photo::{fit_photometric, lattice_pixels, sampled_pixels, sampled_triangles, PhotoFitOptions};
 use crate::fit_refine::{refine_shape, RefineOptions};
+use crate::hair::{GreyingCurve, HairMask};
 #[cfg(test)]
 use crate::model_space::positions;
 use crate::model_space::{age_step, fitted_positions, instance, predicted_age};
@@ -108,6 +109,9 @@ pub struct AgeOptions {
     pub detail_contrast: bool,
     /// How far the shape, the colour and the fine-detail contrast move per year asked for.
     pub cue_scales: CueScales,
+    /// When ageing, grey the hair round the face by this curve's share ([`crate::hair`]);
+    /// `None` leaves the hair as it is.
+    pub grey_hair: Option<GreyingCurve>,
 }
 
 /// How far each cue of the combined model moves, as a multiple of the requested change of
@@ -160,6 +164,8 @@ pub struct Components {
     pub spots: bool,
     /// Raise the fine detail's contrast to the age trend (with `details` on, ageing only).
     pub detail_contrast: bool,
+    /// Grey the hair round the face (with [`AgeOptions::grey_hair`] set, ageing only).
+    pub grey_hair: bool,
 }
 
 impl AgeOptions {
@@ -180,6 +186,7 @@ impl AgeOptions {
             details: self.details,
             spots: self.spots,
             detail_contrast: self.detail_contrast,
+            grey_hair: self.grey_hair.is_some(),
         }
     }
 }
@@ -203,6 +210,7 @@ impl Default for AgeOptions {
             detail: DetailOptions::default(),
             detail_contrast: true,
             cue_scales: CueScales::default(),
+            grey_hair: Some(GreyingCurve::default()),
         }
     }
 }
@@ -226,6 +234,8 @@ pub struct AgeStats {
     pub shading_seconds: f64,
     /// Seconds of the UV-space detail synthesis (wrinkles, transfer, spots).
     pub detail_seconds: f64,
+    /// The share of the hair's remaining colour turned grey (0: none, or no hair found).
+    pub hair_greying: f32,
     pub detail: DetailReport,
     /// The amplitude gain of each fine-detail band (fine to coarse) that raised the face's
     /// contrast to the age trend; empty when it was not raised.
@@ -260,6 +270,8 @@ pub struct Ager<'m> {
     kept_regions: Option<Vec<[f32; 1]>>,
     /// Per vertex 1 in [`HAIR_REGIONS`], whose colour change is one of brightness only.
     hair: Option<Vec<[f32; 1]>>,
+    /// The hair round the face, when the options grey it and the photo shows some.
+    scalp_hair: Option<HairMask>,
     /// Vertices of [`THIN_MESHES`], hidden where the change is computed and applied.
     thin: Vec<u32>,
     /// How much of the change's colour the photo takes (see [`colour_share`]).
@@ -361,6 +373,7 @@ impl<'m> Ager<'m> {
             }
             _ => None,
         };
+        let scalp_hair = options.grey_hair.and_then(|_| HairMask::find(&photo, landmarks));
         let fit_seconds = clock.elapsed().as_secs_f64();
         Ok(Self {
             model,
@@ -379,6 +392,7 @@ impl<'m> Ager<'m> {
             not_skin: region_indicator(model, &NOT_SKIN),
             kept_regions: region_indicator(model, &KEEP_REGIONS),
             hair: region_indicator(model, &HAIR_REGIONS),
+            scalp_hair,
             thin: model.mesh.vertices_of(&THIN_MESHES),
             colour_share,
             shadow_colour,
@@ -390,6 +404,12 @@ impl<'m> Ager<'m> {
             #[cfg(test)]
             change_on_whole_photo: false,
         })
+    }
+
+    /// Whether ageing greys the hair round the face: the options ask for it and the photo
+    /// shows hair that can be told from skin and background ([`crate::hair`]).
+    pub fn greys_hair(&self) -> bool {
+        self.scalp_hair.is_some()
     }
 
     /// The landmark fit (camera, shape coefficients, residual).
@@ -465,6 +485,13 @@ impl<'m> Ager<'m> {
         let (extended, laplace) = banded_extension(field, known, &self.options)?;
         let photo_field = PhotoField::new(&extended, grid, w, h)?;
         let mut image = photo_field.warp(&self.photo);
+        let mut hair_greying = 0.0;
+        if let (Some(hair), Some(curve)) =
+            (self.scalp_hair.as_ref().filter(|_| parts.grey_hair), self.options.grey_hair)
+        {
+            hair_greying = curve.greying_between(self.current_age, target_age);
+            hair.grey(&mut image, hair_greying, |x, y| photo_field.at(x, y));
+        }
         // All the rest needs of the field.
         let aged_landmarks = self.aged_landmarks(&photo_field);
         drop(extended);
@@ -659,6 +686,7 @@ impl<'m> Ager<'m> {
                 warp_seconds,
                 shading_seconds,
                 detail_seconds,
+                hair_greying,
                 detail,
                 detail_contrast_gains,
             },

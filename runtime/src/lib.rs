@@ -59,6 +59,7 @@ pub mod extract;
 pub mod fit;
 pub mod fit_photo;
 pub mod fit_refine;
+pub mod hair;
 #[cfg(feature = "auto-landmarks")]
 pub mod landmarking;
 pub mod model_space;

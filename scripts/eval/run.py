@@ -7,14 +7,17 @@ a model from photos; the phantom model learns from no FG-NET subject at all. (--
 train measures the even ids instead: how a photo model responds on its own training
 subjects; never a test result.)
 
-Each photo is aged to its own age + each offset of --targets in four variants. Targets
+Each photo is aged to its own age + each offset of --targets in five variants. Targets
 outside --min-target..--max-target (default 18..90: the adult range the test set and the
 models cover) are dropped, not clamped: rejuvenating an 18-year-old by 20 years would ask
 an adult model for a toddler and count a clamped request as a real one.
   unchanged   the input photo itself (baseline: measures nothing but the age model's noise)
-  model-only  model-space ageing only, ch. 3: shape and colour (--no-shading --details off --no-spots)
-  shading     + the change of shading, self-shadowed where the model has PRT (--details off --no-spots)
-  full        faceage age defaults: the combined model (+ wrinkle growth / detail transfer, spots)
+  model-only  model-space ageing only, ch. 3: shape and colour (--no-shading --details off --no-spots
+              --no-grey-hair)
+  shading     + the change of shading, self-shadowed where the model has PRT (--details off --no-spots
+              --no-grey-hair)
+  no-hair     + wrinkle growth / detail transfer, spots: the thesis' combined model (--no-grey-hair)
+  full        faceage age defaults: the combined model and greying hair
 faceage ages the input as PIL decodes it (written as PNG into --out/inputs), the pixels
 the judges measure the input on (runs before 2026-12-22 gave it the JPEG to decode itself).
 Each variant is one `faceage batch` run over all photos (the model loaded once; its
@@ -76,8 +79,9 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[2]
 VARIANTS = {
     "unchanged": None,
-    "model-only": ["--no-shading", "--details", "off", "--no-spots"],
-    "shading": ["--details", "off", "--no-spots"],
+    "model-only": ["--no-shading", "--details", "off", "--no-spots", "--no-grey-hair"],
+    "shading": ["--details", "off", "--no-spots", "--no-grey-hair"],
+    "no-hair": ["--no-grey-hair"],
     "full": [],
 }
 NAME = re.compile(r"^(\d{3})A(\d{2})([a-z]?)\.JPG$")

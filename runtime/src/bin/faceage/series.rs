@@ -130,6 +130,7 @@ pub fn age_photo(
             "warp_seconds": aged.stats.warp_seconds,
             "shading_seconds": aged.stats.shading_seconds,
             "detail_seconds": aged.stats.detail_seconds,
+            "hair_greying": aged.stats.hair_greying,
             "detail": {
                 "method": aged.stats.detail.method,
                 "donor": aged.stats.detail.donor,
@@ -231,6 +232,7 @@ fn write_stages(ager: &Ager, job: &PhotoJob, dir: &Path, has_wrinkle_model: bool
         details: DetailMode::Off,
         spots: false,
         detail_contrast: false,
+        grey_hair: false,
     };
     let colour = Components { colour: true, ..off };
     let local = Components { shading: true, ..colour };
@@ -246,11 +248,18 @@ fn write_stages(ager: &Ager, job: &PhotoJob, dir: &Path, has_wrinkle_model: bool
     ];
     write_png(&dir.join("0_input.png"), ager.photo())?;
     let mut images = Vec::new();
+    let mut last = prt;
+    // The last stage greys the hair on top of the last one rendered (the hair is not part
+    // of the thesis' figure).
+    let hair = ager.greys_hair().then_some(("8_grey_hair", None));
+    let stages = stages.into_iter().map(|(name, parts)| (name, Some(parts))).chain(hair);
     for (name, parts) in stages {
+        let parts = parts.unwrap_or(Components { grey_hair: true, ..last });
         if parts.details == DetailMode::Wrinkles && !has_wrinkle_model {
             eprintln!("faceage: stage {name} skipped: the model has no wrinkle model");
             continue;
         }
+        last = parts;
         let clock = Instant::now();
         let aged = ager.age_to_with(target, &parts)?;
         let path = dir.join(format!("{name}.png"));

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use faceage::details::receiver::{DetailMode, DetailOptions};
 use faceage::details::skin::SkinOptions;
 use faceage::fit::Framing;
+use faceage::hair::GreyingCurve;
 use faceage::{AgeError, AgeOptions, CueScales, LinearImage};
 use faceage_formats::landmarks::{check_inside, read_fgnet_pts, read_ibug_pts};
 
@@ -76,6 +77,16 @@ pub struct Settings {
     /// model's trend.
     #[arg(long, default_value_t = 1.0)]
     pub detail_contrast_scale: f32,
+    /// When ageing, leave the hair round the face as it is (by default it greys along the
+    /// greying curve of `--half-grey-age` and `--grey-spread`).
+    #[arg(long)]
+    pub no_grey_hair: bool,
+    /// The age at which half the person's hair is grey (the greying curve's middle).
+    #[arg(long, default_value_t = GreyingCurve::default().half_grey_age)]
+    pub half_grey_age: f32,
+    /// Years over which the grey share rises from 27 % to 73 %.
+    #[arg(long, default_value_t = GreyingCurve::default().spread_years)]
+    pub grey_spread: f32,
     /// The donor (its id in the model, e.g. `006A69`; an unknown id lists them) instead of
     /// the nearest face of suitable age.
     #[arg(long)]
@@ -137,6 +148,8 @@ impl Settings {
             spots: !self.no_spots,
             detail_contrast: !self.no_detail_contrast,
             cue_scales: self.cue_scales(),
+            grey_hair: (!self.no_grey_hair)
+                .then_some(GreyingCurve { half_grey_age: self.half_grey_age, spread_years: self.grey_spread }),
             detail: DetailOptions {
                 texture_size: self.detail_size,
                 seed: self.seed,
