@@ -110,7 +110,8 @@ pub struct AgeOptions {
     /// How far the shape, the colour and the fine-detail contrast move per year asked for.
     pub cue_scales: CueScales,
     /// When ageing, grey the hair round the face by this curve's share ([`crate::hair`]);
-    /// `None` leaves the hair as it is.
+    /// `None` (the default) leaves the hair as it is. Off by default: the hair is found by
+    /// colour, and a hat or a dark wall of the hair's colour can grey with it.
     pub grey_hair: Option<GreyingCurve>,
 }
 
@@ -210,7 +211,7 @@ impl Default for AgeOptions {
             detail: DetailOptions::default(),
             detail_contrast: true,
             cue_scales: CueScales::default(),
-            grey_hair: Some(GreyingCurve::default()),
+            grey_hair: None,
         }
     }
 }

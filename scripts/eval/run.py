@@ -7,17 +7,17 @@ a model from photos; the phantom model learns from no FG-NET subject at all. (--
 train measures the even ids instead: how a photo model responds on its own training
 subjects; never a test result.)
 
-Each photo is aged to its own age + each offset of --targets in five variants. Targets
+Each photo is aged to its own age + each offset of --targets in four variants (and, with
+--variants, a fifth). Targets
 outside --min-target..--max-target (default 18..90: the adult range the test set and the
 models cover) are dropped, not clamped: rejuvenating an 18-year-old by 20 years would ask
 an adult model for a toddler and count a clamped request as a real one.
   unchanged   the input photo itself (baseline: measures nothing but the age model's noise)
-  model-only  model-space ageing only, ch. 3: shape and colour (--no-shading --details off --no-spots
-              --no-grey-hair)
-  shading     + the change of shading, self-shadowed where the model has PRT (--details off --no-spots
-              --no-grey-hair)
-  no-hair     + wrinkle growth / detail transfer, spots: the thesis' combined model (--no-grey-hair)
-  full        faceage age defaults: the combined model and greying hair
+  model-only  model-space ageing only, ch. 3: shape and colour (--no-shading --details off --no-spots)
+  shading     + the change of shading, self-shadowed where the model has PRT (--details off --no-spots)
+  full        faceage age defaults: the combined model (+ wrinkle growth / detail transfer, spots)
+  grey-hair   full + greying hair (--grey-hair; not run by default: the greyed hair lies
+              outside the face, so its background_mae counts the hair's change too)
 faceage ages the input as PIL decodes it (written as PNG into --out/inputs), the pixels
 the judges measure the input on (runs before 2026-12-22 gave it the JPEG to decode itself).
 Each variant is one `faceage batch` run over all photos (the model loaded once; its
@@ -79,10 +79,10 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[2]
 VARIANTS = {
     "unchanged": None,
-    "model-only": ["--no-shading", "--details", "off", "--no-spots", "--no-grey-hair"],
-    "shading": ["--details", "off", "--no-spots", "--no-grey-hair"],
-    "no-hair": ["--no-grey-hair"],
+    "model-only": ["--no-shading", "--details", "off", "--no-spots"],
+    "shading": ["--details", "off", "--no-spots"],
     "full": [],
+    "grey-hair": ["--grey-hair"],
 }
 NAME = re.compile(r"^(\d{3})A(\d{2})([a-z]?)\.JPG$")
 SAME_PERSON = 0.6
@@ -474,7 +474,7 @@ def main():
                     help="target offsets in years around each photo's own age (default %(default)s)")
     ap.add_argument("--min-target", type=float, default=18.0, help="drop younger target ages (default %(default)s)")
     ap.add_argument("--max-target", type=float, default=90.0, help="drop older target ages (default %(default)s)")
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v != "grey-hair"))
     ap.add_argument("--band-iod", type=float, default=0.5,
                     help="background = pixels farther than this x outer-eye-corner distance from the landmark hull")
     ap.add_argument("--longitudinal", type=int, default=-1, help="at most N subject pairs (-1: all, 0: none)")

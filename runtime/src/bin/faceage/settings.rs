@@ -77,10 +77,11 @@ pub struct Settings {
     /// model's trend.
     #[arg(long, default_value_t = 1.0)]
     pub detail_contrast_scale: f32,
-    /// When ageing, leave the hair round the face as it is (by default it greys along the
-    /// greying curve of `--half-grey-age` and `--grey-spread`).
+    /// When ageing, grey the hair beside and above the face along the greying curve of
+    /// `--half-grey-age` and `--grey-spread` (found by colour: check the result, a hat or
+    /// a wall of the hair's colour can grey with it).
     #[arg(long)]
-    pub no_grey_hair: bool,
+    pub grey_hair: bool,
     /// The age at which half the person's hair is grey (the greying curve's middle).
     #[arg(long, default_value_t = GreyingCurve::default().half_grey_age)]
     pub half_grey_age: f32,
@@ -148,7 +149,8 @@ impl Settings {
             spots: !self.no_spots,
             detail_contrast: !self.no_detail_contrast,
             cue_scales: self.cue_scales(),
-            grey_hair: (!self.no_grey_hair)
+            grey_hair: self
+                .grey_hair
                 .then_some(GreyingCurve { half_grey_age: self.half_grey_age, spread_years: self.grey_spread }),
             detail: DetailOptions {
                 texture_size: self.detail_size,
