@@ -57,9 +57,6 @@ const MIN_SEED_SHARE: f32 = 0.2;
 const SKIN_LIKE: f32 = 3.0;
 const HAIR_LIKE: f32 = 2.0;
 const FADE: f32 = 1.5;
-/// A cell is hair only as far as it is nearer the hair's colours than the background's
-/// by more than this (where the two are alike, neither greys).
-const CLEARLY_NEARER: f32 = 0.0;
 /// Smallest spreads of the colour models (log luminance, log chroma ratios) so that one
 /// even patch does not make every other cell infinitely far.
 const SKIN_SPREAD_FLOOR: [f32; 3] = [0.08, 0.03, 0.04];
@@ -74,6 +71,10 @@ const GREY_SHARE_OF_SKIN: f32 = 0.9;
 /// into grey speckle.
 const TEXTURE_POWER: f32 = 1.0;
 const TEXTURE_RANGE: (f32, f32) = (0.25, 3.0);
+/// Partly grey hair is grey strands among coloured ones, not a uniform tint: the strands
+/// brighter than their surround grey first, by their ratio to it up to this factor (a
+/// bright pixel at the mask's soft edge is more likely background than a strand).
+const STRAND_LIMIT: f32 = 1.5;
 
 /// How much of a person's hair is grey at an age: a logistic curve, steerable because
 /// people grey at very different ages.
@@ -353,7 +354,7 @@ impl HairMask {
                 let dh = hair.distance(feats[i]);
                 let not_skin = 1.0 - below(skin.distance(feats[i]), SKIN_LIKE);
                 let not_background = match &background {
-                    Some(b) => ((b.distance(feats[i]) - dh - CLEARLY_NEARER) / FADE).clamp(0.0, 1.0),
+                    Some(b) => ((b.distance(feats[i]) - dh) / FADE).clamp(0.0, 1.0),
                     None => 1.0,
                 };
                 prior * below(dh, HAIR_LIKE) * not_skin * not_background
@@ -421,7 +422,7 @@ impl HairMask {
                     }
                     let ratio =
                         (luminance(*pixel).max(0.0) / mean).powf(TEXTURE_POWER).clamp(TEXTURE_RANGE.0, TEXTURE_RANGE.1);
-                    let t = share * m;
+                    let t = (share * ratio.min(STRAND_LIMIT)).min(1.0) * m;
                     for (v, grey) in pixel.iter_mut().zip(self.grey) {
                         *v += t * (grey * ratio - *v);
                     }
@@ -603,7 +604,7 @@ mod tests {
         assert!(luminance(after) > 3.0 * luminance(before), "{before:?} → {after:?}");
         // Greyer: red over blue falls towards the grey's.
         assert!(after[0] / after[2] < 0.7 * before[0] / before[2], "{before:?} → {after:?}");
-        // The background changes only in the mask's soft edge along the hair.
+        // The background changes only in the mask's soft edge along the hair (σ 1.5 cells).
         let change = |part: Part| {
             let (sum, n) = photo
                 .pixels
@@ -615,7 +616,7 @@ mod tests {
             sum / n as f32
         };
         let (hair, background) = (change(Part::Hair), change(Part::Background));
-        assert!(background < 0.02 * hair, "background {background}, hair {hair}");
+        assert!(background < 0.03 * hair, "background {background}, hair {hair}");
     }
 
     #[test]
