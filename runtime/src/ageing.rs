@@ -109,8 +109,9 @@ pub struct AgeOptions {
     pub detail_contrast: bool,
     /// How far the shape, the colour and the fine-detail contrast move per year asked for.
     pub cue_scales: CueScales,
-    /// When ageing, grey the hair round the face by this curve's share ([`crate::hair`]);
-    /// `None` (the default) leaves the hair as it is. Off by default: the hair is found by
+    /// Grey the hair round the face by this curve's share when ageing, and give grey hair
+    /// the brows' colour back when rejuvenating ([`crate::hair`]); `None` (the default)
+    /// leaves the hair as it is. Off by default: the hair is found by
     /// colour, and a hat or a dark wall of the hair's colour can grey with it.
     pub grey_hair: Option<GreyingCurve>,
 }
@@ -165,7 +166,7 @@ pub struct Components {
     pub spots: bool,
     /// Raise the fine detail's contrast to the age trend (with `details` on, ageing only).
     pub detail_contrast: bool,
-    /// Grey the hair round the face (with [`AgeOptions::grey_hair`] set, ageing only).
+    /// Change the hair's greyness (with [`AgeOptions::grey_hair`] set).
     pub grey_hair: bool,
 }
 
@@ -235,7 +236,8 @@ pub struct AgeStats {
     pub shading_seconds: f64,
     /// Seconds of the UV-space detail synthesis (wrinkles, transfer, spots).
     pub detail_seconds: f64,
-    /// The share of the hair's remaining colour turned grey (0: none, or no hair found).
+    /// The share of the hair's remaining colour turned grey, or (negative) of its grey
+    /// given the brows' colour back when rejuvenating (0: none, or no hair found).
     pub hair_greying: f32,
     pub detail: DetailReport,
     /// The amplitude gain of each fine-detail band (fine to coarse) that raised the face's
@@ -488,10 +490,12 @@ impl<'m> Ager<'m> {
         let mut image = photo_field.warp(&self.photo);
         let mut hair_greying = 0.0;
         if let (Some(hair), Some(curve)) =
-            (self.scalp_hair.as_ref().filter(|_| parts.grey_hair), self.options.grey_hair)
+            (self.scalp_hair.as_ref().filter(|_| parts.grey_hair), self.options.grey_hair.as_ref())
         {
-            hair_greying = curve.greying_between(self.current_age, target_age);
-            hair.grey(&mut image, hair_greying, |x, y| photo_field.at(x, y));
+            if let Some((colour, share)) = hair.change(curve, self.current_age, target_age) {
+                hair.recolour(&mut image, colour, share, |x, y| photo_field.at(x, y));
+                hair_greying = if target_age > self.current_age { share } else { -share };
+            }
         }
         // All the rest needs of the field.
         let aged_landmarks = self.aged_landmarks(&photo_field);

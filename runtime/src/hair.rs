@@ -17,8 +17,10 @@
 //!   above the brows.
 //!
 //! No hair there (a bald head, a hat the skin's colour, hair and background alike) gives
-//! no mask, and the photo's hair stays as it is. Rejuvenation leaves the hair alone: the
-//! colour grey hair once had is not in the photo.
+//! no mask, and the photo's hair stays as it is. Rejuvenation gives grey hair back the
+//! colour of the brows where they are darker than the hair (the brows keep their pigment
+//! longer; the colour grey hair once had is not in the photo); otherwise it leaves the
+//! hair.
 
 use faceage_formats::image::{luminance, LinearImage};
 use rayon::prelude::*;
@@ -71,6 +73,12 @@ const GREY_SHARE_OF_SKIN: f32 = 0.9;
 /// into grey speckle.
 const TEXTURE_POWER: f32 = 1.0;
 const TEXTURE_RANGE: (f32, f32) = (0.25, 3.0);
+/// The brows are sampled this far (eye distances) from their landmark lines, from at
+/// least this many cells; their colour is the hair's pigment when darker than this share
+/// of the hair's mean luminance.
+const BROW_REACH: f32 = 0.06;
+const MIN_BROW_CELLS: usize = 6;
+const PIGMENT_DARKER: f32 = 0.8;
 /// Partly grey hair is grey strands among coloured ones, not a uniform tint: the strands
 /// brighter than their surround grey first, by their ratio to it up to this factor (a
 /// bright pixel at the mask's soft edge is more likely background than a strand).
@@ -110,6 +118,17 @@ impl GreyingCurve {
             0.0
         } else {
             ((b - a) / (1.0 - a).max(1e-6)).clamp(0.0, 1.0)
+        }
+    }
+
+    /// The share of the grey hair at `from` that still had its colour at `to` (0 when
+    /// ageing).
+    pub fn colouring_between(&self, from: f32, to: f32) -> f32 {
+        let (a, b) = (self.grey_share(from), self.grey_share(to));
+        if b >= a {
+            0.0
+        } else {
+            ((a - b) / a.max(1e-6)).clamp(0.0, 1.0)
         }
     }
 }
@@ -271,6 +290,10 @@ pub struct HairMask {
     mean_luminance: Vec<f32>,
     /// The colour fully grey hair takes in this photo's light.
     grey: [f32; 3],
+    /// The colour the hair's pigment gives in this photo: the brows', when they are
+    /// darker than the hair (grey hair's colour before it greyed is not in the photo; the
+    /// brows keep theirs longer). `None`: rejuvenation leaves the hair.
+    pigment: Option<[f32; 3]>,
 }
 
 impl HairMask {
@@ -368,7 +391,7 @@ impl HairMask {
         let lum: Vec<f32> = colours.iter().map(|&c| luminance(c).max(0.0)).collect();
         let weighted: Vec<f32> = lum.iter().zip(&weight).map(|(l, m)| l * m).collect();
         let (num, den) = (gaussian_blur(&weighted, w, h, 3.0), gaussian_blur(&weight, w, h, 3.0));
-        let fallback = lum.iter().zip(&weight).map(|(l, m)| l * m).sum::<f32>() / weight.iter().sum::<f32>().max(1e-6);
+        let fallback = weighted.iter().sum::<f32>() / weight.iter().sum::<f32>().max(1e-6);
         let mean_luminance =
             num.iter().zip(&den).map(|(n, d)| if *d > 1e-3 { (n / d).max(1e-4) } else { fallback.max(1e-4) }).collect();
         // Grey in the photo's light: the grey-world tint of the searched frame, half way
@@ -377,7 +400,10 @@ impl HairMask {
         let tint_lum = luminance(mean).max(1e-6);
         let skin_lum = skin.median[0].exp().max(0.01);
         let grey = mean.map(|m| GREY_SHARE_OF_SKIN * skin_lum * (0.5 + 0.5 * m / tint_lum));
-        Some(Self { x0, y0, cell, w, h, weight, mean_luminance, grey })
+        let hair_luminance = weighted.iter().sum::<f32>() / weight.iter().sum::<f32>().max(1e-6);
+        let pigment = brow_colour(landmarks, &frame, &face_xy, &colours, &feats, &skin)
+            .filter(|&brows| luminance(brows) < PIGMENT_DARKER * hair_luminance);
+        Some(Self { x0, y0, cell, w, h, weight, mean_luminance, grey, pigment })
     }
 
     /// The mask and mean luminance at photo point `(x, y)`, bilinearly (0 outside).
@@ -399,10 +425,30 @@ impl HairMask {
         (blend(&self.weight), blend(&self.mean_luminance))
     }
 
-    /// Greys `share` (0…1) of the hair in `image`, the photo warped by `displacement`
-    /// (a forward field: the photo's point `p` shows at `p + d(p)`; the mask, found on the
-    /// photo, is read where each pixel came from).
-    pub fn grey(&self, image: &mut LinearImage, share: f32, displacement: impl Fn(f32, f32) -> [f32; 2] + Sync) {
+    /// The hair's change from age `from` to `to` along `curve`: the colour it moves
+    /// towards and the share that moves (grey when ageing; the pigment's colour when
+    /// rejuvenating, if the photo shows it), or `None` for no change.
+    pub fn change(&self, curve: &GreyingCurve, from: f32, to: f32) -> Option<([f32; 3], f32)> {
+        let greying = curve.greying_between(from, to);
+        let colouring = curve.colouring_between(from, to);
+        if greying > 0.0 {
+            Some((self.grey, greying))
+        } else {
+            self.pigment.filter(|_| colouring > 0.0).map(|p| (p, colouring))
+        }
+    }
+
+    /// Moves `share` (0…1) of the hair in `image` towards `colour` (strands brighter than
+    /// their surround first, each keeping its light and dark), the photo warped by
+    /// `displacement` (a forward field: the photo's point `p` shows at `p + d(p)`; the
+    /// mask, found on the photo, is read where each pixel came from).
+    pub fn recolour(
+        &self,
+        image: &mut LinearImage,
+        colour: [f32; 3],
+        share: f32,
+        displacement: impl Fn(f32, f32) -> [f32; 2] + Sync,
+    ) {
         if share <= 0.0 {
             return;
         }
@@ -423,13 +469,48 @@ impl HairMask {
                     let ratio =
                         (luminance(*pixel).max(0.0) / mean).powf(TEXTURE_POWER).clamp(TEXTURE_RANGE.0, TEXTURE_RANGE.1);
                     let t = (share * ratio.min(STRAND_LIMIT)).min(1.0) * m;
-                    for (v, grey) in pixel.iter_mut().zip(self.grey) {
-                        *v += t * (grey * ratio - *v);
+                    for (v, c) in pixel.iter_mut().zip(colour) {
+                        *v += t * (c * ratio - *v);
                     }
                 }
             },
         );
     }
+}
+
+/// The brows' colour (the median of their darkest quarter): cells within [`BROW_REACH`] eye distances of the brows'
+/// landmark lines (17–21, 22–26) that do not look like skin; `None` for too few.
+fn brow_colour(
+    landmarks: &[[f32; 2]],
+    frame: &FaceFrame,
+    face_xy: &[[f32; 2]],
+    colours: &[[f32; 3]],
+    feats: &[[f32; 3]],
+    skin: &ColourModel,
+) -> Option<[f32; 3]> {
+    let lines: Vec<[[f32; 2]; 2]> = [17..21, 22..26]
+        .into_iter()
+        .flatten()
+        .map(|k| [frame.face_point(landmarks[k]), frame.face_point(landmarks[k + 1])])
+        .collect();
+    let near_brow = |p: [f32; 2]| lines.iter().any(|&[a, b]| distance_to_segment(p, a, b) < BROW_REACH);
+    let mut samples: Vec<[f32; 3]> = (0..colours.len())
+        .filter(|&i| near_brow(face_xy[i]) && skin.distance(feats[i]) > SKIN_LIKE + FADE)
+        .map(|i| colours[i])
+        .collect();
+    if samples.len() < MIN_BROW_CELLS {
+        return None;
+    }
+    // The darkest quarter: cells that the brow fills, not its edges' mix with skin.
+    samples.sort_by(|a, b| luminance(*a).total_cmp(&luminance(*b)));
+    samples.truncate(samples.len().div_ceil(4).max(MIN_BROW_CELLS / 2));
+    Some(robust_centre_spread(&samples, [0.0; 3]).0)
+}
+
+fn distance_to_segment(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let t = (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy).max(1e-12)).clamp(0.0, 1.0);
+    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
 /// How far the face is turned, −1…1: the nose tip's offset between the jaw's two ends
@@ -530,7 +611,20 @@ mod tests {
     /// below the hairline (y = 150), hair over the head's ellipse round it, `background`
     /// beyond; every colour with a fixed pseudo-random texture of ±15 %.
     fn portrait(hair: Option<[f32; 3]>, background: [f32; 3]) -> (LinearImage, Vec<Part>) {
+        portrait_with_brows(hair, background, None)
+    }
+
+    /// [`portrait`] with brows of colour `brows` (4 px either side of their landmark lines).
+    fn portrait_with_brows(
+        hair: Option<[f32; 3]>,
+        background: [f32; 3],
+        brows: Option<[f32; 3]>,
+    ) -> (LinearImage, Vec<Part>) {
         let (w, h) = (400usize, 500usize);
+        let points = landmarks();
+        let on_brow = |p: [f32; 2]| {
+            [17..21, 22..26].into_iter().flatten().any(|k| distance_to_segment(p, points[k], points[k + 1]) < 4.0)
+        };
         let mut state = 7u64;
         let mut parts = Vec::with_capacity(w * h);
         let pixels = (0..w * h)
@@ -539,6 +633,7 @@ mod tests {
                 let in_face = ((x - 200.0) / 92.0).powi(2) + ((y - 240.0) / 135.0).powi(2) < 1.0 && y > 150.0;
                 let in_head = ((x - 200.0) / 120.0).powi(2) + ((y - 210.0) / 180.0).powi(2) < 1.0 && y < 300.0;
                 let (part, colour) = match (in_face, in_head, hair) {
+                    (true, _, _) if brows.is_some() && on_brow([x, y]) => (Part::Skin, brows.unwrap_or(SKIN)),
                     (true, _, _) | (false, true, None) => (Part::Skin, SKIN),
                     (false, true, Some(c)) => (Part::Hair, c),
                     _ => (Part::Background, background),
@@ -593,7 +688,7 @@ mod tests {
         let (photo, parts) = portrait(Some(HAIR), BACKGROUND);
         let mask = HairMask::find(&photo, &landmarks()).expect("the portrait shows hair");
         let mut greyed = photo.clone();
-        mask.grey(&mut greyed, 0.8, |_, _| [0.0; 2]);
+        mask.recolour(&mut greyed, mask.grey, 0.8, |_, _| [0.0; 2]);
         let mean = |image: &LinearImage, part: Part| {
             let chosen: Vec<[f32; 3]> =
                 image.pixels.iter().zip(&parts).filter(|(_, p)| **p == part).map(|(c, _)| *c).collect();
@@ -617,6 +712,39 @@ mod tests {
         };
         let (hair, background) = (change(Part::Hair), change(Part::Background));
         assert!(background < 0.03 * hair, "background {background}, hair {hair}");
+    }
+
+    #[test]
+    fn rejuvenation_gives_grey_hair_the_brows_colour() {
+        const GREY_HAIR: [f32; 3] = [0.3, 0.29, 0.28];
+        const BROWS: [f32; 3] = [0.04, 0.028, 0.02];
+        let curve = GreyingCurve::default();
+        let (photo, parts) = portrait_with_brows(Some(GREY_HAIR), BACKGROUND, Some(BROWS));
+        let mask = HairMask::find(&photo, &landmarks()).expect("the portrait shows hair");
+        assert!(mask.change(&curve, 65.0, 65.0).is_none());
+        let (colour, share) = mask.change(&curve, 65.0, 30.0).expect("grey hair darkens");
+        assert!((share - curve.colouring_between(65.0, 30.0)).abs() < 1e-6 && share > 0.9, "{share}");
+        for k in 0..3 {
+            assert!((colour[k] / BROWS[k] - 1.0).abs() < 0.1, "{colour:?} against the brows' {BROWS:?}");
+        }
+        let mut younger = photo.clone();
+        mask.recolour(&mut younger, colour, share, |_, _| [0.0; 2]);
+        let hair_luminance = |image: &LinearImage| {
+            let (s, n) = image
+                .pixels
+                .iter()
+                .zip(&parts)
+                .filter(|(_, p)| **p == Part::Hair)
+                .fold((0.0f32, 0usize), |(s, n), (c, _)| (s + luminance(*c), n + 1));
+            s / n as f32
+        };
+        let (before, after) = (hair_luminance(&photo), hair_luminance(&younger));
+        assert!(after < 0.4 * before, "hair luminance {before} → {after}");
+        // Without dark brows the hair's former colour is unknown: rejuvenation leaves it.
+        let (photo, _) = portrait(Some(GREY_HAIR), BACKGROUND);
+        let mask = HairMask::find(&photo, &landmarks()).expect("the portrait shows hair");
+        assert!(mask.change(&curve, 65.0, 30.0).is_none());
+        assert!(mask.change(&curve, 30.0, 65.0).is_some());
     }
 
     #[test]
