@@ -409,9 +409,10 @@ impl<'m> Ager<'m> {
         })
     }
 
-    /// Whether ageing greys the hair round the face: the options ask for it and the photo
-    /// shows hair that can be told from skin and background ([`crate::hair`]).
-    pub fn greys_hair(&self) -> bool {
+    /// Whether a change of age changes the hair round the face's greyness: the options ask
+    /// for it and the photo shows hair that can be told from skin and background
+    /// ([`crate::hair`]).
+    pub fn changes_hair(&self) -> bool {
         self.scalp_hair.is_some()
     }
 

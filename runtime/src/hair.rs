@@ -68,10 +68,9 @@ const COLOUR_SCALE: [f32; 3] = [0.25, 0.08, 0.1];
 /// skin's brightness in the same light; grey strands among dark ones less, which the
 /// greying share's blend gives).
 const GREY_SHARE_OF_SKIN: f32 = 0.9;
-/// The hair's own light and dark (strands, the head's shading) are kept as this power of
-/// their ratio to the local mean, within these bounds: dark hair's noise is not amplified
-/// into grey speckle.
-const TEXTURE_POWER: f32 = 1.0;
+/// The hair's own light and dark (strands, the head's shading) are kept as their ratio
+/// to the local mean, within these bounds: dark hair's noise is not amplified into grey
+/// speckle.
 const TEXTURE_RANGE: (f32, f32) = (0.25, 3.0);
 /// The brows are sampled this far (eye distances) from their landmark lines, from at
 /// least this many cells; their colour is the hair's pigment when darker than this share
@@ -341,10 +340,8 @@ impl HairMask {
         }
         let hair = Palette::of(&seeds.iter().map(|&i| feats[i]).collect::<Vec<_>>(), COLOUR_SCALE)?;
 
-        // Background: the frame's margin beside and above the head. A photo cropped at
-        // the head has none, and its hair is then told from skin only, inside the prior.
-        // The head's centre lies behind the face: a face turned aside shows the back of its
-        // head on the other side.
+        // Background: beyond the head's prior and above the head. The head's centre lies
+        // behind the face: a face turned aside shows the back of its head on the other side.
         let centre_x = -HEAD_SHIFT_PER_TURN * turn(landmarks);
         let ellipse = |f: [f32; 2]| (((f[0] - centre_x) / HEAD.1).powi(2) + ((f[1] - HEAD.0) / HEAD.2).powi(2)).sqrt();
         let in_margin = |f: [f32; 2]| (ellipse(f) > 1.0 + HEAD_FADE || f[1] > BACKGROUND_Y) && f[1] > -0.5;
@@ -391,16 +388,18 @@ impl HairMask {
         let lum: Vec<f32> = colours.iter().map(|&c| luminance(c).max(0.0)).collect();
         let weighted: Vec<f32> = lum.iter().zip(&weight).map(|(l, m)| l * m).collect();
         let (num, den) = (gaussian_blur(&weighted, w, h, 3.0), gaussian_blur(&weight, w, h, 3.0));
-        let fallback = weighted.iter().sum::<f32>() / weight.iter().sum::<f32>().max(1e-6);
-        let mean_luminance =
-            num.iter().zip(&den).map(|(n, d)| if *d > 1e-3 { (n / d).max(1e-4) } else { fallback.max(1e-4) }).collect();
+        let hair_luminance = weighted.iter().sum::<f32>() / weight.iter().sum::<f32>().max(1e-6);
+        let mean_luminance = num
+            .iter()
+            .zip(&den)
+            .map(|(n, d)| if *d > 1e-3 { (n / d).max(1e-4) } else { hair_luminance.max(1e-4) })
+            .collect();
         // Grey in the photo's light: the grey-world tint of the searched frame, half way
         // to neutral (a print's cast is partly the skin's own colour).
         let mean = colours.iter().fold([0.0f32; 3], |s, c| [s[0] + c[0], s[1] + c[1], s[2] + c[2]]);
         let tint_lum = luminance(mean).max(1e-6);
         let skin_lum = skin.median[0].exp().max(0.01);
         let grey = mean.map(|m| GREY_SHARE_OF_SKIN * skin_lum * (0.5 + 0.5 * m / tint_lum));
-        let hair_luminance = weighted.iter().sum::<f32>() / weight.iter().sum::<f32>().max(1e-6);
         let pigment = brow_colour(landmarks, &frame, &face_xy, &colours, &feats, &skin)
             .filter(|&brows| luminance(brows) < PIGMENT_DARKER * hair_luminance);
         Some(Self { x0, y0, cell, w, h, weight, mean_luminance, grey, pigment })
@@ -466,8 +465,7 @@ impl HairMask {
                     if m <= 1e-3 {
                         continue;
                     }
-                    let ratio =
-                        (luminance(*pixel).max(0.0) / mean).powf(TEXTURE_POWER).clamp(TEXTURE_RANGE.0, TEXTURE_RANGE.1);
+                    let ratio = (luminance(*pixel).max(0.0) / mean).clamp(TEXTURE_RANGE.0, TEXTURE_RANGE.1);
                     let t = (share * ratio.min(STRAND_LIMIT)).min(1.0) * m;
                     for (v, c) in pixel.iter_mut().zip(colour) {
                         *v += t * (c * ratio - *v);

@@ -251,7 +251,7 @@ fn write_stages(ager: &Ager, job: &PhotoJob, dir: &Path, has_wrinkle_model: bool
     let mut last = prt;
     // The last stage greys the hair on top of the last one rendered (the hair is not part
     // of the thesis' figure).
-    let hair = ager.greys_hair().then_some(("8_grey_hair", None));
+    let hair = ager.changes_hair().then_some(("8_grey_hair", None));
     let stages = stages.into_iter().map(|(name, parts)| (name, Some(parts))).chain(hair);
     for (name, parts) in stages {
         let parts = parts.unwrap_or(Components { grey_hair: true, ..last });
