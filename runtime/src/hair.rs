@@ -6,7 +6,7 @@
 //! face is found in the photo from the 68 landmarks and colour alone, and moved towards a
 //! grey of the photo's light by the share of hair that greys between the two ages.
 //!
-//! Finding the hair ([`HairMask::find`]) works on a coarse grid of cells (a 24th of the
+//! Finding the hair (`HairMask::find`) works on a coarse grid of cells (a 24th of the
 //! eye distance), in a frame of the face (x along the eyes, y up, in eye distances):
 //! - the skin's colour is learnt on the cheeks and the nose's bridge, the hair's on the
 //!   cells above the brows that are not skin-like, the background's beside and above the
@@ -276,7 +276,7 @@ fn below(d: f32, at: f32) -> f32 {
 
 /// The hair round a face, as a soft mask on a coarse grid of the photo.
 #[derive(Clone, Debug)]
-pub struct HairMask {
+pub(crate) struct HairMask {
     /// The grid's first cell's corner in the photo and its cells' side (pixels).
     x0: f32,
     y0: f32,
