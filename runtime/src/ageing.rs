@@ -309,6 +309,9 @@ impl<'m> Ager<'m> {
     ) -> Result<Self, AgeError> {
         check_age(current_age)?;
         options.cue_scales.check()?;
+        if let Some(curve) = &options.grey_hair {
+            curve.check()?;
+        }
         if model.age.is_none() {
             return Err(AgeError::ModelLacks { what: "age direction" });
         }

@@ -28,6 +28,7 @@ use rayon::prelude::*;
 use crate::blur::gaussian_blur;
 use crate::details::skin::{colour_features, robust_centre_spread};
 use crate::polygon::inside_polygon;
+use crate::{AgeError, AGE_RANGE};
 
 /// Cells per eye distance: fine enough for a hairline, coarse enough that a strand's
 /// highlight does not decide a cell.
@@ -103,6 +104,27 @@ impl Default for GreyingCurve {
 }
 
 impl GreyingCurve {
+    /// The error [`crate::Ager::new`] gives for a curve that is not one: a half-grey age
+    /// outside the ages the runtime takes, or a spread that is not a positive number of
+    /// years.
+    pub fn check(&self) -> Result<(), AgeError> {
+        if !AGE_RANGE.contains(&self.half_grey_age) {
+            return Err(AgeError::Invalid(format!(
+                "the half-grey age {} lies outside {}…{}",
+                self.half_grey_age,
+                AGE_RANGE.start(),
+                AGE_RANGE.end()
+            )));
+        }
+        if !(self.spread_years > 0.0 && self.spread_years.is_finite()) {
+            return Err(AgeError::Invalid(format!(
+                "the greying spread {} is not a positive number of years",
+                self.spread_years
+            )));
+        }
+        Ok(())
+    }
+
     /// The share of hair grey at `age`.
     pub fn grey_share(&self, age: f32) -> f32 {
         let scale = (self.spread_years / 2.0).max(1e-3);
@@ -665,6 +687,15 @@ mod tests {
         let stepwise = coloured(40.0, 55.0) * coloured(55.0, 70.0);
         assert!((stepwise - coloured(40.0, 70.0)).abs() < 1e-5, "{stepwise} vs {}", coloured(40.0, 70.0));
         assert_eq!(curve.greying_between(60.0, 40.0), 0.0);
+        assert!(curve.check().is_ok());
+        for bad in [
+            GreyingCurve { spread_years: 0.0, ..curve },
+            GreyingCurve { spread_years: f32::NAN, ..curve },
+            GreyingCurve { half_grey_age: f32::NAN, ..curve },
+            GreyingCurve { half_grey_age: 500.0, ..curve },
+        ] {
+            assert!(matches!(bad.check(), Err(AgeError::Invalid(_))), "{bad:?} passed");
+        }
     }
 
     #[test]

@@ -249,9 +249,9 @@ fn write_stages(ager: &Ager, job: &PhotoJob, dir: &Path, has_wrinkle_model: bool
     write_png(&dir.join("0_input.png"), ager.photo())?;
     let mut images = Vec::new();
     let mut last = prt;
-    // The last stage greys the hair on top of the last one rendered (the hair is not part
-    // of the thesis' figure).
-    let hair = ager.changes_hair().then_some(("8_grey_hair", None));
+    // The last stage changes the hair on top of the last one rendered (the hair is not
+    // part of the thesis' figure).
+    let hair = ager.changes_hair().then_some(("8_hair", None));
     let stages = stages.into_iter().map(|(name, parts)| (name, Some(parts))).chain(hair);
     for (name, parts) in stages {
         let parts = parts.unwrap_or(Components { grey_hair: true, ..last });

@@ -77,9 +77,10 @@ pub struct Settings {
     /// model's trend.
     #[arg(long, default_value_t = 1.0)]
     pub detail_contrast_scale: f32,
-    /// When ageing, grey the hair beside and above the face along the greying curve of
-    /// `--half-grey-age` and `--grey-spread` (found by colour: check the result, a hat or
-    /// a wall of the hair's colour can grey with it).
+    /// Change the hair beside and above the face along the greying curve of
+    /// `--half-grey-age` and `--grey-spread`: ageing greys it, rejuvenation gives grey hair
+    /// the brows' colour back (found by colour: check the result, a hat or a wall of the
+    /// hair's colour can change with it).
     #[arg(long)]
     pub grey_hair: bool,
     /// The age at which half the person's hair is grey (the greying curve's middle).
