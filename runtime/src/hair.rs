@@ -498,8 +498,9 @@ impl HairMask {
     }
 }
 
-/// The brows' colour (the median of their darkest quarter): cells within [`BROW_REACH`] eye distances of the brows'
-/// landmark lines (17–21, 22–26) that do not look like skin; `None` for too few.
+/// The brows' colour (the median of their darkest quarter): cells within [`BROW_REACH`]
+/// eye distances of the brows' landmark lines (17–21, 22–26) that do not look like skin;
+/// `None` for too few.
 fn brow_colour(
     landmarks: &[[f32; 2]],
     frame: &FaceFrame,
