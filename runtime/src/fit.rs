@@ -37,6 +37,19 @@ pub const JAW_WEIGHT: f64 = 0.25;
 /// smooth changes do not depend on the photo's resolution.
 pub const REFERENCE_SPREAD_PX: f32 = 160.0;
 
+/// The centres of the two eyes' outlines of 68 iBUG landmarks (points 36–41, the image's
+/// left eye, and 42–47), or `None` with fewer than 48 points.
+pub(crate) fn eye_centres(landmarks: &[[f32; 2]]) -> Option<([f32; 2], [f32; 2])> {
+    if landmarks.len() < 48 {
+        return None;
+    }
+    let centre = |r: std::ops::Range<usize>| {
+        let n = r.len() as f32;
+        r.fold([0.0f32; 2], |c, i| [c[0] + landmarks[i][0] / n, c[1] + landmarks[i][1] / n])
+    };
+    Some((centre(36..42), centre(42..48)))
+}
+
 /// How many of the photo's pixels make one pixel of the tuned scale: the landmarks'
 /// spread over [`REFERENCE_SPREAD_PX`], at least 1.
 pub fn pixel_scale(landmarks: &[[f32; 2]]) -> f32 {

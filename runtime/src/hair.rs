@@ -27,7 +27,8 @@ use rayon::prelude::*;
 
 use crate::blur::gaussian_blur;
 use crate::details::skin::{colour_features, robust_centre_spread};
-use crate::polygon::inside_polygon;
+use crate::fit::eye_centres;
+use crate::polygon::{distance_to_segment, inside_polygon};
 use crate::{AgeError, AGE_RANGE};
 
 /// Cells per eye distance: fine enough for a hairline, coarse enough that a strand's
@@ -169,12 +170,7 @@ impl FaceFrame {
         if landmarks.len() < 68 {
             return None;
         }
-        let mean = |r: std::ops::Range<usize>| {
-            let n = r.len() as f32;
-            let s = landmarks[r].iter().fold([0.0f32; 2], |s, p| [s[0] + p[0], s[1] + p[1]]);
-            [s[0] / n, s[1] / n]
-        };
-        let (left, right) = (mean(36..42), mean(42..48));
+        let (left, right) = eye_centres(landmarks)?;
         let d = [right[0] - left[0], right[1] - left[1]];
         let eye_distance = d[0].hypot(d[1]);
         if eye_distance.is_nan() || eye_distance <= 1.0 {
@@ -526,12 +522,6 @@ fn brow_colour(
     samples.sort_by(|a, b| luminance(*a).total_cmp(&luminance(*b)));
     samples.truncate(samples.len().div_ceil(4).max(MIN_BROW_CELLS / 2));
     Some(robust_centre_spread(&samples, [0.0; 3]).0)
-}
-
-fn distance_to_segment(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let t = (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy).max(1e-12)).clamp(0.0, 1.0);
-    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
 /// How far the face is turned, −1…1: the nose tip's offset between the jaw's two ends

@@ -1,5 +1,6 @@
-//! Even-odd point-in-polygon test: the ICT importer's lips outline, the donors' beard zone in UV,
-//! the face's skin between the landmarks ([`crate::details::contrast`]).
+//! Plane geometry: the even-odd point-in-polygon test (the ICT importer's lips outline,
+//! the donors' beard zone in UV, the face's skin between the landmarks,
+//! [`crate::details::contrast`]) and the distance to a segment (the hair's brows).
 
 use rayon::prelude::*;
 
@@ -14,6 +15,13 @@ pub fn inside_polygon<P: AsRef<[f32]>>(p: [f32; 2], polygon: &[P]) -> bool {
         }
     }
     inside
+}
+
+/// The distance from `p` to the segment `a`–`b`.
+pub fn distance_to_segment(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let t = (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy).max(1e-12)).clamp(0.0, 1.0);
+    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
 /// Where the edge `a`–`b` crosses the line at height `y`, if it does (one end strictly

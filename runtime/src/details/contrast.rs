@@ -26,6 +26,7 @@ use rayon::prelude::*;
 
 use crate::blur::{low_pass, low_pass_block, low_pass_of_ones, low_pass_reach};
 use crate::distance::squared_distance_to;
+use crate::fit::eye_centres;
 use crate::pixel_window::{PixelWindow, PointBox};
 use crate::polygon::polygon_mask;
 
@@ -365,11 +366,7 @@ impl<'a> FaceGeometry<'a> {
         if landmarks.len() != 68 || landmarks.iter().flatten().any(|v| !v.is_finite()) {
             return None;
         }
-        let centre = |r: std::ops::Range<usize>| {
-            let n = r.len() as f32;
-            r.fold([0.0f32; 2], |c, i| [c[0] + landmarks[i][0] / n, c[1] + landmarks[i][1] / n])
-        };
-        let (left, right) = (centre(36..42), centre(42..48));
+        let (left, right) = eye_centres(landmarks)?;
         let eye_distance = (left[0] - right[0]).hypot(left[1] - right[1]);
         (eye_distance > 1.0).then_some(Self { landmarks, eye_distance })
     }
@@ -495,6 +492,7 @@ impl<'a> FaceGeometry<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::polygon::distance_to_segment;
 
     /// A frontal face's 68 iBUG landmarks, eye centres `eyes` px apart about `centre`:
     /// the jaw a half ellipse, brows and eyes arcs and hexagons, the mouth two ellipses.
@@ -695,8 +693,9 @@ mod tests {
             for y in 0..260usize {
                 for x in 0..240usize {
                     let p = [x as f32 + 0.5, y as f32 + 0.5];
-                    let d = (0..6).map(|i| segment_distance(p, eye[i], eye[(i + 1) % 6])).fold(f32::INFINITY, f32::min)
-                        / eyes;
+                    let d =
+                        (0..6).map(|i| distance_to_segment(p, eye[i], eye[(i + 1) % 6])).fold(f32::INFINITY, f32::min)
+                            / eyes;
                     if d >= from && d < to {
                         worst = worst.max((aged.pixels[y * 240 + x][0] - photo.pixels[y * 240 + x][0]).abs());
                     }
@@ -737,11 +736,5 @@ mod tests {
         // luminance scaled as a band it kept 0.31.
         assert!(darkest < 0.95, "the crease was not deepened: {darkest}");
         assert!(darkest > 0.5, "the crease was crushed to {darkest} of its brightness");
-    }
-
-    fn segment_distance(p: [f32; 2], a: [f32; 2], b: [f32; 2]) -> f32 {
-        let (ab, ap) = ([b[0] - a[0], b[1] - a[1]], [p[0] - a[0], p[1] - a[1]]);
-        let t = ((ap[0] * ab[0] + ap[1] * ab[1]) / (ab[0] * ab[0] + ab[1] * ab[1]).max(1e-9)).clamp(0.0, 1.0);
-        (p[0] - a[0] - t * ab[0]).hypot(p[1] - a[1] - t * ab[1])
     }
 }

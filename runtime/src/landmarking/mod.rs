@@ -11,6 +11,7 @@ pub mod shape_predictor;
 use faceage_formats::image::{linear_to_srgb, LinearImage};
 
 use crate::error::AgeError;
+use crate::fit::eye_centres;
 use crate::pixel_window::PointBox;
 pub use detect::{detect_faces_gray, detect_small_faces_gray, smallest_face_px};
 pub use shape_predictor::{ShapePredictor, DEFAULT_MODEL_PATH};
@@ -429,15 +430,7 @@ const STABLE_NME: f32 = 0.03;
 /// Roll (degrees, clockwise on screen) of the line from the centre of the eye on the
 /// image's left to that of the other (iBUG points 36–41 and 42–47).
 fn eye_line_roll(points: &[[f32; 2]]) -> Option<f32> {
-    let centre = |range: std::ops::Range<usize>| {
-        let n = range.len() as f32;
-        let (x, y) = range.fold((0.0, 0.0), |(x, y), i| (x + points[i][0], y + points[i][1]));
-        [x / n, y / n]
-    };
-    if points.len() < 48 {
-        return None;
-    }
-    let (left, right) = (centre(36..42), centre(42..48));
+    let (left, right) = eye_centres(points)?;
     Some((right[1] - left[1]).atan2(right[0] - left[0]).to_degrees())
 }
 
