@@ -257,6 +257,9 @@ pub struct Ager<'m> {
     /// The fitted face's raster at the points of the warp grid (see
     /// [`warp_grid_samples`]), all the per-target rendering of the motion reads.
     grid_raster: Raster,
+    /// The model's mean albedo texture (None without a texture model: albedo 1), which the
+    /// lights were estimated with.
+    mean_albedo: Option<LinearImage>,
     /// The light, estimated shadow-aware when the model has PRT.
     light: ShLight,
     /// The light estimated with local shading (the same as `light` without PRT).
@@ -339,8 +342,10 @@ impl<'m> Ager<'m> {
             None
         };
         let wants_detail = options.details != DetailMode::Off || options.spots;
+        let mean_albedo =
+            model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
         let (local_light, light) = if options.shading || wants_detail {
-            fit_lights(model, &photo, &raster, &normals, transfer.as_deref())?
+            fit_lights(model, &photo, &raster, &normals, transfer.as_deref(), mean_albedo.as_ref())?
         } else {
             (ShLight::ambient([1.0; 3]), ShLight::ambient([1.0; 3]))
         };
@@ -390,6 +395,7 @@ impl<'m> Ager<'m> {
             screen,
             normals,
             grid_raster,
+            mean_albedo,
             light,
             local_light,
             transfer,
@@ -572,6 +578,7 @@ impl<'m> Ager<'m> {
             // own creases and edges into the photo. Relative, not additive: on what the
             // model mistakes for skin (hair at the hairline, a beard) a darkening of the
             // model's skin must not paint skin colour over the photo.
+            let unchanged: &LinearImage = face;
             let smooth_ratio = |i: usize| -> [f32; 3] {
                 let mut ratio = [1.0f32; 3];
                 if parts.shading {
@@ -590,12 +597,17 @@ impl<'m> Ager<'m> {
                             (light.shade(n_new), light.shade(n_old))
                         }
                     };
+                    // The photo's own shading there, in the light's units: a brightening
+                    // goes no further than the new shading (see `shading_ratio`).
+                    let albedo = luminance(albedo_at(self.model, self.mean_albedo.as_ref(), aged_raster, i));
+                    let observed = luminance(unchanged.pixels[i]) / albedo.max(1e-4);
                     // A change of brightness, in the colour the photo's skin takes when
                     // shaded: the light's colour per direction, estimated from one photo,
                     // is too uncertain to divide by channel — where one channel's old
                     // shading was small its ratio ran away and tinted newly shaded cheeks
                     // green.
-                    ratio = self.shadow_colour.gain(shading_ratio(luminance(s_new), luminance(s_old), dim_shading));
+                    let shading = shading_ratio(luminance(s_new), luminance(s_old), dim_shading, observed);
+                    ratio = self.shadow_colour.gain(shading);
                 }
                 if let Some(change) = &colour_change {
                     if let Some(uv) = uv_at(self.model, aged_raster, i) {
@@ -1522,6 +1534,14 @@ fn albedo_ratio(texture: &TextureModel, step: &[f32]) -> LinearImage {
 const TINT_SMOOTHING_SHARE: f32 = 0.01;
 
 /// Texture coordinates of the surface seen at pixel `i`.
+/// The mean albedo at raster pixel `i` (1 without a texture model or off its UV map).
+fn albedo_at(model: &Model, mean_albedo: Option<&LinearImage>, raster: &Raster, i: usize) -> [f32; 3] {
+    match (mean_albedo, uv_at(model, raster, i)) {
+        (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
+        _ => [1.0; 3],
+    }
+}
+
 fn uv_at(model: &Model, raster: &Raster, i: usize) -> Option<[f32; 2]> {
     let t = raster.triangle[i];
     if t == NO_TRIANGLE {
@@ -1549,17 +1569,14 @@ fn fit_lights(
     raster: &Raster,
     normals: &[[f32; 3]],
     transfer: Option<&[Transfer]>,
+    mean_albedo: Option<&LinearImage>,
 ) -> Result<(ShLight, ShLight), AgeError> {
     let triangles = &model.mesh.triangles;
-    let mean_texture = model.texture.as_ref().map(|t| LinearImage::from_interleaved(t.width, t.height, &t.linear.mean));
     // The pixels of the region the model ages, as the fits sample them (not the neck, the
     // ears or the back of the head, which hair or a collar cover and a crop cuts); about
     // 20k are plenty for 27 unknowns.
     let picked = lattice_pixels(raster, &sampled_pixels(raster, &sampled_triangles(model)), 20_000);
-    let albedo_at = |i: usize| match (&mean_texture, uv_at(model, raster, i)) {
-        (Some(t), Some(uv)) => t.sample_bilinear(uv[0] * t.width as f32, uv[1] * t.height as f32),
-        _ => [1.0; 3],
-    };
+    let albedo_at = |i: usize| albedo_at(model, mean_albedo, raster, i);
     let observed = |i: usize| photo.pixels[raster.image_index(i, photo.width)];
     let enough = |count: usize| {
         (count >= 27).then_some(()).ok_or_else(|| {
@@ -1636,7 +1653,10 @@ fn prt_transfer_at(
 }
 
 /// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
-fn shading_ratio(new: f32, old: f32, dim: f32) -> f32 {
+/// `observed` is the pixel's own shading, its luminance over the model's albedo (in the
+/// units of `new` and `old`): a brightening takes the pixel no further than the new
+/// shading would show it.
+fn shading_ratio(new: f32, old: f32, dim: f32, observed: f32) -> f32 {
     if old <= 1e-4 {
         return 1.0;
     }
@@ -1645,7 +1665,14 @@ fn shading_ratio(new: f32, old: f32, dim: f32) -> f32 {
     // surface (the jaw's underside) a small shading change over a small shading lifted the
     // photo's shadow by up to the bound, a glowing rim along the aged jaw line. Darkening
     // is not damped: a deepening fold is the shading's ageing.
-    let ratio = if new > old { (new + dim) / (old + dim) } else { new / old };
+    let mut ratio = if new > old { (new + dim) / (old + dim) } else { new / old };
+    // Where the photo is brighter than the model's old shading predicts, it does not show
+    // the shadow the change would lift: the fitted lower lip's underside, whose thinning
+    // with age turns it to the light, lifted photos that showed little shadow there into a
+    // pale, glowing band.
+    if ratio > 1.0 && observed > 1e-4 {
+        ratio = ratio.min((new / observed).max(1.0));
+    }
     ratio.clamp(0.6, 1.6)
 }
 
@@ -1889,6 +1916,54 @@ mod tests {
         // Under ambient light the local model sees the bottom's normal unchanged.
         assert!((local - 1.0).abs() < 0.03, "local {local}");
         assert!(with_prt < local - 0.05, "PRT {with_prt} vs local {local}");
+    }
+
+    #[test]
+    fn a_shallower_groove_brightens_only_a_photo_that_shows_its_shadow() {
+        let mut model = groove_model();
+        model.prt = Some(prt_section(&model));
+        let size = 256;
+        let camera = Camera::frontal(60.0, 2.0 * size as f32, size, size);
+        let mean = positions(&model.shape.mean);
+        let raster = rasterize(&camera.project_all(&mean), &model.mesh.triangles, size, size, true);
+        let t0 = prt_transfer_at(&model, &[], &[], &[]).unwrap().unwrap();
+        let s0 = shade_prt(&t0, &ShLight::ambient([1.0; 3]));
+        // Albedo 0.5 under ambient light: self-shadowed like the model's mean, or as if the
+        // groove cast no shadow (every pixel at the shading of the open face round it).
+        let open = s0.iter().map(|s| s[1]).fold(0.0f32, f32::max);
+        let photo = |shadowed: bool| {
+            let pixels = (0..raster.triangle.len())
+                .map(|i| match raster.interpolate(i, &model.mesh.triangles, &s0) {
+                    Some(s) if shadowed => s.map(|v| 0.5 * v),
+                    Some(_) => [0.5 * open; 3],
+                    None => [0.2; 3],
+                })
+                .collect();
+            LinearImage { width: size, height: size, pixels }
+        };
+        let landmarks = example_landmarks(&model, size);
+        let options = AgeOptions { colour: false, ..AgeOptions::default() };
+        // Mean rejuvenated/original brightness along the groove bottom (x = 3.6, y in [−4, 0]).
+        let brightening = |photo: LinearImage| -> f32 {
+            let ager = Ager::new(&model, photo.clone(), &landmarks, 60.0, options.clone()).unwrap();
+            let younger = ager.age_to(20.0).unwrap();
+            let (mut sum, mut count) = (0.0, 0);
+            for &q in &mean {
+                if (q[0] - 3.6).abs() < 0.1 && (-4.0..=0.0).contains(&q[1]) {
+                    let s = camera.project(q);
+                    let i = raster.index(s[0] as u32, s[1] as u32);
+                    sum += younger.image.pixels[i][1] / photo.pixels[i][1];
+                    count += 1;
+                }
+            }
+            assert!(count >= 5, "{count} groove pixels");
+            sum / count as f32
+        };
+        let shadowed = brightening(photo(true));
+        let unshadowed = brightening(photo(false));
+        eprintln!("groove bottom brightness ×{shadowed:.3} (shadow shown), ×{unshadowed:.3} (none shown)");
+        assert!(shadowed > 1.05, "the shallower groove's shadow lifts: ×{shadowed}");
+        assert!(unshadowed < 1.0 + 0.25 * (shadowed - 1.0), "no shadow shown, yet lifted ×{unshadowed}");
     }
 
     #[test]
@@ -2284,15 +2359,29 @@ mod tests {
     #[test]
     fn a_brightening_of_a_dim_shading_is_damped_and_a_darkening_is_not() {
         let dim = 0.25;
+        // The photo shows the model's old shading (observed = old) in all but the last case.
         // A grazing surface lit 1.6 times as much: damped to (0.16 + d) / (0.1 + d).
-        assert!((shading_ratio(0.16, 0.1, dim) - 0.41 / 0.35).abs() < 1e-6);
+        assert!((shading_ratio(0.16, 0.1, dim, 0.1) - 0.41 / 0.35).abs() < 1e-6);
         // A lit surface keeps most of its brightening.
-        let lit = shading_ratio(1.2, 1.0, dim);
+        let lit = shading_ratio(1.2, 1.0, dim, 1.0);
         assert!(lit > 1.15 && lit < 1.2, "{lit}");
-        // A deepening fold darkens in full, within the bounds.
-        assert!((shading_ratio(0.21, 0.3, dim) - 0.7).abs() < 1e-6);
-        assert_eq!(shading_ratio(0.01, 0.3, dim), 0.6);
-        assert_eq!(shading_ratio(0.5, 0.0, dim), 1.0, "no old shading: no change");
+        // A deepening fold darkens in full, within the bounds, whatever the photo shows.
+        assert!((shading_ratio(0.21, 0.3, dim, 0.3) - 0.7).abs() < 1e-6);
+        assert!((shading_ratio(0.21, 0.3, dim, 0.6) - 0.7).abs() < 1e-6);
+        assert_eq!(shading_ratio(0.01, 0.3, dim, 0.3), 0.6);
+        assert_eq!(shading_ratio(0.5, 0.0, dim, 0.5), 1.0, "no old shading: no change");
+    }
+
+    #[test]
+    fn a_brightening_stops_at_the_new_shading_the_photo_would_show() {
+        let dim = 0.25;
+        // The model lifts a shadow from 0.5 to 0.8; the photo shows it only at 0.7.
+        assert!((shading_ratio(0.8, 0.5, dim, 0.7) - 0.8 / 0.7).abs() < 1e-6);
+        // A photo as bright as the new shading, or brighter, is not lifted at all.
+        assert_eq!(shading_ratio(0.8, 0.5, dim, 0.8), 1.0);
+        assert_eq!(shading_ratio(0.8, 0.5, dim, 1.1), 1.0);
+        // A photo as dark as the model says takes the (damped) lift in full.
+        assert!((shading_ratio(0.8, 0.5, dim, 0.5) - 1.05 / 0.75).abs() < 1e-6);
     }
 
     #[test]
