@@ -74,9 +74,9 @@ const GREY_SHARE_OF_SKIN: f32 = 0.9;
 /// to the local mean, within these bounds: dark hair's noise is not amplified into grey
 /// speckle.
 const TEXTURE_RANGE: (f32, f32) = (0.25, 3.0);
-/// The brows are sampled this far (eye distances) from their landmark lines, from at
-/// least this many cells; their colour is the hair's pigment when darker than this share
-/// of the hair's mean luminance.
+/// The brows are sampled up to this far (eye distances) from their landmark lines, with
+/// weights that add up to at least this many cells (see [`brow_colour`]); their colour is
+/// the hair's pigment when darker than this share of the hair's mean luminance.
 const BROW_REACH: f32 = 0.06;
 const MIN_BROW_CELLS: usize = 6;
 const PIGMENT_DARKER: f32 = 0.8;
@@ -494,9 +494,14 @@ impl HairMask {
     }
 }
 
-/// The brows' colour (the median of their darkest quarter): cells within [`BROW_REACH`]
-/// eye distances of the brows' landmark lines (17–21, 22–26) that do not look like skin;
-/// `None` for too few.
+/// The brows' colour: the weighted mean of their darkest quarter of cells (by weight),
+/// each cell weighted by its nearness to the brows' landmark lines (17–21, 22–26; 1 on a
+/// line, 0 at [`BROW_REACH`] eye distances) and by how little it looks like skin; `None`
+/// when the weights add up to fewer than [`MIN_BROW_CELLS`] cells.
+///
+/// Soft weights, not a cut: with a cut at the reach and at the skin distance, a cell
+/// crossing either as the eye centres moved in their last bit swapped into or out of the
+/// darkest quarter, and 003A61's rejuvenated hair changed by up to 16 levels.
 fn brow_colour(
     landmarks: &[[f32; 2]],
     frame: &FaceFrame,
@@ -510,18 +515,39 @@ fn brow_colour(
         .flatten()
         .map(|k| [frame.face_point(landmarks[k]), frame.face_point(landmarks[k + 1])])
         .collect();
-    let near_brow = |p: [f32; 2]| lines.iter().any(|&[a, b]| distance_to_segment(p, a, b) < BROW_REACH);
-    let mut samples: Vec<[f32; 3]> = (0..colours.len())
-        .filter(|&i| near_brow(face_xy[i]) && skin.distance(feats[i]) > SKIN_LIKE + FADE)
-        .map(|i| colours[i])
+    let nearness = |p: [f32; 2]| {
+        let d = lines.iter().map(|&[a, b]| distance_to_segment(p, a, b)).fold(f32::INFINITY, f32::min);
+        (1.0 - d / BROW_REACH).max(0.0)
+    };
+    let samples: Vec<([f32; 3], f32)> = (0..colours.len())
+        .map(|i| (colours[i], nearness(face_xy[i]) * (1.0 - below(skin.distance(feats[i]), SKIN_LIKE))))
+        .filter(|&(_, w)| w > 0.0)
         .collect();
-    if samples.len() < MIN_BROW_CELLS {
+    darkest_quarter_mean(samples, MIN_BROW_CELLS as f32)
+}
+
+/// The weighted mean colour of the darkest `(colour, weight)` samples that hold a quarter
+/// of the weight (the cells the brow fills, not its edges' mix with skin; the sample at
+/// the quarter counts in part); `None` when all weights add up to less than `min_weight`.
+fn darkest_quarter_mean(mut samples: Vec<([f32; 3], f32)>, min_weight: f32) -> Option<[f32; 3]> {
+    let total: f32 = samples.iter().map(|s| s.1).sum();
+    if total.is_nan() || total < min_weight {
         return None;
     }
-    // The darkest quarter: cells that the brow fills, not its edges' mix with skin.
-    samples.sort_by(|a, b| luminance(*a).total_cmp(&luminance(*b)));
-    samples.truncate(samples.len().div_ceil(4).max(MIN_BROW_CELLS / 2));
-    Some(robust_centre_spread(&samples, [0.0; 3]).0)
+    samples.sort_by(|a, b| luminance(a.0).total_cmp(&luminance(b.0)));
+    let (mut left, mut sum, mut taken) = (0.25 * total, [0.0f32; 3], 0.0f32);
+    for (colour, weight) in samples {
+        let w = weight.min(left);
+        for k in 0..3 {
+            sum[k] += w * colour[k];
+        }
+        taken += w;
+        left -= w;
+        if left <= 0.0 {
+            break;
+        }
+    }
+    Some(sum.map(|v| v / taken))
 }
 
 /// How far the face is turned, −1…1: the nose tip's offset between the jaw's two ends
@@ -732,6 +758,25 @@ mod tests {
         };
         let (hair, background) = (change(Part::Hair), change(Part::Background));
         assert!(background < 0.03 * hair, "background {background}, hair {hair}");
+    }
+
+    #[test]
+    fn the_brows_colour_moves_little_when_a_cell_crosses_the_brows_reach() {
+        // Brow cells of luminance 0.02…0.2 at 0…0.9 reach and one dark cell at the reach's
+        // edge: a cut at the reach took it into the darkest quarter or left it out whole.
+        let cells: Vec<([f32; 3], f32)> =
+            (0..40).map(|i| ([0.02 + 0.0045 * i as f32; 3], 1.0 - 0.9 * (i % 10) as f32 / 9.0)).collect();
+        let with_edge_cell = |weight: f32| {
+            let mut samples = cells.clone();
+            samples.push(([0.001; 3], weight));
+            darkest_quarter_mean(samples, MIN_BROW_CELLS as f32).unwrap()[0]
+        };
+        let (inside, outside) = (with_edge_cell(0.02), with_edge_cell(0.0));
+        assert!((inside / outside - 1.0).abs() < 0.02, "{inside} against {outside}");
+        // The darkest quarter by weight: the mean of the four darkest of sixteen equal cells.
+        let even: Vec<([f32; 3], f32)> = (0..16).map(|i| ([0.01 * (i + 1) as f32; 3], 1.0)).collect();
+        assert!((darkest_quarter_mean(even.clone(), 6.0).unwrap()[0] - 0.025).abs() < 1e-6);
+        assert!(darkest_quarter_mean(even[..5].to_vec(), 6.0).is_none(), "five cells are too few");
     }
 
     #[test]
