@@ -578,8 +578,7 @@ impl<'m> Ager<'m> {
             // own creases and edges into the photo. Relative, not additive: on what the
             // model mistakes for skin (hair at the hairline, a beard) a darkening of the
             // model's skin must not paint skin colour over the photo.
-            let unchanged: &LinearImage = face;
-            let smooth_ratio = |i: usize| -> [f32; 3] {
+            let smooth_ratio = |i: usize, observed: f32| -> [f32; 3] {
                 let mut ratio = [1.0f32; 3];
                 if parts.shading {
                     let (s_new, s_old) = match &prt_shading {
@@ -597,10 +596,6 @@ impl<'m> Ager<'m> {
                             (light.shade(n_new), light.shade(n_old))
                         }
                     };
-                    // The photo's own shading there, in the light's units: a brightening
-                    // goes no further than the new shading (see `shading_ratio`).
-                    let albedo = luminance(albedo_at(self.model, self.mean_albedo.as_ref(), aged_raster, i));
-                    let observed = luminance(unchanged.pixels[i]) / albedo.max(1e-4);
                     // A change of brightness, in the colour the photo's skin takes when
                     // shaded: the light's colour per direction, estimated from one photo,
                     // is too uncertain to divide by channel — where one channel's old
@@ -627,12 +622,13 @@ impl<'m> Ager<'m> {
             // On a large photo the smooth change is sampled on cells of one tuned pixel,
             // the warp grid's.
             let cells = ChangeCells::new(window, self.warp_grid, &weight);
+            let observed_shading = self.observed_shading(face, aged_raster, &cells, parts.shading);
             let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
             let [red, green, blue] = &mut ratio;
             red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
                 |(j, ((r, g), b))| {
                     if cells.weight[j] > 0.0 {
-                        [*r, *g, *b] = smooth_ratio(cells.centre[j]);
+                        [*r, *g, *b] = smooth_ratio(cells.centre[j], observed_shading.get(j).copied().unwrap_or(0.0));
                     }
                 },
             );
@@ -744,6 +740,30 @@ impl Ager<'_> {
         }
     }
 
+    /// Per cell of `cells`, the photo's own shading (`face`'s luminance over the model's
+    /// albedo, in the units of the light's shading) smoothed over [`OBSERVED_SMOOTHING`]
+    /// times the change's smoothing, so that pores and grain do not bound a brightening
+    /// (see [`shading_ratio`]); empty without a shading change.
+    fn observed_shading(&self, face: &LinearImage, raster: &Raster, cells: &ChangeCells, shading: bool) -> Vec<f32> {
+        if !shading {
+            return Vec::new();
+        }
+        let mut observed: Vec<f32> = (0..cells.len())
+            .into_par_iter()
+            .map(|j| {
+                if cells.weight[j] <= 0.0 {
+                    return 0.0;
+                }
+                let i = cells.centre[j];
+                let albedo = luminance(albedo_at(self.model, self.mean_albedo.as_ref(), raster, i));
+                luminance(face.pixels[i]) / albedo.max(1e-4)
+            })
+            .collect();
+        let sigma = OBSERVED_SMOOTHING * self.options.change_smoothing_px / cells.cell as f32;
+        MaskedBlur::new(&cells.weight, cells.w, cells.h, sigma).apply(&mut observed);
+        observed
+    }
+
     /// The photo's landmarks moved by the warp `field` (pixels of the photo).
     fn aged_landmarks(&self, field: &PhotoField) -> Vec<[f32; 2]> {
         let (w, h) = (self.photo.width, self.photo.height);
@@ -769,7 +789,8 @@ impl Ager<'_> {
         let Some([x0, y0, x1, y1]) = drawn_box(visible, on_face, w, h) else {
             return PixelWindow::whole(w, h);
         };
-        let blur_reach = MaskedBlur::radius(self.options.change_smoothing_px);
+        // The widest blur on the window is the observed shading's.
+        let blur_reach = MaskedBlur::radius(OBSERVED_SMOOTHING * self.options.change_smoothing_px);
         let reach = blur_reach.max(contrast::raise_reach(aged_landmarks)) as f32 + 1.0;
         PixelWindow::clipped(x0 - reach, y0 - reach, x1 + reach, y1 + reach, w, h)
     }
@@ -823,6 +844,12 @@ fn change_weight(
 /// Share of the face's median shading up to which a shading counts as dim (see
 /// [`shading_ratio`]): a brightening from shading `s` is damped to `(s' + d) / (s + d)`.
 const DIM_SHADING_SHARE: f32 = 0.25;
+
+/// The photo's own shading, which bounds a brightening (see [`shading_ratio`]), is
+/// smoothed over this many times the change's smoothing. Read per pixel, the photo's grain
+/// bounded brightenings where the photo does show the model's shadow; smoothed 4 or 8
+/// times, the glowing lower lips of 013A19 and 041A21 at +25 came back.
+const OBSERVED_SMOOTHING: f32 = 2.0;
 
 /// Face indicator below which a pixel counts as off the face for the change's feather
 /// (see [`Ager::change_weight`]): where the indicator falls smoothly it is nearly zero
@@ -2274,9 +2301,10 @@ mod tests {
         // The example face small in a wide photo with a pattern, so that every stage's
         // change differs from pixel to pixel.
         let model = example_model();
-        let (photo, landmarks) = patterned_example_photo(&model, 700, 500);
+        let (photo, landmarks) = patterned_example_photo(&model, 1000, 700);
         // A wide change smoothing takes the reduced low-pass, whose blocks start at the
-        // edge of what it blurs: the window must hold all of that.
+        // edge of what it blurs: the window must hold all of that (and the observed
+        // shading's blur reaches twice as far).
         let options = AgeOptions { change_smoothing_px: 20.0, ..AgeOptions::default() };
         let mut ager = Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap();
         assert!(ager.options.change_smoothing_px >= DIRECT_SIGMA, "{}", ager.options.change_smoothing_px);
