@@ -1904,6 +1904,28 @@ mod tests {
         assert_eq!(transfer[0], [0.0; 9], "a dark vertex stays dark");
     }
 
+    /// Mean `after / before` brightness (green) along the groove's bottom (x = 3.6, y in
+    /// [−4, 0]) of the mean shape `mean` seen by `camera` (`raster` its raster).
+    fn groove_bottom_gain(
+        mean: &[[f32; 3]],
+        camera: &Camera,
+        raster: &Raster,
+        before: &LinearImage,
+        after: &LinearImage,
+    ) -> f32 {
+        let (mut sum, mut count) = (0.0, 0);
+        for &q in mean {
+            if (q[0] - 3.6).abs() < 0.1 && (-4.0..=0.0).contains(&q[1]) {
+                let s = camera.project(q);
+                let i = raster.index(s[0] as u32, s[1] as u32);
+                sum += after.pixels[i][1] / before.pixels[i][1];
+                count += 1;
+            }
+        }
+        assert!(count >= 5, "{count} groove pixels");
+        sum / count as f32
+    }
+
     #[test]
     fn with_prt_a_deepening_groove_darkens_more_than_with_local_shading() {
         let local_model = groove_model();
@@ -1923,22 +1945,11 @@ mod tests {
         let landmarks = example_landmarks(&local_model, size);
         let options = AgeOptions { colour: false, ..AgeOptions::default() };
 
-        // Mean aged/original brightness along the groove bottom (x = 3.6, y in [−4, 0]).
         let darkening = |model: &Model| -> f32 {
             let ager = Ager::new(model, photo.clone(), &landmarks, 40.0, options.clone()).unwrap();
             assert_eq!(ager.self_shadowing(), model.prt.is_some());
             let aged = ager.age_to(80.0).unwrap();
-            let (mut sum, mut count) = (0.0, 0);
-            for &q in &mean {
-                if (q[0] - 3.6).abs() < 0.1 && (-4.0..=0.0).contains(&q[1]) {
-                    let s = camera.project(q);
-                    let i = raster.index(s[0] as u32, s[1] as u32);
-                    sum += aged.image.pixels[i][1] / photo.pixels[i][1];
-                    count += 1;
-                }
-            }
-            assert!(count >= 5, "{count} groove pixels");
-            sum / count as f32
+            groove_bottom_gain(&mean, &camera, &raster, &photo, &aged.image)
         };
         let with_prt = darkening(&prt_model);
         let local = darkening(&local_model);
@@ -1973,21 +1984,10 @@ mod tests {
         };
         let landmarks = example_landmarks(&model, size);
         let options = AgeOptions { colour: false, ..AgeOptions::default() };
-        // Mean rejuvenated/original brightness along the groove bottom (x = 3.6, y in [−4, 0]).
         let brightening = |photo: LinearImage| -> f32 {
             let ager = Ager::new(&model, photo.clone(), &landmarks, 60.0, options.clone()).unwrap();
             let younger = ager.age_to(20.0).unwrap();
-            let (mut sum, mut count) = (0.0, 0);
-            for &q in &mean {
-                if (q[0] - 3.6).abs() < 0.1 && (-4.0..=0.0).contains(&q[1]) {
-                    let s = camera.project(q);
-                    let i = raster.index(s[0] as u32, s[1] as u32);
-                    sum += younger.image.pixels[i][1] / photo.pixels[i][1];
-                    count += 1;
-                }
-            }
-            assert!(count >= 5, "{count} groove pixels");
-            sum / count as f32
+            groove_bottom_gain(&mean, &camera, &raster, &photo, &younger.image)
         };
         let shadowed = brightening(photo(true));
         let unshadowed = brightening(photo(false));
