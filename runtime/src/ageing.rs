@@ -1563,7 +1563,6 @@ fn albedo_ratio(texture: &TextureModel, step: &[f32]) -> LinearImage {
 /// the texture's side (2.5 texels at 256²).
 const TINT_SMOOTHING_SHARE: f32 = 0.01;
 
-/// Texture coordinates of the surface seen at pixel `i`.
 /// The mean albedo at raster pixel `i` (1 without a texture model or off its UV map).
 fn albedo_at(model: &Model, mean_albedo: Option<&LinearImage>, raster: &Raster, i: usize) -> [f32; 3] {
     match (mean_albedo, uv_at(model, raster, i)) {
@@ -1572,6 +1571,7 @@ fn albedo_at(model: &Model, mean_albedo: Option<&LinearImage>, raster: &Raster, 
     }
 }
 
+/// Texture coordinates of the surface seen at pixel `i`.
 fn uv_at(model: &Model, raster: &Raster, i: usize) -> Option<[f32; 2]> {
     let t = raster.triangle[i];
     if t == NO_TRIANGLE {

@@ -500,8 +500,8 @@ impl HairMask {
 /// when the weights add up to fewer than [`MIN_BROW_CELLS`] cells.
 ///
 /// Soft weights, not a cut: with a cut at the reach and at the skin distance, a cell
-/// crossing either as the eye centres moved in their last bit swapped into or out of the
-/// darkest quarter, and 003A61's rejuvenated hair changed by up to 16 levels.
+/// crossing either swapped whole into or out of the darkest quarter (003A61's rejuvenated
+/// hair once changed by up to 16 levels after a last-bit change of the eye centres).
 fn brow_colour(
     landmarks: &[[f32; 2]],
     frame: &FaceFrame,
