@@ -581,30 +581,36 @@ impl<'m> Ager<'m> {
             // own creases and edges into the photo. Relative, not additive: on what the
             // model mistakes for skin (hair at the hairline, a beard) a darkening of the
             // model's skin must not paint skin colour over the photo.
-            let smooth_ratio = |i: usize, observed: f32| -> [f32; 3] {
+            // The model's shading at pixel `i`, aged and old.
+            let model_shading = |i: usize| -> ([f32; 3], [f32; 3]) {
+                match &prt_shading {
+                    Some((old, aged)) => (
+                        aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
+                        aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
+                    ),
+                    None => {
+                        let n_new = unit_or_facing(
+                            aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]),
+                        );
+                        let n_old = unit_or_facing(
+                            aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
+                        );
+                        (light.shade(n_new), light.shade(n_old))
+                    }
+                }
+            };
+            // `excess`: how much brighter the photo is than the model's old shading predicts.
+            let smooth_ratio = |i: usize, excess: f32| -> [f32; 3] {
                 let mut ratio = [1.0f32; 3];
                 if parts.shading {
-                    let (s_new, s_old) = match &prt_shading {
-                        Some((old, aged)) => (
-                            aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
-                            aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
-                        ),
-                        None => {
-                            let n_new = unit_or_facing(
-                                aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]),
-                            );
-                            let n_old = unit_or_facing(
-                                aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
-                            );
-                            (light.shade(n_new), light.shade(n_old))
-                        }
-                    };
+                    let (s_new, s_old) = model_shading(i);
                     // A change of brightness, in the colour the photo's skin takes when
                     // shaded: the light's colour per direction, estimated from one photo,
                     // is too uncertain to divide by channel — where one channel's old
                     // shading was small its ratio ran away and tinted newly shaded cheeks
                     // green.
-                    let shading = shading_ratio(luminance(s_new), luminance(s_old), dim_shading, observed);
+                    let old = luminance(s_old);
+                    let shading = shading_ratio(luminance(s_new), old, dim_shading, excess * old);
                     ratio = self.shadow_colour.gain(shading);
                 }
                 if let Some(change) = &colour_change {
@@ -625,13 +631,16 @@ impl<'m> Ager<'m> {
             // On a large photo the smooth change is sampled on cells of one tuned pixel,
             // the warp grid's.
             let cells = ChangeCells::new(window, self.warp_grid, &weight);
-            let observed_shading = self.observed_shading(face, aged_raster, &cells, parts.shading);
+            let excess = match parts.shading {
+                true => self.shading_excess(face, aged_raster, &cells, model_shading),
+                false => Vec::new(),
+            };
             let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
             let [red, green, blue] = &mut ratio;
             red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
                 |(j, ((r, g), b))| {
                     if cells.weight[j] > 0.0 {
-                        [*r, *g, *b] = smooth_ratio(cells.centre[j], observed_shading.get(j).copied().unwrap_or(0.0));
+                        [*r, *g, *b] = smooth_ratio(cells.centre[j], excess.get(j).copied().unwrap_or(0.0));
                     }
                 },
             );
@@ -743,28 +752,35 @@ impl Ager<'_> {
         }
     }
 
-    /// Per cell of `cells`, the photo's own shading (`face`'s luminance over the model's
-    /// albedo, in the units of the light's shading) smoothed over [`OBSERVED_SMOOTHING`]
-    /// times the change's smoothing, so that pores and grain do not bound a brightening
-    /// (see [`shading_ratio`]); empty without a shading change.
-    fn observed_shading(&self, face: &LinearImage, raster: &Raster, cells: &ChangeCells, shading: bool) -> Vec<f32> {
-        if !shading {
-            return Vec::new();
-        }
-        let mut observed: Vec<f32> = (0..cells.len())
+    /// Per cell of `cells`, how much brighter the photo (`face`) is than the model predicts
+    /// from its mean albedo and old shading (`model_shading(i)` gives the aged and the old
+    /// shading at pixel `i`): `pixel / (albedo · shading)` per channel, their luminance-
+    /// weighted mean, smoothed over [`OBSERVED_SMOOTHING`] times the change's smoothing so
+    /// that pores and grain do not bound a brightening (see [`shading_ratio`]). Per
+    /// channel, so that a light estimated in the photo's colour cancels: on a warm copy of
+    /// a photo the bound, and so the shading's tint, is the same.
+    fn shading_excess(
+        &self,
+        face: &LinearImage,
+        raster: &Raster,
+        cells: &ChangeCells,
+        model_shading: impl Fn(usize) -> ([f32; 3], [f32; 3]) + Sync,
+    ) -> Vec<f32> {
+        let mut excess: Vec<f32> = (0..cells.len())
             .into_par_iter()
             .map(|j| {
                 if cells.weight[j] <= 0.0 {
                     return 0.0;
                 }
                 let i = cells.centre[j];
-                let albedo = luminance(albedo_at(self.model, self.mean_albedo.as_ref(), raster, i));
-                luminance(face.pixels[i]) / albedo.max(1e-4)
+                let albedo = albedo_at(self.model, self.mean_albedo.as_ref(), raster, i);
+                let (_, old) = model_shading(i);
+                luminance(std::array::from_fn(|k| face.pixels[i][k] / (albedo[k] * old[k]).max(1e-4)))
             })
             .collect();
         let sigma = OBSERVED_SMOOTHING * self.options.change_smoothing_px / cells.cell as f32;
-        MaskedBlur::new(&cells.weight, cells.w, cells.h, sigma).apply(&mut observed);
-        observed
+        MaskedBlur::new(&cells.weight, cells.w, cells.h, sigma).apply(&mut excess);
+        excess
     }
 
     /// The photo's landmarks moved by the warp `field` (pixels of the photo).
