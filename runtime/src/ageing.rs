@@ -7,9 +7,9 @@
 //! `warped · (shading_new / shading_old) · (albedo_new / albedo_old)`, the albedo ratio
 //! taken from the texture model: the photo keeps its own albedo and detail, only what
 //! the model predicts to change is changed, relative to what is there. A brightening
-//! stops where the pixel reaches what the new shading would show (the photo's own shading,
-//! smoothed, over the model's mean albedo): the ratio assumes the photo shows the model's
-//! old shadow, and where it does not (a fitted lower lip's underside) it would glow.
+//! stops where the pixel reaches what the new shading would show (the photo over the
+//! model's mean albedo and old shading, smoothed): the ratio assumes the photo shows the
+//! model's old shadow, and where it does not (a fitted lower lip's underside) it would glow.
 //!
 //! With a details section (thesis ch. 5–8, the combined model) the photo's skin also
 //! changes in detail: its UV texture is extracted once, and per target age wrinkles grow
@@ -581,21 +581,15 @@ impl<'m> Ager<'m> {
             // own creases and edges into the photo. Relative, not additive: on what the
             // model mistakes for skin (hair at the hairline, a beard) a darkening of the
             // model's skin must not paint skin colour over the photo.
-            // The model's shading at pixel `i`, aged and old.
-            let model_shading = |i: usize| -> ([f32; 3], [f32; 3]) {
-                match &prt_shading {
-                    Some((old, aged)) => (
-                        aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
-                        aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
-                    ),
-                    None => {
-                        let n_new = unit_or_facing(
-                            aged_raster.interpolate(i, triangles, &aged_normals).unwrap_or([0.0, 0.0, 1.0]),
-                        );
-                        let n_old = unit_or_facing(
-                            aged_raster.interpolate(i, triangles, &self.normals).unwrap_or([0.0, 0.0, 1.0]),
-                        );
-                        (light.shade(n_new), light.shade(n_old))
+            // The model's shading at pixel `i`, of the aged shape or of the old one.
+            let model_shading = |i: usize, aged_shape: bool| -> [f32; 3] {
+                match (&prt_shading, aged_shape) {
+                    (Some((_, aged)), true) => aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
+                    (Some((old, _)), false) => aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
+                    (None, _) => {
+                        let normals = if aged_shape { &aged_normals } else { &self.normals };
+                        let n = aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]);
+                        light.shade(unit_or_facing(n))
                     }
                 }
             };
@@ -603,7 +597,7 @@ impl<'m> Ager<'m> {
             let smooth_ratio = |i: usize, excess: f32| -> [f32; 3] {
                 let mut ratio = [1.0f32; 3];
                 if parts.shading {
-                    let (s_new, s_old) = model_shading(i);
+                    let (s_new, s_old) = (model_shading(i, true), model_shading(i, false));
                     // A change of brightness, in the colour the photo's skin takes when
                     // shaded: the light's colour per direction, estimated from one photo,
                     // is too uncertain to divide by channel — where one channel's old
@@ -631,9 +625,10 @@ impl<'m> Ager<'m> {
             // On a large photo the smooth change is sampled on cells of one tuned pixel,
             // the warp grid's.
             let cells = ChangeCells::new(window, self.warp_grid, &weight);
-            let excess = match parts.shading {
-                true => self.shading_excess(face, aged_raster, &cells, model_shading),
-                false => Vec::new(),
+            let excess = if parts.shading {
+                self.shading_excess(face, aged_raster, &cells, |i| model_shading(i, false))
+            } else {
+                Vec::new()
             };
             let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
             let [red, green, blue] = &mut ratio;
@@ -753,8 +748,7 @@ impl Ager<'_> {
     }
 
     /// Per cell of `cells`, how much brighter the photo (`face`) is than the model predicts
-    /// from its mean albedo and old shading (`model_shading(i)` gives the aged and the old
-    /// shading at pixel `i`): `pixel / (albedo · shading)` per channel, their luminance-
+    /// from its mean albedo and old shading (`old_shading(i)`, the shading at pixel `i`): `pixel / (albedo · shading)` per channel, their luminance-
     /// weighted mean, smoothed over [`OBSERVED_SMOOTHING`] times the change's smoothing so
     /// that pores and grain do not bound a brightening (see [`shading_ratio`]). Per
     /// channel, so that a light estimated in the photo's colour cancels: on a warm copy of
@@ -764,7 +758,7 @@ impl Ager<'_> {
         face: &LinearImage,
         raster: &Raster,
         cells: &ChangeCells,
-        model_shading: impl Fn(usize) -> ([f32; 3], [f32; 3]) + Sync,
+        old_shading: impl Fn(usize) -> [f32; 3] + Sync,
     ) -> Vec<f32> {
         let mut excess: Vec<f32> = (0..cells.len())
             .into_par_iter()
@@ -774,7 +768,7 @@ impl Ager<'_> {
                 }
                 let i = cells.centre[j];
                 let albedo = albedo_at(self.model, self.mean_albedo.as_ref(), raster, i);
-                let (_, old) = model_shading(i);
+                let old = old_shading(i);
                 luminance(std::array::from_fn(|k| face.pixels[i][k] / (albedo[k] * old[k]).max(1e-4)))
             })
             .collect();
@@ -864,8 +858,9 @@ fn change_weight(
 /// [`shading_ratio`]): a brightening from shading `s` is damped to `(s' + d) / (s + d)`.
 const DIM_SHADING_SHARE: f32 = 0.25;
 
-/// The photo's own shading, which bounds a brightening (see [`shading_ratio`]), is
-/// smoothed over this many times the change's smoothing. Read per pixel, the photo's grain
+/// How much brighter the photo is than the model's old shading, which bounds a
+/// brightening (see [`Ager::shading_excess`]), is smoothed over this many times the
+/// change's smoothing. Read per pixel, the photo's grain
 /// bounded brightenings where the photo does show the model's shadow; smoothed 4 or 8
 /// times, the glowing lower lips of 013A19 and 041A21 at +25 came back.
 const OBSERVED_SMOOTHING: f32 = 2.0;
@@ -1699,8 +1694,8 @@ fn prt_transfer_at(
 }
 
 /// `new / old` shading, bounded so that a grazing normal cannot blow a pixel up.
-/// `observed` is the pixel's own shading, its luminance over the model's albedo (in the
-/// units of `new` and `old`): a brightening takes the pixel no further than the new
+/// `observed` is the photo's own shading there, in the units of `new` and `old` (see
+/// [`Ager::shading_excess`]): a brightening takes the pixel no further than the new
 /// shading would show it.
 fn shading_ratio(new: f32, old: f32, dim: f32, observed: f32) -> f32 {
     if old <= 1e-4 {
