@@ -1,6 +1,7 @@
 //! Gaussian blurs of one-channel images (zero outside the image): the direct separable
 //! blur, and a low-pass that works on a reduced copy when σ spans many pixels (the faces
-//! of 12-megapixel photos, where the direct blur cost seconds per target age).
+//! of 12-megapixel photos, where the direct blur cost seconds per target age), and the
+//! blur weighted by a mask (`G*(w·v) / G*w`) that smooths values over a face only.
 
 use rayon::prelude::*;
 
@@ -267,6 +268,105 @@ pub(crate) fn low_pass_of_ones(w: usize, h: usize, sigma: f32) -> (Vec<f32>, Vec
     (line(w), line(h))
 }
 
+/// Separable Gaussian smoothing weighted by a mask: `G*(w·v) / G*w` where `w > 0`,
+/// values elsewhere untouched. The normaliser is computed once for all channels.
+pub(crate) struct MaskedBlur<'a> {
+    weight: &'a [f32],
+    /// `G*w` on `bounds`.
+    norm: Vec<f32>,
+    sigma: f32,
+    /// The unnormalised kernel of the direct blur (its sum cancels in `G*(w·v) / G*w`);
+    /// empty when the low-pass blurs instead.
+    kernel: Vec<f32>,
+    width: usize,
+    /// The rectangle (`x0, y0, x1, y1`, exclusive ends) of the pixels with weight > 0,
+    /// grown by the kernel's radius: the blur is zero outside it, so it is computed only
+    /// there (the face is a small part of a large photo).
+    bounds: (usize, usize, usize, usize),
+}
+
+impl<'a> MaskedBlur<'a> {
+    /// How far (pixels) the blur reaches: the `bounds` grow by this much.
+    pub(crate) fn radius(sigma: f32) -> usize {
+        if sigma > 0.0 {
+            (3.0 * sigma).ceil() as usize
+        } else {
+            0
+        }
+    }
+
+    pub(crate) fn new(weight: &'a [f32], width: usize, height: usize, sigma: f32) -> Self {
+        let radius = Self::radius(sigma);
+        // The direct blur's taps; from DIRECT_SIGMA on the low-pass makes its own.
+        let kernel = if sigma > 0.0 && sigma < DIRECT_SIGMA { gaussian_taps(sigma) } else { Vec::new() };
+        let (mut x0, mut y0, mut x1, mut y1) = (width, height, 0, 0);
+        for (i, _) in weight.iter().enumerate().filter(|(_, &w)| w > 0.0) {
+            let (x, y) = (i % width.max(1), i / width.max(1));
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+        }
+        let bounds = if x0 < x1 {
+            (x0.saturating_sub(radius), y0.saturating_sub(radius), (x1 + radius).min(width), (y1 + radius).min(height))
+        } else {
+            (0, 0, 0, 0)
+        };
+        let mut blur = Self { weight, norm: Vec::new(), sigma, kernel, width, bounds };
+        if sigma > 0.0 {
+            blur.norm = blur.convolve(|i| weight[i]);
+        }
+        blur
+    }
+
+    pub(crate) fn apply(&self, values: &mut [f32]) {
+        if self.norm.is_empty() {
+            return;
+        }
+        let smoothed = self.convolve(|i| values[i] * self.weight[i]);
+        let (x0, y0, x1, _) = self.bounds;
+        for (j, (s, n)) in smoothed.iter().zip(&self.norm).enumerate() {
+            let i = (y0 + j / (x1 - x0)) * self.width + x0 + j % (x1 - x0);
+            if self.weight[i] > 0.0 && *n > 0.0 {
+                values[i] = s / n;
+            }
+        }
+    }
+
+    /// The blur of `values` on the whole image (zero outside `bounds`).
+    pub(crate) fn convolve_full(&self, values: &[f32]) -> Vec<f32> {
+        self.on_whole_image(&self.convolve(|i| values[i]), values.len())
+    }
+
+    /// `G*w` on the whole image.
+    pub(crate) fn norm_full(&self) -> Vec<f32> {
+        self.on_whole_image(&self.norm, self.weight.len())
+    }
+
+    /// Values on `bounds` placed into an image of `len` pixels, zero elsewhere.
+    fn on_whole_image(&self, on_bounds: &[f32], len: usize) -> Vec<f32> {
+        let mut full = vec![0.0f32; len];
+        let (x0, y0, x1, _) = self.bounds;
+        for (j, &v) in on_bounds.iter().enumerate() {
+            full[(y0 + j / (x1 - x0)) * self.width + x0 + j % (x1 - x0)] = v;
+        }
+        full
+    }
+
+    /// The blur of `value(i)` (pixel index of the full image) on `bounds`: the direct
+    /// separable blur for small σ (every FG-NET face), the reduced low-pass from
+    /// [`DIRECT_SIGMA`] on (large photos, where the direct blur of the change ratios took
+    /// seconds per target age). Both are linear with non-negative weights, so `G*(w·v) /
+    /// G*w` stays a weighted mean of `v`.
+    fn convolve(&self, value: impl Fn(usize) -> f32 + Sync) -> Vec<f32> {
+        let (x0, y0, x1, y1) = self.bounds;
+        let (w, h) = (x1 - x0, y1 - y0);
+        let values: Vec<f32> = (0..w * h).map(|j| value((y0 + j / w) * self.width + x0 + j % w)).collect();
+        if self.sigma >= DIRECT_SIGMA {
+            low_pass(&values, w, h, self.sigma)
+        } else {
+            separable_blur(&values, w, h, &self.kernel)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -422,5 +522,76 @@ mod tests {
             });
             assert!(edge_differs, "σ {sigma}: nothing differs {} px from the edge", reach.saturating_sub(d + 1));
         }
+    }
+
+    #[test]
+    fn masked_blur_on_the_face_rectangle_equals_the_whole_image_blur() {
+        // A weight patch away from the borders, and values everywhere: the blur computed
+        // on the patch's rectangle must equal G*(w·v) / G*w computed over the whole image.
+        let (w, h, sigma) = (60usize, 40usize, 2.5f32);
+        let weight: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                if (20..35).contains(&x) && (12..30).contains(&y) {
+                    0.5 + 0.5 * ((x * 7 + y * 3) % 5) as f32 / 4.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let values: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32 / 10.0).collect();
+        let mut blurred = values.clone();
+        let blur = MaskedBlur::new(&weight, w, h, sigma);
+        blur.apply(&mut blurred);
+        let radius = (3.0 * sigma).ceil() as i64;
+        let g = |d: i64| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp();
+        let norm = blur.norm_full();
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let (mut num, mut den) = (0.0f32, 0.0f32);
+                for dy in -radius..=radius {
+                    for dx in -radius..=radius {
+                        let (xx, yy) = (x + dx, y + dy);
+                        if xx >= 0 && yy >= 0 && xx < w as i64 && yy < h as i64 {
+                            let j = yy as usize * w + xx as usize;
+                            num += g(dx) * g(dy) * weight[j] * values[j];
+                            den += g(dx) * g(dy) * weight[j];
+                        }
+                    }
+                }
+                let i = y as usize * w + x as usize;
+                assert!((norm[i] - den).abs() < 1e-4, "norm at ({x}, {y}): {} vs {den}", norm[i]);
+                let expected = if weight[i] > 0.0 { num / den } else { values[i] };
+                assert!((blurred[i] - expected).abs() < 1e-4, "at ({x}, {y}): {} vs {expected}", blurred[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn a_wide_masked_blur_on_the_reduced_copy_follows_the_direct_one() {
+        // σ of a 12-megapixel face's change smoothing: the reduced low-pass, which must
+        // stay a weighted mean of the values and near the direct G*(w·v) / G*w.
+        let (w, h, sigma) = (220usize, 170usize, 9.0f32);
+        assert!(sigma >= DIRECT_SIGMA);
+        let inside = |x: usize, y: usize| (60..160).contains(&x) && (40..130).contains(&y);
+        let weight: Vec<f32> = (0..w * h)
+            .map(|i| if inside(i % w, i / w) { 0.4 + 0.6 * ((i / w) as f32 / h as f32) } else { 0.0 })
+            .collect();
+        let values: Vec<f32> = (0..w * h)
+            .map(|i| 1.0 + 0.3 * ((i % w) as f32 / 17.0).sin() + 0.1 * ((i * 37) % 11) as f32 / 10.0)
+            .collect();
+        let mut blurred = values.clone();
+        MaskedBlur::new(&weight, w, h, sigma).apply(&mut blurred);
+        let weighted: Vec<f32> = values.iter().zip(&weight).map(|(v, g)| v * g).collect();
+        let (num, den) = (gaussian_blur(&weighted, w, h, sigma), gaussian_blur(&weight, w, h, sigma));
+        let (lo, hi) = values.iter().fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        let mut worst = 0.0f32;
+        for i in (0..w * h).filter(|&i| weight[i] > 0.0) {
+            assert!(blurred[i] >= lo - 1e-4 && blurred[i] <= hi + 1e-4, "outside the values' range at {i}");
+            worst = worst.max((blurred[i] - num[i] / den[i]).abs());
+        }
+        assert!(worst < 0.01, "largest departure from the direct blur {worst}");
+        // Outside the weight the values are left alone.
+        assert_eq!(blurred[0], values[0]);
     }
 }
