@@ -34,6 +34,7 @@ mod photo_field;
 
 use std::time::Instant;
 
+use faceage_formats::details::DetailContrast;
 use faceage_formats::image::{colour_share as colour_share_of_pixels, luminance, LinearImage};
 use faceage_formats::model::{Model, TRANSPARENT_REGION};
 use rayon::prelude::*;
@@ -487,228 +488,41 @@ impl<'m> Ager<'m> {
         check_age(target_age)?;
         let years = target_age - self.current_age;
         let age = self.model.age.as_ref().ok_or(AgeError::ModelLacks { what: "age direction" })?;
-        let (w, h) = (self.photo.width, self.photo.height);
-        let triangles = &self.model.mesh.triangles;
-
-        let clock = Instant::now();
         let scales = self.options.cue_scales;
-        let step = age_step(&age.shape, years * scales.shape);
-        let aged_coefficients: Vec<f32> = self.coefficients.iter().zip(&step).map(|(c, s)| c + s).collect();
-        let aged_shape = fitted_positions(self.model, &aged_coefficients, &self.fit.expression_coefficients);
-        let aged_screen = self.fit.camera.project_all(&aged_shape);
-        let aged_normals = vertex_normals(&aged_shape, triangles);
-        let grid = self.warp_grid;
-        let ((gw, sx), (gh, sy)) = (grid_points(w, grid), grid_points(h, grid));
-        let screens = (&self.screen[..], &aged_screen[..]);
-        let (mut field, mut known) = rendered_displacement(&self.grid_raster, (gw, gh), triangles, screens, &self.face);
-        let spacing = (sx, sy);
-        release_folds(&field, &mut known, spacing);
-        smooth_known(&mut field, &known, self.options.field_smoothing_px / grid as f32);
-        let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
-        let render_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        let (extended, laplace) = banded_extension(field, known, &self.options)?;
-        let photo_field = PhotoField::new(&extended, grid, w, h)?;
-        let mut image = photo_field.warp(&self.photo);
-        let mut hair_greying = 0.0;
-        if let (Some(hair), Some(curve)) =
-            (self.scalp_hair.as_ref().filter(|_| parts.grey_hair), self.options.grey_hair.as_ref())
-        {
-            if let Some((colour, share)) = hair.change(curve, self.current_age, target_age) {
-                hair.recolour(&mut image, colour, share, |x, y| photo_field.at(x, y));
-                hair_greying = if target_age > self.current_age { share } else { -share };
-            }
-        }
-        // All the rest needs of the field.
-        let aged_landmarks = self.aged_landmarks(&photo_field);
-        drop(extended);
-        let warp_seconds = clock.elapsed().as_secs_f64();
+        let shape = self.aged_shape(&age_step(&age.shape, years * scales.shape));
+        let warped = self.warp_to(&shape, target_age, parts, clock)?;
 
         let clock = Instant::now();
         let (detail_change, detail) = match &self.receiver {
             Some(receiver) if parts.details != DetailMode::Off || parts.spots => {
-                let details = parts.details;
-                receiver.texture_change(self.model, target_age, details, parts.spots)?
+                receiver.texture_change(self.model, target_age, parts.details, parts.spots)?
             }
             _ => (None, DetailReport::default()),
         };
         let detail_seconds = clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        let (light, transfer) = match &self.transfer {
-            Some(t) if parts.self_shadowing => (&self.light, Some(t)),
-            _ => (&self.local_light, None),
-        };
         let colour_change = match (&self.model.texture, &age.texture) {
             (Some(texture), Some(direction)) if parts.colour => {
-                let step = age_step(direction, years * scales.colour);
-                Some(albedo_ratio(texture, &step))
+                Some(albedo_ratio(texture, &age_step(direction, years * scales.colour)))
             }
             _ => None,
         };
+        let contrast_years = years * scales.detail_contrast;
         let raise_contrast = match (&self.model.detail_contrast, &self.input_contrast) {
             (Some(trend), Some(input))
-                if parts.detail_contrast
-                    && parts.details != DetailMode::Off
-                    && years * scales.detail_contrast > 0.0 =>
+                if parts.detail_contrast && parts.details != DetailMode::Off && contrast_years > 0.0 =>
             {
-                Some((trend, input.as_slice()))
+                Some(ContrastRaise { trend, input, years: contrast_years })
             }
             _ => None,
         };
-        let changes = parts.shading || colour_change.is_some() || detail_change.is_some();
-        // The change is computed on the aged face's window of the photo only, and every
-        // per-pixel buffer below is the window's.
-        let visible = without(&aged_screen, &self.thin);
-        let window = self.change_window(&visible, &aged_landmarks);
-        #[cfg(test)]
-        let window = if self.change_on_whole_photo { PixelWindow::whole(w as usize, h as usize) } else { window };
-        let aged_raster =
-            (changes || raise_contrast.is_some()).then(|| rasterize_in(&visible, triangles, window, true));
-        let weight = aged_raster.as_ref().map(|r| self.change_weight(r)).unwrap_or_default();
-        let mut face_pixels = aged_raster.as_ref().map(|_| window.crop(&image));
-        if let (Some(aged_raster), Some(face)) = (aged_raster.as_ref().filter(|_| changes), face_pixels.as_mut()) {
-            // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
-            let prt_shading = match transfer {
-                Some(old) => {
-                    let aged = prt_transfer_at(
-                        self.model,
-                        &aged_coefficients,
-                        &self.fit.expression_coefficients,
-                        &aged_normals,
-                    )?
-                    .unwrap_or_default();
-                    Some((shade_prt(old, light), shade_prt(&aged, light)))
-                }
-                None => None,
-            };
-            let dim_shading =
-                DIM_SHADING_SHARE * self.median_face_shading(prt_shading.as_ref().map(|(old, _)| old), light);
-            // Per pixel: photo ← photo · ratio (shading ratio × relative albedo change),
-            // computed on the face and then low-passed: the model predicts smooth changes,
-            // and a mesh that fits a real face only approximately would otherwise print its
-            // own creases and edges into the photo. Relative, not additive: on what the
-            // model mistakes for skin (hair at the hairline, a beard) a darkening of the
-            // model's skin must not paint skin colour over the photo.
-            // The model's shading at pixel `i`, of the aged shape or of the old one.
-            let model_shading = |i: usize, aged_shape: bool| -> [f32; 3] {
-                match (&prt_shading, aged_shape) {
-                    (Some((_, aged)), true) => aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
-                    (Some((old, _)), false) => aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
-                    (None, _) => {
-                        let normals = if aged_shape { &aged_normals } else { &self.normals };
-                        let n = aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]);
-                        light.shade(unit_or_facing(n))
-                    }
-                }
-            };
-            // `excess`: how much brighter the photo is than the model's old shading predicts.
-            let smooth_ratio = |i: usize, excess: f32| -> [f32; 3] {
-                let mut ratio = [1.0f32; 3];
-                if parts.shading {
-                    let (s_new, s_old) = (model_shading(i, true), model_shading(i, false));
-                    // A change of brightness, in the colour the photo's skin takes when
-                    // shaded: the light's colour per direction, estimated from one photo,
-                    // is too uncertain to divide by channel — where one channel's old
-                    // shading was small its ratio ran away and tinted newly shaded cheeks
-                    // green.
-                    let old = luminance(s_old);
-                    let shading = shading_ratio(luminance(s_new), old, dim_shading, excess * old);
-                    ratio = self.shadow_colour.gain(shading);
-                }
-                if let Some(change) = &colour_change {
-                    if let Some(uv) = uv_at(self.model, aged_raster, i) {
-                        let mut r = change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32);
-                        let hair = self.hair.as_ref().and_then(|h| aged_raster.interpolate(i, triangles, h));
-                        if let Some([hair]) = hair.filter(|&[h]| h > 0.0) {
-                            let grey = luminance(r);
-                            r = r.map(|v| v + hair * (grey - v));
-                        }
-                        for k in 0..3 {
-                            ratio[k] *= r[k];
-                        }
-                    }
-                }
-                ratio
-            };
-            // On a large photo the smooth change is sampled on cells of one tuned pixel,
-            // the warp grid's.
-            let cells = ChangeCells::new(window, self.warp_grid, &weight);
-            let excess = if parts.shading {
-                self.shading_excess(face, aged_raster, &cells, |i| model_shading(i, false))
-            } else {
-                Vec::new()
-            };
-            let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
-            let [red, green, blue] = &mut ratio;
-            red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
-                |(j, ((r, g), b))| {
-                    if cells.weight[j] > 0.0 {
-                        [*r, *g, *b] = smooth_ratio(cells.centre[j], excess.get(j).copied().unwrap_or(0.0));
-                    }
-                },
-            );
-            // The detail change is sharp: applied after the smoothing, per pixel (read where
-            // applied, not stored).
-            let detail_gain = |change: &LinearImage, i: usize| match uv_at(self.model, aged_raster, i) {
-                Some(uv) => change.sample_bilinear(uv[0] * change.width as f32, uv[1] * change.height as f32),
-                None => [1.0; 3],
-            };
-            let sigma = self.options.change_smoothing_px / cells.cell as f32;
-            let blur = MaskedBlur::new(&cells.weight, cells.w, cells.h, sigma);
-            for channel in ratio.iter_mut() {
-                blur.apply(channel);
-            }
-            let share = self.colour_share;
-            // The smooth change (shading, colour) scales the pixel; the detail change then
-            // lifts or darkens it, a lift adding light of the surrounding skin's colour.
-            let photo_size = (w as usize, h as usize);
-            let skin_colour = detail_change
-                .as_ref()
-                .map(|change| (change, SurroundingColour::new(face, &weight, window, photo_size)));
-            face.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
-                let wt = weight[i];
-                if wt > 0.0 {
-                    let ratio = cells.at(&ratio, i);
-                    let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k] - 1.0));
-                    let gain = with_colour_share(*pixel, gain, share);
-                    let smooth: [f32; 3] = std::array::from_fn(|k| (pixel[k] * gain[k]).max(0.0));
-                    *pixel = match &skin_colour {
-                        Some((change, colour)) => {
-                            let detail = detail_gain(change, i).map(|d| 1.0 + wt * (d - 1.0));
-                            with_detail_gain(smooth, with_colour_share(smooth, detail, share), colour.at(i), share)
-                        }
-                        None => smooth,
-                    };
-                }
-            });
-        }
-        // The raster and the change's weight are freed before the contrast raise makes
-        // its bands.
-        let skin_weight = match (raise_contrast, aged_raster) {
-            (Some(_), Some(aged_raster)) => Some(self.skin_weight(&aged_raster, weight)),
-            _ => None,
-        };
-        let detail_contrast_gains = match (raise_contrast, skin_weight, face_pixels.as_mut()) {
-            (Some((trend, input)), Some(skin_weight), Some(face)) => {
-                let origin = (window.x0, window.y0);
-                contrast::raise_to_trend(
-                    face,
-                    origin,
-                    &aged_landmarks,
-                    &skin_weight,
-                    input,
-                    trend,
-                    years * scales.detail_contrast,
-                )
-                .unwrap_or_default()
-            }
-            _ => Vec::new(),
-        };
-        if let Some(face) = &face_pixels {
-            window.paste(face, &mut image);
-        }
+        let change = FaceChange { colour: colour_change, detail: detail_change, raise_contrast };
+        let Warped { mut image, landmarks, max_displacement_px, laplace, render_seconds, warp_seconds, hair_greying } =
+            warped;
+        let detail_contrast_gains = self.change_face(&mut image, &shape, &landmarks, parts, change)?;
         let shading_seconds = clock.elapsed().as_secs_f64();
         Ok(AgedPhoto {
             target_age,
@@ -726,6 +540,286 @@ impl<'m> Ager<'m> {
             },
         })
     }
+
+    /// The fitted face moved by the shape coefficients' `step`.
+    fn aged_shape(&self, step: &[f32]) -> AgedShape {
+        let coefficients: Vec<f32> = self.coefficients.iter().zip(step).map(|(c, s)| c + s).collect();
+        let positions = fitted_positions(self.model, &coefficients, &self.fit.expression_coefficients);
+        let screen = self.fit.camera.project_all(&positions);
+        let normals = vertex_normals(&positions, &self.model.mesh.triangles);
+        AgedShape { coefficients, screen, normals }
+    }
+
+    /// The photo warped to the aged `shape` (thesis eq 3.7), its hair greyed or given its
+    /// colour back when `parts` ask for it; `clock` started with the shape's step.
+    fn warp_to(
+        &self,
+        shape: &AgedShape,
+        target_age: f32,
+        parts: &Components,
+        clock: Instant,
+    ) -> Result<Warped, AgeError> {
+        let (w, h) = (self.photo.width, self.photo.height);
+        let grid = self.warp_grid;
+        let ((gw, sx), (gh, sy)) = (grid_points(w, grid), grid_points(h, grid));
+        let screens = (&self.screen[..], &shape.screen[..]);
+        let triangles = &self.model.mesh.triangles;
+        let (mut field, mut known) = rendered_displacement(&self.grid_raster, (gw, gh), triangles, screens, &self.face);
+        release_folds(&field, &mut known, (sx, sy));
+        smooth_known(&mut field, &known, self.options.field_smoothing_px / grid as f32);
+        let max_displacement_px = field.dx.iter().zip(&field.dy).map(|(x, y)| x.hypot(*y)).fold(0.0f32, f32::max);
+        let render_seconds = clock.elapsed().as_secs_f64();
+
+        let clock = Instant::now();
+        let (extended, laplace) = banded_extension(field, known, &self.options)?;
+        let photo_field = PhotoField::new(&extended, grid, w, h)?;
+        let mut image = photo_field.warp(&self.photo);
+        let mut hair_greying = 0.0;
+        if let (Some(hair), Some(curve)) =
+            (self.scalp_hair.as_ref().filter(|_| parts.grey_hair), self.options.grey_hair.as_ref())
+        {
+            if let Some((colour, share)) = hair.change(curve, self.current_age, target_age) {
+                hair.recolour(&mut image, colour, share, |x, y| photo_field.at(x, y));
+                hair_greying = if target_age > self.current_age { share } else { -share };
+            }
+        }
+        let landmarks = self.aged_landmarks(&photo_field);
+        let warp_seconds = clock.elapsed().as_secs_f64();
+        Ok(Warped { image, landmarks, max_displacement_px, laplace, render_seconds, warp_seconds, hair_greying })
+    }
+
+    /// Changes the face of the warped `image` to the aged `shape` (whose landmarks are
+    /// `landmarks`): shading and colour as smooth ratios, the detail change per pixel, then
+    /// the fine-detail contrast raise. All of it on the aged face's window of the photo,
+    /// and every per-pixel buffer is the window's. Returns the raise's band gains.
+    fn change_face(
+        &self,
+        image: &mut LinearImage,
+        shape: &AgedShape,
+        landmarks: &[[f32; 2]],
+        parts: &Components,
+        change: FaceChange,
+    ) -> Result<Vec<f32>, AgeError> {
+        let triangles = &self.model.mesh.triangles;
+        let changes = parts.shading || change.colour.is_some() || change.detail.is_some();
+        if !changes && change.raise_contrast.is_none() {
+            return Ok(Vec::new());
+        }
+        let visible = without(&shape.screen, &self.thin);
+        let window = self.change_window(&visible, landmarks);
+        #[cfg(test)]
+        let window = if self.change_on_whole_photo {
+            PixelWindow::whole(image.width as usize, image.height as usize)
+        } else {
+            window
+        };
+        let aged_raster = rasterize_in(&visible, triangles, window, true);
+        let weight = self.change_weight(&aged_raster);
+        let mut face = window.crop(image);
+        if changes {
+            let area = ChangeArea { raster: &aged_raster, window, weight: &weight };
+            self.apply_ratios(&mut face, area, shape, parts, &change)?;
+        }
+        // The raster and the change's weight are freed before the contrast raise makes
+        // its bands.
+        let gains = match change.raise_contrast {
+            Some(raise) => {
+                let skin_weight = self.skin_weight(&aged_raster, weight);
+                drop(aged_raster);
+                let origin = (window.x0, window.y0);
+                contrast::raise_to_trend(
+                    &mut face,
+                    origin,
+                    landmarks,
+                    &skin_weight,
+                    raise.input,
+                    raise.trend,
+                    raise.years,
+                )
+                .unwrap_or_default()
+            }
+            None => Vec::new(),
+        };
+        window.paste(&face, image);
+        Ok(gains)
+    }
+
+    /// Multiplies the `face` pixels (the `area`'s window of the photo) by the smooth change
+    /// (shading ratio × relative albedo change), then by the sharp detail change.
+    ///
+    /// The smooth change is computed on the face and then low-passed: the model predicts
+    /// smooth changes, and a mesh that fits a real face only approximately would otherwise
+    /// print its own creases and edges into the photo. Relative, not additive: on what the
+    /// model mistakes for skin (hair at the hairline, a beard) a darkening of the model's
+    /// skin must not paint skin colour over the photo.
+    fn apply_ratios(
+        &self,
+        face: &mut LinearImage,
+        area: ChangeArea,
+        shape: &AgedShape,
+        parts: &Components,
+        change: &FaceChange,
+    ) -> Result<(), AgeError> {
+        let ChangeArea { raster: aged_raster, window, weight } = area;
+        let triangles = &self.model.mesh.triangles;
+        let (light, transfer) = match &self.transfer {
+            Some(t) if parts.self_shadowing => (&self.light, Some(t)),
+            _ => (&self.local_light, None),
+        };
+        // Self-shadowed per-vertex shading, old and aged (interpolated per pixel).
+        let prt_shading = match transfer {
+            Some(old) => {
+                let aged = prt_transfer_at(
+                    self.model,
+                    &shape.coefficients,
+                    &self.fit.expression_coefficients,
+                    &shape.normals,
+                )?
+                .unwrap_or_default();
+                Some((shade_prt(old, light), shade_prt(&aged, light)))
+            }
+            None => None,
+        };
+        let dim_shading = DIM_SHADING_SHARE * self.median_face_shading(prt_shading.as_ref().map(|(old, _)| old), light);
+        // The model's shading at pixel `i`, of the aged shape or of the old one.
+        let model_shading = |i: usize, aged_shape: bool| -> [f32; 3] {
+            match (&prt_shading, aged_shape) {
+                (Some((_, aged)), true) => aged_raster.interpolate(i, triangles, aged).unwrap_or([0.0; 3]),
+                (Some((old, _)), false) => aged_raster.interpolate(i, triangles, old).unwrap_or([0.0; 3]),
+                (None, _) => {
+                    let normals = if aged_shape { &shape.normals } else { &self.normals };
+                    let n = aged_raster.interpolate(i, triangles, normals).unwrap_or([0.0, 0.0, 1.0]);
+                    light.shade(unit_or_facing(n))
+                }
+            }
+        };
+        // `excess`: how much brighter the photo is than the model's old shading predicts.
+        let smooth_ratio = |i: usize, excess: f32| -> [f32; 3] {
+            let mut ratio = [1.0f32; 3];
+            if parts.shading {
+                let (s_new, s_old) = (model_shading(i, true), model_shading(i, false));
+                // A change of brightness, in the colour the photo's skin takes when
+                // shaded: the light's colour per direction, estimated from one photo,
+                // is too uncertain to divide by channel — where one channel's old
+                // shading was small its ratio ran away and tinted newly shaded cheeks
+                // green.
+                let old = luminance(s_old);
+                let shading = shading_ratio(luminance(s_new), old, dim_shading, excess * old);
+                ratio = self.shadow_colour.gain(shading);
+            }
+            if let Some(colour) = &change.colour {
+                if let Some(uv) = uv_at(self.model, aged_raster, i) {
+                    let mut r = colour.sample_bilinear(uv[0] * colour.width as f32, uv[1] * colour.height as f32);
+                    let hair = self.hair.as_ref().and_then(|h| aged_raster.interpolate(i, triangles, h));
+                    if let Some([hair]) = hair.filter(|&[h]| h > 0.0) {
+                        let grey = luminance(r);
+                        r = r.map(|v| v + hair * (grey - v));
+                    }
+                    for k in 0..3 {
+                        ratio[k] *= r[k];
+                    }
+                }
+            }
+            ratio
+        };
+        // On a large photo the smooth change is sampled on cells of one tuned pixel,
+        // the warp grid's.
+        let cells = ChangeCells::new(window, self.warp_grid, weight);
+        let excess = if parts.shading {
+            self.shading_excess(face, aged_raster, &cells, |i| model_shading(i, false))
+        } else {
+            Vec::new()
+        };
+        let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
+        let [red, green, blue] = &mut ratio;
+        red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
+            |(j, ((r, g), b))| {
+                if cells.weight[j] > 0.0 {
+                    [*r, *g, *b] = smooth_ratio(cells.centre[j], excess.get(j).copied().unwrap_or(0.0));
+                }
+            },
+        );
+        // The detail change is sharp: applied after the smoothing, per pixel (read where
+        // applied, not stored).
+        let detail_gain = |detail: &LinearImage, i: usize| match uv_at(self.model, aged_raster, i) {
+            Some(uv) => detail.sample_bilinear(uv[0] * detail.width as f32, uv[1] * detail.height as f32),
+            None => [1.0; 3],
+        };
+        let sigma = self.options.change_smoothing_px / cells.cell as f32;
+        let blur = MaskedBlur::new(&cells.weight, cells.w, cells.h, sigma);
+        for channel in ratio.iter_mut() {
+            blur.apply(channel);
+        }
+        let share = self.colour_share;
+        // The smooth change (shading, colour) scales the pixel; the detail change then
+        // lifts or darkens it, a lift adding light of the surrounding skin's colour.
+        let photo_size = (self.photo.width as usize, self.photo.height as usize);
+        let skin_colour =
+            change.detail.as_ref().map(|detail| (detail, SurroundingColour::new(face, weight, window, photo_size)));
+        face.pixels.par_iter_mut().enumerate().for_each(|(i, pixel)| {
+            let wt = weight[i];
+            if wt > 0.0 {
+                let ratio = cells.at(&ratio, i);
+                let gain = std::array::from_fn(|k| 1.0 + wt * (ratio[k] - 1.0));
+                let gain = with_colour_share(*pixel, gain, share);
+                let smooth: [f32; 3] = std::array::from_fn(|k| (pixel[k] * gain[k]).max(0.0));
+                *pixel = match &skin_colour {
+                    Some((detail, colour)) => {
+                        let detail = detail_gain(detail, i).map(|d| 1.0 + wt * (d - 1.0));
+                        with_detail_gain(smooth, with_colour_share(smooth, detail, share), colour.at(i), share)
+                    }
+                    None => smooth,
+                };
+            }
+        });
+        Ok(())
+    }
+}
+
+/// Where on the photo the face's change applies: the aged shape's raster of the change's
+/// `window`, and per pixel of it the change's weight (see [`Ager::change_weight`]).
+#[derive(Clone, Copy)]
+struct ChangeArea<'a> {
+    raster: &'a Raster,
+    window: PixelWindow,
+    weight: &'a [f32],
+}
+
+/// The fitted face moved along the age direction: its shape coefficients, screen
+/// positions and vertex normals (the expression stays the fitted one).
+struct AgedShape {
+    coefficients: Vec<f32>,
+    screen: Vec<[f32; 3]>,
+    normals: Vec<[f32; 3]>,
+}
+
+/// The photo warped to an aged shape, and what the warp did.
+struct Warped {
+    image: LinearImage,
+    /// The photo's landmarks moved by the warp (pixels).
+    landmarks: Vec<[f32; 2]>,
+    max_displacement_px: f32,
+    laplace: SolveStats,
+    render_seconds: f64,
+    warp_seconds: f64,
+    hair_greying: f32,
+}
+
+/// What changes on the warped face besides the shading: the relative albedo change
+/// (UV), the detail change (a per-texel gain, UV) and the fine-detail contrast raise.
+struct FaceChange<'a> {
+    colour: Option<LinearImage>,
+    detail: Option<LinearImage>,
+    raise_contrast: Option<ContrastRaise<'a>>,
+}
+
+/// The model's fine-detail contrast trend, the photo's own band energies, and the years
+/// the raise adds (see [`contrast::raise_to_trend`]).
+#[derive(Clone, Copy)]
+struct ContrastRaise<'a> {
+    trend: &'a DetailContrast,
+    input: &'a [f32],
+    years: f32,
 }
 
 impl Ager<'_> {
