@@ -666,50 +666,13 @@ pub fn build_from_photos(
     entries: &[PhotoEntry],
     options: &PhotosOptions,
 ) -> Result<(Model, PhotosReport), BuildError> {
+    check_options(base, options)?;
     let size = options.texture_size;
-    if size == 0 {
-        return Err(BuildError::Invalid("--texture-size must be at least 1".into()));
-    }
-    if options.texture_direction == DirectionKind::Base {
-        return Err(BuildError::Invalid(
-            "--texture-direction base: the photo model's texture model is its own, not the base's".into(),
-        ));
-    }
-    if options.shape_direction == DirectionKind::Base && base.age.is_none() {
-        return Err(BuildError::Invalid(format!(
-            "--shape-direction base: the base model ({}) has no age direction; build it from scans with ages",
-            base.meta.source
-        )));
-    }
-    let mut skipped = Vec::new();
-    let mut used: Vec<&PhotoEntry> = Vec::new();
-    for e in entries {
-        if e.age < options.min_age {
-            skipped.push((e.image.display().to_string(), format!("age {} below --min-age", e.age)));
-        } else {
-            used.push(e);
-        }
-    }
+    let (mut kept, mut skipped) = (Vec::new(), Vec::new());
     let fit_options = FitOptions { shape_components: base.shape.std_dev.len(), ..FitOptions::default() };
     // Where the skin test applies: eyes, brows and lips are not skin but are kept.
     let skin_region = feature_mask(base, size, size, 1.0);
-    let bar = progress(options.progress, used.len(), "fit + extract");
-    let results: Vec<Result<Sample, String>> = used
-        .par_iter()
-        .map(|e| {
-            let r = process(base, e, &fit_options, size, &skin_region, options);
-            bar.inc(1);
-            r
-        })
-        .collect();
-    bar.finish_and_clear();
-    let mut kept: Vec<(PhotoEntry, Sample)> = Vec::new();
-    for (e, r) in used.into_iter().zip(results) {
-        match r {
-            Ok(s) => kept.push((e.clone(), s)),
-            Err(reason) => skipped.push((e.image.display().to_string(), reason)),
-        }
-    }
+    fit_and_extract(base, entries, &fit_options, &skin_region, options, &mut kept, &mut skipped);
     let kept_entries: Vec<PhotoEntry> = kept.iter().map(|(e, _)| e.clone()).collect();
     let (train, test) = split_by_subject(&kept_entries, options.split);
     if train.len() < 3 {
@@ -724,33 +687,8 @@ pub fn build_from_photos(
         drop_atypical_texels(&mut kept, &train, &skin_region, n_tex, tolerance)?;
     }
 
-    // Weighted mean texture of the training photos; the fill value of unseen texels.
-    let (sum, norm) = train.iter().fold((vec![0.0f64; 3 * n_tex], vec![0.0f64; n_tex]), |(mut s, mut n), &i| {
-        let sample = &kept[i].1;
-        for t in 0..n_tex {
-            let w = sample.weight[t] as f64;
-            n[t] += w;
-            for k in 0..3 {
-                s[3 * t + k] += w * sample.texture[3 * t + k] as f64;
-            }
-        }
-        (s, n)
-    });
-    let total: f64 = norm.iter().sum();
-    let global: Vec<f64> = (0..3).map(|k| (0..n_tex).map(|t| sum[3 * t + k]).sum::<f64>() / total.max(1e-12)).collect();
     let coverage = uv_coverage(&base.mesh, size);
-    let fill: Vec<f32> = (0..3 * n_tex)
-        .map(|j| {
-            let t = j / 3;
-            if coverage[t] == 0 {
-                0.0
-            } else if norm[t] > 0.0 {
-                (sum[j] / norm[t]) as f32
-            } else {
-                global[j % 3] as f32
-            }
-        })
-        .collect();
+    let fill = mean_fill(&kept, &train, &coverage, n_tex);
     let (region_name, mask) = region_mask(base, size, options.region.as_deref());
     let filled = |s: &Sample| -> Vec<f32> {
         (0..3 * n_tex)
@@ -812,25 +750,11 @@ pub fn build_from_photos(
     let predict = |d: &AgeDirection, c: &[f64]| -> f32 {
         (d.omega.iter().zip(c).map(|(&w, &x)| w as f64 * x).sum::<f64>() + d.intercept as f64) as f32
     };
+    let seen_texels = coverage.iter().filter(|&&c| c > 0).count();
     let mut photos: Vec<PhotoRecord> = kept
         .iter()
         .zip(&facial_hair)
-        .map(|((e, s), &grey_facial_hair)| PhotoRecord {
-            image: e.image.display().to_string(),
-            subject: e.subject.clone(),
-            age: e.age,
-            test: false,
-            rms_px: s.rms_px,
-            seen_fraction: s.weight.iter().filter(|&&w| w > 0.0).count() as f32
-                / coverage.iter().filter(|&&c| c > 0).count().max(1) as f32,
-            print_lattice: s.print_lattice,
-            glasses: s.glasses,
-            colour_share: s.colour_share,
-            grey_facial_hair,
-            beard_zone_dropped: grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit),
-            predicted_age_texture: None,
-            predicted_age_shape: None,
-        })
+        .map(|((e, s), &grey_facial_hair)| PhotoRecord::of(e, s, grey_facial_hair, seen_texels, options))
         .collect();
     let mut err_tex = Vec::new();
     let mut err_shape = Vec::new();
@@ -881,9 +805,7 @@ pub fn build_from_photos(
         format!("faceage-build {} photos, on a base by {}", env!("CARGO_PKG_VERSION"), base.meta.producer);
     model.texture = Some(TextureModel { width: size, height: size, linear: pca.model.clone(), coverage });
     model.age = Some(AgeModel { shape: shape_direction, texture: Some(texture_direction) });
-    // Donors: real skin detail of training photos. The texels a photo does not show are
-    // filled smoothly from its own colours (no step at the edge of what it shows) and
-    // marked by its confidence, so the runtime transfers nothing from them.
+    // Donors: real skin detail of training photos (see `DonorExtraction::donor`).
     let train_ages: Vec<f32> = train.iter().map(|&i| kept[i].0.age).collect();
     // A printed lattice or glasses frames would be transferred as skin detail: such photos
     // lose to any clean one near their age and are left out next to a clean donor.
@@ -906,59 +828,30 @@ pub fn build_from_photos(
     let donor_quality: Vec<f32> = train.iter().map(|&i| kept[i].1.skin_shown).collect();
     let donor_flawed: Vec<bool> = train.iter().map(|&i| is_flawed(&kept[i].1)).collect();
     let donor_size = if options.donor_size == 0 { size } else { options.donor_size };
-    let donor_skin_region =
-        if donor_size == size { skin_region.clone() } else { feature_mask(base, donor_size, donor_size, 1.0) };
     let chosen =
         spread_over_age_by_quality(&train_ages, &donor_quality, &donor_flawed, options.donors, DONOR_AGE_WINDOW);
-    let hair_zones = crate::facial_hair::zones(base, donor_size);
+    let extraction = DonorExtraction {
+        base,
+        fit_options: &fit_options,
+        options,
+        size,
+        donor_size,
+        skin_region: if donor_size == size {
+            skin_region.clone()
+        } else {
+            feature_mask(base, donor_size, donor_size, 1.0)
+        },
+        hair_zones: crate::facial_hair::zones(base, donor_size),
+    };
     let bar = progress(options.progress && donor_size != size, chosen.len(), "donors");
     let donors: Vec<(Donor, DonorRecord)> = chosen
         .into_par_iter()
         .map(|r| {
             let (entry, sample) = &kept[train[r]];
-            let id = entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into());
-            let failed = |e: String| BuildError::Invalid(format!("donor {id} ({}): {e}", entry.image.display()));
-            let (texture, mut confidence) = if donor_size == size {
-                (sample.texture.clone(), sample.confidence())
-            } else {
-                // The same fit, extracted finer. Detail only where both sizes see skin:
-                // the model-size confidence also holds the typical-colour test.
-                let fine =
-                    process(base, entry, &fit_options, donor_size, &donor_skin_region, options).map_err(failed)?;
-                let coarse = resized_scalar(&sample.confidence(), size, size, donor_size, donor_size);
-                let confidence = fine.confidence().iter().zip(&coarse).map(|(a, b)| a.min(*b)).collect();
-                (fine.texture, confidence)
-            };
-            let photo = LinearImage::from_interleaved(donor_size, donor_size, &texture);
-            let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
-            // Stubble or a grey moustache is no skin detail: nothing from the beard zone.
-            // Measured again at the donor's size where the texture size's test did not
-            // find it; either way the zone is cleared at the donor's size, since the
-            // texture size's zone, resampled, leaves its edge texels.
-            let photo_grey = facial_hair[train[r]].filter(|&g| g > options.facial_hair_limit);
-            let grey_facial_hair = photo_grey.or_else(|| {
-                hair_zones.as_ref().filter(|_| sample.colour_share >= MIN_COLOUR_SHARE).and_then(|z| {
-                    let shown: Vec<f32> = confidence.iter().zip(&donor_skin_region).map(|(c, m)| c * m).collect();
-                    greyness(&photo, &shown, z)
-                })
-            });
-            let beard_zone_dropped = grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit);
-            if let Some(z) = hair_zones.as_ref().filter(|_| beard_zone_dropped) {
-                confidence.iter_mut().zip(&z.beard_soft).for_each(|(c, b)| *c *= 1.0 - b);
-            }
+            let texture_coefficients = pca.coefficients.row(r).iter().map(|&c| c as f32).collect();
+            let donor = extraction.donor(entry, sample, facial_hair[train[r]], texture_coefficients);
             bar.inc(1);
-            let record = DonorRecord { id: id.clone(), age: entry.age, grey_facial_hair, beard_zone_dropped };
-            let donor = Donor {
-                id,
-                age: entry.age,
-                shape_coefficients: sample.shape.clone(),
-                texture_coefficients: pca.coefficients.row(r).iter().map(|&c| c as f32).collect(),
-                texture,
-                confidence,
-                wrinkles: vec![],
-                wrinkle_source: "none".into(),
-            };
-            Ok((donor, record))
+            donor
         })
         .collect::<Result<_, BuildError>>()?;
     bar.finish_and_clear();
@@ -1016,6 +909,193 @@ pub fn build_from_photos(
         photos,
     };
     Ok((model, report))
+}
+
+/// Refuses options the photos step cannot build with.
+fn check_options(base: &Model, options: &PhotosOptions) -> Result<(), BuildError> {
+    if options.texture_size == 0 {
+        return Err(BuildError::Invalid("--texture-size must be at least 1".into()));
+    }
+    if options.texture_direction == DirectionKind::Base {
+        return Err(BuildError::Invalid(
+            "--texture-direction base: the photo model's texture model is its own, not the base's".into(),
+        ));
+    }
+    if options.shape_direction == DirectionKind::Base && base.age.is_none() {
+        return Err(BuildError::Invalid(format!(
+            "--shape-direction base: the base model ({}) has no age direction; build it from scans with ages",
+            base.meta.source
+        )));
+    }
+    Ok(())
+}
+
+/// Fits the base model to each photo of `entries` at or above the minimum age and
+/// extracts its texture (in parallel), pushing each photo to `kept` or, with the reason,
+/// to `skipped`.
+fn fit_and_extract(
+    base: &Model,
+    entries: &[PhotoEntry],
+    fit_options: &FitOptions,
+    skin_region: &[f32],
+    options: &PhotosOptions,
+    kept: &mut Vec<(PhotoEntry, Sample)>,
+    skipped: &mut Vec<(String, String)>,
+) {
+    let mut used: Vec<&PhotoEntry> = Vec::new();
+    for e in entries {
+        if e.age < options.min_age {
+            skipped.push((e.image.display().to_string(), format!("age {} below --min-age", e.age)));
+        } else {
+            used.push(e);
+        }
+    }
+    let bar = progress(options.progress, used.len(), "fit + extract");
+    let results: Vec<Result<Sample, String>> = used
+        .par_iter()
+        .map(|e| {
+            let r = process(base, e, fit_options, options.texture_size, skin_region, options);
+            bar.inc(1);
+            r
+        })
+        .collect();
+    bar.finish_and_clear();
+    for (e, r) in used.into_iter().zip(results) {
+        match r {
+            Ok(s) => kept.push((e.clone(), s)),
+            Err(reason) => skipped.push((e.image.display().to_string(), reason)),
+        }
+    }
+}
+
+/// The weighted mean texture of the `train` photos (`3 × n_tex` values), the fill of
+/// texels a photo does not show; texels no training photo shows take the mean colour of
+/// all seen texels, those off the UV chart (`coverage` 0) zero.
+fn mean_fill(kept: &[(PhotoEntry, Sample)], train: &[usize], coverage: &[u8], n_tex: usize) -> Vec<f32> {
+    let (sum, norm) = train.iter().fold((vec![0.0f64; 3 * n_tex], vec![0.0f64; n_tex]), |(mut s, mut n), &i| {
+        let sample = &kept[i].1;
+        for t in 0..n_tex {
+            let w = sample.weight[t] as f64;
+            n[t] += w;
+            for k in 0..3 {
+                s[3 * t + k] += w * sample.texture[3 * t + k] as f64;
+            }
+        }
+        (s, n)
+    });
+    let total: f64 = norm.iter().sum();
+    let global: Vec<f64> = (0..3).map(|k| (0..n_tex).map(|t| sum[3 * t + k]).sum::<f64>() / total.max(1e-12)).collect();
+    (0..3 * n_tex)
+        .map(|j| {
+            let t = j / 3;
+            if coverage[t] == 0 {
+                0.0
+            } else if norm[t] > 0.0 {
+                (sum[j] / norm[t]) as f32
+            } else {
+                global[j % 3] as f32
+            }
+        })
+        .collect()
+}
+
+impl PhotoRecord {
+    /// The report's record of a kept photo (`seen_texels`: the texels on the UV chart);
+    /// the test flag and the predicted ages are set later, for test photos.
+    fn of(
+        e: &PhotoEntry,
+        s: &Sample,
+        grey_facial_hair: Option<f32>,
+        seen_texels: usize,
+        options: &PhotosOptions,
+    ) -> Self {
+        PhotoRecord {
+            image: e.image.display().to_string(),
+            subject: e.subject.clone(),
+            age: e.age,
+            test: false,
+            rms_px: s.rms_px,
+            seen_fraction: s.weight.iter().filter(|&&w| w > 0.0).count() as f32 / seen_texels.max(1) as f32,
+            print_lattice: s.print_lattice,
+            glasses: s.glasses,
+            colour_share: s.colour_share,
+            grey_facial_hair,
+            beard_zone_dropped: grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit),
+            predicted_age_texture: None,
+            predicted_age_shape: None,
+        }
+    }
+}
+
+/// What extracting a detail donor needs: the base model and its fit, the texture model's
+/// size and the donors' (extracted again when larger), the skin region and the beard
+/// zones at the donors' size.
+struct DonorExtraction<'a> {
+    base: &'a Model,
+    fit_options: &'a FitOptions,
+    options: &'a PhotosOptions,
+    size: u32,
+    donor_size: u32,
+    skin_region: Vec<f32>,
+    hair_zones: Option<Zones>,
+}
+
+impl DonorExtraction<'_> {
+    /// The donor of a training photo: real skin detail. The texels the photo does not show
+    /// are filled smoothly from its own colours (no step at the edge of what it shows) and
+    /// marked by its confidence, so the runtime transfers nothing from them.
+    /// `grey_facial_hair` is the texture size's measure of the photo's stubble.
+    fn donor(
+        &self,
+        entry: &PhotoEntry,
+        sample: &Sample,
+        grey_facial_hair: Option<f32>,
+        texture_coefficients: Vec<f32>,
+    ) -> Result<(Donor, DonorRecord), BuildError> {
+        let (options, size, donor_size) = (self.options, self.size, self.donor_size);
+        let id = entry.image.file_stem().map_or_else(|| entry.subject.clone(), |s| s.to_string_lossy().into());
+        let failed = |e: String| BuildError::Invalid(format!("donor {id} ({}): {e}", entry.image.display()));
+        let (texture, mut confidence) = if donor_size == size {
+            (sample.texture.clone(), sample.confidence())
+        } else {
+            // The same fit, extracted finer. Detail only where both sizes see skin:
+            // the model-size confidence also holds the typical-colour test.
+            let fine =
+                process(self.base, entry, self.fit_options, donor_size, &self.skin_region, options).map_err(failed)?;
+            let coarse = resized_scalar(&sample.confidence(), size, size, donor_size, donor_size);
+            let confidence = fine.confidence().iter().zip(&coarse).map(|(a, b)| a.min(*b)).collect();
+            (fine.texture, confidence)
+        };
+        let photo = LinearImage::from_interleaved(donor_size, donor_size, &texture);
+        let texture = push_pull_fill(&photo, &confidence).map_err(|e| failed(e.to_string()))?;
+        // Stubble or a grey moustache is no skin detail: nothing from the beard zone.
+        // Measured again at the donor's size where the texture size's test did not
+        // find it; either way the zone is cleared at the donor's size, since the
+        // texture size's zone, resampled, leaves its edge texels.
+        let photo_grey = grey_facial_hair.filter(|&g| g > options.facial_hair_limit);
+        let grey_facial_hair = photo_grey.or_else(|| {
+            self.hair_zones.as_ref().filter(|_| sample.colour_share >= MIN_COLOUR_SHARE).and_then(|z| {
+                let shown: Vec<f32> = confidence.iter().zip(&self.skin_region).map(|(c, m)| c * m).collect();
+                greyness(&photo, &shown, z)
+            })
+        });
+        let beard_zone_dropped = grey_facial_hair.is_some_and(|g| g > options.facial_hair_limit);
+        if let Some(z) = self.hair_zones.as_ref().filter(|_| beard_zone_dropped) {
+            confidence.iter_mut().zip(&z.beard_soft).for_each(|(c, b)| *c *= 1.0 - b);
+        }
+        let record = DonorRecord { id: id.clone(), age: entry.age, grey_facial_hair, beard_zone_dropped };
+        let donor = Donor {
+            id,
+            age: entry.age,
+            shape_coefficients: sample.shape.clone(),
+            texture_coefficients,
+            texture,
+            confidence,
+            wrinkles: vec![],
+            wrinkle_source: "none".into(),
+        };
+        Ok((donor, record))
+    }
 }
 
 /// Share of the skin region a photo shows as skin, from its texel weights.
