@@ -18,8 +18,8 @@ use crate::fit::{landmark_weights, pixel_scale, FitOptions, LandmarkFit, Pose, L
 use crate::fit_photo::{lattice_pixels, sampled_pixels, sampled_triangles, PhotoFit};
 use crate::model_space::{fitted_positions, instance};
 use crate::pixel_window::PixelWindow;
-use crate::prt::{local_transfer, transfer_with_expression};
-use crate::render::{rasterize, vertex_normals};
+use crate::prt::{local_transfer, transfer_with_expression, Transfer};
+use crate::render::{rasterize, vertex_normals, Raster};
 use faceage_formats::image::{BilinearTaps, LinearImage};
 use faceage_formats::model::{LinearModel, Model, TextureModel};
 use nalgebra::{DMatrix, DVector, Matrix2x3, Rotation3, Vector3};
@@ -258,25 +258,8 @@ pub fn refine_shape(
     fit_options: &FitOptions,
     options: &RefineOptions,
 ) -> Result<Refinement, AgeError> {
+    check_inputs(model, photo, landmarks, fit, options)?;
     let (w, h) = (photo.width, photo.height);
-    if (w, h) != (fit.camera.width, fit.camera.height) || photo.pixels.len() != w as usize * h as usize {
-        return Err(AgeError::Invalid(format!(
-            "the photo is {w}×{h} pixels but the fit was made for {}×{}",
-            fit.camera.width, fit.camera.height
-        )));
-    }
-    if landmarks.len() != LANDMARK_COUNT || model.mesh.landmarks.len() != LANDMARK_COUNT {
-        return Err(AgeError::Invalid(format!("the refinement needs {LANDMARK_COUNT} landmarks")));
-    }
-    if !(options.image_weight.is_finite() && options.image_weight >= 0.0)
-        || options.max_samples < 27
-        || !options.photo_blur_px.is_finite()
-    {
-        return Err(AgeError::Invalid(format!(
-            "refinement needs a finite image weight ≥ 0, ≥ 27 samples and a finite blur, got {}, {} and {}",
-            options.image_weight, options.max_samples, options.photo_blur_px
-        )));
-    }
     let k_shape = fit.shape_coefficients.len();
     let k_expr = if model.expression.is_some() { fit.expression_coefficients.len() } else { 0 };
     let k = k_shape + k_expr;
@@ -289,24 +272,8 @@ pub fn refine_shape(
             fit_options.expression_regularisation as f64
         }
     });
-
-    // The refinement sees the face's surroundings (the landmarks' box grown by its larger
-    // side on every side: the whole head) reduced (area average) to the tuned scale of
-    // `pixel_scale`. Window and resolution follow the face, not the photo's frame, so a
-    // crop or a larger canvas of the same face refines alike, and a small face in a large
-    // photo keeps its pixels. Area convention: pixel coordinates scale.
-    let window = PixelWindow::around_points(landmarks, 1.0, w as usize, h as usize);
-    if window.w < 2 || window.h < 2 {
-        return Err(AgeError::Invalid(format!("the landmarks lie outside the {w}×{h} photo")));
-    }
-    let scale = 1.0 / pixel_scale(landmarks) as f64;
-    let (ws, hs) =
-        (((window.w as f64 * scale).round() as u32).max(1), ((window.h as f64 * scale).round() as u32).max(1));
-    let small = ComparedPhoto::new(blurred(window.crop(photo).resized(ws, hs), options.photo_blur_px));
-    let (sx, sy) = (ws as f64 / window.w.max(1) as f64, hs as f64 / window.h.max(1) as f64);
-    let origin = [window.x0 as f64, window.y0 as f64];
+    let view = ReducedView::new(photo, landmarks, options.photo_blur_px)?;
     let mut pose = Pose::from_camera(&fit.camera);
-    let to_small = |u: [f64; 2]| [(u[0] - origin[0]) * sx, (u[1] - origin[1]) * sy];
 
     let texture = model.texture.as_ref();
     let sigma_i = (photo_fit.image_rms as f64).max(1e-3);
@@ -330,96 +297,42 @@ pub fn refine_shape(
         if triangles.iter().flatten().any(|&v| v as usize >= positions.len()) {
             return Err(AgeError::Invalid("the mesh's triangles refer to missing vertices".into()));
         }
-        let normals = vertex_normals(&positions, triangles);
         let prt = match (&model.prt, photo_fit.self_shadowing) {
             (Some(p), true) => Some(transfer_with_expression(p, &shape_c, &expr_c)?),
             _ => None,
         };
-        let mut cam = pose.camera(ws, hs);
-        cam.focal *= sx as f32;
-        let principal = to_small([cam.principal[0] as f64, cam.principal[1] as f64]);
-        cam.principal = [principal[0] as f32, principal[1] as f32];
-        let raster = rasterize(&cam.project_all(&positions), triangles, ws, hs, true);
-
-        // Visible face points away from silhouettes and depth edges, on a lattice of the
-        // sampled region's pixels.
-        let picked = lattice_pixels(&raster, &sampled_pixels(&raster, &on_face), options.max_samples);
-        let margin = 2usize;
-        let depth_edge = 0.5 * positions_extent(&positions) / 20.0;
-        let (wu, hu) = (ws as usize, hs as usize);
-        let mut points = Vec::new();
-        let mut colours = Vec::new();
-        for &i in &picked {
-            let (x, y) = (i % wu, i / wu);
-            if x < margin || y < margin || x + margin >= wu || y + margin >= hu {
-                continue;
-            }
-            let d = raster.depth[i];
-            let edge = [(-1isize, 0isize), (1, 0), (0, -1), (0, 1)].iter().any(|&(dx, dy)| {
-                let j =
-                    (y as isize + dy * margin as isize) as usize * wu + (x as isize + dx * margin as isize) as usize;
-                !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge as f32
-            });
-            if edge {
-                continue;
-            }
-            let tr = match &prt {
-                Some(p) => raster.interpolate(i, triangles, p),
-                None => raster.interpolate(i, triangles, &normals).and_then(|n| {
-                    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-                    (len > 0.0).then(|| local_transfer(&[n.map(|v| v / len)])[0])
-                }),
-            };
-            let Some(tr) = tr else { continue };
-            let shade: [f64; 3] = std::array::from_fn(|ch| {
-                tr.iter().zip(&photo_fit.light.coefficients).map(|(t, l)| *t as f64 * l[ch] as f64).sum()
-            });
-            let albedo: [f64; 3] = match &albedo {
-                Some(albedo) => {
-                    let Some(uv) = raster.interpolate(i, &model.mesh.uv_triangles, &model.mesh.uvs) else { continue };
-                    let Some(a) = albedo.at(uv) else { continue };
-                    a.map(f64::from)
-                }
-                None => [1.0; 3],
-            };
-            let corners = triangles[raster.triangle[i] as usize];
-            let b = raster.bary[i];
-            let corners: Vec<(usize, f64)> = (0..3).map(|c| (corners[c] as usize, b[c] as f64)).collect();
-            points.push(basis.point(&corners, &positions, &theta));
-            colours.push(std::array::from_fn::<f64, 3, _>(|ch| albedo[ch] * shade[ch]));
-        }
+        let render = Render {
+            basis: &basis,
+            theta: &theta,
+            positions: &positions,
+            normals: vertex_normals(&positions, triangles),
+            prt,
+            raster: rasterize(&view.camera(&pose).project_all(&positions), triangles, view.ws, view.hs, true),
+            albedo: albedo.as_ref(),
+            light: &photo_fit.light.coefficients,
+        };
+        let picked = lattice_pixels(&render.raster, &sampled_pixels(&render.raster, &on_face), options.max_samples);
+        let (points, colours) = render.samples(&picked);
         if points.len() < 27 {
             return Err(AgeError::Fit(format!("only {} face points visible for the shape refinement", points.len())));
         }
         n_samples = points.len();
         let lm_points: Vec<Point> =
             model.mesh.landmarks.iter().map(|&v| basis.point(&[(v as usize, 1.0)], &positions, &theta)).collect();
-
-        // Cost and robust weights: Huber at 3 σ_I on the per-point colour error.
-        let huber = 3.0 * sigma_i;
-        let evaluate = |pose: &Pose, theta: &DVector<f64>| -> Option<(f64, f64)> {
-            let mut image = 0.0;
-            let mut plain = 0.0;
-            for (pt, a) in points.iter().zip(&colours) {
-                let p = pt.p0 + &pt.basis * theta;
-                let (u, _) = pose.project(&p)?;
-                let r2 = match small.sample(to_small(u)) {
-                    Some((v, _)) => (0..3).map(|ch| (v[ch] - a[ch]).powi(2)).sum::<f64>(),
-                    None => 9.0 * huber * huber,
-                };
-                plain += r2;
-                let r = r2.sqrt();
-                image += if r <= huber { r2 } else { huber * (2.0 * r - huber) };
-            }
-            let image = image_scale * image / (3 * points.len()) as f64;
-            let mut lm = 0.0;
-            for ((pt, x), wl) in lm_points.iter().zip(&observed).zip(&lm_weights) {
-                let (u, _) = pose.project(&(pt.p0 + &pt.basis * theta))?;
-                lm += wl * ((x[0] - u[0]).powi(2) + (x[1] - u[1]).powi(2));
-            }
-            Some((image + lm + theta.component_mul(&reg).dot(theta), (plain / (3 * points.len()) as f64).sqrt()))
+        let objective = Objective {
+            points,
+            colours,
+            lm_points,
+            observed: &observed,
+            lm_weights: &lm_weights,
+            view: &view,
+            // Huber at 3 σ_I on the per-point colour error.
+            huber: 3.0 * sigma_i,
+            image_scale,
+            reg: &reg,
+            n_pose,
         };
-        let Some((mut cost, rms)) = evaluate(&pose, &theta) else {
+        let Some((mut cost, rms)) = objective.evaluate(&pose, &theta) else {
             return Err(AgeError::Fit("the face went behind the camera in the shape refinement".into()));
         };
         if outer == 0 {
@@ -429,63 +342,7 @@ pub fn refine_shape(
         let p_all = n_pose + k;
         let mut mu = 1e-3;
         for _ in 0..options.steps {
-            let mut jtj = DMatrix::<f64>::zeros(p_all, p_all);
-            let mut jtr = DVector::<f64>::zeros(p_all);
-            let mut row = DMatrix::<f64>::zeros(3, p_all);
-            let image_w = image_scale / (3 * points.len()) as f64;
-            let mut accumulate = |pt: &Point, jp: &Matrix2x3<f64>, left: &DMatrix<f64>, r: &DVector<f64>, wt: f64| {
-                // d pixel/d params = Jπ [−R[p]×, I, R B]; `left` maps pixels to residuals.
-                let p = pt.p0 + &pt.basis * &theta;
-                let jq_rb = pose.rotation * &pt.basis;
-                let lj = left * DMatrix::from_column_slice(2, 3, jp.as_slice());
-                let rows = left.nrows();
-                row.resize_mut(rows, p_all, 0.0);
-                if n_pose > 0 {
-                    let jrot = -pose.rotation * p.cross_matrix();
-                    for a in 0..rows {
-                        for c in 0..3 {
-                            row[(a, c)] = (0..3).map(|m| lj[(a, m)] * jrot[(m, c)]).sum();
-                            row[(a, 3 + c)] = lj[(a, c)];
-                        }
-                    }
-                }
-                let jb = &lj * jq_rb;
-                row.view_mut((0, n_pose), (rows, k)).copy_from(&jb);
-                jtj.gemm_tr(wt, &row, &row, 1.0);
-                jtr.gemv_tr(wt, &row, r, 1.0);
-            };
-            let mut ok = true;
-            for (pt, a) in points.iter().zip(&colours) {
-                let p = pt.p0 + &pt.basis * &theta;
-                let Some((u, jp)) = pose.project(&p) else {
-                    ok = false;
-                    break;
-                };
-                let Some((v, g)) = small.sample(to_small(u)) else { continue };
-                let r = DVector::from_fn(3, |ch, _| v[ch] - a[ch]);
-                let rn = r.norm();
-                let robust = if rn <= huber { 1.0 } else { huber / rn };
-                // ∂I/∂u_full = ∂I/∂u_small · diag(sx, sy).
-                let left = DMatrix::from_fn(3, 2, |ch, c| g[ch][c] * if c == 0 { sx } else { sy });
-                accumulate(pt, &jp, &left, &(-r), image_w * robust);
-            }
-            for ((pt, x), &wl) in lm_points.iter().zip(&observed).zip(&lm_weights) {
-                let p = pt.p0 + &pt.basis * &theta;
-                let Some((u, jp)) = pose.project(&p) else {
-                    ok = false;
-                    break;
-                };
-                let r = DVector::from_vec(vec![x[0] - u[0], x[1] - u[1]]);
-                accumulate(pt, &jp, &DMatrix::identity(2, 2), &r, wl);
-            }
-            if !ok {
-                break;
-            }
-            // Prior gradient and curvature on the coefficients.
-            for i in 0..k {
-                jtj[(n_pose + i, n_pose + i)] += reg[i];
-                jtr[n_pose + i] -= reg[i] * theta[i];
-            }
+            let Some((jtj, jtr)) = objective.normal_equations(&pose, &theta) else { break };
             let mut improved = false;
             for _ in 0..8 {
                 let mut a = jtj.clone();
@@ -498,7 +355,7 @@ pub fn refine_shape(
                 };
                 let candidate_pose = if n_pose > 0 { pose.apply(&delta.rows(0, 6).into_owned()) } else { pose };
                 let candidate = &theta + delta.rows(n_pose, k);
-                match evaluate(&candidate_pose, &candidate) {
+                match objective.evaluate(&candidate_pose, &candidate) {
                     Some((c, r)) if c.is_finite() && c < cost => {
                         (pose, theta, cost, rms_after) = (candidate_pose, candidate, c, r as f32);
                         mu = (mu * 0.3).max(1e-9);
@@ -542,6 +399,251 @@ pub fn refine_shape(
         image_rms_after: rms_after,
         samples: n_samples,
     })
+}
+
+/// Refuses a photo of another size than the fit's, landmark sets of another count, and
+/// options the refinement cannot run with.
+fn check_inputs(
+    model: &Model,
+    photo: &LinearImage,
+    landmarks: &[[f32; 2]],
+    fit: &LandmarkFit,
+    options: &RefineOptions,
+) -> Result<(), AgeError> {
+    let (w, h) = (photo.width, photo.height);
+    if (w, h) != (fit.camera.width, fit.camera.height) || photo.pixels.len() != w as usize * h as usize {
+        return Err(AgeError::Invalid(format!(
+            "the photo is {w}×{h} pixels but the fit was made for {}×{}",
+            fit.camera.width, fit.camera.height
+        )));
+    }
+    if landmarks.len() != LANDMARK_COUNT || model.mesh.landmarks.len() != LANDMARK_COUNT {
+        return Err(AgeError::Invalid(format!("the refinement needs {LANDMARK_COUNT} landmarks")));
+    }
+    if !(options.image_weight.is_finite() && options.image_weight >= 0.0)
+        || options.max_samples < 27
+        || !options.photo_blur_px.is_finite()
+    {
+        return Err(AgeError::Invalid(format!(
+            "refinement needs a finite image weight ≥ 0, ≥ 27 samples and a finite blur, got {}, {} and {}",
+            options.image_weight, options.max_samples, options.photo_blur_px
+        )));
+    }
+    Ok(())
+}
+
+/// What the refinement compares with: the face's surroundings (the landmarks' box grown by
+/// its larger side on every side: the whole head) reduced (area average) to the tuned
+/// scale of `pixel_scale` and blurred. Window and resolution follow the face, not the
+/// photo's frame, so a crop or a larger canvas of the same face refines alike, and a small
+/// face in a large photo keeps its pixels. Area convention: pixel coordinates scale.
+struct ReducedView {
+    photo: ComparedPhoto,
+    /// Size of the reduced photo.
+    ws: u32,
+    hs: u32,
+    /// The window's top-left pixel in the photo, and the reduced pixels per photo pixel.
+    origin: [f64; 2],
+    sx: f64,
+    sy: f64,
+}
+
+impl ReducedView {
+    fn new(photo: &LinearImage, landmarks: &[[f32; 2]], blur_px: f32) -> Result<Self, AgeError> {
+        let (w, h) = (photo.width, photo.height);
+        let window = PixelWindow::around_points(landmarks, 1.0, w as usize, h as usize);
+        if window.w < 2 || window.h < 2 {
+            return Err(AgeError::Invalid(format!("the landmarks lie outside the {w}×{h} photo")));
+        }
+        let scale = 1.0 / pixel_scale(landmarks) as f64;
+        let (ws, hs) =
+            (((window.w as f64 * scale).round() as u32).max(1), ((window.h as f64 * scale).round() as u32).max(1));
+        let small = ComparedPhoto::new(blurred(window.crop(photo).resized(ws, hs), blur_px));
+        let (sx, sy) = (ws as f64 / window.w.max(1) as f64, hs as f64 / window.h.max(1) as f64);
+        Ok(Self { photo: small, ws, hs, origin: [window.x0 as f64, window.y0 as f64], sx, sy })
+    }
+
+    /// A pixel of the photo in the reduced photo's pixels.
+    fn to_small(&self, u: [f64; 2]) -> [f64; 2] {
+        [(u[0] - self.origin[0]) * self.sx, (u[1] - self.origin[1]) * self.sy]
+    }
+
+    /// The camera of `pose` that renders into the reduced photo.
+    fn camera(&self, pose: &Pose) -> crate::render::Camera {
+        let mut cam = pose.camera(self.ws, self.hs);
+        cam.focal *= self.sx as f32;
+        let principal = self.to_small([cam.principal[0] as f64, cam.principal[1] as f64]);
+        cam.principal = [principal[0] as f32, principal[1] as f32];
+        cam
+    }
+}
+
+/// One render of the current fit into the reduced photo: its raster, shading transfer
+/// (MoMo-PRT or local) and albedo, which give each sampled surface point its predicted
+/// colour, held fixed within the render.
+struct Render<'a> {
+    basis: &'a Basis<'a>,
+    theta: &'a DVector<f64>,
+    positions: &'a [[f32; 3]],
+    normals: Vec<[f32; 3]>,
+    prt: Option<Vec<Transfer>>,
+    raster: Raster,
+    albedo: Option<&'a FittedAlbedo>,
+    light: &'a [[f32; 3]],
+}
+
+impl Render<'_> {
+    /// The surface points seen at the `picked` pixels away from silhouettes and depth
+    /// edges, and their predicted colours (albedo × shading).
+    fn samples(&self, picked: &[usize]) -> (Vec<Point>, Vec<[f64; 3]>) {
+        let (model, raster) = (self.basis.model, &self.raster);
+        let triangles = &model.mesh.triangles;
+        let margin = 2usize;
+        let depth_edge = 0.5 * positions_extent(self.positions) / 20.0;
+        let (wu, hu) = (raster.width as usize, raster.height as usize);
+        let mut points = Vec::new();
+        let mut colours = Vec::new();
+        for &i in picked {
+            let (x, y) = (i % wu, i / wu);
+            if x < margin || y < margin || x + margin >= wu || y + margin >= hu {
+                continue;
+            }
+            let d = raster.depth[i];
+            let edge = [(-1isize, 0isize), (1, 0), (0, -1), (0, 1)].iter().any(|&(dx, dy)| {
+                let j =
+                    (y as isize + dy * margin as isize) as usize * wu + (x as isize + dx * margin as isize) as usize;
+                !raster.covered(j) || (raster.depth[j] - d).abs() > depth_edge as f32
+            });
+            if edge {
+                continue;
+            }
+            let tr = match &self.prt {
+                Some(p) => raster.interpolate(i, triangles, p),
+                None => raster.interpolate(i, triangles, &self.normals).and_then(|n| {
+                    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                    (len > 0.0).then(|| local_transfer(&[n.map(|v| v / len)])[0])
+                }),
+            };
+            let Some(tr) = tr else { continue };
+            let shade: [f64; 3] =
+                std::array::from_fn(|ch| tr.iter().zip(self.light).map(|(t, l)| *t as f64 * l[ch] as f64).sum());
+            let albedo: [f64; 3] = match self.albedo {
+                Some(albedo) => {
+                    let Some(uv) = raster.interpolate(i, &model.mesh.uv_triangles, &model.mesh.uvs) else { continue };
+                    let Some(a) = albedo.at(uv) else { continue };
+                    a.map(f64::from)
+                }
+                None => [1.0; 3],
+            };
+            let corners = triangles[raster.triangle[i] as usize];
+            let b = raster.bary[i];
+            let corners: Vec<(usize, f64)> = (0..3).map(|c| (corners[c] as usize, b[c] as f64)).collect();
+            points.push(self.basis.point(&corners, self.positions, self.theta));
+            colours.push(std::array::from_fn::<f64, 3, _>(|ch| albedo[ch] * shade[ch]));
+        }
+        (points, colours)
+    }
+}
+
+/// The energy of one render (see the module): the sampled points' robust colour error, the
+/// landmarks' weighted px² and the coefficients' prior.
+struct Objective<'a> {
+    points: Vec<Point>,
+    colours: Vec<[f64; 3]>,
+    lm_points: Vec<Point>,
+    observed: &'a [[f64; 2]],
+    lm_weights: &'a [f64],
+    view: &'a ReducedView,
+    huber: f64,
+    image_scale: f64,
+    reg: &'a DVector<f64>,
+    /// Pose parameters refined (6 or 0), ahead of the coefficients.
+    n_pose: usize,
+}
+
+impl Objective<'_> {
+    /// The energy at `pose` and coefficients `theta`, and the points' plain RMS colour
+    /// error; None when a point goes behind the camera.
+    fn evaluate(&self, pose: &Pose, theta: &DVector<f64>) -> Option<(f64, f64)> {
+        let huber = self.huber;
+        let mut image = 0.0;
+        let mut plain = 0.0;
+        for (pt, a) in self.points.iter().zip(&self.colours) {
+            let p = pt.p0 + &pt.basis * theta;
+            let (u, _) = pose.project(&p)?;
+            let r2 = match self.view.photo.sample(self.view.to_small(u)) {
+                Some((v, _)) => (0..3).map(|ch| (v[ch] - a[ch]).powi(2)).sum::<f64>(),
+                None => 9.0 * huber * huber,
+            };
+            plain += r2;
+            let r = r2.sqrt();
+            image += if r <= huber { r2 } else { huber * (2.0 * r - huber) };
+        }
+        let image = self.image_scale * image / (3 * self.points.len()) as f64;
+        let mut lm = 0.0;
+        for ((pt, x), wl) in self.lm_points.iter().zip(self.observed).zip(self.lm_weights) {
+            let (u, _) = pose.project(&(pt.p0 + &pt.basis * theta))?;
+            lm += wl * ((x[0] - u[0]).powi(2) + (x[1] - u[1]).powi(2));
+        }
+        Some((image + lm + theta.component_mul(self.reg).dot(theta), (plain / (3 * self.points.len()) as f64).sqrt()))
+    }
+
+    /// The Gauss–Newton normal equations `JᵀJ δ = Jᵀr` (with the prior's curvature and
+    /// gradient) at `pose` and `theta`, pose parameters first; None when a point goes
+    /// behind the camera.
+    fn normal_equations(&self, pose: &Pose, theta: &DVector<f64>) -> Option<(DMatrix<f64>, DVector<f64>)> {
+        let (n_pose, k) = (self.n_pose, theta.len());
+        let p_all = n_pose + k;
+        let (sx, sy) = (self.view.sx, self.view.sy);
+        let mut jtj = DMatrix::<f64>::zeros(p_all, p_all);
+        let mut jtr = DVector::<f64>::zeros(p_all);
+        let mut row = DMatrix::<f64>::zeros(3, p_all);
+        let image_w = self.image_scale / (3 * self.points.len()) as f64;
+        let mut accumulate = |pt: &Point, jp: &Matrix2x3<f64>, left: &DMatrix<f64>, r: &DVector<f64>, wt: f64| {
+            // d pixel/d params = Jπ [−R[p]×, I, R B]; `left` maps pixels to residuals.
+            let p = pt.p0 + &pt.basis * theta;
+            let jq_rb = pose.rotation * &pt.basis;
+            let lj = left * DMatrix::from_column_slice(2, 3, jp.as_slice());
+            let rows = left.nrows();
+            row.resize_mut(rows, p_all, 0.0);
+            if n_pose > 0 {
+                let jrot = -pose.rotation * p.cross_matrix();
+                for a in 0..rows {
+                    for c in 0..3 {
+                        row[(a, c)] = (0..3).map(|m| lj[(a, m)] * jrot[(m, c)]).sum();
+                        row[(a, 3 + c)] = lj[(a, c)];
+                    }
+                }
+            }
+            let jb = &lj * jq_rb;
+            row.view_mut((0, n_pose), (rows, k)).copy_from(&jb);
+            jtj.gemm_tr(wt, &row, &row, 1.0);
+            jtr.gemv_tr(wt, &row, r, 1.0);
+        };
+        for (pt, a) in self.points.iter().zip(&self.colours) {
+            let p = pt.p0 + &pt.basis * theta;
+            let (u, jp) = pose.project(&p)?;
+            let Some((v, g)) = self.view.photo.sample(self.view.to_small(u)) else { continue };
+            let r = DVector::from_fn(3, |ch, _| v[ch] - a[ch]);
+            let rn = r.norm();
+            let robust = if rn <= self.huber { 1.0 } else { self.huber / rn };
+            // ∂I/∂u_full = ∂I/∂u_small · diag(sx, sy).
+            let left = DMatrix::from_fn(3, 2, |ch, c| g[ch][c] * if c == 0 { sx } else { sy });
+            accumulate(pt, &jp, &left, &(-r), image_w * robust);
+        }
+        for ((pt, x), &wl) in self.lm_points.iter().zip(self.observed).zip(self.lm_weights) {
+            let p = pt.p0 + &pt.basis * theta;
+            let (u, jp) = pose.project(&p)?;
+            let r = DVector::from_vec(vec![x[0] - u[0], x[1] - u[1]]);
+            accumulate(pt, &jp, &DMatrix::identity(2, 2), &r, wl);
+        }
+        // Prior gradient and curvature on the coefficients.
+        for i in 0..k {
+            jtj[(n_pose + i, n_pose + i)] += self.reg[i];
+            jtr[n_pose + i] -= self.reg[i] * theta[i];
+        }
+        Some((jtj, jtr))
+    }
 }
 
 /// The photo blurred by a Gaussian of `sigma` pixels (as it is for `sigma` ≤ 0).
