@@ -57,6 +57,14 @@ scored like an output: apparent(older) - apparent(younger) against the true diff
 tells what a perfect ageing could reach with this judge (camera, pose and light change too).
 The table ends with the mean measured change per requested change (response_by_offset), the
 real pairs counted at the offset nearest their age difference.
+
+Comparing builds: --baseline EARLIER/results.json adds each variant's per-output differences
+against that run (this run less that one, same photo and target; mean ± standard error over
+photos, each photo's outputs averaged first): age error, apparent change, identity distance,
+background, and the apparent change per requested change (results.json
+paired_with_baseline). The judge's per-photo spread (6–10 years), which both runs share,
+drops out. `--table NEW/results.json --baseline OLD/results.json` prints it for two
+finished runs.
 """
 
 from __future__ import annotations
@@ -331,6 +339,57 @@ def response_by_offset(rows, offsets):
     return {f"{o:+g}": float(np.mean(v)) for o, v in sorted(by.items())}
 
 
+PAIRED_MEASURES = {
+    "age_error": lambda o: abs(o["apparent_change"] - o["requested_change"]),
+    "apparent_change": lambda o: o["apparent_change"],
+    "identity_distance": lambda o: o["identity_distance"],
+    "background_mae": lambda o: o["background_mae"],
+}
+
+
+def mean_and_error_over_photos(differences):
+    """Mean and standard error of (photo, difference) pairs, each photo's differences
+    averaged first (its outputs share the input, so they are not independent)."""
+    by_photo = {}
+    for photo, d in differences:
+        by_photo.setdefault(photo, []).append(d)
+    per_photo = np.array([np.mean(v) for v in by_photo.values()])
+    if len(per_photo) == 0:
+        return {"mean": None, "error": None, "photos": 0}
+    error = float(per_photo.std(ddof=1) / np.sqrt(len(per_photo))) if len(per_photo) > 1 else None
+    return {"mean": float(per_photo.mean()), "error": error, "photos": len(per_photo)}
+
+
+def paired_with(rows, baseline):
+    """Per-output differences of this run's outputs (`rows`: variant -> output rows) less
+    those of `baseline` (an earlier run's results.json) for the same photo and target, per
+    variant both hold: each of PAIRED_MEASURES, and the apparent change per requested
+    change. Pairing takes out the judge's per-photo spread (6–10 years), which the two runs
+    share, so a change of a few tenths of a year can be told from noise."""
+    out = {}
+    for variant, own in rows.items():
+        theirs = {(o["photo"], o["target"]): o for o in baseline.get("outputs", {}).get(variant, [])}
+        pairs = [(o, theirs[(o["photo"], o["target"])]) for o in own if (o["photo"], o["target"]) in theirs]
+        if not pairs:
+            continue
+        result = {"outputs": len(pairs)}
+        for name, measure in PAIRED_MEASURES.items():
+            result[name] = mean_and_error_over_photos([(o["photo"], measure(o) - measure(b)) for o, b in pairs])
+        offsets = sorted({o["requested_change"] for o, _ in pairs})
+        result["apparent_change_by_offset"] = {
+            f"{off:+g}": mean_and_error_over_photos(
+                [(o["photo"], o["apparent_change"] - b["apparent_change"]) for o, b in pairs
+                 if o["requested_change"] == off])
+            for off in offsets}
+        out[variant] = result
+    return out
+
+
+def baseline_report(path: Path, rows, baseline):
+    """The results.json section of the pairing against `baseline` (read from `path`)."""
+    return {"baseline": str(path), "baseline_date": baseline.get("date"), "variants": paired_with(rows, baseline)}
+
+
 def summarise(rows):
     if not rows:
         return {}
@@ -494,9 +553,21 @@ def main():
                     help="keep the finished series of an interrupted run in --out (faceage batch --skip-done); "
                          "only with the same faceage build, model and options")
     ap.add_argument("--table", type=Path, help="only print the table of an existing results.json (e.g. a partial run)")
+    ap.add_argument("--baseline", type=Path,
+                    help="an earlier run's results.json: also report each variant's per-output differences "
+                         "against it (this run less that one, same photos and targets), with --table too")
     args = ap.parse_args()
+    baseline = None
+    if args.baseline:
+        try:
+            baseline = json.loads(args.baseline.read_text())
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"eval: cannot read the baseline {args.baseline}: {e}")
     if args.table:
-        print(format_table(json.loads(args.table.read_text())))
+        report = json.loads(args.table.read_text())
+        if baseline is not None:
+            report["paired_with_baseline"] = baseline_report(args.baseline, report.get("outputs", {}), baseline)
+        print(format_table(report))
         return 0
 
     offsets = [float(t) for t in args.targets.split(",") if t.strip()]
@@ -628,6 +699,8 @@ def main():
             "outputs": rows,
             "longitudinal_pairs": longitudinal,
         }
+        if baseline is not None:
+            report["paired_with_baseline"] = baseline_report(args.baseline, rows, baseline)
         (args.out / "results.json").write_text(json.dumps(report, indent=2))
         return report
 
@@ -754,6 +827,22 @@ def format_table(r):
                 lines.append(f"| {v} | {s['pairs']} | {fmt(s['identity_distance_to_real_p50'], 3)} | "
                              f"{fmt(s['same_person_rate_to_real'])} | {fmt(s['apparent_age_difference_mae'], 1)} | "
                              f"{fmt(s['apparent_age_difference_mean'], 1)} | {fmt(s['mean_years_apart'], 1)} |")
+    paired = r.get("paired_with_baseline")
+    if paired and paired["variants"]:
+        def pm(x, digits=2):
+            if x["mean"] is None:
+                return "–"
+            return f"{x['mean']:+.{digits}f}" + ("" if x["error"] is None else f" ± {x['error']:.{digits}f}")
+        offsets = sorted({o for v in paired["variants"].values() for o in v["apparent_change_by_offset"]}, key=float)
+        lines += ["", f"Paired per output against {paired['baseline']} ({paired['baseline_date']}), this run less "
+                  "that one (mean ± standard error over photos); then the apparent change per requested change:", "",
+                  "| variant | outputs | age error | apparent change | identity distance | background_mae | "
+                  + " | ".join(offsets) + " |", "|---|---|---|---|---|---|" + "---|" * len(offsets)]
+        for v, x in paired["variants"].items():
+            lines.append(f"| {v} | {x['outputs']} | {pm(x['age_error'])} | {pm(x['apparent_change'])} | "
+                         f"{pm(x['identity_distance'], 4)} | {pm(x['background_mae'], 3)} | "
+                         + " | ".join(pm(x["apparent_change_by_offset"][o], 1) if o in x["apparent_change_by_offset"]
+                                      else "–" for o in offsets) + " |")
     if r["failures"]:
         lines += ["", f"{len(r['failures'])} failures (results.json → failures)"]
     return "\n".join(lines) + "\n"

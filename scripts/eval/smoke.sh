@@ -12,6 +12,7 @@ start=$(date +%s)
 stage() { echo "== eval smoke $1 (at $(( $(date +%s) - start )) s)" >&2; }
 stage "1/4: venv $venv"
 bash scripts/eval/setup.sh
+"$venv/bin/python" scripts/eval/test_pairing.py
 stage "2/4: cargo build --release faceage, faceage-build, fgnet_to_pts"
 cargo build --release -q -p faceage-builder -p faceage --bin faceage --bin faceage-build --example fgnet_to_pts
 bin=target/release
@@ -56,4 +57,8 @@ if bad:
     print("eval smoke: FAILED:\n  " + "\n  ".join(bad), file=sys.stderr)
     sys.exit(1)
 PY
+# The pairing against an earlier run, through the command line: a run against itself.
+"$venv/bin/python" scripts/eval/run.py --table "$work/eval/results.json" --baseline "$work/eval/results.json" \
+  | grep -q "| full | 4 | +0.00 ± 0.00 | +0.00 ± 0.00 | +0.0000 ± 0.0000 | +0.000 ± 0.000 |" \
+  || { echo "eval smoke: FAILED: --table --baseline does not pair a run with itself" >&2; exit 1; }
 echo "eval smoke: ok in $(( $(date +%s) - start )) s" >&2
