@@ -16,6 +16,25 @@ use crate::AgeError;
 /// shows it (a phone's portrait JPEG is stored sideways); landmark files refer to this
 /// upright image, and the aged outputs are written upright.
 pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
+    read_photo_with_profile(path).map(|photo| photo.image)
+}
+
+/// A photo as read by [`read_photo_with_profile`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Photo {
+    /// The pixels in linear RGB, upright.
+    pub image: LinearImage,
+    /// The ICC colour profile the file embeds, as stored (`None` when it has none).
+    pub colour_profile: Option<Vec<u8>>,
+}
+
+/// [`read_photo`], and the ICC colour profile the file embeds (a phone's Display P3, a
+/// camera's Adobe RGB), for [`write_png_with_profile`] to write into the aged PNGs. The
+/// pixels are taken in the photo's own RGB with the sRGB transfer curve, which is Display
+/// P3's too (Adobe RGB's gamma 2.2 lies close): an unchanged pixel is written back as it
+/// was read, and a viewer shows the outputs in the photo's colours instead of taking them
+/// for sRGB.
+pub fn read_photo_with_profile(path: &Path) -> Result<Photo, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
     if jpeg_is_cut_off(&bytes) {
@@ -24,11 +43,11 @@ pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
             bytes.len()
         )));
     }
-    let decoded = decode_upright(&bytes).map_err(|e| photo_error(e.to_string()))?;
+    let (decoded, colour_profile) = decode_upright(&bytes).map_err(|e| photo_error(e.to_string()))?;
     if decoded.width() == 0 || decoded.height() == 0 {
         return Err(photo_error("the image is empty".into()));
     }
-    Ok(decoded_srgb_to_linear(decoded))
+    Ok(Photo { image: decoded_srgb_to_linear(decoded), colour_profile })
 }
 
 /// Whether `bytes` start like a JPEG but lack the end-of-image marker (FF D9) after the
@@ -62,19 +81,27 @@ fn jpeg_is_cut_off(bytes: &[u8]) -> bool {
     true
 }
 
-/// Decodes an image and applies its EXIF orientation (a missing or unreadable tag
-/// leaves the pixels as stored).
-fn decode_upright(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
+/// Decodes an image, applies its EXIF orientation (a missing or unreadable tag leaves the
+/// pixels as stored) and returns its ICC profile (an unreadable one counts as none).
+fn decode_upright(bytes: &[u8]) -> image::ImageResult<(image::DynamicImage, Option<Vec<u8>>)> {
     use image::ImageDecoder;
     let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()?.into_decoder()?;
     let orientation = decoder.orientation().unwrap_or(image::metadata::Orientation::NoTransforms);
+    let profile = decoder.icc_profile().ok().flatten().filter(|p| !p.is_empty());
     let mut decoded = image::DynamicImage::from_decoder(decoder)?;
     decoded.apply_orientation(orientation);
-    Ok(decoded)
+    Ok((decoded, profile))
 }
 
 /// Encodes a linear image as an 8-bit sRGB PNG in memory.
 pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
+    encode_png_with_profile(image, None)
+}
+
+/// Encodes a linear image as an 8-bit PNG in memory, with the sRGB transfer curve, and with
+/// `colour_profile` (an ICC profile, see [`read_photo_with_profile`]) embedded when given.
+pub fn encode_png_with_profile(image: &LinearImage, colour_profile: Option<&[u8]>) -> Result<Vec<u8>, AgeError> {
+    use image::ImageEncoder;
     // In parallel: the transfer function per sample is most of a 12-MP photo's encoding.
     let mut bytes = vec![0u8; image.pixels.len() * 3];
     bytes.par_chunks_mut(3).zip(&image.pixels).for_each(|(out, p)| {
@@ -82,19 +109,30 @@ pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
             *o = (linear_to_srgb(v) * 255.0 + 0.5) as u8;
         }
     });
-    let buffer = image::RgbImage::from_raw(image.width, image.height, bytes).ok_or_else(|| {
-        AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height))
-    })?;
-    let mut out = std::io::Cursor::new(Vec::new());
-    buffer
-        .write_to(&mut out, image::ImageFormat::Png)
-        .map_err(|e| AgeError::Invalid(format!("cannot encode PNG: {e}")))?;
-    Ok(out.into_inner())
+    if bytes.len() != image.width as usize * image.height as usize * 3 {
+        return Err(AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height)));
+    }
+    let failed = |e: String| AgeError::Invalid(format!("cannot encode PNG: {e}"));
+    let mut out = Vec::new();
+    let mut encoder = image::codecs::png::PngEncoder::new(&mut out);
+    if let Some(profile) = colour_profile {
+        encoder.set_icc_profile(profile.to_vec()).map_err(|e| failed(e.to_string()))?;
+    }
+    encoder
+        .write_image(&bytes, image.width, image.height, image::ExtendedColorType::Rgb8)
+        .map_err(|e| failed(e.to_string()))?;
+    Ok(out)
 }
 
 /// Writes `image` as an sRGB PNG; the file appears complete or not at all.
 pub fn write_png(path: &Path, image: &LinearImage) -> Result<(), AgeError> {
-    let png = encode_png(image)?;
+    write_png_with_profile(path, image, None)
+}
+
+/// [`write_png`] with `colour_profile` (the photo's ICC profile, see
+/// [`read_photo_with_profile`]) embedded when given.
+pub fn write_png_with_profile(path: &Path, image: &LinearImage, colour_profile: Option<&[u8]>) -> Result<(), AgeError> {
+    let png = encode_png_with_profile(image, colour_profile)?;
     write_atomically(path, |w| std::io::Write::write_all(w, &png))
         .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
 }
@@ -283,6 +321,45 @@ mod tests {
         }
         // No temporary file is left next to the output.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_photos_colour_profile_is_read_and_written_into_the_png() {
+        use image::ImageEncoder;
+        // A profile's bytes as stored (longer than one JPEG segment holds, 65519 bytes).
+        let profile: Vec<u8> = (0..70_000u32).map(|i| (i * 7 % 251) as u8).collect();
+        let pixels: Vec<u8> = (0..8 * 6 * 3).map(|i| (i * 5 % 256) as u8).collect();
+        let dir = tempfile::tempdir().unwrap();
+        let png_path = dir.path().join("p3.png");
+        let mut png = Vec::new();
+        let mut encoder = image::codecs::png::PngEncoder::new(&mut png);
+        encoder.set_icc_profile(profile.clone()).unwrap();
+        encoder.write_image(&pixels, 8, 6, image::ExtendedColorType::Rgb8).unwrap();
+        std::fs::write(&png_path, &png).unwrap();
+        let jpeg_path = dir.path().join("p3.jpg");
+        let mut jpeg = Vec::new();
+        let mut encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95);
+        encoder.set_icc_profile(profile.clone()).unwrap();
+        encoder.write_image(&pixels, 8, 6, image::ExtendedColorType::Rgb8).unwrap();
+        std::fs::write(&jpeg_path, &jpeg).unwrap();
+        for path in [&png_path, &jpeg_path] {
+            let photo = read_photo_with_profile(path).unwrap();
+            assert!(photo.colour_profile.as_ref() == Some(&profile), "{}: the profile was not read", path.display());
+            assert_eq!(photo.image, read_photo(path).unwrap());
+        }
+        // Written with the profile, read back: the same profile, and every pixel as it was read.
+        let photo = read_photo_with_profile(&png_path).unwrap();
+        let out = dir.path().join("aged.png");
+        write_png_with_profile(&out, &photo.image, photo.colour_profile.as_deref()).unwrap();
+        let back = read_photo_with_profile(&out).unwrap();
+        assert!(back.colour_profile == photo.colour_profile, "the written PNG lost the profile");
+        let stored: Vec<u8> =
+            back.image.pixels.iter().flatten().map(|&v| (linear_to_srgb(v) * 255.0 + 0.5) as u8).collect();
+        assert_eq!(stored, pixels, "an unchanged pixel must be written back as it was read");
+        // Without a profile, none is written.
+        write_png(&out, &photo.image).unwrap();
+        assert_eq!(read_photo_with_profile(&out).unwrap().colour_profile, None);
+        assert_eq!(encode_png(&photo.image).unwrap(), std::fs::read(&out).unwrap());
     }
 
     #[test]

@@ -1,8 +1,10 @@
-//! `faceage batch` against `faceage age`, on the built-in example model.
+//! `faceage batch` against `faceage age`, and what `faceage age` writes, on the built-in
+//! example model.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use faceage::output::{read_photo_with_profile, write_png_with_profile};
 use faceage::{example_landmarks, example_model, write_png, LinearImage};
 use faceage_formats::container::save_model;
 use faceage_formats::landmarks::write_pts;
@@ -162,4 +164,39 @@ fn a_bad_manifest_is_refused_before_the_model_is_read() {
     assert!(!run.status.success());
     assert!(stderr.contains("photos.csv: line 2: age \"forty\" is not a number"), "{stderr}");
     assert!(!root.join("out").exists(), "nothing may be written for a bad manifest");
+}
+
+#[test]
+fn the_outputs_take_the_photos_colour_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let model = inputs(root);
+    // ann.png again, with an ICC profile (its bytes as a file stores them).
+    let profile: Vec<u8> = (0..3000u32).map(|i| (i % 253) as u8).collect();
+    let tagged = root.join("ann_p3.png");
+    write_png_with_profile(&tagged, &photo(0.0), Some(&profile)).unwrap();
+    for (image, out) in [(&tagged, root.join("tagged")), (&root.join("ann.png"), root.join("plain"))] {
+        let run = faceage()
+            .args(["age", "--model"])
+            .arg(&model)
+            .arg("--image")
+            .arg(image)
+            .arg("--landmarks")
+            .arg(root.join("ann.pts"))
+            .args(["--age", "40", "--to", "30,70", "--out"])
+            .arg(&out)
+            .arg("--stages")
+            .arg(out.join("stages"))
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    }
+    let pngs = ["age_030.png", "age_070.png", "contact_sheet.png", "stages/0_input.png", "stages/stages.png"];
+    for name in pngs {
+        let (tagged, plain) = (root.join("tagged").join(name), root.join("plain").join(name));
+        let (tagged, plain) = (read_photo_with_profile(&tagged).unwrap(), read_photo_with_profile(&plain).unwrap());
+        assert!(tagged.colour_profile.as_ref() == Some(&profile), "{name} lost the photo's profile");
+        assert_eq!(plain.colour_profile, None, "{name}: a photo without a profile got one");
+        assert!(tagged.image == plain.image, "{name}: the profile changed the pixels");
+    }
 }

@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use faceage::details::receiver::DetailMode;
-use faceage::output::{contact_sheet_cell, write_gif};
-use faceage::{contact_sheet, read_photo, write_png, AgeError, Ager, Components, LinearImage, Model};
+use faceage::output::{contact_sheet_cell, read_photo_with_profile, write_gif, write_png_with_profile};
+use faceage::{contact_sheet, AgeError, Ager, Components, LinearImage, Model};
 use faceage_formats::container::write_atomically;
 use faceage_formats::landmarks::write_pts;
 use indicatif::ProgressBar;
@@ -74,7 +74,10 @@ pub fn age_photo(
     let unfinished = UnfinishedTargets { bar, count: std::cell::Cell::new(job.to.len() as u64) };
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
-    let photo = read_photo(&job.image)?;
+    // The outputs take the photo's ICC colour profile, so a viewer shows them in its colours.
+    let faceage::output::Photo { image: photo, colour_profile } = read_photo_with_profile(&job.image)?;
+    let profile = colour_profile.as_deref();
+    let write_png = |path: &Path, image: &LinearImage| write_png_with_profile(path, image, profile);
     let about = about_photo(&job.image);
     let landmarking = Instant::now();
     let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref(), job.face_at).map_err(&about)?;
@@ -146,7 +149,7 @@ pub fn age_photo(
     }
     if let Some(dir) = &job.stages {
         let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
-        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model))?;
+        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model, profile))?;
     }
     let cells: Vec<(f32, &LinearImage)> = sheet_cells.iter().map(|(age, cell)| (*age, cell)).collect();
     write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, SHEET_CELL_HEIGHT))?;
@@ -220,7 +223,14 @@ fn preview(image: &LinearImage) -> LinearImage {
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
 /// part to the previous one.
 /// Without a wrinkle model the wrinkle stages are skipped.
-fn write_stages(ager: &Ager, job: &PhotoJob, dir: &Path, has_wrinkle_model: bool) -> Result<(), AgeError> {
+fn write_stages(
+    ager: &Ager,
+    job: &PhotoJob,
+    dir: &Path,
+    has_wrinkle_model: bool,
+    profile: Option<&[u8]>,
+) -> Result<(), AgeError> {
+    let write_png = |path: &Path, image: &LinearImage| write_png_with_profile(path, image, profile);
     let older =
         job.to.iter().copied().filter(|&t| t > job.age).fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
     let target = older.or_else(|| job.to.iter().copied().reduce(f32::min)).unwrap_or(job.age);
