@@ -58,7 +58,9 @@ if bad:
     sys.exit(1)
 PY
 # The pairing against an earlier run, through the command line: a run against itself.
+# (Into a file: `grep -q` would stop reading at the match and break the pipe.)
 "$venv/bin/python" scripts/eval/run.py --table "$work/eval/results.json" --baseline "$work/eval/results.json" \
-  | grep -q "| full | 4 | +0.00 ± 0.00 | +0.00 ± 0.00 | +0.0000 ± 0.0000 | +0.000 ± 0.000 |" \
-  || { echo "eval smoke: FAILED: --table --baseline does not pair a run with itself" >&2; exit 1; }
+  > "$work/paired.md"
+grep -q "| full | 4 | +0.00 ± 0.00 | +0.00 ± 0.00 | +0.0000 ± 0.0000 | +0.000 ± 0.000 |" "$work/paired.md" \
+  || { cat "$work/paired.md" >&2; echo "eval smoke: FAILED: --table --baseline does not pair a run with itself" >&2; exit 1; }
 echo "eval smoke: ok in $(( $(date +%s) - start )) s" >&2
