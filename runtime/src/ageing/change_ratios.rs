@@ -9,6 +9,7 @@ use faceage_formats::model::TextureModel;
 use crate::blur::{gaussian_blur, MaskedBlur};
 use crate::model_space::instance;
 use crate::pixel_window::PixelWindow;
+use crate::shadow_colour::ShadowColour;
 
 /// `gain` (per channel, for `pixel`) with its colour reduced to `share`: the brightness
 /// change (luminance of the changed pixel over the pixel's) stays, the channels' deviation
@@ -110,6 +111,30 @@ pub(super) fn with_detail_gain(pixel: [f32; 3], gain: [f32; 3], surrounding: [f3
         (gained[k] + added * gain[k] / brightness * (tint - pixel[k] / before)).max(0.0)
     })
 }
+
+/// The texture model's albedo `ratio` at a pixel of skin, its darkening in the photo's
+/// shadow colour: where the ratio darkens (luminance below 1), the brightness change takes
+/// the colour the photo's skin takes when it darkens (`shadow`, as the shading change does),
+/// and the ratio's own tint fades out over [`DARKENING_TINT_FADE`] below 1. The texture
+/// direction's darkening is mostly the folds that deepen with age, which the delit training
+/// textures kept; its tint there was the training prints' shadow colour, and tinted the
+/// aged skin grey-green beside the nose (033A18, 013A25 at +20). A brightening keeps the
+/// ratio as the model has it.
+pub(super) fn darkening_in_shadow_colour(ratio: [f32; 3], shadow: &ShadowColour) -> [f32; 3] {
+    let l = luminance(ratio);
+    if !(l > 0.0 && l < 1.0) {
+        return ratio;
+    }
+    let keep = (1.0 - (1.0 - l) / DARKENING_TINT_FADE).clamp(0.0, 1.0);
+    let gain = shadow.gain(l);
+    std::array::from_fn(|k| gain[k] * (ratio[k] / l).powf(keep))
+}
+
+/// How far below 1 the albedo ratio's luminance must fall for its tint to have given way
+/// entirely to the photo's shadow colour (see [`darkening_in_shadow_colour`]); between,
+/// the two blend, so the ratio stays continuous where the change turns from brightening
+/// to darkening.
+const DARKENING_TINT_FADE: f32 = 0.05;
 
 /// Albedo below this is too dark to divide by (the change is then taken relative to it).
 const MIN_ALBEDO: f32 = 0.02;
@@ -280,6 +305,39 @@ mod tests {
         assert!((mean_red_smoothed / n - mean_red_raw / n).abs() < 0.01, "the reddening stays");
         assert!(mean_red_raw / n > 0.02);
         assert_eq!(smoothed.pixels[w - 1], [1.0; 3], "an uncovered texel: no change");
+    }
+
+    #[test]
+    fn a_darkening_of_the_albedo_takes_the_photos_shadow_colour() {
+        // A warm photo: red darkens least. The model darkens by 20 % with a green tint.
+        let shadow = ShadowColour { exponents: [0.8, 1.05, 1.2], mean_skin: [0.6, 0.4, 0.33] };
+        let green = [0.76f32, 0.83, 0.78];
+        let l = luminance(green);
+        assert!(l < 1.0 - DARKENING_TINT_FADE);
+        let taken = darkening_in_shadow_colour(green, &shadow);
+        assert_eq!(taken, shadow.gain(l), "beyond the fade the darkening is the photo's shadow colour");
+        assert!(taken[0] > taken[1], "the darkened skin stays warm: {taken:?}");
+        // Its brightness on the mean skin is the model's darkening.
+        let skin = shadow.mean_skin;
+        let darkened = luminance(std::array::from_fn(|k| skin[k] * taken[k])) / luminance(skin);
+        assert!((darkened - l).abs() < 1e-5, "{darkened} against {l}");
+        // A brightening keeps the model's ratio; so does an unchanged texel.
+        let brighter = [1.08f32, 1.02, 1.0];
+        assert_eq!(darkening_in_shadow_colour(brighter, &shadow), brighter);
+        assert_eq!(darkening_in_shadow_colour([1.0; 3], &shadow), [1.0; 3]);
+        // Continuous where the change turns: just below 1 the model's tint is nearly whole.
+        let slight = [0.9995f32, 0.9985, 1.004];
+        let near = darkening_in_shadow_colour(slight, &shadow);
+        assert!(near.iter().zip(&slight).all(|(a, b)| (a - b).abs() < 2e-3), "{near:?} against {slight:?}");
+        // Half way through the fade, half the model's tint (in log) remains.
+        let half = green.map(|v| v * (1.0 - 0.5 * DARKENING_TINT_FADE) / l);
+        let lh = luminance(half);
+        let got = darkening_in_shadow_colour(half, &shadow);
+        let gain = shadow.gain(lh);
+        for k in 0..3 {
+            let kept = (got[k] / gain[k]).ln() / (half[k] / lh).ln();
+            assert!((kept - 0.5).abs() < 0.02, "channel {k}: {kept} of the tint kept");
+        }
     }
 
     #[test]
