@@ -112,29 +112,30 @@ pub(super) fn with_detail_gain(pixel: [f32; 3], gain: [f32; 3], surrounding: [f3
     })
 }
 
-/// The texture model's albedo `ratio` at a pixel of skin, its darkening in the photo's
-/// shadow colour: where the ratio darkens (luminance below 1), the brightness change takes
-/// the colour the photo's skin takes when it darkens (`shadow`, as the shading change does),
-/// and the ratio's own tint fades out over [`DARKENING_TINT_FADE`] below 1. The texture
-/// direction's darkening is mostly the folds that deepen with age, which the delit training
-/// textures kept; its tint there was the training prints' shadow colour, and tinted the
-/// aged skin grey-green beside the nose (033A18, 013A25 at +20). A brightening keeps the
-/// ratio as the model has it.
-pub(super) fn darkening_in_shadow_colour(ratio: [f32; 3], shadow: &ShadowColour) -> [f32; 3] {
+/// The texture model's albedo `ratio` at a pixel of skin with its change of brightness in
+/// the photo's shadow colour: the brightness change (the ratio's luminance `l`) takes the
+/// colour the photo's skin takes when it darkens or lightens (`shadow`, as the shading
+/// change does), and the ratio's own tint fades out as `|ln l|` grows to
+/// [`BRIGHTNESS_TINT_FADE`]. The texture direction's darkening is mostly the folds that
+/// deepen with age, which the delit training textures kept; its tint there was the training
+/// prints' shadow colour, and tinted aged skin grey-green beside the nose (033A18, 013A25
+/// at +20). Lightening is treated alike, so that rejuvenating and ageing back undo each
+/// other. Where the brightness hardly changes, the model's tint stays.
+pub(super) fn brightness_in_shadow_colour(ratio: [f32; 3], shadow: &ShadowColour) -> [f32; 3] {
     let l = luminance(ratio);
-    if !(l > 0.0 && l < 1.0) {
+    if !(l > 0.0 && l.is_finite()) || l == 1.0 {
         return ratio;
     }
-    let keep = (1.0 - (1.0 - l) / DARKENING_TINT_FADE).clamp(0.0, 1.0);
+    let keep = (1.0 - l.ln().abs() / BRIGHTNESS_TINT_FADE).clamp(0.0, 1.0);
     let gain = shadow.gain(l);
     std::array::from_fn(|k| gain[k] * (ratio[k] / l).powf(keep))
 }
 
-/// How far below 1 the albedo ratio's luminance must fall for its tint to have given way
-/// entirely to the photo's shadow colour (see [`darkening_in_shadow_colour`]); between,
-/// the two blend, so the ratio stays continuous where the change turns from brightening
-/// to darkening.
-const DARKENING_TINT_FADE: f32 = 0.05;
+/// `|ln l|` of the albedo ratio's luminance at which its tint has given way entirely to the
+/// photo's shadow colour (5 % darker; see [`brightness_in_shadow_colour`]); below it the
+/// two blend, so the ratio stays continuous where the change turns from lightening to
+/// darkening.
+const BRIGHTNESS_TINT_FADE: f32 = 0.0513;
 
 /// Albedo below this is too dark to divide by (the change is then taken relative to it).
 const MIN_ALBEDO: f32 = 0.02;
@@ -308,31 +309,33 @@ mod tests {
     }
 
     #[test]
-    fn a_darkening_of_the_albedo_takes_the_photos_shadow_colour() {
+    fn the_albedos_change_of_brightness_takes_the_photos_shadow_colour() {
         // A warm photo: red darkens least. The model darkens by 20 % with a green tint.
         let shadow = ShadowColour { exponents: [0.8, 1.05, 1.2], mean_skin: [0.6, 0.4, 0.33] };
         let green = [0.76f32, 0.83, 0.78];
         let l = luminance(green);
-        assert!(l < 1.0 - DARKENING_TINT_FADE);
-        let taken = darkening_in_shadow_colour(green, &shadow);
+        assert!(-l.ln() > BRIGHTNESS_TINT_FADE);
+        let taken = brightness_in_shadow_colour(green, &shadow);
         assert_eq!(taken, shadow.gain(l), "beyond the fade the darkening is the photo's shadow colour");
         assert!(taken[0] > taken[1], "the darkened skin stays warm: {taken:?}");
         // Its brightness on the mean skin is the model's darkening.
         let skin = shadow.mean_skin;
         let darkened = luminance(std::array::from_fn(|k| skin[k] * taken[k])) / luminance(skin);
         assert!((darkened - l).abs() < 1e-5, "{darkened} against {l}");
-        // A brightening keeps the model's ratio; so does an unchanged texel.
-        let brighter = [1.08f32, 1.02, 1.0];
-        assert_eq!(darkening_in_shadow_colour(brighter, &shadow), brighter);
-        assert_eq!(darkening_in_shadow_colour([1.0; 3], &shadow), [1.0; 3]);
-        // Continuous where the change turns: just below 1 the model's tint is nearly whole.
+        // The inverse lightening undoes it (rejuvenating, then ageing back).
+        let lifted = brightness_in_shadow_colour(green.map(|v| 1.0 / v), &shadow);
+        for k in 0..3 {
+            assert!((lifted[k] * taken[k] - 1.0).abs() < 0.01, "channel {k}: {} after both", lifted[k] * taken[k]);
+        }
+        assert_eq!(brightness_in_shadow_colour([1.0; 3], &shadow), [1.0; 3]);
+        // Continuous where the change turns: near brightness 1 the model's tint is nearly whole.
         let slight = [0.9995f32, 0.9985, 1.004];
-        let near = darkening_in_shadow_colour(slight, &shadow);
+        let near = brightness_in_shadow_colour(slight, &shadow);
         assert!(near.iter().zip(&slight).all(|(a, b)| (a - b).abs() < 2e-3), "{near:?} against {slight:?}");
         // Half way through the fade, half the model's tint (in log) remains.
-        let half = green.map(|v| v * (1.0 - 0.5 * DARKENING_TINT_FADE) / l);
+        let half = green.map(|v| v * (-0.5 * BRIGHTNESS_TINT_FADE).exp() / l);
         let lh = luminance(half);
-        let got = darkening_in_shadow_colour(half, &shadow);
+        let got = brightness_in_shadow_colour(half, &shadow);
         let gain = shadow.gain(lh);
         for k in 0..3 {
             let kept = (got[k] / gain[k]).ln() / (half[k] / lh).ln();

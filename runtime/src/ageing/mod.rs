@@ -62,7 +62,7 @@ use crate::shadow_colour::ShadowColour;
 use crate::warp::{LaplaceOptions, SolveStats};
 use crate::AgeError;
 use change_ratios::{
-    albedo_ratio, darkening_in_shadow_colour, shading_ratio, with_colour_share, with_detail_gain, SurroundingColour,
+    albedo_ratio, brightness_in_shadow_colour, shading_ratio, with_colour_share, with_detail_gain, SurroundingColour,
 };
 use lights::{albedo_at, fit_lights, prt_transfer_at, unit_or_facing, uv_at};
 use photo_field::{
@@ -712,7 +712,7 @@ impl<'m> Ager<'m> {
             if let Some(colour) = &change.colour {
                 if let Some(uv) = uv_at(self.model, aged_raster, i) {
                     let r = colour.sample_bilinear(uv[0] * colour.width as f32, uv[1] * colour.height as f32);
-                    let mut r = darkening_in_shadow_colour(r, &self.shadow_colour);
+                    let mut r = brightness_in_shadow_colour(r, &self.shadow_colour);
                     let hair = self.hair.as_ref().and_then(|h| aged_raster.interpolate(i, triangles, h));
                     if let Some([hair]) = hair.filter(|&[h]| h > 0.0) {
                         let grey = luminance(r);
