@@ -6,10 +6,13 @@
 //! Image formation is `photo = albedo · shading` in linear colour, so the aged pixel is
 //! `warped · (shading_new / shading_old) · (albedo_new / albedo_old)`, the albedo ratio
 //! taken from the texture model: the photo keeps its own albedo and detail, only what
-//! the model predicts to change is changed, relative to what is there. A brightening
-//! stops where the pixel reaches what the new shading would show (the photo over the
-//! model's mean albedo and old shading, smoothed): the ratio assumes the photo shows the
-//! model's old shadow, and where it does not (a fitted lower lip's underside) it would glow.
+//! the model predicts to change is changed, relative to what is there. Both the shading's
+//! and the albedo's change of brightness take the colour the photo's skin takes in shadow
+//! (the albedo ratio keeps its own tint only where its brightness hardly changes). A
+//! brightening stops where the pixel reaches what the new shading would show (the photo
+//! over the model's mean albedo and old shading, smoothed): the ratio assumes the photo
+//! shows the model's old shadow, and where it does not (a fitted lower lip's underside)
+//! it would glow.
 //!
 //! With a details section (thesis ch. 5–8, the combined model) the photo's skin also
 //! changes in detail: its UV texture is extracted once, and per target age wrinkles grow
