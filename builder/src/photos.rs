@@ -668,11 +668,10 @@ pub fn build_from_photos(
 ) -> Result<(Model, PhotosReport), BuildError> {
     check_options(base, options)?;
     let size = options.texture_size;
-    let (mut kept, mut skipped) = (Vec::new(), Vec::new());
     let fit_options = FitOptions { shape_components: base.shape.std_dev.len(), ..FitOptions::default() };
     // Where the skin test applies: eyes, brows and lips are not skin but are kept.
     let skin_region = feature_mask(base, size, size, 1.0);
-    fit_and_extract(base, entries, &fit_options, &skin_region, options, &mut kept, &mut skipped);
+    let FittedPhotos { mut kept, skipped } = fit_and_extract(base, entries, &fit_options, &skin_region, options);
     let kept_entries: Vec<PhotoEntry> = kept.iter().map(|(e, _)| e.clone()).collect();
     let (train, test) = split_by_subject(&kept_entries, options.split);
     if train.len() < 3 {
@@ -930,18 +929,24 @@ fn check_options(base: &Model, options: &PhotosOptions) -> Result<(), BuildError
     Ok(())
 }
 
+/// The photos [`fit_and_extract`] could use, and those it could not.
+struct FittedPhotos {
+    /// Each usable photo with its fit and texture, in the order of the entries.
+    kept: Vec<(PhotoEntry, Sample)>,
+    /// Each photo left out (its file name) and the reason.
+    skipped: Vec<(String, String)>,
+}
+
 /// Fits the base model to each photo of `entries` at or above the minimum age and
-/// extracts its texture (in parallel), pushing each photo to `kept` or, with the reason,
-/// to `skipped`.
+/// extracts its texture (in parallel).
 fn fit_and_extract(
     base: &Model,
     entries: &[PhotoEntry],
     fit_options: &FitOptions,
     skin_region: &[f32],
     options: &PhotosOptions,
-    kept: &mut Vec<(PhotoEntry, Sample)>,
-    skipped: &mut Vec<(String, String)>,
-) {
+) -> FittedPhotos {
+    let (mut kept, mut skipped) = (Vec::new(), Vec::new());
     let mut used: Vec<&PhotoEntry> = Vec::new();
     for e in entries {
         if e.age < options.min_age {
@@ -966,6 +971,7 @@ fn fit_and_extract(
             Err(reason) => skipped.push((e.image.display().to_string(), reason)),
         }
     }
+    FittedPhotos { kept, skipped }
 }
 
 /// The weighted mean texture of the `train` photos (`3 × n_tex` values), the fill of

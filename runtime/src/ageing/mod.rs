@@ -698,11 +698,12 @@ impl<'m> Ager<'m> {
                 }
             }
         };
-        // `excess`: how much brighter the photo is than the model's old shading predicts.
-        let smooth_ratio = |i: usize, excess: f32| -> [f32; 3] {
+        // At pixel `i`: `s_old` is the model's old shading there, `excess` how much
+        // brighter the photo is than that shading predicts.
+        let smooth_ratio = |i: usize, s_old: [f32; 3], excess: f32| -> [f32; 3] {
             let mut ratio = [1.0f32; 3];
             if parts.shading {
-                let (s_new, s_old) = (model_shading(i, true), model_shading(i, false));
+                let s_new = model_shading(i, true);
                 // A change of brightness, in the colour the photo's skin takes when
                 // shaded: the light's colour per direction, estimated from one photo,
                 // is too uncertain to divide by channel — where one channel's old
@@ -731,17 +732,24 @@ impl<'m> Ager<'m> {
         // On a large photo the smooth change is sampled on cells of one tuned pixel,
         // the warp grid's.
         let cells = ChangeCells::new(window, self.warp_grid, weight);
-        let excess = if parts.shading {
-            self.shading_excess(face, aged_raster, &cells, |i| model_shading(i, false))
+        // The old shading per cell, read once for the excess and the ratio.
+        let (old_shading, excess) = if parts.shading {
+            let old_shading: Vec<[f32; 3]> = (0..cells.len())
+                .into_par_iter()
+                .map(|j| if cells.weight[j] > 0.0 { model_shading(cells.centre[j], false) } else { [0.0; 3] })
+                .collect();
+            let excess = self.shading_excess(face, aged_raster, &cells, &old_shading);
+            (old_shading, excess)
         } else {
-            Vec::new()
+            (Vec::new(), Vec::new())
         };
         let mut ratio: [Vec<f32>; 3] = std::array::from_fn(|_| vec![1.0f32; cells.len()]);
         let [red, green, blue] = &mut ratio;
         red.par_iter_mut().zip(green.par_iter_mut()).zip(blue.par_iter_mut()).enumerate().for_each(
             |(j, ((r, g), b))| {
                 if cells.weight[j] > 0.0 {
-                    [*r, *g, *b] = smooth_ratio(cells.centre[j], excess.get(j).copied().unwrap_or(0.0));
+                    let s_old = old_shading.get(j).copied().unwrap_or([0.0; 3]);
+                    [*r, *g, *b] = smooth_ratio(cells.centre[j], s_old, excess.get(j).copied().unwrap_or(0.0));
                 }
             },
         );
@@ -858,17 +866,18 @@ impl Ager<'_> {
     }
 
     /// Per cell of `cells`, how much brighter the photo (`face`) is than the model predicts
-    /// from its mean albedo and old shading (`old_shading(i)`, the shading at pixel `i`): `pixel / (albedo · shading)` per channel, their luminance-
-    /// weighted mean, smoothed over [`OBSERVED_SMOOTHING`] times the change's smoothing so
-    /// that pores and grain do not bound a brightening (see [`shading_ratio`]). Per
-    /// channel, so that a light estimated in the photo's colour cancels: on a warm copy of
-    /// a photo the bound, and so the shading's tint, is the same.
+    /// from its mean albedo and old shading (`old_shading[j]`, the shading at cell `j`'s
+    /// centre): `pixel / (albedo · shading)` per channel, their luminance-weighted mean,
+    /// smoothed over [`OBSERVED_SMOOTHING`] times the change's smoothing so that pores and
+    /// grain do not bound a brightening (see [`shading_ratio`]). Per channel, so that a
+    /// light estimated in the photo's colour cancels: on a warm copy of a photo the bound,
+    /// and so the shading's tint, is the same.
     fn shading_excess(
         &self,
         face: &LinearImage,
         raster: &Raster,
         cells: &ChangeCells,
-        old_shading: impl Fn(usize) -> [f32; 3] + Sync,
+        old_shading: &[[f32; 3]],
     ) -> Vec<f32> {
         let mut excess: Vec<f32> = (0..cells.len())
             .into_par_iter()
@@ -878,7 +887,7 @@ impl Ager<'_> {
                 }
                 let i = cells.centre[j];
                 let albedo = albedo_at(self.model, self.mean_albedo.as_ref(), raster, i);
-                let old = old_shading(i);
+                let old = old_shading[j];
                 luminance(std::array::from_fn(|k| face.pixels[i][k] / (albedo[k] * old[k]).max(1e-4)))
             })
             .collect();

@@ -149,7 +149,7 @@ pub fn age_photo(
     }
     if let Some(dir) = &job.stages {
         let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
-        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model, profile))?;
+        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model, &write_png))?;
     }
     let cells: Vec<(f32, &LinearImage)> = sheet_cells.iter().map(|(age, cell)| (*age, cell)).collect();
     write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, SHEET_CELL_HEIGHT))?;
@@ -222,15 +222,15 @@ fn preview(image: &LinearImage) -> LinearImage {
 
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
 /// part to the previous one.
-/// Without a wrinkle model the wrinkle stages are skipped.
+/// Without a wrinkle model the wrinkle stages are skipped. `write_png` writes one image
+/// (with the photo's colour profile).
 fn write_stages(
     ager: &Ager,
     job: &PhotoJob,
     dir: &Path,
     has_wrinkle_model: bool,
-    profile: Option<&[u8]>,
+    write_png: &dyn Fn(&Path, &LinearImage) -> Result<(), AgeError>,
 ) -> Result<(), AgeError> {
-    let write_png = |path: &Path, image: &LinearImage| write_png_with_profile(path, image, profile);
     let older =
         job.to.iter().copied().filter(|&t| t > job.age).fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
     let target = older.or_else(|| job.to.iter().copied().reduce(f32::min)).unwrap_or(job.age);
