@@ -7,7 +7,9 @@
 //! warp-field solver, the landmark fit).
 //!
 //! Colour is linear RGB inside; [`read_photo`] decodes sRGB (upright, by the EXIF
-//! orientation) and [`write_png`] encodes it. Any resolution: the fit and the smooth
+//! orientation) and [`write_png`] encodes it; [`output::read_photo_file`] also returns
+//! the photo's ICC profile and alpha channel, which [`Ager::with_alpha`] moves with the
+//! face and [`output::write_png_with`] writes back. Any resolution: the fit and the smooth
 //! changes count pixels of a face no larger than [`fit::REFERENCE_SPREAD_PX`]
 //! ([`fit::pixel_scale`]), so a 12-megapixel portrait ages like a smaller copy of itself.
 //! Memory follows the face more than the photo: besides the model, an [`Ager`] holds the

@@ -16,25 +16,47 @@ use crate::AgeError;
 /// shows it (a phone's portrait JPEG is stored sideways); landmark files refer to this
 /// upright image, and the aged outputs are written upright.
 pub fn read_photo(path: &Path) -> Result<LinearImage, AgeError> {
-    read_photo_with_profile(path).map(|photo| photo.image)
+    read_photo_file(path).map(|photo| photo.image)
 }
 
-/// A photo as read by [`read_photo_with_profile`].
+/// A photo as read by [`read_photo_file`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Photo {
     /// The pixels in linear RGB, upright.
     pub image: LinearImage,
     /// The ICC colour profile the file embeds, as stored (`None` when it has none).
     pub colour_profile: Option<Vec<u8>>,
+    /// The alpha channel, 0–1 per pixel in the image's order (`None` when the file has
+    /// none or every pixel is opaque).
+    pub alpha: Option<Vec<f32>>,
 }
 
-/// [`read_photo`], and the ICC colour profile the file embeds (a phone's Display P3, a
-/// camera's Adobe RGB), for [`write_png_with_profile`] to write into the aged PNGs. The
-/// pixels are taken in the photo's own RGB with the sRGB transfer curve, which is Display
-/// P3's too (Adobe RGB's gamma 2.2 lies close): an unchanged pixel is written back as it
-/// was read, and a viewer shows the outputs in the photo's colours instead of taking them
-/// for sRGB.
-pub fn read_photo_with_profile(path: &Path) -> Result<Photo, AgeError> {
+impl Photo {
+    /// What the aged PNGs of this photo keep of it (see [`write_png_with`]).
+    pub fn extras(&self) -> PhotoExtras<'_> {
+        PhotoExtras { colour_profile: self.colour_profile.as_deref(), alpha: self.alpha.as_deref() }
+    }
+}
+
+/// What a PNG written by [`write_png_with`] keeps of its photo besides the colour.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PhotoExtras<'a> {
+    /// The ICC colour profile to embed (see [`read_photo_file`]).
+    pub colour_profile: Option<&'a [u8]>,
+    /// The alpha channel (0–1 per pixel): the PNG is then RGBA.
+    pub alpha: Option<&'a [f32]>,
+}
+
+/// [`read_photo`], and what the file holds besides the colour, for [`write_png_with`] to
+/// write into the aged PNGs:
+/// - the ICC colour profile it embeds (a phone's Display P3, a camera's Adobe RGB). The
+///   pixels are taken in the photo's own RGB with the sRGB transfer curve, which is
+///   Display P3's too (Adobe RGB's gamma 2.2 lies close): an unchanged pixel is written
+///   back as it was read, and a viewer shows the outputs in the photo's colours instead
+///   of taking them for sRGB;
+/// - its alpha channel (a cut-out portrait), which [`crate::Ager::with_alpha`] moves
+///   with the face.
+pub fn read_photo_file(path: &Path) -> Result<Photo, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
     if jpeg_is_cut_off(&bytes) {
@@ -47,7 +69,26 @@ pub fn read_photo_with_profile(path: &Path) -> Result<Photo, AgeError> {
     if decoded.width() == 0 || decoded.height() == 0 {
         return Err(photo_error("the image is empty".into()));
     }
-    Ok(Photo { image: decoded_srgb_to_linear(decoded), colour_profile })
+    let alpha = alpha_channel(&decoded);
+    Ok(Photo { image: decoded_srgb_to_linear(decoded), colour_profile, alpha })
+}
+
+/// The decoded image's alpha channel scaled to 0–1, unless it has none or every pixel
+/// is opaque.
+fn alpha_channel(decoded: &image::DynamicImage) -> Option<Vec<f32>> {
+    use image::DynamicImage as D;
+    fn scaled<T: Copy + Into<f32>>(samples: &[T], channels: usize, max: f32) -> Vec<f32> {
+        samples.chunks_exact(channels).map(|p| p[channels - 1].into() / max).collect()
+    }
+    let alpha = match decoded {
+        D::ImageLumaA8(im) => scaled(im.as_raw(), 2, 255.0),
+        D::ImageRgba8(im) => scaled(im.as_raw(), 4, 255.0),
+        D::ImageLumaA16(im) => scaled(im.as_raw(), 2, 65535.0),
+        D::ImageRgba16(im) => scaled(im.as_raw(), 4, 65535.0),
+        D::ImageRgba32F(im) => scaled(im.as_raw(), 4, 1.0).into_iter().map(|a| a.clamp(0.0, 1.0)).collect(),
+        _ => return None,
+    };
+    alpha.iter().any(|&a| a < 1.0).then_some(alpha)
 }
 
 /// Whether `bytes` start like a JPEG but lack the end-of-image marker (FF D9) after the
@@ -95,44 +136,52 @@ fn decode_upright(bytes: &[u8]) -> image::ImageResult<(image::DynamicImage, Opti
 
 /// Encodes a linear image as an 8-bit sRGB PNG in memory.
 pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
-    encode_png_with_profile(image, None)
+    encode_png_with(image, PhotoExtras::default())
 }
 
-/// Encodes a linear image as an 8-bit PNG in memory, with the sRGB transfer curve, and with
-/// `colour_profile` (an ICC profile, see [`read_photo_with_profile`]) embedded when given.
-pub fn encode_png_with_profile(image: &LinearImage, colour_profile: Option<&[u8]>) -> Result<Vec<u8>, AgeError> {
+/// Encodes a linear image as an 8-bit PNG in memory, with the sRGB transfer curve, the
+/// extras' ICC profile embedded and their alpha channel (RGBA) when given.
+pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u8>, AgeError> {
     use image::ImageEncoder;
+    let n = image.width as usize * image.height as usize;
+    if image.pixels.len() != n || extras.alpha.is_some_and(|a| a.len() != n) {
+        return Err(AgeError::Invalid(format!(
+            "image or alpha buffer does not hold {}×{} pixels",
+            image.width, image.height
+        )));
+    }
+    let channels = if extras.alpha.is_some() { 4 } else { 3 };
     // In parallel: the transfer function per sample is most of a 12-MP photo's encoding.
-    let mut bytes = vec![0u8; image.pixels.len() * 3];
-    bytes.par_chunks_mut(3).zip(&image.pixels).for_each(|(out, p)| {
+    let mut bytes = vec![0u8; n * channels];
+    bytes.par_chunks_mut(channels).zip(&image.pixels).enumerate().for_each(|(i, (out, p))| {
         for (o, &v) in out.iter_mut().zip(p) {
             *o = (linear_to_srgb(v) * 255.0 + 0.5) as u8;
         }
+        if let Some(alpha) = extras.alpha {
+            // Alpha is linear: no transfer curve.
+            out[3] = (alpha[i].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+        }
     });
-    if bytes.len() != image.width as usize * image.height as usize * 3 {
-        return Err(AgeError::Invalid(format!("image buffer does not hold {}×{} pixels", image.width, image.height)));
-    }
     let failed = |e: String| AgeError::Invalid(format!("cannot encode PNG: {e}"));
     let mut out = Vec::new();
     let mut encoder = image::codecs::png::PngEncoder::new(&mut out);
-    if let Some(profile) = colour_profile {
+    if let Some(profile) = extras.colour_profile {
         encoder.set_icc_profile(profile.to_vec()).map_err(|e| failed(e.to_string()))?;
     }
-    encoder
-        .write_image(&bytes, image.width, image.height, image::ExtendedColorType::Rgb8)
-        .map_err(|e| failed(e.to_string()))?;
+    let colour_type =
+        if extras.alpha.is_some() { image::ExtendedColorType::Rgba8 } else { image::ExtendedColorType::Rgb8 };
+    encoder.write_image(&bytes, image.width, image.height, colour_type).map_err(|e| failed(e.to_string()))?;
     Ok(out)
 }
 
 /// Writes `image` as an sRGB PNG; the file appears complete or not at all.
 pub fn write_png(path: &Path, image: &LinearImage) -> Result<(), AgeError> {
-    write_png_with_profile(path, image, None)
+    write_png_with(path, image, PhotoExtras::default())
 }
 
-/// [`write_png`] with `colour_profile` (the photo's ICC profile, see
-/// [`read_photo_with_profile`]) embedded when given.
-pub fn write_png_with_profile(path: &Path, image: &LinearImage, colour_profile: Option<&[u8]>) -> Result<(), AgeError> {
-    let png = encode_png_with_profile(image, colour_profile)?;
+/// [`write_png`] with the photo's ICC profile and alpha channel (see [`read_photo_file`]).
+pub fn write_png_with(path: &Path, image: &LinearImage, extras: PhotoExtras) -> Result<(), AgeError> {
+    let png = encode_png_with(image, extras)?;
     write_atomically(path, |w| std::io::Write::write_all(w, &png))
         .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
 }
@@ -343,23 +392,60 @@ mod tests {
         encoder.write_image(&pixels, 8, 6, image::ExtendedColorType::Rgb8).unwrap();
         std::fs::write(&jpeg_path, &jpeg).unwrap();
         for path in [&png_path, &jpeg_path] {
-            let photo = read_photo_with_profile(path).unwrap();
+            let photo = read_photo_file(path).unwrap();
             assert!(photo.colour_profile.as_ref() == Some(&profile), "{}: the profile was not read", path.display());
             assert_eq!(photo.image, read_photo(path).unwrap());
         }
         // Written with the profile, read back: the same profile, and every pixel as it was read.
-        let photo = read_photo_with_profile(&png_path).unwrap();
+        let photo = read_photo_file(&png_path).unwrap();
         let out = dir.path().join("aged.png");
-        write_png_with_profile(&out, &photo.image, photo.colour_profile.as_deref()).unwrap();
-        let back = read_photo_with_profile(&out).unwrap();
+        write_png_with(&out, &photo.image, photo.extras()).unwrap();
+        let back = read_photo_file(&out).unwrap();
         assert!(back.colour_profile == photo.colour_profile, "the written PNG lost the profile");
         let stored: Vec<u8> =
             back.image.pixels.iter().flatten().map(|&v| (linear_to_srgb(v) * 255.0 + 0.5) as u8).collect();
         assert_eq!(stored, pixels, "an unchanged pixel must be written back as it was read");
         // Without a profile, none is written.
         write_png(&out, &photo.image).unwrap();
-        assert_eq!(read_photo_with_profile(&out).unwrap().colour_profile, None);
+        assert_eq!(read_photo_file(&out).unwrap().colour_profile, None);
         assert_eq!(encode_png(&photo.image).unwrap(), std::fs::read(&out).unwrap());
+    }
+
+    #[test]
+    fn a_photos_alpha_channel_is_read_and_written_back() {
+        use image::ImageEncoder;
+        let dir = tempfile::tempdir().unwrap();
+        let rgba: Vec<u8> =
+            (0..8 * 6 * 4).map(|i| if i % 4 == 3 { (i * 11 % 256) as u8 } else { (i * 5 % 256) as u8 }).collect();
+        let path = dir.path().join("cut_out.png");
+        let mut png = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut png)
+            .write_image(&rgba, 8, 6, image::ExtendedColorType::Rgba8)
+            .unwrap();
+        std::fs::write(&path, &png).unwrap();
+        let photo = read_photo_file(&path).unwrap();
+        let alpha = photo.alpha.as_ref().expect("the alpha channel was not read");
+        let expected: Vec<f32> = rgba.chunks(4).map(|p| p[3] as f32 / 255.0).collect();
+        assert_eq!(alpha, &expected);
+        // Written back with it: the same RGBA bytes.
+        let out = dir.path().join("aged.png");
+        write_png_with(&out, &photo.image, photo.extras()).unwrap();
+        let back = image::open(&out).unwrap();
+        assert_eq!(back.color(), image::ColorType::Rgba8);
+        assert_eq!(back.to_rgba8().into_raw(), rgba, "an unchanged pixel and its alpha must come back as read");
+        // A 16-bit grey photo with alpha; an opaque one has none.
+        let grey: Vec<u16> = (0..8 * 6 * 2).map(|i| if i % 2 == 1 { (i * 1000) as u16 } else { 30000 }).collect();
+        let grey_path = dir.path().join("grey16.png");
+        image::ImageBuffer::<image::LumaA<u16>, _>::from_raw(8, 6, grey.clone()).unwrap().save(&grey_path).unwrap();
+        let grey_alpha = read_photo_file(&grey_path).unwrap().alpha.expect("16-bit alpha was not read");
+        assert!((grey_alpha[3] - grey[7] as f32 / 65535.0).abs() < 1e-7);
+        let opaque: Vec<u8> = rgba.chunks(4).flat_map(|p| [p[0], p[1], p[2], 255]).collect();
+        let opaque_path = dir.path().join("opaque.png");
+        image::RgbaImage::from_raw(8, 6, opaque).unwrap().save(&opaque_path).unwrap();
+        assert_eq!(read_photo_file(&opaque_path).unwrap().alpha, None, "an opaque photo needs no alpha");
+        // An alpha channel of the wrong length is refused.
+        let short = PhotoExtras { colour_profile: None, alpha: Some(&[1.0; 5]) };
+        assert!(encode_png_with(&photo.image, short).is_err());
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use faceage::output::{read_photo_with_profile, write_png_with_profile};
+use faceage::output::{read_photo_file, write_png_with, PhotoExtras};
 use faceage::{example_landmarks, example_model, write_png, LinearImage};
 use faceage_formats::container::save_model;
 use faceage_formats::landmarks::write_pts;
@@ -174,7 +174,7 @@ fn the_outputs_take_the_photos_colour_profile() {
     // ann.png again, with an ICC profile (its bytes as a file stores them).
     let profile: Vec<u8> = (0..3000u32).map(|i| (i % 253) as u8).collect();
     let tagged = root.join("ann_p3.png");
-    write_png_with_profile(&tagged, &photo(0.0), Some(&profile)).unwrap();
+    write_png_with(&tagged, &photo(0.0), PhotoExtras { colour_profile: Some(&profile), alpha: None }).unwrap();
     for (image, out) in [(&tagged, root.join("tagged")), (&root.join("ann.png"), root.join("plain"))] {
         let run = faceage()
             .args(["age", "--model"])
@@ -194,9 +194,52 @@ fn the_outputs_take_the_photos_colour_profile() {
     let pngs = ["age_030.png", "age_070.png", "contact_sheet.png", "stages/0_input.png", "stages/stages.png"];
     for name in pngs {
         let (tagged, plain) = (root.join("tagged").join(name), root.join("plain").join(name));
-        let (tagged, plain) = (read_photo_with_profile(&tagged).unwrap(), read_photo_with_profile(&plain).unwrap());
+        let (tagged, plain) = (read_photo_file(&tagged).unwrap(), read_photo_file(&plain).unwrap());
         assert!(tagged.colour_profile.as_ref() == Some(&profile), "{name} lost the photo's profile");
         assert_eq!(plain.colour_profile, None, "{name}: a photo without a profile got one");
         assert!(tagged.image == plain.image, "{name}: the profile changed the pixels");
     }
+}
+
+#[test]
+fn a_cut_out_photo_keeps_its_alpha_moved_with_the_face() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let model = inputs(root);
+    // ann.png with an alpha channel of sharp stripes, so that the warp's fraction of a pixel
+    // on this small face shows.
+    let alpha: Vec<f32> =
+        (0..SIZE * SIZE).map(|i| if ((i % SIZE) / 3).is_multiple_of(2) { 1.0 } else { 0.2 }).collect();
+    let cut_out = root.join("ann_cut.png");
+    write_png_with(&cut_out, &photo(0.0), PhotoExtras { colour_profile: None, alpha: Some(&alpha) }).unwrap();
+    let out = root.join("cut");
+    let run = faceage()
+        .args(["age", "--model"])
+        .arg(&model)
+        .arg("--image")
+        .arg(&cut_out)
+        .arg("--landmarks")
+        .arg(root.join("ann.pts"))
+        .args(["--age", "40", "--to", "70", "--out"])
+        .arg(&out)
+        .arg("--stages")
+        .arg(out.join("stages"))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let read = |name: &str| read_photo_file(&out.join(name)).unwrap();
+    let stored = read_photo_file(&cut_out).unwrap().alpha.unwrap();
+    let aged = read("age_070.png").alpha.expect("the aged photo lost its alpha");
+    let changed = aged.iter().zip(&stored).filter(|(a, b)| (*a - *b).abs() > 0.02).count();
+    let largest = aged.iter().zip(&stored).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(changed > 50, "the alpha moved on {changed} pixels only (largest change {largest})");
+    // The corners lie beyond the warp: their alpha is the photo's.
+    for i in [0, SIZE as usize - 1, (SIZE * SIZE) as usize - 1] {
+        assert_eq!(aged[i], stored[i], "pixel {i}");
+    }
+    assert_eq!(read("stages/0_input.png").alpha.as_ref(), Some(&stored));
+    assert!(read("stages/5_full_detail.png").alpha.is_some(), "a stage lost the alpha");
+    // The sheets show the photos over white, without alpha.
+    assert_eq!(read("contact_sheet.png").alpha, None);
+    assert_eq!(read("stages/stages.png").alpha, None);
 }

@@ -241,6 +241,9 @@ impl Default for AgeOptions {
 pub struct AgedPhoto {
     pub target_age: f32,
     pub image: LinearImage,
+    /// The photo's alpha channel moved with the warp, when it has one (see
+    /// [`Ager::with_alpha`]).
+    pub alpha: Option<Vec<f32>>,
     pub stats: AgeStats,
 }
 
@@ -268,6 +271,8 @@ pub struct AgeStats {
 pub struct Ager<'m> {
     model: &'m Model,
     photo: LinearImage,
+    /// The photo's alpha channel (0–1 per pixel), when it has one.
+    alpha: Option<Vec<f32>>,
     fit: LandmarkFit,
     current_age: f32,
     coefficients: Vec<f32>,
@@ -408,6 +413,7 @@ impl<'m> Ager<'m> {
         Ok(Self {
             model,
             photo,
+            alpha: None,
             fit,
             current_age,
             coefficients,
@@ -437,6 +443,28 @@ impl<'m> Ager<'m> {
         })
     }
 
+    /// The same, for a photo with an alpha channel (`alpha`, 0–1 per pixel in the photo's
+    /// order; a cut-out portrait): every target age moves it with the warp, so that a face
+    /// whose outline widens stays visible, and the colour at the outline is resampled
+    /// weighted by alpha (the colour hidden under transparent pixels does not bleed in).
+    /// [`AgedPhoto::alpha`] holds it. An error names a length that is not the photo's.
+    pub fn with_alpha(mut self, alpha: Vec<f32>) -> Result<Self, AgeError> {
+        let pixels = self.photo.pixels.len();
+        if alpha.len() != pixels {
+            return Err(AgeError::Invalid(format!(
+                "the alpha channel has {} values, the {}×{} photo {pixels} pixels",
+                alpha.len(),
+                self.photo.width,
+                self.photo.height
+            )));
+        }
+        if let Some(bad) = alpha.iter().find(|a| !(0.0..=1.0).contains(*a)) {
+            return Err(AgeError::Invalid(format!("an alpha value ({bad}) lies outside 0–1")));
+        }
+        self.alpha = Some(alpha);
+        Ok(self)
+    }
+
     /// Whether a change of age changes the hair round the face's greyness: the options ask
     /// for it and the photo shows hair that can be told from skin and background
     /// ([`crate::hair`]).
@@ -453,6 +481,11 @@ impl<'m> Ager<'m> {
     /// e.g. for a contact sheet, without a copy of a large photo.
     pub fn photo(&self) -> &LinearImage {
         &self.photo
+    }
+
+    /// The photo's alpha channel as given to [`Ager::with_alpha`], if any.
+    pub fn alpha(&self) -> Option<&[f32]> {
+        self.alpha.as_deref()
     }
 
     /// The age the shape model predicts for the fitted face (not used for ageing:
@@ -525,13 +558,22 @@ impl<'m> Ager<'m> {
             _ => None,
         };
         let change = FaceChange { colour: colour_change, detail: detail_change, raise_contrast };
-        let Warped { mut image, landmarks, max_displacement_px, laplace, render_seconds, warp_seconds, hair_greying } =
-            warped;
+        let Warped {
+            mut image,
+            alpha,
+            landmarks,
+            max_displacement_px,
+            laplace,
+            render_seconds,
+            warp_seconds,
+            hair_greying,
+        } = warped;
         let detail_contrast_gains = self.change_face(&mut image, &shape, &landmarks, parts, change)?;
         let shading_seconds = clock.elapsed().as_secs_f64();
         Ok(AgedPhoto {
             target_age,
             image,
+            alpha,
             stats: AgeStats {
                 max_displacement_px,
                 laplace,
@@ -578,7 +620,13 @@ impl<'m> Ager<'m> {
         let clock = Instant::now();
         let (extended, laplace) = banded_extension(field, known, &self.options)?;
         let photo_field = PhotoField::new(&extended, grid, w, h)?;
-        let mut image = photo_field.warp(&self.photo);
+        let (mut image, alpha) = match &self.alpha {
+            Some(alpha) => {
+                let (image, alpha) = photo_field.warp_with_alpha(&self.photo, alpha);
+                (image, Some(alpha))
+            }
+            None => (photo_field.warp(&self.photo), None),
+        };
         let mut hair_greying = 0.0;
         if let (Some(hair), Some(curve)) =
             (self.scalp_hair.as_ref().filter(|_| parts.grey_hair), self.options.grey_hair.as_ref())
@@ -590,7 +638,7 @@ impl<'m> Ager<'m> {
         }
         let landmarks = self.aged_landmarks(&photo_field);
         let warp_seconds = clock.elapsed().as_secs_f64();
-        Ok(Warped { image, landmarks, max_displacement_px, laplace, render_seconds, warp_seconds, hair_greying })
+        Ok(Warped { image, alpha, landmarks, max_displacement_px, laplace, render_seconds, warp_seconds, hair_greying })
     }
 
     /// Changes the face of the warped `image` to the aged `shape` (whose landmarks are
@@ -810,6 +858,8 @@ struct AgedShape {
 /// The photo warped to an aged shape, and what the warp did.
 struct Warped {
     image: LinearImage,
+    /// The photo's alpha channel, warped (when it has one).
+    alpha: Option<Vec<f32>>,
     /// The photo's landmarks moved by the warp (pixels).
     landmarks: Vec<[f32; 2]>,
     max_displacement_px: f32,
@@ -1505,6 +1555,49 @@ mod tests {
             })
             .collect();
         (LinearImage { width: w, height: h, pixels }, landmarks)
+    }
+
+    #[test]
+    fn a_cut_out_photos_alpha_moves_with_the_face() {
+        // The alpha channel is a pattern; a grey photo made of that pattern, warped alone
+        // (no other change, the same landmark fit), shows where the warp takes it.
+        let model = example_model();
+        let (photo, landmarks) = patterned_example_photo(&model, 320, 320);
+        let alpha: Vec<f32> = (0..320 * 320)
+            .map(|i| 0.5 + 0.5 * ((i % 320) as f32 * 0.13).sin() * ((i / 320) as f32 * 0.07).cos())
+            .collect();
+        let options = AgeOptions {
+            shading: false,
+            colour: false,
+            details: DetailMode::Off,
+            spots: false,
+            refine: RefineOptions { enabled: false, ..RefineOptions::default() },
+            ..AgeOptions::default()
+        };
+        let cut_out = Ager::new(&model, photo.clone(), &landmarks, 40.0, options.clone())
+            .unwrap()
+            .with_alpha(alpha.clone())
+            .unwrap()
+            .age_to(75.0)
+            .unwrap();
+        let grey = LinearImage { width: 320, height: 320, pixels: alpha.iter().map(|&a| [a; 3]).collect() };
+        let grey_aged = Ager::new(&model, grey, &landmarks, 40.0, options.clone()).unwrap().age_to(75.0).unwrap();
+        let moved = cut_out.alpha.expect("the aged photo has no alpha");
+        let largest_error =
+            moved.iter().zip(&grey_aged.image.pixels).map(|(a, g)| (a - g[0]).abs()).fold(0.0, f32::max);
+        let largest_change = moved.iter().zip(&alpha).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(largest_error < 1e-5, "the alpha moved {largest_error} away from where the warp takes the photo");
+        assert!(largest_change > 0.1, "the warp changed the alpha by {largest_change} at most");
+        // Without alpha, no alpha comes out; a wrong length or value is refused.
+        let plain = Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap();
+        assert!(plain.age_to(75.0).unwrap().alpha.is_none());
+        let model2 = example_model();
+        let ager = |alpha: Vec<f32>| {
+            Ager::new(&model2, photo.clone(), &landmarks, 40.0, AgeOptions::default()).unwrap().with_alpha(alpha)
+        };
+        let err = ager(vec![1.0; 10]).err().expect("a short alpha channel was taken").to_string();
+        assert!(err.contains("10 values"), "{err}");
+        assert!(ager(vec![1.5; 320 * 320]).is_err(), "alpha 1.5 was taken");
     }
 
     #[test]

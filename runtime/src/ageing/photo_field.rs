@@ -12,7 +12,10 @@ use crate::blur::MaskedBlur;
 use crate::distance::squared_distance_to;
 use crate::pixel_window::PixelWindow;
 use crate::render::{drawn_box, Raster, NO_TRIANGLE};
-use crate::warp::{band_weights, extend_warp_field, sample_field, warp_by, DisplacementField, SolveStats, WarpError};
+use crate::warp::{
+    band_weights, extend_warp_field, sample_field, warp_by, warp_with_alpha_by, DisplacementField, SolveStats,
+    WarpError,
+};
 use crate::AgeError;
 
 /// Width of the fade of the rendered motion towards the image border, as a fraction of
@@ -264,6 +267,11 @@ impl<'a> PhotoField<'a> {
     /// The photo warped by the field.
     pub(super) fn warp(&self, photo: &LinearImage) -> LinearImage {
         warp_by(photo, self.pixels, |x, y| self.at(x, y))
+    }
+
+    /// The photo and its alpha channel warped by the field (see [`warp_with_alpha_by`]).
+    pub(super) fn warp_with_alpha(&self, photo: &LinearImage, alpha: &[f32]) -> (LinearImage, Vec<f32>) {
+        warp_with_alpha_by(photo, alpha, self.pixels, |x, y| self.at(x, y))
     }
 }
 

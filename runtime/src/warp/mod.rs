@@ -17,8 +17,8 @@ mod resample;
 pub use band::band_weights;
 pub use laplace::{conjugate_gradient_baseline, extend_warp_field, relative_residual};
 pub(crate) use resample::sample_field;
-pub(crate) use resample::warp_by;
 pub use resample::warp_image;
+pub(crate) use resample::{warp_by, warp_with_alpha_by};
 
 use thiserror::Error;
 

@@ -60,33 +60,67 @@ pub(crate) fn warp_by(
     let mut out = image.pixels.clone();
     out.par_chunks_mut(w.max(1)).enumerate().skip(pixels.y0).take(pixels.h).for_each(|(y, row)| {
         for (x, out) in row.iter_mut().enumerate().skip(pixels.x0).take(pixels.w) {
-            let q = [x as f32, y as f32];
-            // Where the field is zero the first step is a fixed point and the pixel keeps
-            // the photo's value (as below): all of the photo beyond the warp band.
-            let mut d = at(q[0], q[1]);
-            if d == [0.0; 2] {
-                continue;
-            }
-            let mut p = q;
-            for step in 0..INVERSE_ITERATIONS {
-                if step > 0 {
-                    d = at(p[0], p[1]);
-                }
-                let next = [q[0] - d[0], q[1] - d[1]];
-                // At a fixed point the remaining steps give it again.
-                if next == p {
-                    break;
-                }
-                p = next;
-            }
-            // Where nothing moves the pixel keeps its value: the same value the kernel
-            // gives at an integer position, without its 16 taps.
-            if p != q {
+            if let Some(p) = source_point([x as f32, y as f32], &at) {
                 *out = sample_cubic(image, p[0], p[1]);
             }
         }
     });
     LinearImage { width: image.width, height: image.height, pixels: out }
+}
+
+/// [`warp_by`] of a photo with an alpha channel (`alpha`, one value per pixel): the alpha
+/// moves with the colour, and the colour is resampled weighted by alpha, so that the
+/// hidden colour of transparent pixels (often black) does not bleed into the edge of a
+/// cut-out face as it moves. Where all of a sample's taps are transparent the colour is
+/// the plain sample's.
+pub(crate) fn warp_with_alpha_by(
+    image: &LinearImage,
+    alpha: &[f32],
+    pixels: PixelWindow,
+    at: impl Fn(f32, f32) -> [f32; 2] + Sync,
+) -> (LinearImage, Vec<f32>) {
+    let w = image.width as usize;
+    let mut out = image.pixels.clone();
+    let mut out_alpha = alpha.to_vec();
+    out.par_chunks_mut(w.max(1))
+        .zip(out_alpha.par_chunks_mut(w.max(1)))
+        .enumerate()
+        .skip(pixels.y0)
+        .take(pixels.h)
+        .for_each(|(y, (row, alpha_row))| {
+            let columns = row.iter_mut().zip(alpha_row.iter_mut()).enumerate().skip(pixels.x0).take(pixels.w);
+            for (x, (out, out_alpha)) in columns {
+                if let Some(p) = source_point([x as f32, y as f32], &at) {
+                    (*out, *out_alpha) = sample_cubic_with_alpha(image, alpha, p[0], p[1]);
+                }
+            }
+        });
+    (LinearImage { width: image.width, height: image.height, pixels: out }, out_alpha)
+}
+
+/// The point of the photo that the displacement `at` moves to the output pixel `q`
+/// (see the module), or `None` where nothing moves and the pixel keeps the photo's value:
+/// the same value the kernel gives at an integer position, without its 16 taps.
+fn source_point(q: [f32; 2], at: &impl Fn(f32, f32) -> [f32; 2]) -> Option<[f32; 2]> {
+    // Where the field is zero the first step is a fixed point: all of the photo beyond
+    // the warp band.
+    let mut d = at(q[0], q[1]);
+    if d == [0.0; 2] {
+        return None;
+    }
+    let mut p = q;
+    for step in 0..INVERSE_ITERATIONS {
+        if step > 0 {
+            d = at(p[0], p[1]);
+        }
+        let next = [q[0] - d[0], q[1] - d[1]];
+        // At a fixed point the remaining steps give it again.
+        if next == p {
+            break;
+        }
+        p = next;
+    }
+    (p != q).then_some(p)
 }
 
 /// Keys' cubic convolution weight (a = −½) at offset `t` from a tap.
@@ -142,6 +176,38 @@ fn sample_cubic(image: &LinearImage, x: f32, y: f32) -> [f32; 3] {
     std::array::from_fn(|k| out[k].clamp(low[k], high[k]))
 }
 
+/// [`sample_cubic`] of the colour weighted by `alpha` (the premultiplied colour's sample
+/// over the alpha's), and the alpha's own sample, each kept within its taps' range.
+fn sample_cubic_with_alpha(image: &LinearImage, alpha: &[f32], x: f32, y: f32) -> ([f32; 3], f32) {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let (xs, wx) = cubic_taps(x, w);
+    let (ys, wy) = cubic_taps(y, h);
+    let (mut premultiplied, mut weight) = ([0.0f32; 3], 0.0f32);
+    let (mut low, mut high) = ([f32::INFINITY; 4], [f32::NEG_INFINITY; 4]);
+    for (&row, &wr) in ys.iter().zip(&wy) {
+        for (&col, &wc) in xs.iter().zip(&wx) {
+            let (p, a) = (image.pixels[row * w + col], alpha[row * w + col]);
+            let tap = [p[0], p[1], p[2], a];
+            for k in 0..4 {
+                low[k] = low[k].min(tap[k]);
+                high[k] = high[k].max(tap[k]);
+            }
+            for k in 0..3 {
+                premultiplied[k] += wr * wc * a * p[k];
+            }
+            weight += wr * wc * a;
+        }
+    }
+    let sampled_alpha = weight.clamp(low[3], high[3]);
+    // Below a 256th of opacity the weighted colour is mostly rounding: the plain sample.
+    let colour = if weight > 1.0 / 256.0 {
+        std::array::from_fn(|k| (premultiplied[k] / weight).clamp(low[k], high[k]))
+    } else {
+        sample_cubic(image, x, y)
+    };
+    (colour, sampled_alpha)
+}
+
 /// Bilinear sample of the field at index coordinates, clamped to the grid.
 pub(crate) fn sample_field(field: &DisplacementField, x: f32, y: f32) -> [f32; 2] {
     let (w, h) = (field.width as usize, field.height as usize);
@@ -176,6 +242,47 @@ mod tests {
     fn constant(w: u32, h: u32, d: [f32; 2]) -> DisplacementField {
         let n = (w * h) as usize;
         DisplacementField { width: w, height: h, dx: vec![d[0]; n], dy: vec![d[1]; n] }
+    }
+
+    #[test]
+    fn a_cut_out_keeps_its_colour_at_its_moving_edge() {
+        // An opaque disc of one colour on transparent black, moved by 0.4 px: weighted by
+        // alpha, every visible pixel keeps the disc's colour; sampled plainly, the edge
+        // would take the hidden black.
+        let (w, h) = (40u32, 40u32);
+        let skin = [0.8, 0.5, 0.4];
+        let inside = |i: usize| (((i % 40) as f32 - 20.0).hypot((i / 40) as f32 - 20.0) < 10.0) as u8 as f32;
+        let image =
+            LinearImage { width: w, height: h, pixels: (0..1600).map(|i| skin.map(|v| v * inside(i))).collect() };
+        let alpha: Vec<f32> = (0..1600).map(inside).collect();
+        let shift = |_: f32, _: f32| [0.4, 0.0];
+        let (moved, moved_alpha) = warp_with_alpha_by(&image, &alpha, PixelWindow::whole(40, 40), shift);
+        let plain = warp_by(&image, PixelWindow::whole(40, 40), shift);
+        let alpha_image = LinearImage { width: w, height: h, pixels: alpha.iter().map(|&a| [a; 3]).collect() };
+        let plain_alpha = warp_by(&alpha_image, PixelWindow::whole(40, 40), shift);
+        let (mut edge_pixels, mut darkest_plain) = (0, 1.0f32);
+        for (i, &a) in moved_alpha.iter().enumerate() {
+            assert!((a - plain_alpha.pixels[i][0]).abs() < 1e-5, "pixel {i}: alpha {a}");
+            if a > 0.05 {
+                let colour = moved.pixels[i];
+                assert!(colour.iter().zip(&skin).all(|(c, s)| (c - s).abs() < 1e-5), "pixel {i}: {colour:?}");
+                if a < 0.95 {
+                    edge_pixels += 1;
+                    darkest_plain = darkest_plain.min(plain.pixels[i][0] / skin[0]);
+                }
+            }
+        }
+        assert!(edge_pixels > 10, "{edge_pixels} edge pixels");
+        assert!(darkest_plain < 0.8, "the plain warp kept the edge at {darkest_plain} of the colour");
+        // Opaque everywhere, the weighted warp is the plain one.
+        let pattern = pattern(30, 20);
+        let (opaque, _) = warp_with_alpha_by(&pattern, &[1.0; 600], PixelWindow::whole(30, 20), shift);
+        let plain = warp_by(&pattern, PixelWindow::whole(30, 20), shift);
+        for (a, b) in opaque.pixels.iter().zip(&plain.pixels) {
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} against {b:?}");
+            }
+        }
     }
 
     #[test]

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use faceage::details::receiver::DetailMode;
-use faceage::output::{contact_sheet_cell, read_photo_with_profile, write_gif, write_png_with_profile};
+use faceage::output::{contact_sheet_cell, read_photo_file, write_gif, write_png_with, Photo, PhotoExtras};
 use faceage::{contact_sheet, AgeError, Ager, Components, LinearImage, Model};
 use faceage_formats::container::write_atomically;
 use faceage_formats::landmarks::write_pts;
@@ -74,10 +74,13 @@ pub fn age_photo(
     let unfinished = UnfinishedTargets { bar, count: std::cell::Cell::new(job.to.len() as u64) };
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
-    // The outputs take the photo's ICC colour profile, so a viewer shows them in its colours.
-    let faceage::output::Photo { image: photo, colour_profile } = read_photo_with_profile(&job.image)?;
+    // The outputs take the photo's ICC colour profile, so a viewer shows them in its
+    // colours, and its alpha channel (moved with the face).
+    let Photo { image: photo, colour_profile, alpha } = read_photo_file(&job.image)?;
     let profile = colour_profile.as_deref();
-    let write_png = |path: &Path, image: &LinearImage| write_png_with_profile(path, image, profile);
+    let write_png = |path: &Path, image: &LinearImage, alpha: Option<&[f32]>| {
+        write_png_with(path, image, PhotoExtras { colour_profile: profile, alpha })
+    };
     let about = about_photo(&job.image);
     let landmarking = Instant::now();
     let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref(), job.face_at).map_err(&about)?;
@@ -86,6 +89,10 @@ pub fn age_photo(
         None => format!(" (found automatically in {:.2} s)", landmarking.elapsed().as_secs_f64()),
     };
     let ager = Ager::new(model, photo, &landmarks, job.age, settings.age_options(&job.to)).map_err(&about)?;
+    let ager = match alpha {
+        Some(alpha) => ager.with_alpha(alpha).map_err(&about)?,
+        None => ager,
+    };
     bar.suspend(|| {
         eprintln!(
             "faceage: {}: fitted {} landmarks{found}, rms {:.2} px, in {:.2} s",
@@ -102,7 +109,7 @@ pub fn age_photo(
     }
     // Each aged image is written and let go: the contact sheet and the GIF keep reduced
     // copies only (a 24-megapixel series would hold 290 MB per target age).
-    let mut sheet_cells = vec![(job.age, contact_sheet_cell(ager.photo(), SHEET_CELL_HEIGHT))];
+    let mut sheet_cells = vec![(job.age, contact_sheet_cell(&shown(ager.photo(), ager.alpha()), SHEET_CELL_HEIGHT))];
     let mut previews = Vec::new();
     let mut report = Vec::new();
     for &target in &job.to {
@@ -110,7 +117,7 @@ pub fn age_photo(
         let aged = ager.age_to(target).map_err(&about)?;
         unfinished.done_one();
         let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
-        write_png(&path, &aged.image)?;
+        write_png(&path, &aged.image, aged.alpha.as_deref())?;
         bar.suspend(|| {
             eprintln!(
                 "faceage: {} → {}: max warp {:.1} px, Laplace {} cycles {:.3} s, wrote {}",
@@ -144,15 +151,16 @@ pub fn age_photo(
                 "contrast_gains": aged.stats.detail_contrast_gains,
             },
         }));
-        sheet_cells.push((target, contact_sheet_cell(&aged.image, SHEET_CELL_HEIGHT)));
-        previews.push(preview(&aged.image));
+        let aged_image = shown(&aged.image, aged.alpha.as_deref());
+        sheet_cells.push((target, contact_sheet_cell(&aged_image, SHEET_CELL_HEIGHT)));
+        previews.push(preview(&aged_image));
     }
     if let Some(dir) = &job.stages {
         let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
         bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model, &write_png))?;
     }
     let cells: Vec<(f32, &LinearImage)> = sheet_cells.iter().map(|(age, cell)| (*age, cell)).collect();
-    write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, SHEET_CELL_HEIGHT))?;
+    write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, SHEET_CELL_HEIGHT), None)?;
     // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
     // megabytes each, and the PNGs keep the full resolution.
     write_gif(&job.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700)?;
@@ -209,6 +217,18 @@ const SHEET_CELL_HEIGHT: u32 = 384;
 /// Longer side of the GIF preview's frames, in pixels.
 const PREVIEW_SIDE: u32 = 1024;
 
+/// `image` as the contact sheet and the GIF show it: over the sheet's white where its
+/// `alpha` channel makes it transparent.
+fn shown<'a>(image: &'a LinearImage, alpha: Option<&[f32]>) -> std::borrow::Cow<'a, LinearImage> {
+    match alpha {
+        Some(alpha) => {
+            let pixels = image.pixels.iter().zip(alpha).map(|(p, &a)| p.map(|v| a * v + (1.0 - a))).collect();
+            std::borrow::Cow::Owned(LinearImage { width: image.width, height: image.height, pixels })
+        }
+        None => std::borrow::Cow::Borrowed(image),
+    }
+}
+
 /// `image` reduced so that its longer side is at most [`PREVIEW_SIDE`].
 fn preview(image: &LinearImage) -> LinearImage {
     let side = image.width.max(image.height);
@@ -220,16 +240,18 @@ fn preview(image: &LinearImage) -> LinearImage {
     image.resized(size(image.width), size(image.height))
 }
 
+/// Writes one image and its alpha channel (with the photo's colour profile).
+type WritePng<'a> = dyn Fn(&Path, &LinearImage, Option<&[f32]>) -> Result<(), AgeError> + 'a;
+
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
 /// part to the previous one.
-/// Without a wrinkle model the wrinkle stages are skipped. `write_png` writes one image
-/// (with the photo's colour profile).
+/// Without a wrinkle model the wrinkle stages are skipped.
 fn write_stages(
     ager: &Ager,
     job: &PhotoJob,
     dir: &Path,
     has_wrinkle_model: bool,
-    write_png: &dyn Fn(&Path, &LinearImage) -> Result<(), AgeError>,
+    write_png: &WritePng,
 ) -> Result<(), AgeError> {
     let older =
         job.to.iter().copied().filter(|&t| t > job.age).fold(None, |m: Option<f32>, t| Some(m.map_or(t, |m| m.max(t))));
@@ -256,7 +278,7 @@ fn write_stages(
         ("6_wrinkles", Components { details: DetailMode::Wrinkles, detail_contrast: true, ..prt }),
         ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, detail_contrast: true, ..prt }),
     ];
-    write_png(&dir.join("0_input.png"), ager.photo())?;
+    write_png(&dir.join("0_input.png"), ager.photo(), ager.alpha())?;
     let mut images = Vec::new();
     let mut last = prt;
     // The last stage changes the hair on top of the last one rendered (the hair is not
@@ -273,17 +295,21 @@ fn write_stages(
         let clock = Instant::now();
         let aged = ager.age_to_with(target, &parts)?;
         let path = dir.join(format!("{name}.png"));
-        write_png(&path, &aged.image)?;
+        write_png(&path, &aged.image, aged.alpha.as_deref())?;
         eprintln!(
             "faceage: stage {name} at {target}: {:.2} s, wrote {}",
             clock.elapsed().as_secs_f64(),
             path.display()
         );
-        images.push(aged.image);
+        images.push(match &aged.alpha {
+            Some(alpha) => shown(&aged.image, Some(alpha)).into_owned(),
+            None => aged.image,
+        });
     }
+    let input = shown(ager.photo(), ager.alpha());
     let cells: Vec<(f32, &LinearImage)> =
-        std::iter::once(ager.photo()).chain(&images).enumerate().map(|(k, im)| (k as f32, im)).collect();
-    write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384))?;
+        std::iter::once(&*input).chain(&images).enumerate().map(|(k, im)| (k as f32, im)).collect();
+    write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384), None)?;
     Ok(())
 }
 
