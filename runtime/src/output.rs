@@ -29,12 +29,15 @@ pub struct Photo {
     /// The alpha channel, 0–1 per pixel in the image's order (`None` when the file has
     /// none or every pixel is opaque).
     pub alpha: Option<Vec<f32>>,
+    /// The file stores more than 8 bits per sample (a 16-bit PNG or TIFF, a float EXR or
+    /// TIFF): the aged PNGs are then 16-bit too.
+    pub deep: bool,
 }
 
 impl Photo {
     /// What the aged PNGs of this photo keep of it (see [`write_png_with`]).
     pub fn extras(&self) -> PhotoExtras<'_> {
-        PhotoExtras { colour_profile: self.colour_profile.as_deref(), alpha: self.alpha.as_deref() }
+        PhotoExtras { colour_profile: self.colour_profile.as_deref(), alpha: self.alpha.as_deref(), deep: self.deep }
     }
 }
 
@@ -45,6 +48,8 @@ pub struct PhotoExtras<'a> {
     pub colour_profile: Option<&'a [u8]>,
     /// The alpha channel (0–1 per pixel): the PNG is then RGBA.
     pub alpha: Option<&'a [f32]>,
+    /// Write 16 bits per sample instead of 8.
+    pub deep: bool,
 }
 
 /// [`read_photo`], and what the file holds besides the colour, for [`write_png_with`] to
@@ -55,7 +60,9 @@ pub struct PhotoExtras<'a> {
 ///   back as it was read, and a viewer shows the outputs in the photo's colours instead
 ///   of taking them for sRGB;
 /// - its alpha channel (a cut-out portrait), which [`crate::Ager::with_alpha`] moves
-///   with the face.
+///   with the face;
+/// - whether it stores more than 8 bits per sample, so that a 16-bit photo's outputs
+///   are 16-bit too.
 pub fn read_photo_file(path: &Path) -> Result<Photo, AgeError> {
     let photo_error = |message: String| AgeError::Photo { path: path.to_path_buf(), message };
     let bytes = std::fs::read(path).map_err(|e| photo_error(e.to_string()))?;
@@ -70,7 +77,8 @@ pub fn read_photo_file(path: &Path) -> Result<Photo, AgeError> {
         return Err(photo_error("the image is empty".into()));
     }
     let alpha = alpha_channel(&decoded);
-    Ok(Photo { image: decoded_srgb_to_linear(decoded), colour_profile, alpha })
+    let deep = decoded.color().bytes_per_pixel() > decoded.color().channel_count();
+    Ok(Photo { image: decoded_srgb_to_linear(decoded), colour_profile, alpha, deep })
 }
 
 /// The decoded image's alpha channel scaled to 0–1, unless it has none or every pixel
@@ -139,9 +147,11 @@ pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
     encode_png_with(image, PhotoExtras::default())
 }
 
-/// Encodes a linear image as an 8-bit PNG in memory, with the sRGB transfer curve, the
-/// extras' ICC profile embedded and their alpha channel (RGBA) when given.
+/// Encodes a linear image as a PNG in memory, with the sRGB transfer curve, 8 bits per
+/// sample (16 when the extras say `deep`), the extras' ICC profile embedded and their
+/// alpha channel (RGBA) when given.
 pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u8>, AgeError> {
+    use image::ExtendedColorType as C;
     use image::ImageEncoder;
     let n = image.width as usize * image.height as usize;
     if image.pixels.len() != n || extras.alpha.is_some_and(|a| a.len() != n) {
@@ -151,27 +161,44 @@ pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u
         )));
     }
     let channels = if extras.alpha.is_some() { 4 } else { 3 };
-    // In parallel: the transfer function per sample is most of a 12-MP photo's encoding.
-    let mut bytes = vec![0u8; n * channels];
-    bytes.par_chunks_mut(channels).zip(&image.pixels).enumerate().for_each(|(i, (out, p))| {
-        for (o, &v) in out.iter_mut().zip(p) {
-            *o = (linear_to_srgb(v) * 255.0 + 0.5) as u8;
-        }
-        if let Some(alpha) = extras.alpha {
-            // Alpha is linear: no transfer curve.
-            out[3] = (alpha[i].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
-        }
-    });
+    let (bytes, colour_type) = if extras.deep {
+        let samples = encoded_samples(image, extras.alpha, channels, |v| (v * 65535.0 + 0.5) as u16);
+        // The PNG encoder takes 16-bit samples in the machine's byte order.
+        let bytes = samples.iter().flat_map(|s| s.to_ne_bytes()).collect();
+        (bytes, if channels == 4 { C::Rgba16 } else { C::Rgb16 })
+    } else {
+        let bytes = encoded_samples(image, extras.alpha, channels, |v| (v * 255.0 + 0.5) as u8);
+        (bytes, if channels == 4 { C::Rgba8 } else { C::Rgb8 })
+    };
     let failed = |e: String| AgeError::Invalid(format!("cannot encode PNG: {e}"));
     let mut out = Vec::new();
     let mut encoder = image::codecs::png::PngEncoder::new(&mut out);
     if let Some(profile) = extras.colour_profile {
         encoder.set_icc_profile(profile.to_vec()).map_err(|e| failed(e.to_string()))?;
     }
-    let colour_type =
-        if extras.alpha.is_some() { image::ExtendedColorType::Rgba8 } else { image::ExtendedColorType::Rgb8 };
     encoder.write_image(&bytes, image.width, image.height, colour_type).map_err(|e| failed(e.to_string()))?;
     Ok(out)
+}
+
+/// The image's samples encoded with the sRGB curve, then `quantise`d (0–1 to the
+/// sample's range), `channels` per pixel: RGB, and the alpha (linear) as the fourth.
+fn encoded_samples<T: Copy + Default + Send>(
+    image: &LinearImage,
+    alpha: Option<&[f32]>,
+    channels: usize,
+    quantise: impl Fn(f32) -> T + Sync,
+) -> Vec<T> {
+    // In parallel: the transfer function per sample is most of a 12-MP photo's encoding.
+    let mut samples = vec![T::default(); image.pixels.len() * channels];
+    samples.par_chunks_mut(channels).zip(&image.pixels).enumerate().for_each(|(i, (out, p))| {
+        for (o, &v) in out.iter_mut().zip(p) {
+            *o = quantise(linear_to_srgb(v));
+        }
+        if let Some(alpha) = alpha {
+            out[3] = quantise(alpha[i].clamp(0.0, 1.0));
+        }
+    });
+    samples
 }
 
 /// Writes `image` as an sRGB PNG; the file appears complete or not at all.
@@ -179,7 +206,8 @@ pub fn write_png(path: &Path, image: &LinearImage) -> Result<(), AgeError> {
     write_png_with(path, image, PhotoExtras::default())
 }
 
-/// [`write_png`] with the photo's ICC profile and alpha channel (see [`read_photo_file`]).
+/// [`write_png`] with the photo's ICC profile, alpha channel and depth (see
+/// [`read_photo_file`]).
 pub fn write_png_with(path: &Path, image: &LinearImage, extras: PhotoExtras) -> Result<(), AgeError> {
     let png = encode_png_with(image, extras)?;
     write_atomically(path, |w| std::io::Write::write_all(w, &png))
@@ -412,6 +440,31 @@ mod tests {
     }
 
     #[test]
+    fn a_16_bit_photo_is_written_back_in_16_bits() {
+        let dir = tempfile::tempdir().unwrap();
+        // Every 16-bit level of the sRGB curve's dark end and a spread of the others, and
+        // a 16-bit alpha.
+        let samples: Vec<u16> =
+            (0..64 * 32 * 4).map(|i| if i < 4096 { i as u16 } else { (i * 7919 % 65536) as u16 }).collect();
+        let path = dir.path().join("deep.png");
+        image::ImageBuffer::<image::Rgba<u16>, _>::from_raw(64, 32, samples.clone()).unwrap().save(&path).unwrap();
+        let photo = read_photo_file(&path).unwrap();
+        assert!(photo.deep, "a 16-bit PNG was taken for 8-bit");
+        let out = dir.path().join("aged.png");
+        write_png_with(&out, &photo.image, photo.extras()).unwrap();
+        let back = image::open(&out).unwrap();
+        assert_eq!(back.color(), image::ColorType::Rgba16);
+        let back = back.to_rgba16().into_raw();
+        let worst = back.iter().zip(&samples).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+        assert!(worst <= 1, "an unchanged 16-bit sample came back {worst} levels off");
+        // An 8-bit photo stays 8-bit.
+        let shallow = dir.path().join("shallow.png");
+        write_png(&shallow, &photo.image).unwrap();
+        assert!(!read_photo_file(&shallow).unwrap().deep);
+        assert_eq!(image::open(&shallow).unwrap().color(), image::ColorType::Rgb8);
+    }
+
+    #[test]
     fn a_photos_alpha_channel_is_read_and_written_back() {
         use image::ImageEncoder;
         let dir = tempfile::tempdir().unwrap();
@@ -444,7 +497,7 @@ mod tests {
         image::RgbaImage::from_raw(8, 6, opaque).unwrap().save(&opaque_path).unwrap();
         assert_eq!(read_photo_file(&opaque_path).unwrap().alpha, None, "an opaque photo needs no alpha");
         // An alpha channel of the wrong length is refused.
-        let short = PhotoExtras { colour_profile: None, alpha: Some(&[1.0; 5]) };
+        let short = PhotoExtras { alpha: Some(&[1.0; 5]), ..PhotoExtras::default() };
         assert!(encode_png_with(&photo.image, short).is_err());
     }
 

@@ -174,7 +174,8 @@ fn the_outputs_take_the_photos_colour_profile() {
     // ann.png again, with an ICC profile (its bytes as a file stores them).
     let profile: Vec<u8> = (0..3000u32).map(|i| (i % 253) as u8).collect();
     let tagged = root.join("ann_p3.png");
-    write_png_with(&tagged, &photo(0.0), PhotoExtras { colour_profile: Some(&profile), alpha: None }).unwrap();
+    write_png_with(&tagged, &photo(0.0), PhotoExtras { colour_profile: Some(&profile), ..PhotoExtras::default() })
+        .unwrap();
     for (image, out) in [(&tagged, root.join("tagged")), (&root.join("ann.png"), root.join("plain"))] {
         let run = faceage()
             .args(["age", "--model"])
@@ -211,7 +212,7 @@ fn a_cut_out_photo_keeps_its_alpha_moved_with_the_face() {
     let alpha: Vec<f32> =
         (0..SIZE * SIZE).map(|i| if ((i % SIZE) / 3).is_multiple_of(2) { 1.0 } else { 0.2 }).collect();
     let cut_out = root.join("ann_cut.png");
-    write_png_with(&cut_out, &photo(0.0), PhotoExtras { colour_profile: None, alpha: Some(&alpha) }).unwrap();
+    write_png_with(&cut_out, &photo(0.0), PhotoExtras { alpha: Some(&alpha), ..PhotoExtras::default() }).unwrap();
     let out = root.join("cut");
     let run = faceage()
         .args(["age", "--model"])

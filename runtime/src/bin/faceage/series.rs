@@ -75,11 +75,11 @@ pub fn age_photo(
     let started = Instant::now();
     check_ages(job.age, &job.to)?;
     // The outputs take the photo's ICC colour profile, so a viewer shows them in its
-    // colours, and its alpha channel (moved with the face).
-    let Photo { image: photo, colour_profile, alpha } = read_photo_file(&job.image)?;
+    // colours, its alpha channel (moved with the face) and its depth (8 or 16 bits).
+    let Photo { image: photo, colour_profile, alpha, deep } = read_photo_file(&job.image)?;
     let profile = colour_profile.as_deref();
     let write_png = |path: &Path, image: &LinearImage, alpha: Option<&[f32]>| {
-        write_png_with(path, image, PhotoExtras { colour_profile: profile, alpha })
+        write_png_with(path, image, PhotoExtras { colour_profile: profile, alpha, deep })
     };
     let about = about_photo(&job.image);
     let landmarking = Instant::now();
