@@ -37,7 +37,12 @@ pub struct Photo {
 impl Photo {
     /// What the aged PNGs of this photo keep of it (see [`write_png_with`]).
     pub fn extras(&self) -> PhotoExtras<'_> {
-        PhotoExtras { colour_profile: self.colour_profile.as_deref(), alpha: self.alpha.as_deref(), deep: self.deep }
+        PhotoExtras {
+            colour_profile: self.colour_profile.as_deref(),
+            alpha: self.alpha.as_deref(),
+            deep: self.deep,
+            description: None,
+        }
     }
 }
 
@@ -50,6 +55,9 @@ pub struct PhotoExtras<'a> {
     pub alpha: Option<&'a [f32]>,
     /// Write 16 bits per sample instead of 8.
     pub deep: bool,
+    /// Written as the PNG's `Description` text (an iTXt chunk, UTF-8), e.g. to mark an
+    /// aged photo as made by faceage and how.
+    pub description: Option<&'a str>,
 }
 
 /// [`read_photo`], and what the file holds besides the colour, for [`write_png_with`] to
@@ -177,7 +185,61 @@ pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u
         encoder.set_icc_profile(profile.to_vec()).map_err(|e| failed(e.to_string()))?;
     }
     encoder.write_image(&bytes, image.width, image.height, colour_type).map_err(|e| failed(e.to_string()))?;
+    if let Some(text) = extras.description {
+        insert_text_chunk(&mut out, "Description", text).map_err(failed)?;
+    }
     Ok(out)
+}
+
+/// The `Description` text of a PNG's bytes (an uncompressed iTXt or a tEXt chunk), as
+/// [`encode_png_with`] writes it; `None` when it has none or is not a PNG. Tells whether
+/// and how faceage made an image.
+pub fn png_description(png: &[u8]) -> Option<String> {
+    if !png.starts_with(b"\x89PNG\r\n\x1a\n") {
+        return None;
+    }
+    let mut at = 8;
+    while at + 12 <= png.len() {
+        let length = u32::from_be_bytes(png[at..at + 4].try_into().ok()?) as usize;
+        let data = png.get(at + 8..at + 8 + length)?;
+        let text = match &png[at + 4..at + 8] {
+            b"iTXt" => data.strip_prefix(b"Description\0\0\0").and_then(|rest| {
+                // The empty language tag and translated keyword.
+                let rest = rest.get(rest.iter().position(|&b| b == 0)? + 1..)?;
+                rest.get(rest.iter().position(|&b| b == 0)? + 1..)
+            }),
+            b"tEXt" => data.strip_prefix(b"Description\0"),
+            _ => None,
+        };
+        if let Some(text) = text {
+            return String::from_utf8(text.to_vec()).ok();
+        }
+        at += 12 + length;
+    }
+    None
+}
+
+/// Inserts an uncompressed iTXt chunk (`keyword`, UTF-8 `text`) after the IHDR chunk of
+/// the PNG `png` (the image crate's encoder writes no text).
+fn insert_text_chunk(png: &mut Vec<u8>, keyword: &str, text: &str) -> Result<(), String> {
+    // The signature (8 bytes), then IHDR: length, type, 13 bytes of data, CRC.
+    const AFTER_IHDR: usize = 8 + 4 + 4 + 13 + 4;
+    if png.len() < AFTER_IHDR || &png[12..16] != b"IHDR" {
+        return Err("the encoder's PNG does not start with IHDR".into());
+    }
+    // Keyword, null, no compression (flag, method), empty language tag and translated
+    // keyword (each null-terminated), the text.
+    let mut chunk = b"iTXt".to_vec();
+    chunk.extend(keyword.as_bytes());
+    chunk.extend([0, 0, 0, 0, 0]);
+    chunk.extend(text.as_bytes());
+    let length = u32::try_from(chunk.len() - 4).map_err(|_| "the PNG text is too long".to_string())?;
+    let crc = crc32fast::hash(&chunk);
+    let mut bytes = length.to_be_bytes().to_vec();
+    bytes.extend(chunk);
+    bytes.extend(crc.to_be_bytes());
+    png.splice(AFTER_IHDR..AFTER_IHDR, bytes);
+    Ok(())
 }
 
 /// The image's samples encoded with the sRGB curve, then `quantise`d (0–1 to the
@@ -437,6 +499,27 @@ mod tests {
         write_png(&out, &photo.image).unwrap();
         assert_eq!(read_photo_file(&out).unwrap().colour_profile, None);
         assert_eq!(encode_png(&photo.image).unwrap(), std::fs::read(&out).unwrap());
+    }
+
+    #[test]
+    fn a_description_is_written_into_a_valid_png_text_chunk() {
+        let image = LinearImage::filled(5, 4, [0.2, 0.4, 0.6]);
+        let text = "Synthetic image made by faceage — aged from 35 to 70 years";
+        let plain = encode_png(&image).unwrap();
+        let noted = encode_png_with(&image, PhotoExtras { description: Some(text), ..PhotoExtras::default() }).unwrap();
+        assert_eq!(png_description(&noted).as_deref(), Some(text));
+        assert_eq!(png_description(&plain), None);
+        // Every chunk's CRC holds, and the pixels are those of the PNG without the note.
+        let mut at = 8;
+        while at < noted.len() {
+            let length = u32::from_be_bytes(noted[at..at + 4].try_into().unwrap()) as usize;
+            let stored = u32::from_be_bytes(noted[at + 8 + length..at + 12 + length].try_into().unwrap());
+            assert_eq!(crc32fast::hash(&noted[at + 4..at + 8 + length]), stored, "chunk at {at}");
+            at += 12 + length;
+        }
+        assert_eq!(at, noted.len());
+        let decode = |png: &[u8]| image::load_from_memory(png).unwrap().to_rgb8().into_raw();
+        assert_eq!(decode(&noted), decode(&plain));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use faceage::output::{read_photo_file, write_png_with, PhotoExtras};
+use faceage::output::{png_description, read_photo_file, write_png_with, PhotoExtras};
 use faceage::{example_landmarks, example_model, write_png, LinearImage};
 use faceage_formats::container::save_model;
 use faceage_formats::landmarks::write_pts;
@@ -200,6 +200,15 @@ fn the_outputs_take_the_photos_colour_profile() {
         assert_eq!(plain.colour_profile, None, "{name}: a photo without a profile got one");
         assert!(tagged.image == plain.image, "{name}: the profile changed the pixels");
     }
+    // Every made image says it is synthetic, and how it was made; the input's copy does not.
+    let note = |name: &str| png_description(&std::fs::read(root.join("plain").join(name)).unwrap());
+    let aged = note("age_070.png").expect("the aged photo has no description");
+    assert!(aged.starts_with("Synthetic image made by faceage"), "{aged}");
+    assert!(aged.contains("from the photo ann.png") && aged.contains("aged from 40 to 70 years"), "{aged}");
+    for name in ["age_030.png", "contact_sheet.png", "stages/5_full_detail.png", "stages/stages.png"] {
+        assert!(note(name).is_some_and(|n| n.starts_with("Synthetic image")), "{name}");
+    }
+    assert_eq!(note("stages/0_input.png"), None);
 }
 
 #[test]

@@ -78,9 +78,10 @@ pub fn age_photo(
     // colours, its alpha channel (moved with the face) and its depth (8 or 16 bits).
     let Photo { image: photo, colour_profile, alpha, deep } = read_photo_file(&job.image)?;
     let profile = colour_profile.as_deref();
-    let write_png = |path: &Path, image: &LinearImage, alpha: Option<&[f32]>| {
-        write_png_with(path, image, PhotoExtras { colour_profile: profile, alpha, deep })
+    let write_png = |path: &Path, image: &LinearImage, alpha: Option<&[f32]>, description: Option<&str>| {
+        write_png_with(path, image, PhotoExtras { colour_profile: profile, alpha, deep, description })
     };
+    let made = made_by(job, model_path);
     let about = about_photo(&job.image);
     let landmarking = Instant::now();
     let landmarks = landmarker.landmarks(&job.image, &photo, job.landmarks.as_deref(), job.face_at).map_err(&about)?;
@@ -117,7 +118,8 @@ pub fn age_photo(
         let aged = ager.age_to(target).map_err(&about)?;
         unfinished.done_one();
         let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
-        write_png(&path, &aged.image, aged.alpha.as_deref())?;
+        let description = format!("{made}, aged from {} to {target} years", job.age);
+        write_png(&path, &aged.image, aged.alpha.as_deref(), Some(&description))?;
         bar.suspend(|| {
             eprintln!(
                 "faceage: {} → {}: max warp {:.1} px, Laplace {} cycles {:.3} s, wrote {}",
@@ -157,10 +159,12 @@ pub fn age_photo(
     }
     if let Some(dir) = &job.stages {
         let has_wrinkle_model = model.details.as_ref().is_some_and(|d| d.wrinkles.is_some());
-        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model, &write_png))?;
+        bar.suspend(|| write_stages(&ager, job, dir, has_wrinkle_model, &made, &write_png))?;
     }
     let cells: Vec<(f32, &LinearImage)> = sheet_cells.iter().map(|(age, cell)| (*age, cell)).collect();
-    write_png(&job.out.join("contact_sheet.png"), &contact_sheet(&cells, SHEET_CELL_HEIGHT), None)?;
+    let description = format!("{made}: the age series from {} years", job.age);
+    let sheet = contact_sheet(&cells, SHEET_CELL_HEIGHT);
+    write_png(&job.out.join("contact_sheet.png"), &sheet, None, Some(&description))?;
     // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
     // megabytes each, and the PNGs keep the full resolution.
     write_gif(&job.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700)?;
@@ -240,8 +244,20 @@ fn preview(image: &LinearImage) -> LinearImage {
     image.resized(size(image.width), size(image.height))
 }
 
-/// Writes one image and its alpha channel (with the photo's colour profile).
-type WritePng<'a> = dyn Fn(&Path, &LinearImage, Option<&[f32]>) -> Result<(), AgeError> + 'a;
+/// Writes one image, its alpha channel and a description (with the photo's colour profile).
+type WritePng<'a> = dyn Fn(&Path, &LinearImage, Option<&[f32]>, Option<&str>) -> Result<(), AgeError> + 'a;
+
+/// The start of the note every output of `job` carries in its PNG `Description`: a
+/// synthetic image, which program made it, from which photo, with which model.
+fn made_by(job: &PhotoJob, model_path: &Path) -> String {
+    let name = |p: &Path| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().to_string());
+    format!(
+        "Synthetic image made by faceage {} from the photo {} with the model {} (settings in {SUMMARY_FILE})",
+        env!("CARGO_PKG_VERSION"),
+        name(&job.image),
+        name(model_path)
+    )
+}
 
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
 /// part to the previous one.
@@ -251,6 +267,7 @@ fn write_stages(
     job: &PhotoJob,
     dir: &Path,
     has_wrinkle_model: bool,
+    made: &str,
     write_png: &WritePng,
 ) -> Result<(), AgeError> {
     let older =
@@ -278,7 +295,8 @@ fn write_stages(
         ("6_wrinkles", Components { details: DetailMode::Wrinkles, detail_contrast: true, ..prt }),
         ("7_wrinkles_spots", Components { details: DetailMode::Wrinkles, spots: true, detail_contrast: true, ..prt }),
     ];
-    write_png(&dir.join("0_input.png"), ager.photo(), ager.alpha())?;
+    // The input unchanged: no note.
+    write_png(&dir.join("0_input.png"), ager.photo(), ager.alpha(), None)?;
     let mut images = Vec::new();
     let mut last = prt;
     // The last stage changes the hair on top of the last one rendered (the hair is not
@@ -295,7 +313,8 @@ fn write_stages(
         let clock = Instant::now();
         let aged = ager.age_to_with(target, &parts)?;
         let path = dir.join(format!("{name}.png"));
-        write_png(&path, &aged.image, aged.alpha.as_deref())?;
+        let description = format!("{made}, stage {name} of ageing from {} to {target} years", job.age);
+        write_png(&path, &aged.image, aged.alpha.as_deref(), Some(&description))?;
         eprintln!(
             "faceage: stage {name} at {target}: {:.2} s, wrote {}",
             clock.elapsed().as_secs_f64(),
@@ -309,7 +328,8 @@ fn write_stages(
     let input = shown(ager.photo(), ager.alpha());
     let cells: Vec<(f32, &LinearImage)> =
         std::iter::once(&*input).chain(&images).enumerate().map(|(k, im)| (k as f32, im)).collect();
-    write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384), None)?;
+    let description = format!("{made}: the stages of ageing from {} to {target} years", job.age);
+    write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384), None, Some(&description))?;
     Ok(())
 }
 
