@@ -29,8 +29,8 @@ pub struct Photo {
     /// The alpha channel, 0–1 per pixel in the image's order (`None` when the file has
     /// none or every pixel is opaque).
     pub alpha: Option<Vec<f32>>,
-    /// The file stores more than 8 bits per sample (a 16-bit PNG or TIFF, a float EXR or
-    /// TIFF): the aged PNGs are then 16-bit too.
+    /// The file stores more than 8 bits per sample (a 16-bit PNG or TIFF, a float TIFF):
+    /// [`Photo::extras`] then asks for 16-bit PNGs.
     pub deep: bool,
 }
 

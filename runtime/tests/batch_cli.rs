@@ -205,7 +205,9 @@ fn the_outputs_take_the_photos_colour_profile() {
     let aged = note("age_070.png").expect("the aged photo has no description");
     assert!(aged.starts_with("Synthetic image made by faceage"), "{aged}");
     assert!(aged.contains("from the photo ann.png") && aged.contains("aged from 40 to 70 years"), "{aged}");
-    for name in ["age_030.png", "contact_sheet.png", "stages/5_full_detail.png", "stages/stages.png"] {
+    let younger = note("age_030.png").unwrap_or_default();
+    assert!(younger.ends_with("rejuvenated from 40 to 30 years"), "{younger}");
+    for name in ["contact_sheet.png", "stages/5_full_detail.png", "stages/stages.png"] {
         assert!(note(name).is_some_and(|n| n.starts_with("Synthetic image")), "{name}");
     }
     assert_eq!(note("stages/0_input.png"), None);

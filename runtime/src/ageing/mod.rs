@@ -443,8 +443,8 @@ impl<'m> Ager<'m> {
         })
     }
 
-    /// The same, for a photo with an alpha channel (`alpha`, 0–1 per pixel in the photo's
-    /// order; a cut-out portrait): every target age moves it with the warp, so that a face
+    /// Gives the photo an alpha channel (`alpha`, 0–1 per pixel in the photo's order; a
+    /// cut-out portrait): every target age moves it with the warp, so that a face
     /// whose outline widens stays visible, and the colour at the outline is resampled
     /// weighted by alpha (the colour hidden under transparent pixels does not bleed in).
     /// [`AgedPhoto::alpha`] holds it. An error names a length that is not the photo's.
@@ -1591,9 +1591,8 @@ mod tests {
         // Without alpha, no alpha comes out; a wrong length or value is refused.
         let plain = Ager::new(&model, photo.clone(), &landmarks, 40.0, options).unwrap();
         assert!(plain.age_to(75.0).unwrap().alpha.is_none());
-        let model2 = example_model();
         let ager = |alpha: Vec<f32>| {
-            Ager::new(&model2, photo.clone(), &landmarks, 40.0, AgeOptions::default()).unwrap().with_alpha(alpha)
+            Ager::new(&model, photo.clone(), &landmarks, 40.0, AgeOptions::default()).unwrap().with_alpha(alpha)
         };
         let err = ager(vec![1.0; 10]).err().expect("a short alpha channel was taken").to_string();
         assert!(err.contains("10 values"), "{err}");
