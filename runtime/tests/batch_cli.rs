@@ -55,6 +55,25 @@ fn inputs(dir: &Path) -> PathBuf {
     model_path
 }
 
+/// `faceage age` of `image` at 40 to the ages `to`, into `out` with its stages in
+/// `out/stages`; panics with faceage's message when it fails.
+fn age_with_stages(model: &Path, image: &Path, landmarks: &Path, to: &str, out: &Path) {
+    let run = faceage()
+        .args(["age", "--model"])
+        .arg(model)
+        .arg("--image")
+        .arg(image)
+        .arg("--landmarks")
+        .arg(landmarks)
+        .args(["--age", "40", "--to", to, "--out"])
+        .arg(out)
+        .arg("--stages")
+        .arg(out.join("stages"))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+}
+
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
         .unwrap()
@@ -177,20 +196,7 @@ fn the_outputs_take_the_photos_colour_profile() {
     write_png_with(&tagged, &photo(0.0), PhotoExtras { colour_profile: Some(&profile), ..PhotoExtras::default() })
         .unwrap();
     for (image, out) in [(&tagged, root.join("tagged")), (&root.join("ann.png"), root.join("plain"))] {
-        let run = faceage()
-            .args(["age", "--model"])
-            .arg(&model)
-            .arg("--image")
-            .arg(image)
-            .arg("--landmarks")
-            .arg(root.join("ann.pts"))
-            .args(["--age", "40", "--to", "30,70", "--out"])
-            .arg(&out)
-            .arg("--stages")
-            .arg(out.join("stages"))
-            .output()
-            .unwrap();
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        age_with_stages(&model, image, &root.join("ann.pts"), "30,70", &out);
     }
     let pngs = ["age_030.png", "age_070.png", "contact_sheet.png", "stages/0_input.png", "stages/stages.png"];
     for name in pngs {
@@ -225,20 +231,7 @@ fn a_cut_out_photo_keeps_its_alpha_moved_with_the_face() {
     let cut_out = root.join("ann_cut.png");
     write_png_with(&cut_out, &photo(0.0), PhotoExtras { alpha: Some(&alpha), ..PhotoExtras::default() }).unwrap();
     let out = root.join("cut");
-    let run = faceage()
-        .args(["age", "--model"])
-        .arg(&model)
-        .arg("--image")
-        .arg(&cut_out)
-        .arg("--landmarks")
-        .arg(root.join("ann.pts"))
-        .args(["--age", "40", "--to", "70", "--out"])
-        .arg(&out)
-        .arg("--stages")
-        .arg(out.join("stages"))
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    age_with_stages(&model, &cut_out, &root.join("ann.pts"), "70", &out);
     let read = |name: &str| read_photo_file(&out.join(name)).unwrap();
     let stored = read_photo_file(&cut_out).unwrap().alpha.unwrap();
     let aged = read("age_070.png").alpha.expect("the aged photo lost its alpha");
