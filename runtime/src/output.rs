@@ -170,12 +170,11 @@ pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u
     }
     let channels = if extras.alpha.is_some() { 4 } else { 3 };
     let (bytes, colour_type) = if extras.deep {
-        let samples = encoded_samples(image, extras.alpha, channels, |v| (v * 65535.0 + 0.5) as u16);
         // The PNG encoder takes 16-bit samples in the machine's byte order.
-        let bytes = samples.iter().flat_map(|s| s.to_ne_bytes()).collect();
+        let bytes = encoded_samples(image, extras.alpha, channels, |v| ((v * 65535.0 + 0.5) as u16).to_ne_bytes());
         (bytes, if channels == 4 { C::Rgba16 } else { C::Rgb16 })
     } else {
-        let bytes = encoded_samples(image, extras.alpha, channels, |v| (v * 255.0 + 0.5) as u8);
+        let bytes = encoded_samples(image, extras.alpha, channels, |v| [(v * 255.0 + 0.5) as u8]);
         (bytes, if channels == 4 { C::Rgba8 } else { C::Rgb8 })
     };
     let failed = |e: String| AgeError::Invalid(format!("cannot encode PNG: {e}"));
@@ -243,24 +242,27 @@ fn insert_text_chunk(png: &mut Vec<u8>, keyword: &str, text: &str) -> Result<(),
 }
 
 /// The image's samples encoded with the sRGB curve, then `quantise`d (0–1 to the
-/// sample's range), `channels` per pixel: RGB, and the alpha (linear) as the fourth.
-fn encoded_samples<T: Copy + Default + Send>(
+/// sample's range, as its `N` bytes), `channels` per pixel: RGB, and the alpha (linear) as
+/// the fourth.
+fn encoded_samples<const N: usize>(
     image: &LinearImage,
     alpha: Option<&[f32]>,
     channels: usize,
-    quantise: impl Fn(f32) -> T + Sync,
-) -> Vec<T> {
+    quantise: impl Fn(f32) -> [u8; N] + Sync,
+) -> Vec<u8> {
     // In parallel: the transfer function per sample is most of a 12-MP photo's encoding.
-    let mut samples = vec![T::default(); image.pixels.len() * channels];
-    samples.par_chunks_mut(channels).zip(&image.pixels).enumerate().for_each(|(i, (out, p))| {
-        for (o, &v) in out.iter_mut().zip(p) {
-            *o = quantise(linear_to_srgb(v));
+    let mut bytes = vec![0u8; image.pixels.len() * channels * N];
+    bytes.par_chunks_mut(channels * N).zip(&image.pixels).enumerate().for_each(|(i, (out, p))| {
+        let mut samples = out.chunks_exact_mut(N);
+        // The pixel's three values first: zip stops at them without taking the alpha's bytes.
+        for (&v, o) in p.iter().zip(samples.by_ref()) {
+            o.copy_from_slice(&quantise(linear_to_srgb(v)));
         }
-        if let Some(alpha) = alpha {
-            out[3] = quantise(alpha[i].clamp(0.0, 1.0));
+        if let (Some(alpha), Some(o)) = (alpha, samples.next()) {
+            o.copy_from_slice(&quantise(alpha[i].clamp(0.0, 1.0)));
         }
     });
-    samples
+    bytes
 }
 
 /// Writes `image` as an sRGB PNG; the file appears complete or not at all.
