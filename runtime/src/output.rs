@@ -279,13 +279,15 @@ pub fn write_png_with(path: &Path, image: &LinearImage, extras: PhotoExtras) -> 
 }
 
 /// Encodes the series as a looping animated GIF, each frame shown `frame_ms`
-/// milliseconds (GIF's 256-colour palette per frame is enough for a preview).
-pub fn encode_gif(frames: &[&LinearImage], frame_ms: u32) -> Result<Vec<u8>, AgeError> {
+/// milliseconds (GIF's 256-colour palette per frame is enough for a preview), with
+/// `comment` (e.g. that faceage made it, see [`gif_comment`]) in a comment extension.
+pub fn encode_gif(frames: &[&LinearImage], frame_ms: u32, comment: Option<&str>) -> Result<Vec<u8>, AgeError> {
     use image::codecs::gif::{GifEncoder, Repeat};
+    let failed = |e: String| AgeError::Invalid(format!("cannot encode GIF: {e}"));
     let mut out = Vec::new();
     {
         let mut encoder = GifEncoder::new_with_speed(&mut out, 10);
-        encoder.set_repeat(Repeat::Infinite).map_err(|e| AgeError::Invalid(format!("cannot encode GIF: {e}")))?;
+        encoder.set_repeat(Repeat::Infinite).map_err(|e| failed(e.to_string()))?;
         for frame in frames {
             let mut rgba = Vec::with_capacity(frame.pixels.len() * 4);
             for p in &frame.pixels {
@@ -293,19 +295,123 @@ pub fn encode_gif(frames: &[&LinearImage], frame_ms: u32) -> Result<Vec<u8>, Age
                 rgba.push(255);
             }
             let buffer = image::RgbaImage::from_raw(frame.width, frame.height, rgba)
-                .ok_or_else(|| AgeError::Invalid("GIF frame buffer has the wrong size".into()))?;
+                .ok_or_else(|| failed("a frame buffer has the wrong size".into()))?;
             let delay = image::Delay::from_numer_denom_ms(frame_ms, 1);
-            encoder
-                .encode_frame(image::Frame::from_parts(buffer, 0, 0, delay))
-                .map_err(|e| AgeError::Invalid(format!("cannot encode GIF: {e}")))?;
+            encoder.encode_frame(image::Frame::from_parts(buffer, 0, 0, delay)).map_err(|e| failed(e.to_string()))?;
         }
+    }
+    if let Some(text) = comment {
+        insert_gif_comment(&mut out, text).map_err(failed)?;
     }
     Ok(out)
 }
 
-/// Writes the series as an animated GIF, atomically.
-pub fn write_gif(path: &Path, frames: &[&LinearImage], frame_ms: u32) -> Result<(), AgeError> {
-    let gif = encode_gif(frames, frame_ms)?;
+/// Puts a comment extension holding `text` after the GIF's leading application
+/// extensions (the loop count), before its first frame, where readers that stop at the
+/// frames (PIL) find it; the image crate's encoder writes no comment.
+fn insert_gif_comment(gif: &mut Vec<u8>, text: &str) -> Result<(), String> {
+    let malformed = || "the encoder's GIF is malformed".to_string();
+    let mut at = gif_first_block(gif).ok_or_else(malformed)?;
+    loop {
+        let block = gif_block(gif, at).ok_or_else(malformed)?;
+        if block.kind != GifBlockKind::Extension(GIF_APPLICATION_LABEL) {
+            break;
+        }
+        at = block.end;
+    }
+    let mut comment = vec![GIF_EXTENSION, GIF_COMMENT_LABEL];
+    // Data sub-blocks of at most 255 bytes, each after its length, then an empty one.
+    for block in text.as_bytes().chunks(255) {
+        comment.push(block.len() as u8);
+        comment.extend(block);
+    }
+    comment.push(0);
+    gif.splice(at..at, comment);
+    Ok(())
+}
+
+const GIF_EXTENSION: u8 = 0x21;
+const GIF_COMMENT_LABEL: u8 = 0xFE;
+const GIF_APPLICATION_LABEL: u8 = 0xFF;
+const GIF_IMAGE: u8 = 0x2C;
+const GIF_TRAILER: u8 = 0x3B;
+
+/// The first comment of a GIF's bytes (UTF-8), as [`encode_gif`] writes it; `None` when
+/// it has none or the bytes are not a well-formed GIF. Tells whether and how faceage made
+/// an animation.
+pub fn gif_comment(gif: &[u8]) -> Option<String> {
+    let mut at = gif_first_block(gif)?;
+    loop {
+        let block = gif_block(gif, at)?;
+        match block.kind {
+            GifBlockKind::Extension(GIF_COMMENT_LABEL) => return String::from_utf8(block.data).ok(),
+            GifBlockKind::Trailer => return None,
+            _ => at = block.end,
+        }
+    }
+}
+
+/// What a GIF block is, by its first byte (and an extension's label).
+#[derive(Debug, PartialEq)]
+enum GifBlockKind {
+    Extension(u8),
+    Image,
+    Trailer,
+}
+
+/// A GIF block: its kind, where the next one starts, and an extension's data sub-blocks'
+/// bytes joined (an image's compressed data is skipped, not kept).
+struct GifBlock {
+    kind: GifBlockKind,
+    end: usize,
+    data: Vec<u8>,
+}
+
+/// A colour table's size from its packed field: present when bit 7 is set, 3 × 2^(n+1)
+/// bytes for the low three bits n.
+fn gif_colour_table_size(packed: u8) -> usize {
+    if packed & 0x80 != 0 {
+        3 << ((packed & 7) + 1)
+    } else {
+        0
+    }
+}
+
+/// Where a GIF's first block starts: after the header (6 bytes), the logical screen
+/// descriptor (7) and the global colour table. `None` when the bytes are not a GIF.
+fn gif_first_block(gif: &[u8]) -> Option<usize> {
+    let is_gif = gif.starts_with(b"GIF87a") || gif.starts_with(b"GIF89a");
+    is_gif.then_some(13 + gif_colour_table_size(*gif.get(10)?))
+}
+
+/// The GIF block at `at`; `None` when the bytes end inside it or it is none.
+fn gif_block(gif: &[u8], at: usize) -> Option<GifBlock> {
+    let (kind, sub_blocks_at) = match *gif.get(at)? {
+        GIF_EXTENSION => (GifBlockKind::Extension(*gif.get(at + 1)?), at + 2),
+        // The image descriptor (10 bytes), its local colour table, the LZW code size.
+        GIF_IMAGE => (GifBlockKind::Image, at + 10 + gif_colour_table_size(*gif.get(at + 9)?) + 1),
+        GIF_TRAILER => return Some(GifBlock { kind: GifBlockKind::Trailer, end: at + 1, data: Vec::new() }),
+        _ => return None,
+    };
+    let keep_data = matches!(kind, GifBlockKind::Extension(_));
+    let (mut end, mut data) = (sub_blocks_at, Vec::new());
+    loop {
+        let length = *gif.get(end)? as usize;
+        end += 1;
+        if length == 0 {
+            return Some(GifBlock { kind, end, data });
+        }
+        let sub_block = gif.get(end..end + length)?;
+        if keep_data {
+            data.extend(sub_block);
+        }
+        end += length;
+    }
+}
+
+/// Writes the series as an animated GIF with `comment` (see [`encode_gif`]), atomically.
+pub fn write_gif(path: &Path, frames: &[&LinearImage], frame_ms: u32, comment: Option<&str>) -> Result<(), AgeError> {
+    let gif = encode_gif(frames, frame_ms, comment)?;
     write_atomically(path, |w| std::io::Write::write_all(w, &gif))
         .map_err(|e| AgeError::Output { path: path.to_path_buf(), message: e.to_string() })
 }
@@ -651,12 +757,38 @@ mod tests {
     fn gif_has_one_frame_per_image_and_is_deterministic() {
         let a = LinearImage::filled(8, 6, [0.2; 3]);
         let b = LinearImage::filled(8, 6, [0.8; 3]);
-        let gif = encode_gif(&[&a, &b, &a], 300).unwrap();
-        assert_eq!(gif, encode_gif(&[&a, &b, &a], 300).unwrap());
+        let gif = encode_gif(&[&a, &b, &a], 300, None).unwrap();
+        assert_eq!(gif, encode_gif(&[&a, &b, &a], 300, None).unwrap());
         let decoder = image::codecs::gif::GifDecoder::new(std::io::Cursor::new(&gif)).unwrap();
         let frames = image::AnimationDecoder::into_frames(decoder).collect_frames().unwrap();
         assert_eq!(frames.len(), 3);
         assert_eq!(frames[1].buffer().dimensions(), (8, 6));
+    }
+
+    #[test]
+    fn a_gif_comment_is_written_and_read_back_and_leaves_the_frames() {
+        let a = LinearImage::filled(8, 6, [0.2; 3]);
+        let b = LinearImage::filled(8, 6, [0.8; 3]);
+        // Longer than one 255-byte sub-block, and not only ASCII.
+        let text = format!("Synthetic image made by faceage — {}", "aged ".repeat(80));
+        let plain = encode_gif(&[&a, &b], 300, None).unwrap();
+        let noted = encode_gif(&[&a, &b], 300, Some(&text)).unwrap();
+        assert_eq!(gif_comment(&noted).as_deref(), Some(text.as_str()));
+        assert_eq!(gif_comment(&plain), None, "a GIF without a comment was read as having one");
+        assert_eq!(gif_comment(b"not a gif"), None);
+        let frames = |gif: &[u8]| {
+            let decoder = image::codecs::gif::GifDecoder::new(std::io::Cursor::new(gif)).unwrap();
+            let frames = image::AnimationDecoder::into_frames(decoder).collect_frames().unwrap();
+            frames.into_iter().map(|f| (f.delay(), f.into_buffer().into_raw())).collect::<Vec<_>>()
+        };
+        assert_eq!(frames(&noted), frames(&plain), "the comment changed the frames");
+        // The comment stands before the first frame, where PIL reads it, after the loop count.
+        let first_frame = |gif: &[u8]| gif.windows(2).position(|w| w == [GIF_EXTENSION, 0xF9]).unwrap();
+        let comment_at = noted.windows(2).position(|w| w == [GIF_EXTENSION, GIF_COMMENT_LABEL]).unwrap();
+        assert!(comment_at < first_frame(&noted) && noted[..comment_at].ends_with(&[0]), "comment at {comment_at}");
+        assert!(noted[..comment_at].windows(8).any(|w| w == b"NETSCAPE"), "the loop count no longer comes first");
+        // A GIF cut off inside its comment has none to read.
+        assert_eq!(gif_comment(&noted[..comment_at + 100]), None);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use faceage::output::{png_description, read_photo_file, write_png_with, PhotoExtras};
+use faceage::output::{gif_comment, png_description, read_photo_file, write_png_with, PhotoExtras};
 use faceage::{example_landmarks, example_model, write_png, LinearImage};
 use faceage_formats::container::save_model;
 use faceage_formats::landmarks::write_pts;
@@ -217,6 +217,8 @@ fn the_outputs_take_the_photos_colour_profile() {
         assert!(note(name).is_some_and(|n| n.starts_with("Synthetic image")), "{name}");
     }
     assert_eq!(note("stages/0_input.png"), None);
+    let gif_note = gif_comment(&std::fs::read(root.join("plain").join("series.gif")).unwrap());
+    assert_eq!(gif_note, note("contact_sheet.png"), "the GIF preview does not say what the contact sheet says");
 }
 
 #[test]

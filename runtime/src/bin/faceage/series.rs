@@ -167,7 +167,7 @@ pub fn age_photo(
     write_png(&job.out.join("contact_sheet.png"), &sheet, None, Some(&description))?;
     // The GIF is a preview: a 12-megapixel frame would take seconds to quantise and
     // megabytes each, and the PNGs keep the full resolution.
-    write_gif(&job.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700)?;
+    write_gif(&job.out.join("series.gif"), &previews.iter().collect::<Vec<_>>(), 700, Some(&description))?;
     let summary = serde_json::json!({
         "model": model_path,
         "image": job.image,
