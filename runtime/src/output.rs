@@ -156,11 +156,9 @@ pub fn encode_png(image: &LinearImage) -> Result<Vec<u8>, AgeError> {
 }
 
 /// Encodes a linear image as a PNG in memory, with the sRGB transfer curve, 8 bits per
-/// sample (16 when the extras say `deep`), the extras' ICC profile embedded and their
-/// alpha channel (RGBA) when given.
+/// sample (16 when the extras say `deep`), the extras' ICC profile embedded, their alpha
+/// channel (RGBA) and their description (an uncompressed iTXt `Description`) when given.
 pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u8>, AgeError> {
-    use image::ExtendedColorType as C;
-    use image::ImageEncoder;
     let n = image.width as usize * image.height as usize;
     if image.pixels.len() != n || extras.alpha.is_some_and(|a| a.len() != n) {
         return Err(AgeError::Invalid(format!(
@@ -169,24 +167,29 @@ pub fn encode_png_with(image: &LinearImage, extras: PhotoExtras) -> Result<Vec<u
         )));
     }
     let channels = if extras.alpha.is_some() { 4 } else { 3 };
-    let (bytes, colour_type) = if extras.deep {
-        // The PNG encoder takes 16-bit samples in the machine's byte order.
-        let bytes = encoded_samples(image, extras.alpha, channels, |v| ((v * 65535.0 + 0.5) as u16).to_ne_bytes());
-        (bytes, if channels == 4 { C::Rgba16 } else { C::Rgb16 })
+    let (bytes, depth) = if extras.deep {
+        // PNG stores 16-bit samples big-endian: encoded so, the encoder needs no copy.
+        let bytes = encoded_samples(image, extras.alpha, channels, |v| ((v * 65535.0 + 0.5) as u16).to_be_bytes());
+        (bytes, png::BitDepth::Sixteen)
     } else {
-        let bytes = encoded_samples(image, extras.alpha, channels, |v| [(v * 255.0 + 0.5) as u8]);
-        (bytes, if channels == 4 { C::Rgba8 } else { C::Rgb8 })
+        (encoded_samples(image, extras.alpha, channels, |v| [(v * 255.0 + 0.5) as u8]), png::BitDepth::Eight)
     };
-    let failed = |e: String| AgeError::Invalid(format!("cannot encode PNG: {e}"));
+    let failed = |e: png::EncodingError| AgeError::Invalid(format!("cannot encode PNG: {e}"));
+    let mut info = png::Info::with_size(image.width, image.height);
+    info.icc_profile = extras.colour_profile.map(std::borrow::Cow::Borrowed);
     let mut out = Vec::new();
-    let mut encoder = image::codecs::png::PngEncoder::new(&mut out);
-    if let Some(profile) = extras.colour_profile {
-        encoder.set_icc_profile(profile.to_vec()).map_err(|e| failed(e.to_string()))?;
-    }
-    encoder.write_image(&bytes, image.width, image.height, colour_type).map_err(|e| failed(e.to_string()))?;
+    let mut encoder = png::Encoder::with_info(&mut out, info).map_err(failed)?;
+    encoder.set_color(if channels == 4 { png::ColorType::Rgba } else { png::ColorType::Rgb });
+    encoder.set_depth(depth);
+    // The image crate's defaults, which faceage's PNGs were written with before.
+    encoder.set_compression(png::Compression::Fast);
+    encoder.set_filter(png::Filter::Adaptive);
     if let Some(text) = extras.description {
-        insert_text_chunk(&mut out, "Description", text).map_err(failed)?;
+        encoder.add_itxt_chunk("Description".into(), text.into()).map_err(failed)?;
     }
+    let mut writer = encoder.write_header().map_err(failed)?;
+    writer.write_image_data(&bytes).map_err(failed)?;
+    writer.finish().map_err(failed)?;
     Ok(out)
 }
 
@@ -216,29 +219,6 @@ pub fn png_description(png: &[u8]) -> Option<String> {
         at += 12 + length;
     }
     None
-}
-
-/// Inserts an uncompressed iTXt chunk (`keyword`, UTF-8 `text`) after the IHDR chunk of
-/// the PNG `png` (the image crate's encoder writes no text).
-fn insert_text_chunk(png: &mut Vec<u8>, keyword: &str, text: &str) -> Result<(), String> {
-    // The signature (8 bytes), then IHDR: length, type, 13 bytes of data, CRC.
-    const AFTER_IHDR: usize = 8 + 4 + 4 + 13 + 4;
-    if png.len() < AFTER_IHDR || &png[12..16] != b"IHDR" {
-        return Err("the encoder's PNG does not start with IHDR".into());
-    }
-    // Keyword, null, no compression (flag, method), empty language tag and translated
-    // keyword (each null-terminated), the text.
-    let mut chunk = b"iTXt".to_vec();
-    chunk.extend(keyword.as_bytes());
-    chunk.extend([0, 0, 0, 0, 0]);
-    chunk.extend(text.as_bytes());
-    let length = u32::try_from(chunk.len() - 4).map_err(|_| "the PNG text is too long".to_string())?;
-    let crc = crc32fast::hash(&chunk);
-    let mut bytes = length.to_be_bytes().to_vec();
-    bytes.extend(chunk);
-    bytes.extend(crc.to_be_bytes());
-    png.splice(AFTER_IHDR..AFTER_IHDR, bytes);
-    Ok(())
 }
 
 /// The image's samples encoded with the sRGB curve, then `quantise`d (0–1 to the
