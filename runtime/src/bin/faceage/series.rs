@@ -118,7 +118,7 @@ pub fn age_photo(
         let aged = ager.age_to(target).map_err(&about)?;
         unfinished.done_one();
         let path = job.out.join(format!("age_{:03}.png", target.round() as i32));
-        let description = format!("{made}, {} from {} to {target} years", age_change(job.age, target), job.age);
+        let description = format!("{made}, {}", age_change(job.age, target));
         write_png(&path, &aged.image, aged.alpha.as_deref(), Some(&description))?;
         bar.suspend(|| {
             eprintln!(
@@ -259,13 +259,10 @@ fn made_by(job: &PhotoJob, model_path: &Path) -> String {
     )
 }
 
-/// "aged" or "rejuvenated", for a change from age `from` to `to`.
-fn age_change(from: f32, to: f32) -> &'static str {
-    if to >= from {
-        "aged"
-    } else {
-        "rejuvenated"
-    }
+/// "aged from `from` to `to` years", or "rejuvenated …" for a younger target.
+fn age_change(from: f32, to: f32) -> String {
+    let change = if to >= from { "aged" } else { "rejuvenated" };
+    format!("{change} from {from} to {to} years")
 }
 
 /// The stages of the combined model at one target age (thesis Fig 8.2): each adds one
@@ -322,8 +319,7 @@ fn write_stages(
         let clock = Instant::now();
         let aged = ager.age_to_with(target, &parts)?;
         let path = dir.join(format!("{name}.png"));
-        let change = age_change(job.age, target);
-        let description = format!("{made}, stage {name}: {change} from {} to {target} years", job.age);
+        let description = format!("{made}, stage {name}: {}", age_change(job.age, target));
         write_png(&path, &aged.image, aged.alpha.as_deref(), Some(&description))?;
         eprintln!(
             "faceage: stage {name} at {target}: {:.2} s, wrote {}",
@@ -338,8 +334,7 @@ fn write_stages(
     let input = shown(ager.photo(), ager.alpha());
     let cells: Vec<(f32, &LinearImage)> =
         std::iter::once(&*input).chain(&images).enumerate().map(|(k, im)| (k as f32, im)).collect();
-    let change = age_change(job.age, target);
-    let description = format!("{made}: the stages, {change} from {} to {target} years", job.age);
+    let description = format!("{made}: the stages, {}", age_change(job.age, target));
     write_png(&dir.join("stages.png"), &contact_sheet(&cells, 384), None, Some(&description))?;
     Ok(())
 }
